@@ -1,0 +1,217 @@
+"""The Warp kernels: closest point on a BVH mesh, signed, and the per-area minimum distance.
+
+One kernel per sign method, all sharing `_write_hit`; each also writes the gradient of the
+(signed) distance w.r.t. the query point, so the torch backward is one multiply.
+Imported lazily through `_runtime.wp_kernels()` once Warp is initialised.
+"""
+from __future__ import annotations
+
+import warp as wp
+
+# Gradients are formed in the forward kernels; no Warp adjoint code is needed (faster compile).
+wp.set_module_options({"enable_backward": False})
+
+# Below this distance (metres) a query point counts as on the surface and the face normal stands
+# in for the undefined direction (p - closest) / |p - closest|.
+ON_SURFACE = wp.constant(1.0e-7)
+
+
+@wp.func
+def _write_hit(
+    i: int,
+    mesh: wp.uint64,
+    p: wp.vec3,
+    face: int,
+    u: float,
+    v: float,
+    sign: float,
+    signed: int,
+    distance: wp.array(dtype=float),
+    closest: wp.array(dtype=wp.vec3),
+    normal: wp.array(dtype=wp.vec3),
+    face_out: wp.array(dtype=wp.int32),
+    far: wp.array(dtype=wp.int32),
+    grad: wp.array(dtype=wp.vec3),
+):
+    c = wp.mesh_eval_position(mesh, face, u, v)
+    n = wp.mesh_eval_face_normal(mesh, face)
+    delta = p - c
+    d = wp.length(delta)
+    s = float(1.0)
+    if signed != 0 and sign < 0.0:
+        s = -1.0
+    g = wp.vec3(0.0, 0.0, 0.0)
+    if d > ON_SURFACE:
+        g = delta * (s / d)
+    elif signed != 0:
+        g = n
+    distance[i] = s * d
+    closest[i] = c
+    normal[i] = n
+    face_out[i] = wp.int32(face)
+    far[i] = 0
+    grad[i] = g
+
+
+@wp.func
+def _write_far(
+    i: int,
+    p: wp.vec3,
+    max_dist: float,
+    distance: wp.array(dtype=float),
+    closest: wp.array(dtype=wp.vec3),
+    normal: wp.array(dtype=wp.vec3),
+    face_out: wp.array(dtype=wp.int32),
+    far: wp.array(dtype=wp.int32),
+    grad: wp.array(dtype=wp.vec3),
+):
+    distance[i] = max_dist
+    closest[i] = p
+    normal[i] = wp.vec3(0.0, 0.0, 0.0)
+    face_out[i] = -1
+    far[i] = 1
+    grad[i] = wp.vec3(0.0, 0.0, 0.0)
+
+
+@wp.kernel
+def query_sign_normal(
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_index: wp.array(dtype=wp.int32),
+    points: wp.array(dtype=wp.vec3),
+    max_dist: float,
+    epsilon: float,
+    distance: wp.array(dtype=float),
+    closest: wp.array(dtype=wp.vec3),
+    normal: wp.array(dtype=wp.vec3),
+    face_out: wp.array(dtype=wp.int32),
+    far: wp.array(dtype=wp.int32),
+    grad: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid()
+    mesh = meshes[mesh_index[i]]
+    p = points[i]
+    q = wp.mesh_query_point_sign_normal(mesh, p, max_dist, epsilon)
+    if q.result:
+        _write_hit(i, mesh, p, q.face, q.u, q.v, q.sign, 1,
+                   distance, closest, normal, face_out, far, grad)
+    else:
+        _write_far(i, p, max_dist, distance, closest, normal, face_out, far, grad)
+
+
+@wp.kernel
+def query_sign_winding(
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_index: wp.array(dtype=wp.int32),
+    points: wp.array(dtype=wp.vec3),
+    max_dist: float,
+    accuracy: float,
+    threshold: float,
+    distance: wp.array(dtype=float),
+    closest: wp.array(dtype=wp.vec3),
+    normal: wp.array(dtype=wp.vec3),
+    face_out: wp.array(dtype=wp.int32),
+    far: wp.array(dtype=wp.int32),
+    grad: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid()
+    mesh = meshes[mesh_index[i]]
+    p = points[i]
+    q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist, accuracy, threshold)
+    if q.result:
+        _write_hit(i, mesh, p, q.face, q.u, q.v, q.sign, 1,
+                   distance, closest, normal, face_out, far, grad)
+    else:
+        _write_far(i, p, max_dist, distance, closest, normal, face_out, far, grad)
+
+
+@wp.kernel
+def query_unsigned(
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_index: wp.array(dtype=wp.int32),
+    points: wp.array(dtype=wp.vec3),
+    max_dist: float,
+    distance: wp.array(dtype=float),
+    closest: wp.array(dtype=wp.vec3),
+    normal: wp.array(dtype=wp.vec3),
+    face_out: wp.array(dtype=wp.int32),
+    far: wp.array(dtype=wp.int32),
+    grad: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid()
+    mesh = meshes[mesh_index[i]]
+    p = points[i]
+    q = wp.mesh_query_point_no_sign(mesh, p, max_dist)
+    if q.result:
+        _write_hit(i, mesh, p, q.face, q.u, q.v, 1.0, 0,
+                   distance, closest, normal, face_out, far, grad)
+    else:
+        _write_far(i, p, max_dist, distance, closest, normal, face_out, far, grad)
+
+
+@wp.kernel
+def query_areas(
+    area_meshes: wp.array(dtype=wp.uint64),
+    area_first: wp.array(dtype=wp.int32),
+    area_touch: wp.array2d(dtype=wp.int32),
+    area_functional: wp.array(dtype=wp.int32),
+    task_index: wp.array(dtype=wp.int32),
+    keypoints: wp.array2d(dtype=wp.vec3),
+    max_dist: float,
+    att_distance: wp.array2d(dtype=float),
+    att_closest: wp.array2d(dtype=wp.vec3),
+    att_area: wp.array2d(dtype=wp.int32),
+    att_grad: wp.array2d(dtype=wp.vec3),
+    rep_distance: wp.array2d(dtype=float),
+    rep_closest: wp.array2d(dtype=wp.vec3),
+    rep_area: wp.array2d(dtype=wp.int32),
+    rep_grad: wp.array2d(dtype=wp.vec3),
+):
+    # One thread per (grasp b, part j). The attraction region of part j is the union of the
+    # task's areas whose touch bit j is set; the repulsion region is the union of the other
+    # functional areas. A min over per-area BVH queries is the distance to the union, and each
+    # query is bounded by the best distance found so far, so later areas prune early.
+    b, j = wp.tid()
+    t = task_index[b]
+    p = keypoints[b, j]
+    best_att = max_dist
+    best_rep = max_dist
+    c_att = p
+    c_rep = p
+    a_att = int(-1)
+    a_rep = int(-1)
+    first = area_first[t]
+    last = area_first[t + 1]
+    for a in range(first, last):
+        if area_functional[a] != 0:
+            attract = area_touch[a, j] != 0
+            bound = best_rep
+            if attract:
+                bound = best_att
+            q = wp.mesh_query_point_no_sign(area_meshes[a], p, bound)
+            if q.result:
+                c = wp.mesh_eval_position(area_meshes[a], q.face, q.u, q.v)
+                d = wp.length(p - c)
+                if attract:
+                    if d < best_att or a_att < 0:
+                        best_att = d
+                        c_att = c
+                        a_att = a - first
+                else:
+                    if d < best_rep or a_rep < 0:
+                        best_rep = d
+                        c_rep = c
+                        a_rep = a - first
+    att_distance[b, j] = best_att
+    att_closest[b, j] = c_att
+    att_area[b, j] = wp.int32(a_att)
+    rep_distance[b, j] = best_rep
+    rep_closest[b, j] = c_rep
+    rep_area[b, j] = wp.int32(a_rep)
+    g = wp.vec3(0.0, 0.0, 0.0)
+    if a_att >= 0 and best_att > ON_SURFACE:
+        g = (p - c_att) / best_att
+    att_grad[b, j] = g
+    g = wp.vec3(0.0, 0.0, 0.0)
+    if a_rep >= 0 and best_rep > ON_SURFACE:
+        g = (p - c_rep) / best_rep
+    rep_grad[b, j] = g

@@ -1,0 +1,263 @@
+"""Signed distance to triangle meshes: `MeshSDF` (one mesh) and `BatchedMeshSDF` (many meshes).
+
+Each mesh is one Warp BVH (`wp.Mesh`), built lazily per device the first time a query arrives on
+that device and kept for the life of the object. Queries are exact closest-point queries on the
+triangles (no sampling), differentiable w.r.t. the query points through a torch autograd Function
+whose backward is a single multiply by the direction saved in the forward kernel.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from touchgrasp.kernels import _runtime
+from touchgrasp.kernels._geometry import mesh_arrays, query_points
+
+SIGN_METHODS = ("normal", "winding", "none")
+
+
+@dataclass
+class SDFQuery:
+    """Result of a mesh query for N points (all on the device of the query points).
+
+    distance: [N] signed distance (negative inside; unsigned for sign="none"), differentiable
+        w.r.t. the points; `max_dist` where `far`.
+    closest: [N,3] closest point on the surface (the query point itself where `far`).
+    normal: [N,3] unit normal of the closest face (zero where `far`; zero for degenerate faces).
+    face: [N] int64 index of the closest face in the mesh's face array (-1 where `far`).
+    far: [N] bool, True where no face lies within `max_dist` (the sign is then unknown and the
+        distance carries no gradient).
+    """
+
+    distance: torch.Tensor
+    closest: torch.Tensor
+    normal: torch.Tensor
+    face: torch.Tensor
+    far: torch.Tensor
+
+
+class _MeshQueryFn(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, points, mesh_index, field, max_dist, sign):
+        distance, closest, normal, face, far, direction = field._launch(
+            points, mesh_index, max_dist, sign
+        )
+        ctx.save_for_backward(direction)
+        ctx.mark_non_differentiable(closest, normal, face, far)
+        return distance, closest, normal, face, far
+
+    @staticmethod
+    def backward(ctx, grad_distance, *unused):
+        (direction,) = ctx.saved_tensors
+        return grad_distance.unsqueeze(-1) * direction, None, None, None, None
+
+
+class BatchedMeshSDF:
+    """Signed distance fields of several meshes; each query point names its mesh.
+
+    Args:
+        meshes: sequence of (vertices [V,3], faces [F,3]) pairs (numpy arrays or torch tensors;
+            metres). Meshes may have different sizes.
+        device: where the BVHs are first built ("cpu", "cuda", "cuda:1", torch.device). Queries
+            on another device build (once) and use a copy there: the device follows the input.
+        max_dist: faces farther than this (metres) are ignored; such points come back `far`.
+        sign: "normal" (angle-weighted pseudo-normal: fast, for watertight meshes), "winding"
+            (generalised winding number: robust for open or non-manifold meshes, slower) or
+            "none" (unsigned distance).
+        epsilon: tolerance of the pseudo-normal sign, a fraction of the mean edge length.
+        winding_accuracy, winding_threshold: fast-winding-number accuracy (2.0 = Warp's default)
+            and the winding number above which a point counts as inside.
+    """
+
+    def __init__(
+        self,
+        meshes: Sequence[tuple[object, object]],
+        device: "str | torch.device | None" = None,
+        max_dist: float = 1.0,
+        sign: str = "normal",
+        *,
+        epsilon: float = 1e-3,
+        winding_accuracy: float = 2.0,
+        winding_threshold: float = 0.5,
+    ) -> None:
+        if sign not in SIGN_METHODS:
+            raise ValueError(f"sign must be one of {SIGN_METHODS}, got {sign!r}")
+        if not max_dist > 0:
+            raise ValueError(f"max_dist must be positive, got {max_dist}")
+        meshes = list(meshes)
+        if not meshes:
+            raise ValueError("BatchedMeshSDF needs at least one mesh")
+        self._arrays = [mesh_arrays(v, f, f"mesh {i}") for i, (v, f) in enumerate(meshes)]
+        self.sign = sign
+        self.max_dist = float(max_dist)
+        self.epsilon = float(epsilon)
+        self.winding_accuracy = float(winding_accuracy)
+        self.winding_threshold = float(winding_threshold)
+        self.device = _runtime.torch_device(device)
+        self._per_device: dict[torch.device, tuple] = {}
+        self._ensure(self.device)
+
+    # geometry ------------------------------------------------------------------------------
+    @property
+    def num_meshes(self) -> int:
+        return len(self._arrays)
+
+    def mesh(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """(vertices float32 [V,3], faces int32 [F,3]) of mesh i as stored."""
+        return self._arrays[i]
+
+    def _ensure(self, device: torch.device):
+        entry = self._per_device.get(device)
+        if entry is None:
+            wp = _runtime.warp()
+            wdev = _runtime.wp_device(device)
+            built = []
+            for v, f in self._arrays:
+                pts = wp.array(v, dtype=wp.vec3, device=wdev)
+                idx = wp.array(f.reshape(-1), dtype=wp.int32, device=wdev)
+                built.append(wp.Mesh(points=pts, indices=idx,
+                                     support_winding_number=self.sign == "winding"))
+            ids = wp.array(np.array([m.id for m in built], dtype=np.uint64), dtype=wp.uint64,
+                           device=wdev)
+            entry = (built, ids)
+            self._per_device[device] = entry
+        return entry
+
+    # queries -------------------------------------------------------------------------------
+    def query(
+        self,
+        points: torch.Tensor,
+        mesh_index: "torch.Tensor | int",
+        *,
+        max_dist: float | None = None,
+        signed: bool = True,
+    ) -> SDFQuery:
+        """Closest point, signed distance, normal and face for points [N,3].
+
+        mesh_index: [N] integer tensor (which mesh each point queries) or one int for all.
+        Indices are checked on CPU; on CUDA they are trusted (checking would synchronise).
+        max_dist: overrides the constructor's bound for this call. signed=False gives the
+        unsigned distance (cheaper), whatever the sign method.
+        Float64 points are accepted: the kernels run in float32, distances and gradients come
+        back in the input dtype.
+        """
+        dtype = points.dtype if isinstance(points, torch.Tensor) else None
+        p = query_points(points, "BatchedMeshSDF.query")
+        device = _runtime.torch_device(p.device)
+        n = p.shape[0]
+        if isinstance(mesh_index, (int, np.integer)):
+            idx = torch.full((n,), int(mesh_index), dtype=torch.int32, device=device)
+            if not 0 <= int(mesh_index) < self.num_meshes:
+                raise ValueError(f"mesh index {int(mesh_index)} out of range [0, {self.num_meshes})")
+        else:
+            if not isinstance(mesh_index, torch.Tensor) or mesh_index.shape != (n,):
+                raise ValueError(f"mesh_index must be an int or a [{n}] tensor")
+            if mesh_index.is_floating_point():
+                raise ValueError("mesh_index must be an integer tensor")
+            idx = mesh_index.to(device=device, dtype=torch.int32).contiguous()
+            if device.type == "cpu" and n and (int(idx.min()) < 0 or int(idx.max()) >= self.num_meshes):
+                raise ValueError(
+                    f"mesh_index must lie in [0, {self.num_meshes}), found "
+                    f"{int(idx.min())}..{int(idx.max())}"
+                )
+        bound = self.max_dist if max_dist is None else float(max_dist)
+        if not bound > 0:
+            raise ValueError(f"max_dist must be positive, got {bound}")
+        sign = self.sign if signed else "none"
+        distance, closest, normal, face, far = _MeshQueryFn.apply(p, idx, self, bound, sign)
+        return SDFQuery(
+            distance=distance.to(dtype),
+            closest=closest.to(dtype),
+            normal=normal.to(dtype),
+            face=face.to(torch.int64),
+            far=far.to(torch.bool),
+        )
+
+    def _launch(self, points, mesh_index, max_dist, sign):
+        device = _runtime.torch_device(points.device)
+        _, ids = self._ensure(device)
+        n = points.shape[0]
+        distance = torch.empty(n, dtype=torch.float32, device=device)
+        closest = torch.empty(n, 3, dtype=torch.float32, device=device)
+        normal = torch.empty(n, 3, dtype=torch.float32, device=device)
+        face = torch.empty(n, dtype=torch.int32, device=device)
+        far = torch.empty(n, dtype=torch.int32, device=device)
+        direction = torch.empty(n, 3, dtype=torch.float32, device=device)
+        if n == 0:
+            return distance, closest, normal, face, far, direction
+        wp = _runtime.warp()
+        k = _runtime.wp_kernels()
+        a = _runtime.as_wp
+        head = [ids, a(mesh_index, wp.int32), a(points, wp.vec3), float(max_dist)]
+        tail = [a(distance), a(closest, wp.vec3), a(normal, wp.vec3), a(face, wp.int32),
+                a(far, wp.int32), a(direction, wp.vec3)]
+        if sign == "normal":
+            _runtime.launch(k.query_sign_normal, n, head + [self.epsilon] + tail, device)
+        elif sign == "winding":
+            _runtime.launch(k.query_sign_winding, n,
+                            head + [self.winding_accuracy, self.winding_threshold] + tail, device)
+        else:
+            _runtime.launch(k.query_unsigned, n, head + tail, device)
+        return distance, closest, normal, face, far, direction
+
+
+class MeshSDF:
+    """Signed distance field of one triangle mesh (exact BVH queries, differentiable).
+
+    `MeshSDF(vertices, faces, device="cuda", max_dist=0.05, sign="normal")`;
+    `sdf.query(points)` -> SDFQuery (see BatchedMeshSDF for the arguments).
+    `sdf.grid(resolution)` -> a dense SDFGrid sampled trilinearly (faster, approximate).
+    """
+
+    def __init__(
+        self,
+        vertices,
+        faces,
+        device: "str | torch.device | None" = None,
+        max_dist: float = 1.0,
+        sign: str = "normal",
+        **options,
+    ) -> None:
+        self._batch = BatchedMeshSDF([(vertices, faces)], device=device, max_dist=max_dist,
+                                     sign=sign, **options)
+
+    @property
+    def vertices(self) -> np.ndarray:
+        return self._batch.mesh(0)[0]
+
+    @property
+    def faces(self) -> np.ndarray:
+        return self._batch.mesh(0)[1]
+
+    @property
+    def max_dist(self) -> float:
+        return self._batch.max_dist
+
+    @property
+    def sign(self) -> str:
+        return self._batch.sign
+
+    @property
+    def device(self) -> torch.device:
+        return self._batch.device
+
+    @property
+    def batched(self) -> BatchedMeshSDF:
+        """This mesh as a one-mesh BatchedMeshSDF (mesh index 0), for APIs that take batches."""
+        return self._batch
+
+    def query(self, points: torch.Tensor, *, max_dist: float | None = None,
+              signed: bool = True) -> SDFQuery:
+        return self._batch.query(points, 0, max_dist=max_dist, signed=signed)
+
+    def grid(self, resolution: int = 64, padding: float = 0.01, device=None):
+        """Dense signed-distance grid over the bounding box grown by `padding` (metres).
+
+        Built with this mesh's exact query (max_dist = the box diagonal, so no node is far).
+        """
+        from touchgrasp.kernels.grid import SDFGrid
+
+        return SDFGrid.from_sdf(self, resolution=resolution, padding=padding, device=device)

@@ -1,0 +1,252 @@
+"""MeshSDF / BatchedMeshSDF against brute-force torch references and trimesh."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from test_kernels_reference import signed_brute, unsigned_brute, winding_number_brute
+from touchgrasp.kernels import BatchedMeshSDF, MeshSDF
+
+R = 0.05  # hand-scale objects, metres
+
+
+def noisy_sphere(subdivisions=2, radius=R, noise=0.15, seed=0):
+    """Star-shaped, watertight, non-convex: an icosphere with radial noise."""
+    m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
+    rng = np.random.default_rng(seed)
+    scale = radius * (1.0 + noise * rng.uniform(-1, 1, size=(len(m.vertices), 1)))
+    return m.vertices * scale, np.asarray(m.faces)
+
+
+def sample_points(vertices, faces, seed=0, n_random=150):
+    """Inside/outside random points, near vertices and edges (both sides), on faces."""
+    rng = np.random.default_rng(seed)
+    v, f = np.asarray(vertices), np.asarray(faces)
+    lo, hi = v.min(0), v.max(0)
+    span = hi - lo
+    random = rng.uniform(lo - 0.3 * span, hi + 0.3 * span, size=(n_random, 3))
+    vi = rng.choice(len(v), 30, replace=False)
+    radial = v[vi] / np.linalg.norm(v[vi], axis=1, keepdims=True)
+    near_vertex = np.concatenate([v[vi] + 0.2 * R * radial, v[vi] - 0.05 * R * radial])
+    fi = rng.choice(len(f), 30, replace=False)
+    mid = 0.5 * (v[f[fi, 0]] + v[f[fi, 1]])
+    near_edge = np.concatenate([mid * 1.1, mid * 0.97])
+    return np.concatenate([random, near_vertex, near_edge])
+
+
+def on_face_points(vertices, faces, seed=0, n=40):
+    rng = np.random.default_rng(seed)
+    v, f = np.asarray(vertices), np.asarray(faces)
+    fi = rng.choice(len(f), n, replace=False)
+    w = rng.uniform(0.2, 0.6, size=(n, 3))
+    w /= w.sum(1, keepdims=True)
+    p = (w[:, :, None] * v[f[fi]]).sum(1)
+    return p, fi
+
+
+def face_normals(vertices, faces):
+    v, f = np.asarray(vertices), np.asarray(faces)
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def _check_against_brute(sdf_query, points, vertices, faces, sign="normal"):
+    p = torch.tensor(points, dtype=torch.float32, requires_grad=True)
+    r = sdf_query(p)
+    assert not r.far.any()
+    ref_d, ref_c, _, amb, w = signed_brute(p, vertices, faces)
+    on_surface = ref_d.abs() < 1e-6
+    clear = ~amb & ~on_surface & ((w - 0.5).abs() > 0.1)
+    np.testing.assert_allclose(r.distance.detach().abs().numpy(), ref_d.detach().abs().numpy(),
+                               atol=2e-6)
+    np.testing.assert_allclose(r.distance.detach()[clear].numpy(), ref_d.detach()[clear].numpy(),
+                               atol=2e-6)
+    np.testing.assert_allclose(r.closest[~amb].numpy(), ref_c[~amb].detach().numpy(), atol=2e-6)
+    # gradient: autograd through the brute-force min
+    (g,) = torch.autograd.grad(r.distance.sum(), p)
+    q = p.detach().double().requires_grad_(True)
+    ref_d2, _, _, _, _ = signed_brute(q, vertices, faces)
+    (g_ref,) = torch.autograd.grad(ref_d2.sum(), q)
+    steep = clear & (ref_d.detach().abs() > 1e-4)  # float32 closest points resolve no finer
+    np.testing.assert_allclose(g[steep].numpy(), g_ref[steep].numpy(), atol=1e-4)
+    assert clear.sum() > 0.8 * len(points)
+
+
+@pytest.mark.parametrize("sign", ["normal", "winding"])
+def test_signed_distance_closest_point_and_gradient_match_brute_force(sign):
+    v, f = noisy_sphere()
+    sdf = MeshSDF(v, f, max_dist=1.0, sign=sign)
+    _check_against_brute(sdf.query, sample_points(v, f), v, f, sign)
+
+
+def test_points_on_the_surface_get_the_face_normal_as_gradient():
+    v, f = noisy_sphere(seed=3)
+    sdf = MeshSDF(v, f)
+    pts, fi = on_face_points(v, f)
+    p = torch.tensor(pts, dtype=torch.float32, requires_grad=True)
+    r = sdf.query(p)
+    np.testing.assert_allclose(r.distance.detach().numpy(), 0.0, atol=1e-6)
+    (g,) = torch.autograd.grad(r.distance.sum(), p)
+    n_ref = face_normals(v, f)[fi]
+    assert np.all(np.einsum("ij,ij->i", g.numpy(), n_ref) > 0.999)
+    np.testing.assert_allclose(r.normal.numpy(), n_ref, atol=1e-5)
+    assert np.array_equal(r.face.numpy(), fi)
+
+
+def test_normal_and_face_index_of_clear_points():
+    v, f = noisy_sphere(seed=1)
+    sdf = MeshSDF(v, f)
+    pts = sample_points(v, f, seed=1)
+    r = sdf.query(torch.tensor(pts, dtype=torch.float32))
+    ref_d, ref_c, ref_face, amb = unsigned_brute(torch.tensor(pts), v, f)
+    # the reported face holds the reported closest point, and its normal is reported
+    np.testing.assert_allclose(r.normal.numpy(), face_normals(v, f)[r.face.numpy()], atol=1e-5)
+    interior = ~amb
+    c_on_face = unsigned_brute(r.closest[interior].double(), v, f, face_subset=None)[0]
+    np.testing.assert_allclose(c_on_face.numpy(), 0.0, atol=2e-6)
+    assert r.face.dtype == torch.int64
+
+
+def test_distances_match_trimesh_closest_point():
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=R)
+    rng = np.random.default_rng(5)
+    pts = rng.normal(size=(300, 3)) * R
+    sdf = MeshSDF(mesh.vertices, mesh.faces, sign="none")
+    r = sdf.query(torch.tensor(pts, dtype=torch.float32))
+    closest, dist, tri = trimesh.proximity.closest_point(mesh, pts)
+    np.testing.assert_allclose(r.distance.numpy(), dist, atol=2e-6)
+    np.testing.assert_allclose(r.closest.numpy(), closest, atol=2e-6)
+    # and the sign: inside the sphere is negative
+    signed = MeshSDF(mesh.vertices, mesh.faces).query(torch.tensor(pts, dtype=torch.float32))
+    inside = mesh.contains(pts)
+    clear = np.abs(dist) > 1e-5
+    assert np.array_equal((signed.distance.numpy() < 0)[clear], inside[clear])
+
+
+def test_far_points_are_reported_with_max_dist_and_no_gradient():
+    v, f = noisy_sphere()
+    sdf = MeshSDF(v, f, max_dist=0.01)
+    p = torch.tensor([[0.0, 0.0, 0.3], [0.0, 0.0, R + 0.005], [0.0, 0.0, 0.0]],
+                     requires_grad=True)
+    r = sdf.query(p)
+    ref = unsigned_brute(p, v, f)[0].detach().numpy()
+    assert r.far.tolist() == [True, False, ref[2] > 0.01]
+    assert r.distance[0].item() == pytest.approx(0.01)
+    assert r.face[0].item() == -1
+    np.testing.assert_allclose(r.closest[0].numpy(), p[0].detach().numpy())
+    r.distance.sum().backward()
+    assert torch.all(p.grad[0] == 0)
+    assert p.grad[1].norm().item() == pytest.approx(1.0, abs=1e-5)
+    # a per-call bound overrides the constructor's
+    r2 = sdf.query(p.detach(), max_dist=1.0)
+    assert not r2.far.any()
+    np.testing.assert_allclose(r2.distance.abs().numpy(), ref, atol=2e-6)
+
+
+def test_degenerate_triangles_do_not_disturb_the_distance():
+    mesh = trimesh.creation.box(extents=(0.1, 0.1, 0.1))
+    v = np.concatenate([mesh.vertices, [[0.05, 0.0, 0.0], [0.05, 0.02, 0.0], [0.05, 0.04, 0.0]]])
+    n = len(mesh.vertices)
+    # a sliver with three collinear points on the +x face and one with a repeated vertex
+    f = np.concatenate([mesh.faces, [[n, n + 1, n + 2], [n, n, n + 1]]])
+    rng = np.random.default_rng(2)
+    pts = rng.uniform(-0.1, 0.1, size=(200, 3))
+    p = torch.tensor(pts, dtype=torch.float32)
+    ref_d, _, _, _ = unsigned_brute(p, v, f)
+    for sign in ("none", "winding"):
+        r = MeshSDF(v, f, sign=sign).query(p)
+        assert torch.isfinite(r.distance).all() and torch.isfinite(r.closest).all()
+        np.testing.assert_allclose(r.distance.abs().numpy(), ref_d.numpy(), atol=2e-6)
+    inside = np.all(np.abs(pts) < 0.05, axis=1)
+    r = MeshSDF(v, f, sign="winding").query(p)
+    clear = ref_d.numpy() > 1e-4
+    assert np.array_equal((r.distance.numpy() < 0)[clear], inside[clear])
+
+
+def test_open_mesh_winding_number_sign():
+    # a box with its top removed: the pseudo-normal sign is meaningless near the hole, the
+    # winding number stays right away from the rim
+    box = trimesh.creation.box(extents=(0.1, 0.1, 0.1))
+    keep = box.face_normals[:, 2] < 0.5
+    v, f = box.vertices, box.faces[keep]
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(-0.09, 0.09, size=(300, 3))
+    w = winding_number_brute(pts, v, f).numpy()
+    clear = np.abs(w - 0.5) > 0.1
+    r = MeshSDF(v, f, sign="winding").query(torch.tensor(pts, dtype=torch.float32))
+    ref_d, _, _, _ = unsigned_brute(torch.tensor(pts), v, f)
+    np.testing.assert_allclose(r.distance.abs().numpy(), ref_d.numpy(), atol=2e-6)
+    assert np.array_equal((r.distance.numpy() < 0)[clear], (w > 0.5)[clear])
+    assert clear.sum() > 150
+
+
+def test_batched_meshes_of_different_sizes():
+    meshes = [noisy_sphere(1, seed=0), noisy_sphere(3, radius=0.03, seed=1),
+              (trimesh.creation.box(extents=(0.08, 0.02, 0.05)).vertices,
+               trimesh.creation.box(extents=(0.08, 0.02, 0.05)).faces)]
+    sdf = BatchedMeshSDF(meshes, max_dist=1.0)
+    rng = np.random.default_rng(7)
+    pts = rng.uniform(-0.08, 0.08, size=(240, 3))
+    idx = torch.as_tensor(rng.integers(0, 3, size=240))
+    p = torch.tensor(pts, dtype=torch.float32, requires_grad=True)
+    r = sdf.query(p, idx)
+    (g,) = torch.autograd.grad(r.distance.sum(), p)
+    for k, (v, f) in enumerate(meshes):
+        sel = (idx == k).numpy()
+        q = torch.tensor(pts[sel], requires_grad=True)
+        ref_d, _, face, amb, w = signed_brute(q, v, f)
+        (g_ref,) = torch.autograd.grad(ref_d.sum(), q)
+        clear = (~amb & ((w - 0.5).abs() > 0.1)).numpy()
+        np.testing.assert_allclose(r.distance.detach().numpy()[sel][clear],
+                                   ref_d.detach().numpy()[clear], atol=2e-6)
+        # float32 closest points: the direction is only resolved away from the surface
+        steep = clear & (ref_d.detach().abs().numpy() > 1e-4)
+        np.testing.assert_allclose(g.numpy()[sel][steep], g_ref.numpy()[steep], atol=1e-4)
+        assert r.face.numpy()[sel].max() < len(f)
+
+
+def test_float64_input_gives_float64_results_and_gradients():
+    v, f = noisy_sphere()
+    sdf = MeshSDF(v, f)
+    p = torch.tensor(sample_points(v, f)[:50], dtype=torch.float64, requires_grad=True)
+    r = sdf.query(p)
+    assert r.distance.dtype == torch.float64 and r.closest.dtype == torch.float64
+    r.distance.sum().backward()
+    assert p.grad.dtype == torch.float64
+    r32 = sdf.query(p.detach().float())
+    np.testing.assert_allclose(r.distance.detach().numpy(), r32.distance.numpy(), atol=1e-7)
+
+
+def test_empty_query_and_bad_input():
+    v, f = noisy_sphere(1)
+    sdf = MeshSDF(v, f)
+    r = sdf.query(torch.zeros(0, 3))
+    assert r.distance.shape == (0,) and r.closest.shape == (0, 3)
+    with pytest.raises(ValueError, match=r"\[N,3\]"):
+        sdf.query(torch.zeros(4, 2))
+    with pytest.raises(ValueError, match="face indices"):
+        MeshSDF(v, np.array([[0, 1, len(v)]]))
+    with pytest.raises(ValueError, match="sign"):
+        MeshSDF(v, f, sign="parity")
+    batch = BatchedMeshSDF([(v, f)])
+    with pytest.raises(ValueError, match="mesh_index"):
+        batch.query(torch.zeros(2, 3), torch.tensor([0, 1]))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_matches_cpu():
+    v, f = noisy_sphere()
+    sdf = MeshSDF(v, f, device="cuda")
+    pts = torch.tensor(sample_points(v, f), dtype=torch.float32)
+    p = pts.cuda().requires_grad_(True)
+    r = sdf.query(p)
+    (g,) = torch.autograd.grad(r.distance.sum(), p)
+    pc = pts.clone().requires_grad_(True)
+    rc = sdf.query(pc)  # builds the CPU copy: the device follows the input
+    (gc,) = torch.autograd.grad(rc.distance.sum(), pc)
+    assert r.distance.device.type == "cuda"
+    np.testing.assert_allclose(r.distance.detach().cpu().numpy(), rc.distance.detach().numpy(),
+                               atol=1e-6)
+    np.testing.assert_allclose(g.cpu().numpy(), gc.numpy(), atol=1e-4)

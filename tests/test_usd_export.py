@@ -1,0 +1,281 @@
+"""USD scene export: read back with plain pxr, transforms checked against forward kinematics
+written here from the hand description (and against HandModel.forward), physics parsed by
+UsdPhysics' own parser, and the validators usdchecker runs."""
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+import warnings
+
+import numpy as np
+import pytest
+
+pxr = pytest.importorskip("pxr")
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics  # noqa: E402
+
+from touchgrasp.codes import SemanticCode  # noqa: E402
+from touchgrasp.dataset.annotation import Area, ObjectAnnotation  # noqa: E402
+from touchgrasp.errors import TouchgraspError  # noqa: E402
+from touchgrasp.grasps import GraspSet  # noqa: E402
+from touchgrasp.hand.description import BASE_LINK, JOINT_NAMES, SHADOW_HAND  # noqa: E402
+from touchgrasp.usd.hand_tree import hand_tree  # noqa: E402
+from touchgrasp.usd.scene import GraspContacts, build_stage, export_scene  # noqa: E402
+
+CODE = SemanticCode.from_parts(["thumb_distal", "index_distal"], ["press"])
+FPS = 24.0
+
+
+# ---------------------------------------------------------------- independent references
+def _rot(axis, th):
+    a = np.asarray(axis, float)
+    a = a / np.linalg.norm(a)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+
+
+def _origin(xyz, rpy):
+    # URDF rpy as three elementary rotations applied in turn (x, then y, then z about fixed axes).
+    M = np.eye(4)
+    M[:3, :3] = _rot([0, 0, 1], rpy[2]) @ _rot([0, 1, 0], rpy[1]) @ _rot([1, 0, 0], rpy[0])
+    M[:3, 3] = xyz
+    return M
+
+
+def reference_fk(q, R, T, joint_names):
+    """Brute-force FK over the description: link name -> [N,4,4], the palm placed at (R, T)."""
+    out: dict[str, list] = {}
+    for n in range(q.shape[0]):
+        value = dict(zip(joint_names, q[n]))
+        poses = {"forearm": np.eye(4)}
+        pending = list(SHADOW_HAND.joints)
+        while pending:
+            for j in list(pending):
+                if j.parent in poses:
+                    M = poses[j.parent] @ _origin(j.xyz, j.rpy)
+                    if j.axis is not None:
+                        Rj = np.eye(4)
+                        Rj[:3, :3] = _rot(j.axis, value.get(j.name, 0.0))
+                        M = M @ Rj
+                    poses[j.child] = M
+                    pending.remove(j)
+        base = np.eye(4)
+        base[:3, :3] = R[n]
+        base[:3, 3] = T[n]
+        shift = base @ np.linalg.inv(poses[BASE_LINK])
+        for k, v in poses.items():
+            out.setdefault(k, []).append(shift @ v)
+    return {k: np.stack(v) for k, v in out.items()}
+
+
+def _random_rotations(n, rng):
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+    ], 1)  # fmt: skip
+
+
+def _box_annotation():
+    import trimesh
+
+    m = trimesh.creation.box((0.08, 0.05, 0.16))
+    ann = ObjectAnnotation("test_box", "box", m.vertices, m.faces, source="test", license="CC0")
+    ann.add_task("press", [Area("button", CODE, np.arange(0, 4)), Area("body", 0, np.arange(4, 12))])
+    return ann
+
+
+@pytest.fixture(scope="module")
+def case():
+    rng = np.random.default_rng(7)
+    tree = hand_tree()
+    lo, hi = tree.limits(JOINT_NAMES)
+    n = 3
+    q = rng.uniform(lo, hi, (n, 24))
+    q_pre = np.clip(q * 0.2, lo, hi)
+    R = _random_rotations(n, rng)
+    T = rng.normal(size=(n, 3)) * 0.05 + np.array([0, 0, 0.15])
+    gs = GraspSet("test_box", "press", CODE, list(JOINT_NAMES), q, R, T, method="test", seed=3,
+                  q_pregrasp=q_pre, metrics={"epsilon": np.array([0.1, -1.0, 0.02]),
+                                             "penetration_mm": np.array([0.5, 2.0, 0.0])})
+    contacts = [GraspContacts(rng.normal(size=(k, 3)) * 0.01, np.tile([0, 0, -1.0], (k, 1)),
+                              ["ffdistal"] * k) for k in (4, 0, 2)]
+
+    def poses(qq, RR, TT):
+        d = reference_fk(np.asarray(qq, float), np.asarray(RR, float), np.asarray(TT, float), JOINT_NAMES)
+        return np.stack([d[link.name] for link in tree.links], axis=1)
+
+    ann = _box_annotation()
+    stage = build_stage(gs, ann, tree, poses, contacts=contacts, physics=True, fps=FPS)
+    return gs, ann, tree, contacts, stage
+
+
+def _reopen(stage, tmp_path, name="scene.usda"):
+    path = tmp_path / name
+    assert stage.GetRootLayer().Export(str(path))
+    return Usd.Stage.Open(str(path)), path
+
+
+def _link_world(stage, frame):
+    cache = UsdGeom.XformCache(Usd.TimeCode(frame))
+    out = {}
+    for prim in stage.Traverse():
+        a = prim.GetAttribute("touchgrasp:link")
+        if a and a.Get():
+            out[a.Get()] = np.array(cache.GetLocalToWorldTransform(prim)).T  # Gf is row-vector
+    return out
+
+
+def test_stage_metadata_and_object(case, tmp_path):
+    gs, ann, _, _, stage = case
+    st, _ = _reopen(stage, tmp_path)
+    assert UsdGeom.GetStageMetersPerUnit(st) == 1.0
+    assert UsdGeom.GetStageUpAxis(st) == UsdGeom.Tokens.z
+    assert st.GetTimeCodesPerSecond() == FPS
+    assert st.GetDefaultPrim().GetPath() == Sdf.Path("/World")
+    mesh = UsdGeom.Mesh(st.GetPrimAtPath("/World/Object/Mesh"))
+    pts = np.array(mesh.GetPointsAttr().Get())
+    np.testing.assert_allclose(pts, ann.vertices, atol=1e-6)
+    subsets = UsdGeom.Subset.GetGeomSubsets(mesh, UsdGeom.Tokens.face, "touchgrasp:area:press")
+    got = {s.GetPrim().GetAttribute("touchgrasp:areaName").Get(): s for s in subsets}
+    assert set(got) == {"button", "body"}
+    assert got["button"].GetPrim().GetAttribute("touchgrasp:code").Get() == int(CODE)
+    assert list(got["button"].GetIndicesAttr().Get()) == [0, 1, 2, 3]
+    labels = got["button"].GetPrim().GetAttribute("semantics:labels:part").Get()
+    assert list(labels) == ["button"]
+    assert st.GetPrimAtPath("/World/Object").GetAttribute("semantics:labels:class").Get() == ["box"]
+    ok, why = UsdGeom.Subset.ValidateFamily(mesh, UsdGeom.Tokens.face, "touchgrasp:area:press")
+    assert ok, why
+
+
+def test_every_variant_matches_forward_kinematics(case, tmp_path):
+    gs, _, tree, _, stage = case
+    st, _ = _reopen(stage, tmp_path)
+    vset = st.GetDefaultPrim().GetVariantSets().GetVariantSet("grasp")
+    assert vset.GetVariantNames() == ["g000", "g001", "g002"]
+    assert vset.GetVariantSelection() == "g000"
+    grasp_frame = 2.0 * FPS  # approach 1 s + close 1 s
+    for i in range(len(gs)):
+        vset.SetVariantSelection(f"g{i:03d}")
+        ref = reference_fk(gs.q[i:i + 1].astype(float), gs.R[i:i + 1].astype(float),
+                           gs.T[i:i + 1].astype(float), JOINT_NAMES)
+        got = _link_world(st, grasp_frame)
+        assert set(got) == {l.name for l in tree.links}
+        for name, M in got.items():
+            np.testing.assert_allclose(M, ref[name][0], atol=2e-6, err_msg=f"grasp {i} link {name}")
+        # Halfway through closing, the joints are halfway between pregrasp and grasp.
+        q_mid = 0.5 * (gs.q[i] + gs.q_pregrasp[i])
+        ref_mid = reference_fk(q_mid[None].astype(float), gs.R[i:i + 1].astype(float),
+                               gs.T[i:i + 1].astype(float), JOINT_NAMES)
+        mid = _link_world(st, 1.5 * FPS)
+        for name in ("ffdistal", "thdistal", "lfdistal"):
+            np.testing.assert_allclose(mid[name], ref_mid[name][0], atol=1e-5)
+        # At the start the palm is 10 cm farther from the object's centre than at the grasp.
+        start = _link_world(st, 0.0)["palm"][:3, 3]
+        at = ref["palm"][0][:3, 3]
+        centre = case[1].vertices.mean(axis=0)
+        assert np.linalg.norm(start - centre) == pytest.approx(np.linalg.norm(at - centre) + 0.10, abs=1e-5)
+
+
+def test_per_grasp_attributes_and_contacts(case, tmp_path):
+    gs, _, _, contacts, stage = case
+    st, _ = _reopen(stage, tmp_path)
+    vset = st.GetDefaultPrim().GetVariantSets().GetVariantSet("grasp")
+    for i in range(len(gs)):
+        vset.SetVariantSelection(f"g{i:03d}")
+        hand = st.GetPrimAtPath("/World/Hand")
+        assert hand.GetAttribute("touchgrasp:graspIndex").Get() == i
+        assert hand.GetAttribute("touchgrasp:codeText").Get() == str(CODE)
+        assert hand.GetAttribute("touchgrasp:metric:epsilon").Get() == pytest.approx(gs.metrics["epsilon"][i])
+        pts = UsdGeom.Points(st.GetPrimAtPath("/World/Contacts"))
+        P = np.array(pts.GetPointsAttr().Get()).reshape(-1, 3)
+        N = np.array(pts.GetNormalsAttr().Get()).reshape(-1, 3)
+        np.testing.assert_allclose(P, contacts[i].points, atol=1e-6)
+        np.testing.assert_allclose(N, contacts[i].normals, atol=1e-6)
+        assert list(pts.GetPrim().GetAttribute("touchgrasp:links").Get()) == contacts[i].links
+
+
+def test_physics_schemas_parse(case, tmp_path):
+    gs, _, tree, _, stage = case
+    st, _ = _reopen(stage, tmp_path)
+    parse = getattr(UsdPhysics, "UsdPhysicsLoadStageFromPrimRange", None)
+    with warnings.catch_warnings():
+        # Older pxr only has the deprecated name, with the same arguments.
+        warnings.simplefilter("ignore", DeprecationWarning)
+        res = (parse or UsdPhysics.LoadUsdPhysicsFromRange)(st, ["/World"])
+    kinds = {str(k).split(".")[-1]: v for k, v in res.items()}
+    assert [str(p) for p in kinds["Articulation"][0]] == ["/World/Hand"]
+    bodies = {str(p) for p in kinds["RigidBody"][0]}
+    assert "/World/Object" in bodies and len(bodies) == len(tree.links) + 1
+    revolute = dict(zip([str(p) for p in kinds["RevoluteJoint"][0]], kinds["RevoluteJoint"][1]))
+    assert len(revolute) == 24
+    # Limits in degrees, as the description states them in radians.
+    j = revolute["/World/Hand/Joints/FFJ3"]
+    desc = SHADOW_HAND.joint("FFJ3")
+    assert j.limit.lower == pytest.approx(math.degrees(desc.lower), abs=1e-3)
+    assert j.limit.upper == pytest.approx(math.degrees(desc.upper), abs=1e-3)
+    assert j.drive.stiffness > 0
+    assert "/World/Object" in bodies
+    mass = UsdPhysics.MassAPI(st.GetPrimAtPath("/World/Object")).GetMassAttr().Get()
+    assert mass == pytest.approx(500.0 * 0.08 * 0.05 * 0.16, rel=1e-6)
+    assert st.GetPrimAtPath("/World/Object/Mesh").HasAPI(UsdPhysics.CollisionAPI)
+    # The joint frames agree: at each grasp, body0·frame0 and body1·frame1 differ by a turn
+    # about X of exactly the grasp's joint angle (in the drive target too).
+    vset = st.GetDefaultPrim().GetVariantSets().GetVariantSet("grasp")
+    for i in range(len(gs)):
+        vset.SetVariantSelection(f"g{i:03d}")
+        world = _link_world(st, 2.0 * FPS)
+        for name in ("FFJ3", "THJ5", "LFJ5", "WRJ2"):
+            prim = UsdPhysics.RevoluteJoint(st.GetPrimAtPath(f"/World/Hand/Joints/{name}"))
+            b0 = str(prim.GetBody0Rel().GetTargets()[0]).rsplit("/", 1)[-1]
+            b1 = str(prim.GetBody1Rel().GetTargets()[0]).rsplit("/", 1)[-1]
+            F0 = _frame(prim.GetLocalPos0Attr().Get(), prim.GetLocalRot0Attr().Get())
+            F1 = _frame(prim.GetLocalPos1Attr().Get(), prim.GetLocalRot1Attr().Get())
+            rel = np.linalg.inv(world[b0] @ F0) @ (world[b1] @ F1)
+            angle = gs.q[i, JOINT_NAMES.index(name)]
+            expected = np.eye(4)
+            expected[:3, :3] = _rot([1, 0, 0], angle)
+            np.testing.assert_allclose(rel, expected, atol=1e-5, err_msg=name)
+            drive = UsdPhysics.DriveAPI(prim.GetPrim(), "angular")
+            assert drive.GetTargetPositionAttr().Get() == pytest.approx(math.degrees(angle), abs=1e-3)
+
+
+def _frame(pos, rot):
+    M = np.eye(4)
+    M[:3, :3] = np.array(Gf.Matrix3d(Gf.Rotation(Gf.Quatd(rot)))).T
+    M[:3, 3] = np.array(pos)
+    return M
+
+
+def test_usd_validators_pass(case, tmp_path):
+    """usdchecker when installed, else the same validators through pxr.UsdValidation."""
+    _, _, _, _, stage = case
+    _, path = _reopen(stage, tmp_path)
+    exe = shutil.which("usdchecker")
+    if exe:
+        r = subprocess.run([exe, str(path)], capture_output=True, text=True)
+        assert r.returncode == 0, r.stdout + r.stderr
+        return
+    UsdValidation = pytest.importorskip("pxr.UsdValidation")
+    reg = UsdValidation.ValidationRegistry()
+    ctx = UsdValidation.ValidationContext(reg.GetOrLoadAllValidators())
+    errors = [e for e in ctx.Validate(Usd.Stage.Open(str(path)))
+              if e.GetType() == UsdValidation.ValidationErrorType.Error]
+    assert not errors, [f"{e.GetName()}: {e.GetMessage()}" for e in errors[:5]]
+
+
+def test_export_refuses_overwrite_and_bad_input(case, tmp_path):
+    gs, ann, tree, _, _ = case
+    out = tmp_path / "s.usda"
+    out.write_text("keep me")
+    with pytest.raises(TouchgraspError, match="exists"):
+        export_scene(out, gs, ann)
+    assert out.read_text() == "keep me"
+    with pytest.raises(TouchgraspError, match="usda"):
+        export_scene(tmp_path / "s.txt", gs, ann)
+    bad = GraspSet("test_box", "press", CODE, ["NOPE"], np.zeros((1, 1)), np.eye(3)[None], np.zeros((1, 3)))
+    with pytest.raises(TouchgraspError, match="NOPE"):
+        build_stage(bad, ann, tree, lambda q, R, T: None)

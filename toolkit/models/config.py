@@ -1,0 +1,137 @@
+"""Training configurations: YAML files, bundled by name (toolkit/models/configs/) or given by path.
+
+A config is a nested dict merged over DEFAULTS, so a file only states what it changes. Unknown
+keys are errors (a typo must not silently train the wrong model).
+"""
+from __future__ import annotations
+
+import copy
+import os
+from pathlib import Path
+
+import yaml
+
+from touchgrasp.errors import TouchgraspError
+
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+
+
+class ConfigError(TouchgraspError, ValueError):
+    """A training config that is missing, malformed or names unknown keys."""
+
+
+DEFAULTS: dict = {
+    "name": "unnamed",
+    "model": {
+        "kind": "grasp",  # grasp | seg
+        "backbone": "kpconv",  # kpconv | pointnet2
+        "backbone_args": {},
+        "hypotheses": 8,  # K grasps per (object, code) for the best-of-K term
+        "hidden": 256,
+        "use_normals": True,
+        "category_input": False,  # seg: category one-hot given to the network
+    },
+    "data": {
+        "source": "bundled",  # "bundled" or a folder of annotation USD files
+        "max_objects": 0,  # 0 = all objects of the split
+        "num_points": 2048,
+        "observation": "full",  # full | partial | mixed
+        "partial_views": 8,  # rendered viewpoints per object (cached)
+        "rotate_z": True,
+        "jitter": 0.002,  # metres, std of per-point noise
+        "samples_per_epoch": 0,  # 0 = one sample per (object, task)
+        "workers": 0,
+        "cache": True,
+    },
+    "train": {
+        "epochs": 40,
+        "batch_size": 32,
+        "lr": 1.0e-3,
+        "weight_decay": 1.0e-4,
+        "warmup_epochs": 1,
+        "grad_clip": 1.0,
+        "amp": True,  # CUDA only
+        "stage1_epochs": 0,  # pre-training epochs on stable grasps (needs data.stable_grasps)
+        "stable_grasps": "",  # folder of <object>.npz stable GraspSets for stage 1
+        "best_of_k_weight": 0.9,  # weight of the best hypothesis; the rest share 1 - this
+        "log_every": 1,
+    },
+    "loss": {
+        "attraction": 1.0,
+        "repulsion": 1.0,
+        "angle": 0.1,
+        "self_collision": 1.0,
+        "penetration": 10.0,
+        "regression": 1.0,  # stage 1: distance to the nearest stable grasp
+        "repulsion_margin": 0.01,  # metres: non-coded parts kept this far from coded areas
+        "diversity": 0.0,
+    },
+}
+
+
+def _merge(base: dict, over: dict, where: str) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if k not in base:
+            raise ConfigError(f"{where}: unknown key {k!r}; known: {', '.join(base)}")
+        if isinstance(base[k], dict) and k != "backbone_args":
+            if not isinstance(v, dict):
+                raise ConfigError(f"{where}: {k!r} must be a mapping")
+            out[k] = _merge(base[k], v, f"{where}.{k}")
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def bundled_names() -> list[str]:
+    return sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+
+
+def resolve(name_or_path: str | os.PathLike) -> Path:
+    """A config file: the path itself when it exists, else the bundled config of that name."""
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    cand = CONFIG_DIR / (p.name if p.suffix == ".yaml" else p.name + ".yaml")
+    if cand.is_file():
+        return cand
+    raise ConfigError(
+        f"{name_or_path}: no such config file and no bundled config of that name; "
+        f"bundled: {', '.join(bundled_names())}"
+    )
+
+
+def load_config(name_or_path: str | os.PathLike, overrides: dict | None = None) -> dict:
+    path = resolve(name_or_path)
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML ({e})") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: a config is a YAML mapping")
+    cfg = _merge(DEFAULTS, raw, str(path))
+    if overrides:
+        cfg = _merge(cfg, overrides, f"{path} (overrides)")
+    validate(cfg, str(path))
+    return cfg
+
+
+def from_dict(raw: dict, where: str = "config") -> dict:
+    cfg = _merge(DEFAULTS, raw, where)
+    validate(cfg, where)
+    return cfg
+
+
+def validate(cfg: dict, where: str) -> None:
+    m, d, t = cfg["model"], cfg["data"], cfg["train"]
+    if m["kind"] not in ("grasp", "seg"):
+        raise ConfigError(f"{where}: model.kind must be grasp or seg, found {m['kind']!r}")
+    if m["backbone"] not in ("kpconv", "pointnet2"):
+        raise ConfigError(f"{where}: model.backbone must be kpconv or pointnet2, found {m['backbone']!r}")
+    if d["observation"] not in ("full", "partial", "mixed"):
+        raise ConfigError(f"{where}: data.observation must be full, partial or mixed")
+    for key in ("epochs", "batch_size"):
+        if int(t[key]) < 1:
+            raise ConfigError(f"{where}: train.{key} must be >= 1")
+    if int(m["hypotheses"]) < 1:
+        raise ConfigError(f"{where}: model.hypotheses must be >= 1")

@@ -1,0 +1,83 @@
+"""The semantic grasp network M: {object points, normals, 16 touch bits per point} -> K grasps.
+
+Each grasp is Shadow Hand joint angles (22, the hand without the wrist; squashed into the joint
+limits by a sigmoid), a 6D rotation and a translation (metres, object frame). K hypotheses per
+input, trained with a best-of-K term, give several distinct grasps for one object and code
+instead of the average of the many good ones.
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from touchgrasp.models.backbones import global_pool, make_backbone
+from touchgrasp.models.rotation import rotation_from_6d, rotation_to_6d
+
+NUM_JOINTS = 22
+_POSE = NUM_JOINTS + 6 + 3
+# Translations are predicted in decimetres: hand offsets from the object centre are ~0.1 m, so
+# outputs of order one keep the head well conditioned.
+_T_SCALE = 0.1
+# Coordinates enter the backbone in decimetres for the same reason.
+_XYZ_SCALE = 10.0
+
+
+def point_features(points, normals, touch, use_normals: bool = True) -> torch.Tensor:
+    parts = [points * _XYZ_SCALE]
+    if use_normals:
+        parts.append(normals)
+    if touch is not None:
+        parts.append(touch)
+    return torch.cat(parts, -1)
+
+
+class GraspNet(nn.Module):
+    def __init__(
+        self,
+        q_lower: torch.Tensor,
+        q_upper: torch.Tensor,
+        backbone: str = "kpconv",
+        backbone_args: dict | None = None,
+        hypotheses: int = 8,
+        hidden: int = 256,
+        use_normals: bool = True,
+    ):
+        super().__init__()
+        self.K, self.use_normals = int(hypotheses), bool(use_normals)
+        in_ch = 3 + (3 if use_normals else 0) + 16
+        self.backbone = make_backbone(backbone, in_ch, **(backbone_args or {}))
+        c = self.backbone.out_channels * 2 + 16
+        self.head = nn.Sequential(
+            nn.Linear(c, hidden), nn.LayerNorm(hidden), nn.LeakyReLU(0.1),
+            nn.Linear(hidden, hidden), nn.LayerNorm(hidden), nn.LeakyReLU(0.1),
+            nn.Linear(hidden, self.K * _POSE),
+        )
+        self.register_buffer("q_lower", torch.as_tensor(q_lower, dtype=torch.float32).reshape(NUM_JOINTS))
+        self.register_buffer("q_upper", torch.as_tensor(q_upper, dtype=torch.float32).reshape(NUM_JOINTS))
+        self._init_hypotheses()
+
+    def _init_hypotheses(self) -> None:
+        # Start the K hypotheses from K different rotations about Z (and tilts), so best-of-K has
+        # distinct candidates to choose from from the first step on.
+        last = self.head[-1]
+        nn.init.normal_(last.weight, std=1e-3)
+        bias = torch.zeros(self.K, _POSE)
+        angles = torch.arange(self.K, dtype=torch.float32) * (2 * torch.pi / self.K)
+        from touchgrasp.models.rotation import rotation_about_z
+
+        bias[:, NUM_JOINTS : NUM_JOINTS + 6] = rotation_to_6d(rotation_about_z(angles))
+        with torch.no_grad():
+            last.bias.copy_(bias.reshape(-1))
+
+    def forward(self, points, normals, touch, mask=None) -> dict[str, torch.Tensor]:
+        """points/normals [B,N,3], touch [B,N,16] -> q [B,K,22], rot6d [B,K,6], R [B,K,3,3], T [B,K,3]."""
+        if mask is None:
+            mask = torch.ones(points.shape[:2], dtype=torch.bool, device=points.device)
+        feats = point_features(points, normals, touch, self.use_normals)
+        levels = self.backbone(points, feats, mask)
+        code = touch.amax(1)  # the task's touch bits, also as a global input
+        g = torch.cat([global_pool(levels[-1]), code.to(levels[-1].feats.dtype)], -1)
+        out = self.head(g).float().view(-1, self.K, _POSE)
+        raw_q, r6, t = out[..., :NUM_JOINTS], out[..., NUM_JOINTS : NUM_JOINTS + 6], out[..., NUM_JOINTS + 6 :]
+        q = self.q_lower + (self.q_upper - self.q_lower) * torch.sigmoid(raw_q)
+        return {"q": q, "rot6d": r6, "R": rotation_from_6d(r6), "T": t * _T_SCALE}

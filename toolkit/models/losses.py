@@ -1,0 +1,190 @@
+"""The training objectives: semantic grasp losses through the hand model and the Warp kernels,
+and the segmentation losses.
+
+GraspObjective maps the network's grasps (in the rotated, centred frame of the item) back to the
+object's mesh frame, runs the batched hand forward kinematics, and evaluates the seed's losses
+with touchgrasp.kernels on the exact meshes: attraction (each coded part's keypoint to its area),
+repulsion (parts away from areas whose code excludes them), joint-angle limits, self-collision
+and penetration of the hand surface samples. Stage 1 adds a set-to-prediction regression term:
+the distance to the nearest stable grasp of the object (so the target is one grasp, not the
+average of many). Every term comes back per grasp, [B,K].
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from touchgrasp.codes import touch_bits_matrix
+
+_WEIGHT_KEYS = ("attraction", "repulsion", "angle", "self_collision", "penetration")
+
+
+def finger_limits() -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper limits (radians) of the 22 finger joints, in the hand model's order."""
+    from touchgrasp.hand.description import FINGER_JOINT_NAMES, SHADOW_HAND
+
+    lo = np.array([SHADOW_HAND.joint(n).lower for n in FINGER_JOINT_NAMES], dtype=np.float32)
+    hi = np.array([SHADOW_HAND.joint(n).upper for n in FINGER_JOINT_NAMES], dtype=np.float32)
+    return lo, hi
+
+
+def to_mesh_frame(R: torch.Tensor, T: torch.Tensor, rot_z: torch.Tensor, centre: torch.Tensor):
+    """Grasps predicted in an item's frame (object rotated by rot_z about Z, then centred) back to
+    the annotation's mesh frame: R [B,K,3,3], T [B,K,3], rot_z [B,3,3], centre [B,3]."""
+    Rt = rot_z.transpose(-1, -2)[:, None]
+    return Rt @ R, (Rt @ T[..., None])[..., 0] + centre[:, None]
+
+
+def from_mesh_frame(R: torch.Tensor, T: torch.Tensor, rot_z: torch.Tensor, centre: torch.Tensor):
+    Rz = rot_z[:, None]
+    return Rz @ R, (Rz @ (T - centre[:, None])[..., None])[..., 0]
+
+
+class HandAdapter:
+    """The hand quantities the losses need, from touchgrasp.hand.HandModel, batched [N,...]."""
+
+    def __init__(self, device):
+        from touchgrasp.hand import HandModel
+
+        self.model = HandModel(device=device)
+        self.device = device
+
+    def __call__(self, q: torch.Tensor, R: torch.Tensor, T: torch.Tensor) -> dict:
+        out = self.model.forward(q, R, T)
+        spheres = self.model.collision_spheres
+        return {
+            "keypoints": out.keypoints,
+            "surface_points": out.surface_points,
+            "sphere_centers": out.sphere_centers,
+            "sphere_radii": spheres.radii,
+            "sphere_pairs": spheres.pairs,
+        }
+
+
+class GraspObjective:
+    """Semantic losses of K grasps per item, [B,K] per term plus the weighted ``total``."""
+
+    def __init__(self, dataset, loss_cfg: dict, device, stable_grasps: str | None = None):
+        from touchgrasp.kernels import BatchedAreaSet, BatchedMeshSDF, LossConfig, TaskAreas
+
+        self.device = torch.device(device)
+        self.cfg = dict(loss_cfg)
+        self.hand = HandAdapter(self.device)
+        lo, hi = finger_limits()
+        self.q_lower = torch.tensor(lo, device=self.device)
+        self.q_upper = torch.tensor(hi, device=self.device)
+        tasks = []
+        for bi, task in dataset.items:
+            bank = dataset.banks[bi]
+            t = bank.annotation.tasks[task]
+            tasks.append(TaskAreas(
+                bank.annotation.vertices, bank.annotation.faces, [a.faces for a in t.areas],
+                touch_bits_matrix(t.codes), [not c.is_empty for c in t.codes],
+            ))
+        dev = str(self.device)
+        self.areas = BatchedAreaSet(tasks, device=dev)
+        self.sdf = BatchedMeshSDF([(b.annotation.vertices, b.annotation.faces) for b in dataset.banks], device=dev)
+        self.loss_config = LossConfig(
+            beta=float(self.cfg.get("repulsion_margin", 0.01)),
+            lambda_attraction=1.0, lambda_repulsion=1.0, lambda_angle=1.0, lambda_self=1.0,
+            lambda_penetration=1.0,
+        )
+        self.stable = StableBank(stable_grasps, dataset, self.device) if stable_grasps else None
+        self.stage = 2
+
+    def predict(self, model, batch: dict) -> dict:
+        return model(batch["points"], batch["normals"], batch["touch"])
+
+    def __call__(self, out: dict, batch: dict) -> dict[str, torch.Tensor]:
+        from touchgrasp.kernels import semantic_losses
+
+        q, R, T = out["q"].float(), out["R"].float(), out["T"].float()
+        B, K = q.shape[:2]
+        Rm, Tm = to_mesh_frame(R, T, batch["rotation_z"], batch["centre"])
+        h = self.hand(q.reshape(B * K, -1), Rm.reshape(B * K, 3, 3), Tm.reshape(B * K, 3))
+        rep = lambda x: x.repeat_interleave(K)  # noqa: E731
+        terms = semantic_losses(
+            keypoints=h["keypoints"], areas=self.areas, task_index=rep(batch["item_index"]),
+            sdf=self.sdf, object_index=rep(batch["object_index"]),
+            surface_points=h["surface_points"], q=q.reshape(B * K, -1),
+            q_lower=self.q_lower, q_upper=self.q_upper,
+            sphere_centers=h["sphere_centers"], sphere_radii=h["sphere_radii"],
+            sphere_pairs=h["sphere_pairs"], config=self.loss_config,
+        )
+        res = {k: terms[k].reshape(B, K) for k in _WEIGHT_KEYS}
+        total = sum(float(self.cfg[k]) * res[k] for k in _WEIGHT_KEYS)
+        if self.stable is not None and self.stage == 1:
+            res["regression"] = self.stable.distance(batch["object_index"], q, Rm, Tm)
+            total = total + float(self.cfg["regression"]) * res["regression"]
+        res["total"] = total
+        return res
+
+
+class StableBank:
+    """Stable grasps per object (GraspSet files ``<object>.npz``) for the stage-1 regression."""
+
+    def __init__(self, folder: str, dataset, device):
+        from touchgrasp.grasps import GraspSet
+        from touchgrasp.hand.description import FINGER_JOINT_NAMES
+
+        qs, Rs, Ts, counts = [], [], [], []
+        for bank in dataset.banks:
+            path = Path(folder) / f"{bank.name}.npz"
+            if not path.is_file():
+                qs.append(np.zeros((0, 22)))
+                Rs.append(np.zeros((0, 3, 3)))
+                Ts.append(np.zeros((0, 3)))
+                counts.append(0)
+                continue
+            gs = GraspSet.load(path)
+            cols = [gs.joint_names.index(n) for n in FINGER_JOINT_NAMES]
+            qs.append(gs.q[:, cols])
+            Rs.append(gs.R)
+            Ts.append(gs.T)
+            counts.append(len(gs))
+        S = max(1, max(counts))
+
+        def pad(xs, shape):
+            out = np.zeros((len(xs), S, *shape), dtype=np.float32)
+            for i, x in enumerate(xs):
+                out[i, : len(x)] = x
+            return torch.tensor(out, device=device)
+
+        self.q, self.R, self.T = pad(qs, (22,)), pad(Rs, (3, 3)), pad(Ts, (3,))
+        self.valid = torch.zeros(len(xs := counts), S, dtype=torch.bool, device=device)
+        for i, c in enumerate(xs):
+            self.valid[i, :c] = True
+
+    def distance(self, obj: torch.Tensor, q, R, T) -> torch.Tensor:
+        """[B,K]: min over the object's stable grasps of joint L2 + 10·translation + rotation."""
+        qs, Rs, Ts, v = self.q[obj], self.R[obj], self.T[obj], self.valid[obj]  # [B,S,...]
+        dq = (q[:, :, None] - qs[:, None]).square().mean(-1)
+        dt = (T[:, :, None] - Ts[:, None]).norm(dim=-1) * 10.0
+        dr = (R[:, :, None] - Rs[:, None]).square().sum((-1, -2))
+        d = (dq + dt + dr).masked_fill(~v[:, None], float("inf"))
+        best = d.min(-1).values
+        return torch.where(torch.isfinite(best), best, torch.zeros_like(best))
+
+
+class SegObjective:
+    """Cross-entropy over area classes plus binary cross-entropy over the 20 code bits, per item."""
+
+    def __init__(self, loss_cfg: dict | None = None):
+        self.cfg = loss_cfg or {}
+
+    def predict(self, model, batch: dict) -> dict:
+        cat = batch["category"] if getattr(_unwrap(model), "num_categories", 0) else None
+        return model(batch["points"], batch["normals"], category=cat)
+
+    def __call__(self, out: dict, batch: dict) -> dict[str, torch.Tensor]:
+        logits = out["area_logits"].float()
+        area = F.cross_entropy(logits.transpose(1, 2), batch["area"], reduction="none").mean(1)
+        code = F.binary_cross_entropy_with_logits(out["code_logits"].float(), batch["codes"], reduction="none").mean((1, 2))
+        return {"area": area, "code": code, "total": area + code}
+
+
+def _unwrap(model):
+    return getattr(model, "module", model)

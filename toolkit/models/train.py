@@ -1,0 +1,456 @@
+"""Training of the grasp and segmentation networks: the loop, checkpoints, resume and DDP.
+
+``train(cfg, out_dir, ...)`` runs one config to the end and returns a TrainResult. What it owns:
+
+- AdamW, linear warm-up then cosine decay per step, gradient clipping, bf16 autocast on CUDA;
+- one checkpoint per epoch, written atomically (``checkpoint.pt``: model, optimiser, schedule,
+  epoch, metrics history, config, model meta; loadable with ``torch.load(weights_only=True)``);
+- ``resume=True`` continues from it with the same batches and losses as an uninterrupted run
+  (data items are functions of (seed, epoch, index); the shuffle is seeded per epoch);
+- ``metrics.csv`` (one row per epoch, rewritten from the history so it matches the checkpoint);
+- DistributedDataParallel under ``torchrun`` (NCCL on CUDA, gloo on CPU; DistributedSampler;
+  ``train.batch_size`` is the global batch, split over the processes);
+- a pluggable objective: ``loss_fn(model, batch) -> {term: [B]} with "total"`` (the grasp
+  network's default is touchgrasp.models.losses.GraspObjective, the segmentation network's
+  touchgrasp.models.losses.SegObjective).
+
+Run directly: ``torchrun --nproc_per_node=2 -m touchgrasp.models.train --config grasp --out runs/x``.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import DataLoader, Sampler
+
+from touchgrasp.errors import TouchgraspError
+from touchgrasp.io import atomic_path, write_text_atomic
+from touchgrasp.models.config import ConfigError
+
+CHECKPOINT = "checkpoint.pt"
+METRICS = "metrics.csv"
+CHECKPOINT_VERSION = 1
+
+
+class CheckpointError(TouchgraspError, ValueError):
+    """A checkpoint that is missing, unreadable or does not match the config."""
+
+
+@dataclass
+class TrainResult:
+    out_dir: Path
+    checkpoint: Path
+    history: list[dict] = field(default_factory=list)
+    samples_per_s: float = 0.0
+    peak_memory_mb: float = 0.0
+
+
+# ---------------------------------------------------------------------------------------------
+# distributed helpers
+
+
+def dist_info() -> tuple[int, int, int]:
+    """(rank, world size, local rank) from the torchrun environment (0, 1, 0 outside it)."""
+    return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)), int(os.environ.get("LOCAL_RANK", 0))
+
+
+def pick_device(device: str = "auto", local_rank: int = 0) -> torch.device:
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda":
+        if not torch.cuda.is_available():
+            raise TouchgraspError("--device cuda: no CUDA device is available")
+        return torch.device("cuda", local_rank)
+    if device != "cpu" and not device.startswith("cuda:"):
+        raise TouchgraspError(f"unknown device {device!r}; use auto, cpu or cuda")
+    return torch.device(device)
+
+
+class EpochSampler(Sampler):
+    """Shuffled indices of one epoch for this process: seeded by (seed, epoch), split by rank.
+
+    The same permutation is drawn in every process, cut to a multiple of the world size and
+    dealt round-robin (what DistributedSampler does, without its padding).
+    """
+
+    def __init__(self, n: int, seed: int, rank: int = 0, world: int = 1, shuffle: bool = True):
+        self.n, self.seed, self.rank, self.world, self.shuffle = n, seed, rank, world, shuffle
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def _all(self) -> list[int]:
+        if self.shuffle:
+            g = torch.Generator().manual_seed(self.seed * 100_003 + self.epoch)
+            order = torch.randperm(self.n, generator=g).tolist()
+        else:
+            order = list(range(self.n))
+        return order[: (self.n // self.world) * self.world]
+
+    def __iter__(self):
+        return iter(self._all()[self.rank :: self.world])
+
+    def __len__(self) -> int:
+        return self.n // self.world
+
+
+# ---------------------------------------------------------------------------------------------
+# model building and checkpoints
+
+
+def build_model(cfg: dict, meta: dict) -> nn.Module:
+    """The network a config describes; ``meta`` holds what the data decides (limits, vocabulary)."""
+    m = cfg["model"]
+    if m["kind"] == "grasp":
+        from touchgrasp.models.grasp_net import GraspNet
+
+        return GraspNet(
+            torch.tensor(meta["q_lower"]), torch.tensor(meta["q_upper"]), backbone=m["backbone"],
+            backbone_args=m["backbone_args"], hypotheses=m["hypotheses"], hidden=m["hidden"],
+            use_normals=m["use_normals"],
+        )
+    from touchgrasp.models.seg_net import SegNet
+
+    return SegNet(
+        num_areas=len(meta["area_vocab"]), num_categories=meta.get("num_categories", 0),
+        backbone=m["backbone"], backbone_args=m["backbone_args"], hidden=m["hidden"],
+        use_normals=m["use_normals"],
+    )
+
+
+def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
+    path = Path(path)
+    if path.is_dir():
+        path = path / CHECKPOINT
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint")
+    try:
+        ck = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # unpickling refused or corrupt file
+        raise CheckpointError(f"{path}: not a readable touchgrasp checkpoint ({e})") from None
+    if not isinstance(ck, dict) or ck.get("version") != CHECKPOINT_VERSION or "model" not in ck:
+        raise CheckpointError(f"{path}: not a touchgrasp checkpoint of version {CHECKPOINT_VERSION}")
+    return ck
+
+
+def model_from_checkpoint(path_or_ck, map_location="cpu") -> tuple[nn.Module, dict]:
+    ck = path_or_ck if isinstance(path_or_ck, dict) else load_checkpoint(path_or_ck, map_location)
+    model = build_model(ck["config"], ck["meta"])
+    model.load_state_dict(ck["model"])
+    model.eval()
+    return model, ck
+
+
+def _save_checkpoint(path: Path, state: dict) -> None:
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    with atomic_path(path, overwrite=True) as tmp:
+        tmp.write_bytes(buf.getvalue())
+
+
+def _write_csv(path: Path, history: list[dict]) -> None:
+    if not history:
+        return
+    keys: list[str] = []
+    for row in history:
+        keys.extend(k for k in row if k not in keys)
+    s = io.StringIO()
+    w = csv.DictWriter(s, fieldnames=keys)
+    w.writeheader()
+    for row in history:
+        w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+    write_text_atomic(path, s.getvalue(), overwrite=True)
+
+
+def lr_factor(step: int, total: int, warmup: int) -> float:
+    """Linear warm-up to 1 over ``warmup`` steps, then cosine decay to 0 at ``total``."""
+    if warmup > 0 and step < warmup:
+        return (step + 1) / warmup
+    t = (step - warmup) / max(1, total - warmup)
+    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, t)))
+
+
+# ---------------------------------------------------------------------------------------------
+# data and objective
+
+
+def model_meta(cfg: dict, dataset) -> dict:
+    meta = {"kind": cfg["model"]["kind"], "area_vocab": list(dataset.area_vocab)}
+    if cfg["model"]["kind"] == "grasp":
+        from touchgrasp.models.losses import finger_limits
+
+        lo, hi = finger_limits()
+        meta["q_lower"], meta["q_upper"] = lo.tolist(), hi.tolist()
+    else:
+        from touchgrasp.dataset.categories import CATEGORIES
+
+        meta["num_categories"] = len(CATEGORIES) if cfg["model"]["category_input"] else 0
+    return meta
+
+
+def make_dataset(cfg: dict, split: str, seed: int, annotations=None, area_vocab=None):
+    from touchgrasp.models.data import CloudDataset, load_objects
+
+    d = cfg["data"]
+    if annotations is None:
+        annotations = load_objects(d["source"], split, d["max_objects"])
+    elif d["max_objects"]:
+        annotations = annotations[: d["max_objects"]]
+    return CloudDataset(
+        annotations, num_points=d["num_points"], observation=d["observation"],
+        partial_views=d["partial_views"], rotate_z=d["rotate_z"], jitter=d["jitter"], seed=seed,
+        samples_per_epoch=d["samples_per_epoch"], area_vocab=area_vocab,
+    )
+
+
+def make_objective(cfg: dict, dataset, device):
+    from touchgrasp.models.losses import GraspObjective, SegObjective
+
+    if cfg["model"]["kind"] == "grasp":
+        return GraspObjective(dataset, cfg["loss"], device)
+    return SegObjective(cfg["loss"])
+
+
+def reduce_hypotheses(terms: dict[str, torch.Tensor], best_weight: float) -> dict[str, torch.Tensor]:
+    """[B,K] terms -> [B]: weight ``best_weight`` on the hypothesis with the lowest total, the rest
+    shared by the others (all K stay plausible, the best one is free to specialise)."""
+    total = terms["total"]
+    if total.dim() == 1 or total.shape[1] == 1:
+        return {k: v.reshape(v.shape[0], -1)[:, 0] for k, v in terms.items()}
+    K = total.shape[1]
+    best = total.detach().argmin(1)
+    w = torch.full_like(total, (1.0 - best_weight) / (K - 1))
+    w.scatter_(1, best[:, None], best_weight)
+    return {k: (v * w).sum(1) for k, v in terms.items()}
+
+
+def step_loss(model, batch: dict, objective, cfg: dict, device) -> tuple[torch.Tensor, dict[str, float]]:
+    """The scalar loss of one batch and its detached terms (batch means)."""
+    amp = bool(cfg["train"]["amp"]) and device.type == "cuda"
+    with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=amp):
+        out = objective.predict(model, batch)
+    with torch.autocast(device_type=device.type, enabled=False):
+        terms = objective(out, batch)
+        if cfg["model"]["kind"] == "grasp":
+            terms = reduce_hypotheses(terms, float(cfg["train"]["best_of_k_weight"]))
+        means = {k: v.float().mean() for k, v in terms.items()}
+    return means["total"], {k: float(v.detach()) for k, v in means.items()}
+
+
+def to_device(batch: dict, device) -> dict:
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+# ---------------------------------------------------------------------------------------------
+# the loop
+
+
+def train(
+    cfg: dict,
+    out_dir: str | os.PathLike,
+    *,
+    seed: int | None = None,
+    device: str = "auto",
+    resume: bool = False,
+    force: bool = False,
+    annotations=None,
+    quiet: bool = False,
+    max_epochs: int | None = None,
+    rerun: str | None = None,
+) -> TrainResult:
+    """Train ``cfg`` into ``out_dir``. ``max_epochs`` stops early (as an interruption would)."""
+    from tqdm import tqdm
+
+    from touchgrasp.models.data import collate
+
+    out = Path(out_dir)
+    ck_path = out / CHECKPOINT
+    if ck_path.exists() and not resume and not force:
+        raise TouchgraspError(f"{ck_path}: a run exists here; pass --resume to continue it or --force to restart")
+    if resume and not ck_path.exists():
+        raise CheckpointError(f"{ck_path}: nothing to resume")
+    rank, world, local_rank = dist_info()
+    dev = pick_device(device, local_rank)
+    if world > 1 and not torch.distributed.is_initialized():
+        backend = "nccl" if dev.type == "cuda" else "gloo"
+        if dev.type == "cuda":
+            torch.cuda.set_device(dev)
+        torch.distributed.init_process_group(backend)
+    seed = int(cfg["train"].get("seed", 0) if seed is None else seed)
+    tcfg = cfg["train"]
+
+    start_epoch, history, ck = 0, [], None
+    if resume:
+        ck = load_checkpoint(ck_path)
+        if ck["config"] != cfg:
+            raise CheckpointError(f"{ck_path}: the run was made with another config; resume with the same config")
+        seed = int(ck["seed"])
+        start_epoch, history = int(ck["epoch"]) + 1, list(ck["history"])
+
+    torch.manual_seed(seed)
+    np.random.seed(seed % (2**32))
+    dataset = make_dataset(cfg, "train", seed, annotations, area_vocab=ck["meta"]["area_vocab"] if ck else None)
+    meta = ck["meta"] if ck else model_meta(cfg, dataset)
+    meta["data_version"] = data_version(cfg)
+    model = build_model(cfg, meta).to(dev)
+    objective = make_objective(cfg, dataset, dev)
+    epochs = int(tcfg["epochs"])
+    per_rank = max(1, int(tcfg["batch_size"]) // world)
+    sampler = EpochSampler(len(dataset), seed, rank, world)
+    loader = DataLoader(
+        dataset, batch_size=per_rank, sampler=sampler, collate_fn=collate, drop_last=True,
+        num_workers=int(cfg["data"]["workers"]), persistent_workers=False,
+    )
+    steps_per_epoch = max(1, len(loader))
+    if len(loader) == 0:
+        raise ConfigError(f"train.batch_size {tcfg['batch_size']} is larger than the {len(dataset)} training items")
+    opt = torch.optim.AdamW(model.parameters(), lr=float(tcfg["lr"]), weight_decay=float(tcfg["weight_decay"]))
+    total_steps = epochs * steps_per_epoch
+    warm = int(tcfg["warmup_epochs"]) * steps_per_epoch
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, total_steps, warm))
+    if ck is not None:
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        sched.load_state_dict(ck["scheduler"])
+    net = model
+    if world > 1:
+        net = nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
+    logger = _RerunLog(rerun) if (rerun and rank == 0) else None
+
+    stop = epochs if max_epochs is None else min(epochs, start_epoch + int(max_epochs))
+    if dev.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(dev)
+    sps = 0.0
+    for epoch in range(start_epoch, stop):
+        sampler.set_epoch(epoch)
+        dataset.set_epoch(epoch)
+        model.train()
+        sums: dict[str, float] = {}
+        t0, n_seen = time.perf_counter(), 0
+        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{epochs}", disable=quiet or rank != 0, leave=False)
+        for batch in bar:
+            batch = to_device(batch, dev)
+            loss, terms = step_loss(net, batch, objective, cfg, dev)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if float(tcfg["grad_clip"]) > 0:
+                nn.utils.clip_grad_norm_(model.parameters(), float(tcfg["grad_clip"]))
+            opt.step()
+            sched.step()
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + v
+            n_seen += batch["points"].shape[0] * world
+            bar.set_postfix({k: f"{v:.3g}" for k, v in terms.items()})
+        if dev.type == "cuda":
+            torch.cuda.synchronize(dev)
+        dt = time.perf_counter() - t0
+        sps = n_seen / max(dt, 1e-9)
+        row = {"epoch": epoch + 1, "lr": float(sched.get_last_lr()[0])}
+        row.update({f"loss/{k}": v / steps_per_epoch for k, v in sums.items()})
+        if world > 1:
+            row = _all_reduce_mean(row, dev)
+        row["samples_per_s"] = sps
+        row["epoch_s"] = dt
+        if dev.type == "cuda":
+            row["peak_memory_mb"] = torch.cuda.max_memory_allocated(dev) / 2**20
+        history.append(row)
+        if rank == 0:
+            state = {
+                "version": CHECKPOINT_VERSION, "config": cfg, "meta": meta, "seed": seed, "epoch": epoch,
+                "model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                "history": history, "world_size": world,
+            }
+            _save_checkpoint(ck_path, state)
+            _write_csv(out / METRICS, history)
+            if logger:
+                logger.log(row)
+            if not quiet:
+                terms = "  ".join(f"{k[5:]}={v:.4g}" for k, v in row.items() if k.startswith("loss/"))
+                print(f"epoch {epoch + 1}/{epochs}  {terms}  {sps:.1f} samples/s", flush=True)
+    peak = torch.cuda.max_memory_allocated(dev) / 2**20 if dev.type == "cuda" else 0.0
+    if world > 1:
+        torch.distributed.barrier()
+    return TrainResult(out, ck_path, history, sps, peak)
+
+
+def data_version(cfg: dict) -> str:
+    """The dataset the run read: the bundled annotations' version, or the folder given."""
+    src = cfg["data"]["source"]
+    if src != "bundled":
+        return f"folder:{Path(src).name}"
+    try:
+        from touchgrasp import annotations as pkg
+
+        return str(getattr(pkg, "__version__", "bundled"))
+    except ImportError:  # pragma: no cover
+        return "bundled"
+
+
+def _all_reduce_mean(row: dict, dev) -> dict:
+    keys = [k for k in row if k.startswith("loss/")]
+    t = torch.tensor([row[k] for k in keys], dtype=torch.float64, device=dev)
+    torch.distributed.all_reduce(t)
+    t /= torch.distributed.get_world_size()
+    out = dict(row)
+    out.update({k: float(v) for k, v in zip(keys, t.tolist())})
+    return out
+
+
+class _RerunLog:
+    """Per-epoch curves into a rerun recording (.rrd), for the review viewer."""
+
+    def __init__(self, path: str):
+        import rerun as rr
+
+        self.rr = rr
+        rr.init("touchgrasp_train", spawn=False)
+        rr.save(path)
+
+    def log(self, row: dict) -> None:
+        self.rr.set_time("epoch", sequence=int(row["epoch"]))
+        for k, v in row.items():
+            if k != "epoch" and isinstance(v, (int, float)):
+                self.rr.log(f"train/{k}", self.rr.Scalars(float(v)))
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point for ``python -m`` / ``torchrun -m touchgrasp.models.train``."""
+    import argparse
+
+    from touchgrasp.models.config import load_config
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", required=True)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--seed", type=int, default=None)
+    ap.add_argument("--device", default="auto")
+    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--force", action="store_true")
+    ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--epochs", type=int, default=None)
+    ap.add_argument("--rerun", default=None)
+    a = ap.parse_args(argv)
+    over = {"train": {"epochs": a.epochs}} if a.epochs else None
+    cfg = load_config(a.config, over)
+    try:
+        r = train(cfg, a.out, seed=a.seed, device=a.device, resume=a.resume, force=a.force, quiet=a.quiet, rerun=a.rerun)
+    except TouchgraspError as e:
+        raise SystemExit(f"error: {e}") from None
+    rank = dist_info()[0]
+    if rank == 0:
+        print(f"checkpoint: {r.checkpoint}  samples/s (all processes): {r.samples_per_s:.1f}  peak GPU memory: {r.peak_memory_mb:.0f} MiB")
+    if torch.distributed.is_initialized():
+        torch.distributed.destroy_process_group()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,259 @@
+"""The object as a dynamic rigid body: CoACD convex decomposition (cached), mass, loading.
+
+- Collision: CoACD (the ``coacd`` package) splits the mesh into convex parts; the parts are
+  cached by a hash of the mesh, the CoACD parameters and the seed under
+  ``touchgrasp.paths.cache_dir("coacd")`` (never beside the read-only data), so the slow
+  decomposition runs once per object.
+- Mass: the annotation's ``mass_kg`` (ObjectAnnotation.metadata, or a YCB folder's meta.json)
+  when stated, else density (SimConfig.density, default 500 kg/m^3) x the mesh volume (the
+  convex parts' volume when the mesh is not watertight). The parts get the uniform density that
+  gives this mass, so PhysX computes the inertia of the collision shape it simulates.
+- The object frame is the world frame at rest: grasps (palm pose in the object frame) place the
+  hand directly.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from touchgrasp.io import atomic_path
+from touchgrasp.paths import cache_dir
+from touchgrasp.sim.scene import SimConfig, SimulationError
+
+COACD_CACHE_VERSION = 1
+
+
+def mesh_hash(vertices: np.ndarray, faces: np.ndarray) -> str:
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(faces, dtype=np.int64).tobytes())
+    return h.hexdigest()
+
+
+def convex_decomposition(
+    vertices: np.ndarray, faces: np.ndarray, params: dict | None = None, seed: int = 0,
+    cache: bool = True,
+) -> list[np.ndarray]:
+    """CoACD convex parts of a mesh, each [K,3] float64 hull vertices; cached by mesh hash."""
+    params = dict(params or SimConfig().coacd_params)
+    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    key_src = json.dumps(
+        {"mesh": mesh_hash(vertices, faces), "params": params, "seed": int(seed), "v": COACD_CACHE_VERSION},
+        sort_keys=True,
+    )
+    key = hashlib.sha256(key_src.encode()).hexdigest()[:32]
+    path = cache_dir("coacd") / f"{key}.npz"
+    if cache and path.is_file():
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                pts, offsets = z["points"], z["offsets"]
+            return [pts[offsets[i]:offsets[i + 1]] for i in range(len(offsets) - 1)]
+        except Exception:  # a damaged cache entry is recomputed, never trusted
+            pass
+    try:
+        import coacd
+    except ImportError as e:  # pragma: no cover - coacd is in the [sim] extra
+        raise SimulationError(f"convex decomposition needs coacd (pip install 'touchgrasp[sim]'): {e}") from None
+    coacd.set_log_level("error")
+    try:
+        parts = coacd.run_coacd(coacd.Mesh(vertices, faces), seed=int(seed), **params)
+    except Exception as e:
+        raise SimulationError(f"CoACD failed on this mesh ({e})") from None
+    hulls = [np.asarray(v, dtype=np.float64).reshape(-1, 3) for v, _ in parts if len(v) >= 4]
+    if not hulls:
+        raise SimulationError("CoACD returned no convex part for this mesh")
+    if cache:
+        offsets = np.cumsum([0] + [len(h) for h in hulls]).astype(np.int64)
+        with atomic_path(path, overwrite=True) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, points=np.concatenate(hulls), offsets=offsets)
+    return hulls
+
+
+def _hull_volume(points: np.ndarray) -> float:
+    from scipy.spatial import ConvexHull
+
+    try:
+        return float(ConvexHull(points).volume)
+    except Exception:  # flat or degenerate part: no volume
+        return 0.0
+
+
+def _mesh_volume(vertices: np.ndarray, faces: np.ndarray) -> float | None:
+    """Volume of a closed, consistently oriented mesh; None when it is not watertight."""
+    import trimesh
+
+    m = trimesh.Trimesh(vertices, faces, process=False)
+    if not m.is_watertight:
+        return None
+    return abs(float(m.volume))
+
+
+@dataclass
+class SimObject:
+    """An object ready to simulate: its mesh (object frame, metres), convex parts and mass."""
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    hulls: list[np.ndarray]
+    mass: float  # kg
+    mass_source: str  # "annotation" or "density"
+    source: str = ""
+    annotation: object = None  # touchgrasp.dataset.annotation.ObjectAnnotation when known
+    key: str = field(default="")
+
+    def __post_init__(self) -> None:
+        if not self.key:
+            self.key = mesh_hash(self.vertices, self.faces)
+
+    @property
+    def hull_volume(self) -> float:
+        return float(sum(_hull_volume(h) for h in self.hulls))
+
+    def build(self, scene, material, config: SimConfig):
+        """Add the object as a dynamic body at the world origin; returns its PhysX component."""
+        import sapien
+        import sapien.physx as physx
+
+        volume = self.hull_volume
+        if volume <= 0:
+            raise SimulationError(f"object {self.name!r}: its convex parts have no volume")
+        density = self.mass / volume
+        body = physx.PhysxRigidDynamicComponent()
+        for h in self.hulls:
+            shape = physx.PhysxCollisionShapeConvexMesh(
+                np.asarray(h, dtype=np.float32), np.ones(3, dtype=np.float32), material
+            )
+            shape.set_density(float(density))
+            shape.set_contact_offset(float(config.contact_offset))
+            shape.set_rest_offset(0.0)
+            body.attach(shape)
+        body.disable_gravity = True
+        body.set_solver_position_iterations(int(config.solver_position_iterations))
+        body.set_solver_velocity_iterations(int(config.solver_velocity_iterations))
+        body.set_sleep_threshold(0.0)
+        entity = sapien.Entity()
+        entity.set_name(f"object:{self.name}")
+        entity.add_component(body)
+        entity.set_pose(sapien.Pose())
+        scene.add_entity(entity)
+        return body
+
+
+def sim_object(
+    name: str, vertices, faces, mass: float | None = None, config: SimConfig | None = None,
+    seed: int = 0, hulls: list[np.ndarray] | None = None, source: str = "", annotation=None,
+) -> SimObject:
+    """A SimObject from a mesh: CoACD parts (unless ``hulls`` is given) and the mass rule."""
+    config = config or SimConfig()
+    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(vertices) < 4 or len(faces) < 4 or not np.all(np.isfinite(vertices)):
+        raise SimulationError(f"object {name!r}: not a usable mesh ({len(vertices)} vertices, {len(faces)} faces)")
+    if hulls is None:
+        try:
+            hulls = convex_decomposition(vertices, faces, config.coacd_params, seed)
+        except SimulationError as e:
+            raise SimulationError(f"object {name!r}: {e}") from None
+    if mass is not None:
+        if not (np.isfinite(mass) and mass > 0):
+            raise SimulationError(f"object {name!r}: mass must be a positive number of kg, found {mass}")
+        mass_source = "annotation"
+    else:
+        volume = _mesh_volume(vertices, faces)
+        if volume is None or volume <= 0:
+            volume = float(sum(_hull_volume(h) for h in hulls))
+        mass = float(config.density) * volume
+        mass_source = "density"
+    return SimObject(name, vertices, faces, hulls, float(mass), mass_source, source, annotation)
+
+
+_MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".off")
+_USD_SUFFIXES = (".usda", ".usdc", ".usd")
+
+
+def load_sim_object(path: str | os.PathLike, config: SimConfig | None = None, seed: int = 0) -> SimObject:
+    """A SimObject from an annotation USD, a mesh file, or a YCB-style folder (mesh.obj + meta.json)."""
+    path = Path(path)
+    if path.is_dir():
+        mesh = path / "mesh.obj"
+        if not mesh.is_file():
+            raise SimulationError(f"{path}: a folder object needs mesh.obj (YCB layout)")
+        mass = None
+        meta = path / "meta.json"
+        if meta.is_file():
+            try:
+                mass = json.loads(meta.read_text()).get("mass_kg")
+            except (OSError, ValueError) as e:
+                raise SimulationError(f"{meta}: unreadable meta.json ({e})") from None
+        v, f = _read_mesh(mesh)
+        return sim_object(path.name, v, f, mass, config, seed, source=str(path))
+    if path.suffix.lower() in _USD_SUFFIXES:
+        from touchgrasp.dataset import store
+
+        ann = store.load(path)
+        mass = ann.metadata.get("mass_kg") if ann.metadata else None
+        return sim_object(
+            ann.name, ann.vertices, ann.faces, None if mass in (None, "") else float(mass),
+            config, seed, source=str(path), annotation=ann,
+        )
+    if path.suffix.lower() in _MESH_SUFFIXES:
+        v, f = _read_mesh(path)
+        return sim_object(path.stem, v, f, None, config, seed, source=str(path))
+    raise SimulationError(
+        f"{path}: unknown object file (expected an annotation {'/'.join(_USD_SUFFIXES)}, a mesh "
+        f"{'/'.join(_MESH_SUFFIXES)} or a folder with mesh.obj)"
+    )
+
+
+def _read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
+    if not path.is_file():
+        raise SimulationError(f"{path}: no such mesh file")
+    try:
+        m = trimesh.load(path, force="mesh", process=False)
+    except Exception as e:
+        raise SimulationError(f"{path}: unreadable mesh ({e})") from None
+    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+
+
+def find_object(name: str, annotation: str = "", objects_dir: str | os.PathLike | None = None,
+                base: str | os.PathLike | None = None) -> Path:
+    """Where the object of a grasp set lives: its annotation path, else ``objects_dir/name.*``.
+
+    ``annotation`` is tried as given, then relative to ``base`` (the grasp file's folder) and
+    ``objects_dir``. In ``objects_dir`` the names tried are ``name.usda|.usdc|.usd``, a folder
+    ``name/`` (YCB layout) and ``name.obj|.stl|.ply|...``.
+    """
+    tried: list[Path] = []
+    if annotation:
+        a = Path(annotation)
+        cands = [a] if a.is_absolute() else [a] + [Path(b) / a for b in (base, objects_dir) if b]
+        if objects_dir:
+            cands.append(Path(objects_dir) / a.name)
+        for c in cands:
+            tried.append(c)
+            if c.exists():
+                return c
+    if objects_dir:
+        d = Path(objects_dir)
+        for suffix in _USD_SUFFIXES:
+            tried.append(d / f"{name}{suffix}")
+        tried.append(d / name)
+        for suffix in _MESH_SUFFIXES:
+            tried.append(d / f"{name}{suffix}")
+        for c in tried[-(len(_USD_SUFFIXES) + 1 + len(_MESH_SUFFIXES)):]:
+            if c.exists():
+                return c
+    hint = "" if objects_dir else " (pass --objects DIR)"
+    raise SimulationError(
+        f"object {name!r}: not found{hint}; tried {', '.join(str(t) for t in tried) or 'nothing'}"
+    )

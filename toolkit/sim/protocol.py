@@ -1,0 +1,195 @@
+"""The execution protocol of one grasp (docs/evaluation.md, "Simulation").
+
+1. Placement: the palm at the grasp pose (R, T in the object frame; the object at the origin),
+   the fingers at ``q``, the object held still for one step: the deepest hand-object
+   penetration there is the grasp's ``penetration_mm``.
+2. Pre-grasp -> grasp -> squeeze: fingers start at ``q_pregrasp``; joint targets move linearly
+   to ``q`` over ``close_time`` and on to ``q_squeeze`` over ``squeeze_time``; then the targets
+   hold while the object settles (speed below ``settle_speed``/``settle_angular_speed``, at
+   most ``settle_max_time``). The object's pose then is its *grasped pose*; the contacts then
+   are the grasp's simulated contacts (parts, forces, ε, code satisfaction, rest penetration).
+3. Six directions: for each of +x, -x, +y, -y, +z, -z (object frame) the scene restarts from
+   the settled state and a force of ``force_per_kg`` x mass (N) pulls the object's centre of
+   mass for ``force_time``. The direction holds when the object stays within ``max_drift`` and
+   ``max_rotation_deg`` of its grasped pose for the whole time (a direction stops early once
+   it is lost).
+4. Success: all six directions hold and the placement penetration is at most
+   ``max_penetration_mm``.
+
+Defaults when a grasp set has no ``q_pregrasp`` / ``q_squeeze``: the closing joints
+(touchgrasp.sim.scene.CLOSING_JOINTS) opened by ``pregrasp_open`` rad (clamped to the joint
+limits) and closed by ``squeeze`` rad past ``q`` (the drive pushes against the object; the
+joint limit still holds).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from touchgrasp.codes import SemanticCode
+from touchgrasp.sim.contacts import code_satisfaction, part_forces, read_contacts, simulated_epsilon
+from touchgrasp.sim.scene import SimScene
+
+DIRECTIONS: dict[str, tuple[float, float, float]] = {
+    "+x": (1.0, 0.0, 0.0), "-x": (-1.0, 0.0, 0.0),
+    "+y": (0.0, 1.0, 0.0), "-y": (0.0, -1.0, 0.0),
+    "+z": (0.0, 0.0, 1.0), "-z": (0.0, 0.0, -1.0),
+}
+
+
+def _steps(seconds: float, dt: float) -> int:
+    return max(1, int(round(seconds / dt)))
+
+
+def _rotation_deg(q0: np.ndarray, q1: np.ndarray) -> float:
+    """Angle (degrees) between two unit quaternions (wxyz)."""
+    d = abs(float(np.dot(q0, q1)))
+    return math.degrees(2.0 * math.acos(min(1.0, d)))
+
+
+def _r6(x: float) -> float:
+    # Six decimals: reports compare equal across runs and stay readable.
+    return float(round(float(x), 6)) if math.isfinite(float(x)) else None
+
+
+def joint_targets(sim: SimScene, joint_names, q, q_pregrasp=None, q_squeeze=None):
+    """(pre-grasp, grasp, squeeze) joint vectors in the simulated joint order."""
+    hand, cfg = sim.hand, sim.config
+    index = hand.index_of(list(joint_names))
+    grasp = np.clip(hand.full_q(q, index), hand.lower, hand.upper)
+    if q_pregrasp is not None:
+        pre = hand.full_q(q_pregrasp, index)
+    else:
+        pre = grasp - cfg.pregrasp_open * hand.closing
+    pre = np.clip(pre, hand.lower, hand.upper)
+    if q_squeeze is not None:
+        squeeze = hand.full_q(q_squeeze, index)
+    else:
+        squeeze = grasp + cfg.squeeze * hand.closing
+    return pre, grasp, squeeze
+
+
+def _reset_object(sim: SimScene) -> None:
+    import sapien
+
+    body = sim.body
+    body.entity.set_pose(sapien.Pose())
+    body.set_linear_velocity(np.zeros(3, dtype=np.float32))
+    body.set_angular_velocity(np.zeros(3, dtype=np.float32))
+
+
+def execute_grasp(
+    sim: SimScene, joint_names, q, R, T, q_pregrasp=None, q_squeeze=None,
+    code: SemanticCode | int = 0, task: str | None = None, directions=None,
+) -> dict:
+    """Run the protocol for one grasp in ``sim`` (which holds the object); a JSON-ready dict.
+
+    ``directions``: the subset of DIRECTIONS to test (all six by default; tests use fewer).
+    """
+    cfg = sim.config
+    hand, body, obj = sim.hand, sim.body, sim.object
+    dt = float(cfg.timestep)
+    pre, grasp, squeeze = joint_targets(sim, joint_names, q, q_pregrasp, q_squeeze)
+    R = np.asarray(R, dtype=np.float64).reshape(3, 3)
+    T = np.asarray(T, dtype=np.float64).reshape(3)
+
+    # 1. placement: the object held still (kinematic) for one step with the fingers at q.
+    _reset_object(sim)
+    body.set_kinematic(True)
+    hand.set_root_pose(R, T)
+    hand.set_qpos(grasp)
+    hand.set_targets(grasp)
+    sim.step()
+    placed = read_contacts(sim)
+    penetration_mm = 1000.0 * placed.penetration
+    body.set_kinematic(False)
+
+    # 2. pre-grasp -> grasp -> squeeze -> settle.
+    _reset_object(sim)
+    hand.set_root_pose(R, T)
+    hand.set_qpos(pre)
+    hand.set_targets(pre)
+    n_close = _steps(cfg.close_time, dt)
+    for k in range(1, n_close + 1):
+        hand.set_targets(pre + (grasp - pre) * (k / n_close))
+        sim.step()
+    n_squeeze = _steps(cfg.squeeze_time, dt)
+    for k in range(1, n_squeeze + 1):
+        hand.set_targets(grasp + (squeeze - grasp) * (k / n_squeeze))
+        sim.step()
+    settle_time = None
+    n_settle = _steps(cfg.settle_max_time, dt)
+    for k in range(1, n_settle + 1):
+        sim.step()
+        v = float(np.linalg.norm(body.get_linear_velocity()))
+        w = float(np.linalg.norm(body.get_angular_velocity()))
+        if v < cfg.settle_speed and w < cfg.settle_angular_speed:
+            settle_time = k * dt
+            break
+    grasped = body.entity.get_pose()
+    p0, q0 = np.asarray(grasped.p, np.float64), np.asarray(grasped.q, np.float64)
+    rest = read_contacts(sim).within(cfg.contact_distance)
+    state = sim.system.pack()
+    q_rest = hand.qpos()
+
+    # 3. six directions, each from the settled state.
+    force_mag = float(cfg.force_per_kg) * float(obj.mass)
+    n_force = _steps(cfg.force_time, dt)
+    zero = np.zeros(3, dtype=np.float32)
+    per_direction = {}
+    for name in (directions or DIRECTIONS):
+        sim.system.unpack(state)
+        hand.set_targets(squeeze)
+        force = (force_mag * np.asarray(DIRECTIONS[name])).astype(np.float32)
+        max_drift, max_rot, held_steps = 0.0, 0.0, 0
+        for k in range(n_force):
+            body.add_force_torque(force, zero)
+            sim.step()
+            pose = body.entity.get_pose()
+            drift = float(np.linalg.norm(np.asarray(pose.p, np.float64) - p0))
+            rot = _rotation_deg(q0, np.asarray(pose.q, np.float64))
+            max_drift, max_rot = max(max_drift, drift), max(max_rot, rot)
+            if drift > cfg.max_drift or rot > cfg.max_rotation_deg:
+                break
+            held_steps = k + 1
+        ok = held_steps == n_force
+        per_direction[name] = {
+            "success": bool(ok), "drift_m": _r6(max_drift), "rotation_deg": _r6(max_rot),
+            "held_s": _r6(held_steps * dt),
+        }
+
+    # 4. what the contacts say.
+    center, radius = _object_center_radius(obj)
+    eps = simulated_epsilon(rest, center, radius, cfg.mu)
+    annotation = getattr(obj, "annotation", None)
+    sat = code_satisfaction(rest, SemanticCode.coerce(code), annotation, task if annotation is not None else None)
+    penetration_ok = penetration_mm <= cfg.max_penetration_mm
+    held_all = all(d["success"] for d in per_direction.values())
+    return {
+        "success": bool(held_all and penetration_ok),
+        "held_all_directions": bool(held_all),
+        "directions": per_direction,
+        "drift_m": _r6(max(d["drift_m"] for d in per_direction.values())),
+        "rotation_deg": _r6(max(d["rotation_deg"] for d in per_direction.values())),
+        "settle_time_s": None if settle_time is None else _r6(settle_time),
+        "grasped_displacement_m": _r6(float(np.linalg.norm(p0))),
+        "penetration_mm": _r6(penetration_mm),
+        "penetration_ok": bool(penetration_ok),
+        "penetration_rest_mm": _r6(1000.0 * rest.penetration),
+        "num_contacts": int(len(rest)),
+        "contact_forces_N": part_forces(rest, dt),
+        "epsilon_sim": _r6(eps),
+        **sat,
+        "q_rest": [_r6(x) for x in q_rest],
+    }
+
+
+def _object_center_radius(obj) -> tuple[np.ndarray, float]:
+    cached = getattr(obj, "_center_radius", None)
+    if cached is None:
+        from touchgrasp.quality.epsilon import object_center_and_radius
+
+        cached = object_center_and_radius(obj.vertices, obj.faces)
+        obj._center_radius = cached
+    return cached

@@ -1,0 +1,383 @@
+"""The SAPIEN scene of one evaluation: physics parameters, the Shadow Hand articulation, an object.
+
+Owns :class:`SimConfig` (every number the protocol and the physics use; results carry it),
+:class:`HandSim` (the hand loaded from a URDF, its drives and the link -> code-part map) and
+:class:`SimScene` (a physics-only ``sapien.Scene`` holding one hand and one object).
+
+Physics choices, and why:
+
+- CPU PhysX only (``sapien.Scene([PhysxCpuSystem()])``): it needs no rendering device, and one
+  scene per process is the unit the batch pool parallelises.
+- The hand's root link is fixed ("kinematic root"): the palm is placed at the grasp pose by
+  moving the root, and nothing can push the palm away. This matches the field's protocols,
+  where the hand is held in place and the object is loaded.
+- The hand does not collide with itself: synthesised grasps are checked for self-penetration
+  elsewhere (quality), and hand self-contacts cost most of the stepping time (30x here).
+- No gravity at all: the six external forces of the protocol replace it.
+- Joint PD drives in force mode with ``stiffness`` / ``damping`` and a force limit per joint
+  of ``min(force_limit, URDF effort)``; the URDF's joint limits stay in force.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from touchgrasp.codes import PARTS
+from touchgrasp.errors import TouchgraspError
+
+
+class SimulationError(TouchgraspError, ValueError):
+    """Input the simulation cannot run: a hand URDF, joint names, an object mesh."""
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Every parameter of the simulated execution; ``to_dict()`` goes into each report."""
+
+    # physics
+    timestep: float = 1.0 / 120.0  # s
+    solver_position_iterations: int = 20
+    solver_velocity_iterations: int = 1
+    static_friction: float = 0.5  # hand and object share one material (PhysX averages pairs)
+    dynamic_friction: float = 0.5
+    restitution: float = 0.0
+    contact_offset: float = 0.002  # m: shapes closer than this generate contacts
+    # hand drives (per joint, force mode)
+    stiffness: float = 20.0  # N m / rad
+    damping: float = 1.0  # N m s / rad
+    force_limit: float = 5.0  # N m, capped by the URDF effort of each joint
+    wrist_stiffness: float = 500.0  # N m / rad: WRJ1/WRJ2 hold the palm on the forearm
+    wrist_damping: float = 10.0
+    # object
+    density: float = 500.0  # kg / m^3 when the annotation states no mass
+    coacd_threshold: float = 0.05  # CoACD concavity threshold
+    coacd_max_convex_hull: int = 32
+    coacd_max_ch_vertex: int = 64
+    coacd_preprocess: str = "auto"
+    coacd_resolution: int = 2000
+    coacd_mcts_iterations: int = 150
+    # protocol (touchgrasp.sim.protocol)
+    pregrasp_open: float = 0.2  # rad: closing joints opened by this much when q_pregrasp is absent
+    squeeze: float = 0.15  # rad: closing joints closed past q when q_squeeze is absent
+    close_time: float = 0.3  # s: targets q_pregrasp -> q
+    squeeze_time: float = 0.2  # s: targets q -> q_squeeze
+    settle_max_time: float = 0.5  # s: wait at most this long for the object to come to rest
+    settle_speed: float = 0.005  # m/s: "at rest" below this linear speed ...
+    settle_angular_speed: float = 0.05  # rad/s: ... and this angular speed
+    force_per_kg: float = 10.0  # N per kg of object mass (10 x mass)
+    force_time: float = 2.0  # s per direction
+    max_drift: float = 0.02  # m: success when the object stays within this ...
+    max_rotation_deg: float = 15.0  # ... and this of its grasped pose in every direction
+    max_penetration_mm: float = 5.0  # a grasp penetrating deeper at placement is not a success
+    contact_distance: float = 0.005  # m: simulated contacts with separation below this count
+    mu: float = 0.5  # friction coefficient of epsilon on simulated contacts (quality protocol)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def replace(self, **changes) -> "SimConfig":
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def coacd_params(self) -> dict:
+        return {
+            "threshold": float(self.coacd_threshold),
+            "max_convex_hull": int(self.coacd_max_convex_hull),
+            "max_ch_vertex": int(self.coacd_max_ch_vertex),
+            "preprocess_mode": str(self.coacd_preprocess),
+            "resolution": int(self.coacd_resolution),
+            "mcts_iterations": int(self.coacd_mcts_iterations),
+        }
+
+
+# Link name -> code part (touchgrasp.codes.PARTS) for the Shadow Hand URDFs' link names. The
+# hand package's mapping is used when it provides one (see link_parts); this is the fallback.
+_FINGER_PREFIX = {"th": "thumb", "ff": "index", "mf": "middle", "rf": "ring", "lf": "little"}
+_PHALANX = {"distal": "distal", "middle": "middle", "proximal": "proximal"}
+
+
+def default_link_part(link_name: str) -> str | None:
+    """Code part of a Shadow Hand link name (``ffdistal`` -> ``index_distal``), or None.
+
+    The palm part covers the palm and the little finger's metacarpal (both lie in the palm);
+    knuckles, the thumb base/hub, wrist and forearm map to no part.
+    """
+    name = link_name.lower()
+    for prefix in ("rh_", "lh_"):
+        if name.startswith(prefix):
+            name = name[len(prefix):]
+    if name in ("palm", "lfmetacarpal"):
+        return "palm"
+    finger = _FINGER_PREFIX.get(name[:2])
+    phalanx = _PHALANX.get(name[2:])
+    if finger is None or phalanx is None:
+        return None
+    return f"{finger}_{phalanx}"
+
+
+def link_parts(link_names: list[str]) -> dict[str, str]:
+    """Link name -> part for every link that belongs to a code part."""
+    mapping = None
+    try:  # the hand package, once it ships a mapping, is the one source of truth
+        from touchgrasp import hand as _hand
+
+        mapping = getattr(_hand, "LINK_PARTS", None)
+    except ImportError:  # pragma: no cover - the hand package is part of the distribution
+        mapping = None
+    out: dict[str, str] = {}
+    for name in link_names:
+        part = mapping.get(name) if isinstance(mapping, dict) else None
+        if part is None:
+            part = default_link_part(name)
+        if part is not None and part in PARTS:
+            out[name] = part
+    return out
+
+
+def default_hand_urdf() -> Path:
+    """The Shadow Hand URDF used when none is given.
+
+    The hand package's shipped URDF when it exists; else ``$TOUCHGRASP_SHADOW_ROOT`` or the
+    reference assets' ``shadow_hand_right_novisual.urdf`` (SAPIEN without a GPU needs a URDF
+    without visual meshes).
+    """
+    try:
+        from touchgrasp import hand as _hand
+
+        fn = getattr(_hand, "shadow_urdf_path", None)
+        if fn is not None:
+            path = Path(fn())
+            if path.is_file():
+                return path
+    except ImportError:  # pragma: no cover
+        pass
+    from touchgrasp.paths import shared_assets_root
+
+    candidates = []
+    env = os.environ.get("TOUCHGRASP_SHADOW_ROOT")
+    if env:
+        candidates += [Path(env) / "shadow_hand_right_novisual.urdf", Path(env) / "shadow_hand_right.urdf"]
+    root = shared_assets_root()
+    if root is not None:
+        candidates.append(root / "shadow_hand_urdf" / "shadow_hand_right_novisual.urdf")
+    for c in candidates:
+        if c.is_file():
+            return c
+    raise SimulationError(
+        "no Shadow Hand URDF found: pass one (CLI: --hand-urdf) or set $TOUCHGRASP_SHADOW_ROOT"
+    )
+
+
+# Joints that close the hand when they increase, and by how much relative to each other. The
+# default pre-grasp opens them and the default squeeze closes them further. Abduction (J4,
+# THJ5, THJ3, LFJ5) and the wrist are left alone: moving them does not tighten a grasp.
+CLOSING_JOINTS = tuple(
+    f"{f}J{k}" for f in ("FF", "MF", "RF", "LF") for k in (3, 2, 1)
+) + ("THJ4", "THJ2", "THJ1")
+
+
+def _closing_name(name: str) -> str:
+    n = name.upper()
+    for prefix in ("RH_", "LH_"):
+        if n.startswith(prefix):
+            n = n[len(prefix):]
+    return n
+
+
+def _import_sapien():
+    try:
+        import sapien  # noqa: F401
+        import sapien.physx  # noqa: F401
+    except ImportError as e:  # pragma: no cover - sapien is in the [sim] extra
+        raise SimulationError(
+            f"simulation needs SAPIEN 3 (pip install 'touchgrasp[sim]'): {e}"
+        ) from None
+    return sapien
+
+
+# Bit 2 of collision group word 2: PhysX skips pairs that share a bit there, so hand links
+# never collide with each other while still colliding with the object.
+_HAND_NO_SELF_COLLISION_BIT = 1 << 30
+
+
+class HandSim:
+    """The Shadow Hand articulation in a scene: joints by name, drives, link -> part."""
+
+    def __init__(self, scene, urdf: str | os.PathLike, config: SimConfig, material) -> None:
+        sapien = _import_sapien()
+        urdf = Path(urdf)
+        if not urdf.is_file():
+            raise SimulationError(f"{urdf}: no such hand URDF")
+        loader = scene.create_urdf_loader()
+        loader.fix_root_link = True
+        loader.set_material(
+            float(config.static_friction), float(config.dynamic_friction), float(config.restitution)
+        )
+        try:
+            robot = loader.load(str(urdf))
+        except Exception as e:  # SAPIEN raises RuntimeError with the parser's message
+            raise SimulationError(f"{urdf}: SAPIEN could not load this URDF ({e})") from None
+        if robot is None:
+            raise SimulationError(f"{urdf}: no articulation in this URDF")
+        self.robot = robot
+        self.urdf = urdf
+        self.config = config
+        self._sapien = sapien
+        # SAPIEN orders joints breadth-first, not as the URDF lists them: always map by name.
+        self.joints = list(robot.active_joints)
+        self.joint_names = [j.name for j in self.joints]
+        self._index = {n: i for i, n in enumerate(self.joint_names)}
+        limits = np.asarray(robot.get_qlimits(), dtype=np.float64).reshape(-1, 2)
+        self.lower, self.upper = limits[:, 0], limits[:, 1]
+        self.closing = np.array(
+            [1.0 if _closing_name(n) in CLOSING_JOINTS else 0.0 for n in self.joint_names]
+        )
+        for j in self.joints:
+            effort = _urdf_efforts(urdf).get(j.name, config.force_limit)
+            if _closing_name(j.name).startswith("WRJ"):
+                j.set_drive_properties(
+                    float(config.wrist_stiffness), float(config.wrist_damping), float(effort), "force"
+                )
+            else:
+                j.set_drive_properties(
+                    float(config.stiffness), float(config.damping),
+                    float(min(config.force_limit, effort)), "force",
+                )
+        self.links = list(robot.links)
+        self.part_of_link = link_parts([l.name for l in self.links])
+        self._link_entities = {l.entity: l for l in self.links}
+        for link in self.links:
+            link.disable_gravity = True
+            for shape in link.collision_shapes:
+                g = list(shape.get_collision_groups())
+                shape.set_collision_groups([g[0], g[1], g[2] | _HAND_NO_SELF_COLLISION_BIT, g[3]])
+                shape.set_contact_offset(float(config.contact_offset))
+                shape.set_rest_offset(0.0)
+        robot.set_solver_position_iterations(int(config.solver_position_iterations))
+        robot.set_solver_velocity_iterations(int(config.solver_velocity_iterations))
+
+    def index_of(self, joint_names: list[str]) -> np.ndarray:
+        """Column -> simulated joint index for a grasp's joint names; SimulationError if unknown."""
+        unknown = [n for n in joint_names if n not in self._index]
+        if unknown:
+            raise SimulationError(
+                f"joints {unknown} are not in the hand URDF {self.urdf.name} "
+                f"(it has {', '.join(self.joint_names)})"
+            )
+        return np.array([self._index[n] for n in joint_names], dtype=np.int64)
+
+    def full_q(self, q: np.ndarray, index: np.ndarray) -> np.ndarray:
+        """A grasp's joint vector in simulated joint order; joints it does not name stay at 0."""
+        out = np.zeros(len(self.joint_names), dtype=np.float64)
+        out[index] = np.asarray(q, dtype=np.float64)
+        return out
+
+    def set_root_pose(self, rotation: np.ndarray, translation: np.ndarray) -> None:
+        self.robot.set_root_pose(pose_from_rt(self._sapien, rotation, translation))
+
+    def set_qpos(self, q: np.ndarray) -> None:
+        self.robot.set_qpos(np.asarray(q, dtype=np.float32))
+        self.robot.set_qvel(np.zeros(len(self.joints), dtype=np.float32))
+
+    def set_targets(self, q: np.ndarray) -> None:
+        for j, v in zip(self.joints, np.asarray(q, dtype=np.float64)):
+            j.set_drive_target(float(v))
+
+    def qpos(self) -> np.ndarray:
+        return np.asarray(self.robot.get_qpos(), dtype=np.float64)
+
+    def part_of_entity(self, entity) -> str | None:
+        link = self._link_entities.get(entity)
+        return None if link is None else self.part_of_link.get(link.name)
+
+    def is_hand_entity(self, entity) -> bool:
+        return entity in self._link_entities
+
+
+_EFFORT_CACHE: dict[Path, dict[str, float]] = {}
+
+
+def _urdf_efforts(urdf: Path) -> dict[str, float]:
+    """Joint name -> URDF ``<limit effort>`` (the real hand's torque limits)."""
+    if urdf not in _EFFORT_CACHE:
+        import xml.etree.ElementTree as ET
+
+        out: dict[str, float] = {}
+        try:
+            root = ET.parse(urdf).getroot()
+        except ET.ParseError as e:
+            raise SimulationError(f"{urdf}: not a readable URDF ({e})") from None
+        for joint in root.iter("joint"):
+            lim = joint.find("limit")
+            if lim is not None and lim.get("effort") is not None:
+                out[joint.get("name", "")] = float(lim.get("effort"))
+        _EFFORT_CACHE[urdf] = out
+    return _EFFORT_CACHE[urdf]
+
+
+def pose_from_rt(sapien, rotation: np.ndarray, translation: np.ndarray):
+    """A sapien.Pose from a rotation matrix and a translation."""
+    from scipy.spatial.transform import Rotation
+
+    R = np.asarray(rotation, dtype=np.float64).reshape(3, 3)
+    xyzw = Rotation.from_matrix(R).as_quat()
+    return sapien.Pose(
+        np.asarray(translation, dtype=np.float32).reshape(3),
+        np.array([xyzw[3], xyzw[0], xyzw[1], xyzw[2]], dtype=np.float32),
+    )
+
+
+class SimScene:
+    """One physics-only SAPIEN scene with one hand and (after :meth:`set_object`) one object.
+
+    A worker builds one and evaluates every grasp of an object in it: the object's body is
+    built once, the hand and object state are reset for each grasp.
+    """
+
+    def __init__(self, config: SimConfig | None = None, hand_urdf: str | os.PathLike | None = None) -> None:
+        sapien = _import_sapien()
+        import sapien.physx as physx
+
+        self.config = config or SimConfig()
+        scene_config = physx.PhysxSceneConfig()
+        scene_config.gravity = np.zeros(3, dtype=np.float32)
+        # Same inputs, same result whatever else the process did before.
+        scene_config.enable_enhanced_determinism = True
+        scene_config.bounce_threshold = 2.0
+        physx.set_scene_config(scene_config)
+        body_config = physx.PhysxBodyConfig()
+        body_config.solver_position_iterations = int(self.config.solver_position_iterations)
+        body_config.solver_velocity_iterations = int(self.config.solver_velocity_iterations)
+        body_config.sleep_threshold = 0.0  # a held object must never fall asleep mid-test
+        physx.set_body_config(body_config)
+        self.system = physx.PhysxCpuSystem()
+        self.scene = sapien.Scene([self.system])
+        self.scene.set_timestep(float(self.config.timestep))
+        self.material = physx.PhysxMaterial(
+            float(self.config.static_friction), float(self.config.dynamic_friction),
+            float(self.config.restitution),
+        )
+        self.hand = HandSim(self.scene, hand_urdf or default_hand_urdf(), self.config, self.material)
+        self.object = None  # touchgrasp.sim.object.SimObject
+        self.body = None  # its PhysxRigidDynamicComponent
+        self._sapien = sapien
+
+    def set_object(self, sim_object) -> None:
+        """Build ``sim_object`` (touchgrasp.sim.object.SimObject) as the scene's dynamic body."""
+        if self.object is not None and self.object.key == sim_object.key:
+            return
+        if self.body is not None:
+            self.scene.remove_entity(self.body.entity)
+        self.body = sim_object.build(self.scene, self.material, self.config)
+        self.object = sim_object
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.scene.step()
+
+    def contacts(self):
+        return self.scene.get_contacts()

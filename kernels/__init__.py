@@ -15,7 +15,8 @@ Distance fields (`sdf`):
     d distance / d p = sign * (p - closest) / |p - closest|, the face normal on the surface.
     sign: "normal" (pseudo-normal, watertight meshes), "winding" (generalised winding number,
     open meshes), "none" (unsigned); `query(..., signed=False)` gives the unsigned distance.
-    BatchedMeshSDF([(V, F), ...]).query(points [N,3], mesh_index [N]) over many meshes.
+    BatchedMeshSDF([(V, F), ...]).query(points [N,3], mesh_index [N]) over many meshes;
+    .penetration_depth(points [B,S,3], mesh_index [B]) -> [B,S] max(-sdf, 0), the lean query.
     sdf.grid(resolution=64) -> SDFGrid: dense grid, `sample(points)` trilinear (approximate).
 
 Per-area distances (`areas`):
@@ -37,9 +38,9 @@ Losses (`losses`):
 
 docs/kernels.md holds the equations, defaults, accuracy of the grid and the benchmarks.
 """
-from touchgrasp.kernels.areas import AreaDistances, AreaSet, BatchedAreaSet, TaskAreas
-from touchgrasp.kernels.grid import SDFGrid
-from touchgrasp.kernels.losses import (
+from .areas import AreaDistances, AreaSet, BatchedAreaSet, TaskAreas
+from .grid import SDFGrid
+from .losses import (
     TERMS,
     LossConfig,
     angle_loss,
@@ -50,7 +51,7 @@ from touchgrasp.kernels.losses import (
     self_collision_loss,
     semantic_losses,
 )
-from touchgrasp.kernels.sdf import SIGN_METHODS, BatchedMeshSDF, MeshSDF, SDFQuery
+from .sdf import SIGN_METHODS, BatchedMeshSDF, MeshSDF, SDFQuery
 
 __all__ = [
     "AreaDistances",

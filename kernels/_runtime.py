@@ -73,7 +73,7 @@ def wp_kernels():
     mod = _state.get("kernels")
     if mod is None:
         warp()
-        from touchgrasp.kernels import _wp_kernels as mod
+        from . import _wp_kernels as mod
 
         _state["kernels"] = mod
     return mod
@@ -107,6 +107,10 @@ def launch(kernel, dim, inputs, device: torch.device) -> None:
 
 
 def as_wp(t: torch.Tensor, dtype=None):
-    """Zero-copy view of a contiguous torch tensor as a Warp array."""
+    """Zero-copy view of a contiguous torch tensor as a Warp array descriptor.
+
+    The bare descriptor (return_ctype) skips building a wp.array object: launches take it as is,
+    and at small batch sizes the wrapping would cost more than the kernel.
+    """
     wp = warp()
-    return wp.from_torch(t, dtype=dtype, requires_grad=False)
+    return wp.from_torch(t, dtype=dtype, requires_grad=False, return_ctype=True)

@@ -215,3 +215,67 @@ def query_areas(
     if a_rep >= 0 and best_rep > ON_SURFACE:
         g = (p - c_rep) / best_rep
     rep_grad[b, j] = g
+
+
+@wp.func
+def _write_depth(
+    b: int,
+    s: int,
+    mesh: wp.uint64,
+    p: wp.vec3,
+    found: bool,
+    sign: float,
+    face: int,
+    u: float,
+    v: float,
+    depth: wp.array2d(dtype=float),
+    grad: wp.array2d(dtype=wp.vec3),
+):
+    d = float(0.0)
+    g = wp.vec3(0.0, 0.0, 0.0)
+    if found and sign < 0.0:
+        c = wp.mesh_eval_position(mesh, face, u, v)
+        d = wp.length(p - c)
+        if d > ON_SURFACE:
+            g = (p - c) / d
+        else:
+            g = -wp.mesh_eval_face_normal(mesh, face)
+    depth[b, s] = d
+    grad[b, s] = g
+
+
+# The penetration loss needs only the depth below the surface (-sdf where sdf < 0) and its
+# gradient: these kernels write 16 bytes per sample instead of a full query's 48.
+@wp.kernel
+def depth_sign_normal(
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_index: wp.array(dtype=wp.int32),
+    points: wp.array2d(dtype=wp.vec3),
+    max_dist: float,
+    epsilon: float,
+    depth: wp.array2d(dtype=float),
+    grad: wp.array2d(dtype=wp.vec3),
+):
+    b, s = wp.tid()
+    mesh = meshes[mesh_index[b]]
+    p = points[b, s]
+    q = wp.mesh_query_point_sign_normal(mesh, p, max_dist, epsilon)
+    _write_depth(b, s, mesh, p, q.result, q.sign, q.face, q.u, q.v, depth, grad)
+
+
+@wp.kernel
+def depth_sign_winding(
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_index: wp.array(dtype=wp.int32),
+    points: wp.array2d(dtype=wp.vec3),
+    max_dist: float,
+    accuracy: float,
+    threshold: float,
+    depth: wp.array2d(dtype=float),
+    grad: wp.array2d(dtype=wp.vec3),
+):
+    b, s = wp.tid()
+    mesh = meshes[mesh_index[b]]
+    p = points[b, s]
+    q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist, accuracy, threshold)
+    _write_depth(b, s, mesh, p, q.result, q.sign, q.face, q.u, q.v, depth, grad)

@@ -19,8 +19,8 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from touchgrasp.kernels import _runtime
-from touchgrasp.kernels._geometry import mesh_arrays
+from . import _runtime
+from ._geometry import mesh_arrays
 
 
 @dataclass
@@ -191,6 +191,8 @@ class BatchedAreaSet:
                 "touch": wp.array(self._touch, dtype=wp.int32, device=wdev),
                 "functional": wp.array(self._functional, dtype=wp.int32, device=wdev),
             }
+            # the build ran on Warp's stream and queries run on torch's: finish it first
+            wp.synchronize_device(wdev)
             self._per_device[device] = entry
         return entry
 

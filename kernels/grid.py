@@ -24,7 +24,14 @@ class SDFGrid:
     @classmethod
     def from_sdf(cls, sdf, resolution: int = 64, padding: float = 0.01, device=None,
                  chunk: int = 1 << 18) -> "SDFGrid":
-        """Sample a MeshSDF on a resolution^3 grid over its bounding box grown by `padding`."""
+        """Sample a MeshSDF's mesh on a resolution^3 grid over its bounding box + `padding`.
+
+        The nodes take their sign from the winding number whatever the MeshSDF's sign method:
+        grid nodes often fall on symmetry planes and centres of objects, exactly where the
+        pseudo-normal sign is undecided (many faces at the same distance).
+        """
+        from .sdf import BatchedMeshSDF
+
         if int(resolution) < 2:
             raise ValueError(f"grid resolution must be at least 2, got {resolution}")
         r = int(resolution)
@@ -37,10 +44,12 @@ class SDFGrid:
                 for i in range(3)]
         nodes = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, 3)
         bound = float(np.linalg.norm(hi - lo)) + 1e-3
+        exact = BatchedMeshSDF([(sdf.vertices, sdf.faces)], device=dev, max_dist=bound,
+                               sign="none" if sdf.sign == "none" else "winding")
         out = torch.empty(nodes.shape[0], dtype=torch.float32, device=dev)
         with torch.no_grad():
             for s in range(0, nodes.shape[0], chunk):
-                out[s:s + chunk] = sdf.query(nodes[s:s + chunk], max_dist=bound).distance
+                out[s:s + chunk] = exact.query(nodes[s:s + chunk], 0).distance
         return cls(
             values=out.reshape(r, r, r),
             origin=torch.tensor(lo, dtype=torch.float32, device=dev),

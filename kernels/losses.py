@@ -11,8 +11,8 @@ from typing import Sequence
 
 import torch
 
-from touchgrasp.kernels.areas import AreaDistances, BatchedAreaSet
-from touchgrasp.kernels.sdf import BatchedMeshSDF, MeshSDF
+from .areas import AreaDistances, BatchedAreaSet
+from .sdf import BatchedMeshSDF, MeshSDF
 
 
 @dataclass
@@ -179,10 +179,8 @@ def _flat_index(index, b: int, s: int, device) -> "torch.Tensor | int":
 
 
 def _signed_term(field_: BatchedMeshSDF, points, object_index, max_dist) -> torch.Tensor:
-    b, s = points.shape[:2]
-    r = field_.query(points.reshape(-1, 3), _flat_index(object_index, b, s, points.device),
-                     max_dist=max_dist)
-    return penetration_loss(r.distance.reshape(b, s), r.far.reshape(b, s))
+    depth = field_.penetration_depth(points, object_index, max_dist=max_dist)
+    return depth.sum(-1)
 
 
 def _contact_term(field_: BatchedMeshSDF, points, object_index, mask) -> torch.Tensor:

@@ -13,8 +13,8 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from touchgrasp.kernels import _runtime
-from touchgrasp.kernels._geometry import mesh_arrays, query_points
+from . import _runtime
+from ._geometry import mesh_arrays, query_points
 
 SIGN_METHODS = ("normal", "winding", "none")
 
@@ -53,6 +53,19 @@ class _MeshQueryFn(torch.autograd.Function):
     def backward(ctx, grad_distance, *unused):
         (direction,) = ctx.saved_tensors
         return grad_distance.unsqueeze(-1) * direction, None, None, None, None
+
+
+class _DepthFn(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, points, mesh_index, field, max_dist):
+        depth, direction = field._launch_depth(points, mesh_index, max_dist)
+        ctx.save_for_backward(direction)
+        return depth
+
+    @staticmethod
+    def backward(ctx, grad_depth):
+        (direction,) = ctx.saved_tensors
+        return grad_depth.unsqueeze(-1) * direction, None, None, None
 
 
 class BatchedMeshSDF:
@@ -122,6 +135,8 @@ class BatchedMeshSDF:
                                      support_winding_number=self.sign == "winding"))
             ids = wp.array(np.array([m.id for m in built], dtype=np.uint64), dtype=wp.uint64,
                            device=wdev)
+            # the build ran on Warp's stream and queries run on torch's: finish it first
+            wp.synchronize_device(wdev)
             entry = (built, ids)
             self._per_device[device] = entry
         return entry
@@ -148,21 +163,7 @@ class BatchedMeshSDF:
         p = query_points(points, "BatchedMeshSDF.query")
         device = _runtime.torch_device(p.device)
         n = p.shape[0]
-        if isinstance(mesh_index, (int, np.integer)):
-            idx = torch.full((n,), int(mesh_index), dtype=torch.int32, device=device)
-            if not 0 <= int(mesh_index) < self.num_meshes:
-                raise ValueError(f"mesh index {int(mesh_index)} out of range [0, {self.num_meshes})")
-        else:
-            if not isinstance(mesh_index, torch.Tensor) or mesh_index.shape != (n,):
-                raise ValueError(f"mesh_index must be an int or a [{n}] tensor")
-            if mesh_index.is_floating_point():
-                raise ValueError("mesh_index must be an integer tensor")
-            idx = mesh_index.to(device=device, dtype=torch.int32).contiguous()
-            if device.type == "cpu" and n and (int(idx.min()) < 0 or int(idx.max()) >= self.num_meshes):
-                raise ValueError(
-                    f"mesh_index must lie in [0, {self.num_meshes}), found "
-                    f"{int(idx.min())}..{int(idx.max())}"
-                )
+        idx = self._mesh_index(mesh_index, n, device)
         bound = self.max_dist if max_dist is None else float(max_dist)
         if not bound > 0:
             raise ValueError(f"max_dist must be positive, got {bound}")
@@ -175,6 +176,69 @@ class BatchedMeshSDF:
             face=face.to(torch.int64),
             far=far.to(torch.bool),
         )
+
+    def penetration_depth(
+        self,
+        points: torch.Tensor,
+        mesh_index: "torch.Tensor | int",
+        *,
+        max_dist: float | None = None,
+    ) -> torch.Tensor:
+        """Depth below the surface, max(-sdf, 0), of points [B,S,3]; mesh_index [B] or int.
+
+        The lean form of `query` for the penetration loss: [B,S] depth, differentiable, zero
+        outside and for points with no face within max_dist. Needs a signed method.
+        """
+        if self.sign == "none":
+            raise ValueError("penetration_depth needs a signed BatchedMeshSDF (sign 'normal' or "
+                             "'winding'), this one has sign='none'")
+        if not isinstance(points, torch.Tensor) or points.ndim != 3 or points.shape[-1] != 3 \
+                or not points.is_floating_point():
+            shape = tuple(points.shape) if isinstance(points, torch.Tensor) else None
+            raise ValueError(f"penetration_depth: points must be a float [B,S,3] tensor, got {shape}")
+        dtype = points.dtype
+        p = points.to(torch.float32).contiguous()
+        idx = self._mesh_index(mesh_index, p.shape[0], _runtime.torch_device(p.device))
+        bound = self.max_dist if max_dist is None else float(max_dist)
+        if not bound > 0:
+            raise ValueError(f"max_dist must be positive, got {bound}")
+        return _DepthFn.apply(p, idx, self, bound).to(dtype)
+
+    def _mesh_index(self, mesh_index, n: int, device: torch.device) -> torch.Tensor:
+        if isinstance(mesh_index, (int, np.integer)):
+            if not 0 <= int(mesh_index) < self.num_meshes:
+                raise ValueError(f"mesh index {int(mesh_index)} out of range [0, {self.num_meshes})")
+            return torch.full((n,), int(mesh_index), dtype=torch.int32, device=device)
+        if not isinstance(mesh_index, torch.Tensor) or mesh_index.shape != (n,) or \
+                mesh_index.is_floating_point():
+            raise ValueError(f"mesh_index must be an int or a [{n}] integer tensor")
+        idx = mesh_index.to(device=device, dtype=torch.int32).contiguous()
+        if device.type == "cpu" and n and (int(idx.min()) < 0 or int(idx.max()) >= self.num_meshes):
+            raise ValueError(
+                f"mesh_index must lie in [0, {self.num_meshes}), found "
+                f"{int(idx.min())}..{int(idx.max())}"
+            )
+        return idx
+
+    def _launch_depth(self, points, mesh_index, max_dist):
+        device = _runtime.torch_device(points.device)
+        _, ids = self._ensure(device)
+        b, s = points.shape[:2]
+        depth = torch.empty(b, s, dtype=torch.float32, device=device)
+        direction = torch.empty(b, s, 3, dtype=torch.float32, device=device)
+        if b * s == 0:
+            return depth, direction
+        wp = _runtime.warp()
+        k = _runtime.wp_kernels()
+        a = _runtime.as_wp
+        head = [ids, a(mesh_index, wp.int32), a(points, wp.vec3), float(max_dist)]
+        tail = [a(depth), a(direction, wp.vec3)]
+        if self.sign == "winding":
+            _runtime.launch(k.depth_sign_winding, (b, s),
+                            head + [self.winding_accuracy, self.winding_threshold] + tail, device)
+        else:
+            _runtime.launch(k.depth_sign_normal, (b, s), head + [self.epsilon] + tail, device)
+        return depth, direction
 
     def _launch(self, points, mesh_index, max_dist, sign):
         device = _runtime.torch_device(points.device)
@@ -253,11 +317,16 @@ class MeshSDF:
               signed: bool = True) -> SDFQuery:
         return self._batch.query(points, 0, max_dist=max_dist, signed=signed)
 
+    def penetration_depth(self, points: torch.Tensor, *, max_dist: float | None = None):
+        """max(-sdf, 0) of points [B,S,3] -> [B,S] (see BatchedMeshSDF.penetration_depth)."""
+        return self._batch.penetration_depth(points, 0, max_dist=max_dist)
+
     def grid(self, resolution: int = 64, padding: float = 0.01, device=None):
         """Dense signed-distance grid over the bounding box grown by `padding` (metres).
 
-        Built with this mesh's exact query (max_dist = the box diagonal, so no node is far).
+        Built with this mesh's exact query (max_dist = the box diagonal, so no node is far),
+        signed by the winding number.
         """
-        from touchgrasp.kernels.grid import SDFGrid
+        from .grid import SDFGrid
 
         return SDFGrid.from_sdf(self, resolution=resolution, padding=padding, device=device)

@@ -29,10 +29,11 @@ def sample_points(vertices, faces, seed=0, n_random=150):
     random = rng.uniform(lo - 0.3 * span, hi + 0.3 * span, size=(n_random, 3))
     vi = rng.choice(len(v), 30, replace=False)
     radial = v[vi] / np.linalg.norm(v[vi], axis=1, keepdims=True)
-    near_vertex = np.concatenate([v[vi] + 0.2 * R * radial, v[vi] - 0.05 * R * radial])
+    near_vertex = np.concatenate([v[vi] + 0.2 * R * radial, v[vi] - 0.05 * R * radial,
+                                  v[vi] + 5e-3 * R * radial])
     fi = rng.choice(len(f), 30, replace=False)
     mid = 0.5 * (v[f[fi, 0]] + v[f[fi, 1]])
-    near_edge = np.concatenate([mid * 1.1, mid * 0.97])
+    near_edge = np.concatenate([mid * 1.1, mid * 0.97, mid * 1.005])
     return np.concatenate([random, near_vertex, near_edge])
 
 
@@ -233,6 +234,31 @@ def test_empty_query_and_bad_input():
     batch = BatchedMeshSDF([(v, f)])
     with pytest.raises(ValueError, match="mesh_index"):
         batch.query(torch.zeros(2, 3), torch.tensor([0, 1]))
+
+
+@pytest.mark.parametrize("sign", ["normal", "winding"])
+def test_penetration_depth_is_the_depth_inside_with_its_gradient(sign):
+    meshes = [noisy_sphere(2, seed=0), noisy_sphere(1, radius=0.03, seed=1)]
+    batch = BatchedMeshSDF(meshes, sign=sign)
+    rng = np.random.default_rng(9)
+    pts = rng.uniform(-0.04, 0.04, size=(3, 80, 3))
+    index = torch.tensor([1, 0, 1])
+    p = torch.tensor(pts, dtype=torch.float32, requires_grad=True)
+    depth = batch.penetration_depth(p, index)
+    (g,) = torch.autograd.grad((depth * torch.arange(80.0)).sum(), p)
+    for b in range(3):
+        v, f = meshes[int(index[b])]
+        q = torch.tensor(pts[b], requires_grad=True)
+        sd, _, _, amb, w = signed_brute(q, v, f)
+        ref = torch.relu(-sd)
+        (g_ref,) = torch.autograd.grad((ref * torch.arange(80.0, dtype=torch.float64)).sum(), q)
+        clear = (~amb & ((w - 0.5).abs() > 0.1) & (sd.abs() > 1e-4)).numpy()
+        np.testing.assert_allclose(depth[b].detach().numpy()[clear], ref.detach().numpy()[clear],
+                                   atol=2e-6)
+        np.testing.assert_allclose(g[b].numpy()[clear], g_ref.numpy()[clear], atol=1e-3)
+        assert (ref > 0).sum() > 10 and (ref == 0).sum() > 10
+    with pytest.raises(ValueError, match="signed"):
+        BatchedMeshSDF(meshes, sign="none").penetration_depth(p, index)
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")

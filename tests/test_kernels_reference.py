@@ -54,7 +54,8 @@ def unsigned_brute(points, vertices, faces, face_subset=None):
     """(distance [N], closest [N,3], face [N], ambiguous [N]) by brute force over all faces.
 
     Differentiable w.r.t. points (autograd through the min). `ambiguous` marks points whose
-    nearest faces disagree on the closest point (medial axis: the gradient is not unique).
+    nearest faces (within float32 reach of the minimum) disagree on the closest point (medial
+    axis, or faces meeting at a crease: the gradient is not unique at float32 precision).
     """
     faces = np.asarray(faces)
     idx = np.arange(len(faces)) if face_subset is None else np.asarray(face_subset)
@@ -67,7 +68,9 @@ def unsigned_brute(points, vertices, faces, face_subset=None):
     with torch.no_grad():
         near = d <= dist.unsqueeze(1) + 1e-7
         spread = ((c - closest.unsqueeze(1)).norm(dim=-1) * near).amax(1)
-        ambiguous = spread > 1e-5
+        # closest points differing by more than float32 resolves, or by enough to turn the
+        # direction (p - c)/|p - c| noticeably: either way the kernel may pick the other face
+        ambiguous = (spread > 1e-5) | (spread > 5e-5 * dist)
     return dist, closest, torch.as_tensor(idx)[j], ambiguous
 
 

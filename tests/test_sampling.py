@@ -99,6 +99,9 @@ def test_deterministic_per_seed_and_task():
         sample_points(ann, task="nope")
     with pytest.raises(AnnotationError, match="at least 1"):
         sample_points(ann, n=0)
+    ann.add_task("partial", [Area("some", 0, [0, 1, 2])])
+    with pytest.raises(AnnotationError, match="task 'partial': 11 faces in no area"):
+        sample_points(ann, task="partial")
 
 
 def test_area_point_sets():

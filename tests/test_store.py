@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -101,17 +102,19 @@ def test_round_trip(tmp_path, ext):
             np.testing.assert_array_equal(x.faces, y.faces)
 
 
-@pytest.mark.parametrize("ext", ["usda", "usdc"])
-def test_deterministic_bytes_across_processes(tmp_path, ext):
+def test_deterministic_bytes_across_processes(tmp_path):
+    # One child process writes both formats (a fresh USD runtime: no shared caches or tokens).
     ann = make_annotation()
-    a = save(ann, tmp_path / f"a.{ext}")
+    mine = [save(ann, tmp_path / f"a.{ext}") for ext in ("usda", "usdc")]
     code = (
         "import sys; sys.path.insert(0, %r); from test_store import make_annotation;"
-        "from touchgrasp.dataset import save; save(make_annotation(), %r)"
-        % (str(__import__("pathlib").Path(__file__).parent), str(tmp_path / f"b.{ext}"))
+        "from touchgrasp.dataset import save; a = make_annotation();"
+        "save(a, %r); save(a, %r)"
+        % (str(Path(__file__).parent), str(tmp_path / "b.usda"), str(tmp_path / "b.usdc"))
     )
     subprocess.run([sys.executable, "-c", code], check=True)
-    assert a.read_bytes() == (tmp_path / f"b.{ext}").read_bytes()
+    assert mine[0].read_bytes() == (tmp_path / "b.usda").read_bytes()
+    assert mine[1].read_bytes() == (tmp_path / "b.usdc").read_bytes()
 
 
 def test_refuses_overwrite(tmp_path):
@@ -228,6 +231,11 @@ BAD = [
      "code -3 is outside 20 bits"),
     ("code_text", lambda s: sub(s, "use__handle").GetAttribute("touchgrasp:codeText").Set(TRIGGER),
      f"area 'handle': codeText '{TRIGGER}' disagrees with code"),
+    ("no_code_text", lambda s: sub(s, "use__handle").RemoveProperty("touchgrasp:codeText"),
+     "area 'handle': no touchgrasp:codeText attribute"),
+    ("code_not_int", lambda s: (sub(s, "use__handle").RemoveProperty("touchgrasp:code"),
+                               sub(s, "use__handle").CreateAttribute("touchgrasp:code", Sdf.ValueTypeNames.String).Set("7")),
+     "area 'handle': touchgrasp:code must be an int, found str"),
     ("category", lambda s: s.GetPrimAtPath("/Object").GetAttribute("touchgrasp:category").Set("spaceship"),
      "unknown category 'spaceship'"),
     ("family_type", lambda s: UsdGeom.Subset.SetFamilyType(

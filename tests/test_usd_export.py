@@ -42,27 +42,34 @@ def _origin(xyz, rpy):
     return M
 
 
+def _chain_poses(value):
+    poses = {"forearm": np.eye(4)}
+    pending = list(SHADOW_HAND.joints)
+    while pending:
+        for j in list(pending):
+            if j.parent in poses:
+                M = poses[j.parent] @ _origin(j.xyz, j.rpy)
+                if j.axis is not None:
+                    Rj = np.eye(4)
+                    Rj[:3, :3] = _rot(j.axis, value.get(j.name, 0.0))
+                    M = M @ Rj
+                poses[j.child] = M
+                pending.remove(j)
+    return poses
+
+
 def reference_fk(q, R, T, joint_names):
-    """Brute-force FK over the description: link name -> [N,4,4], the palm placed at (R, T)."""
+    """Brute-force FK over the description: link name -> [N,4,4]. (R, T) place the palm as it
+    is with the wrist joints at zero (HandModel's convention), so the forearm does not move
+    with the wrist."""
     out: dict[str, list] = {}
+    palm_at_zero = _chain_poses({})[BASE_LINK]
     for n in range(q.shape[0]):
-        value = dict(zip(joint_names, q[n]))
-        poses = {"forearm": np.eye(4)}
-        pending = list(SHADOW_HAND.joints)
-        while pending:
-            for j in list(pending):
-                if j.parent in poses:
-                    M = poses[j.parent] @ _origin(j.xyz, j.rpy)
-                    if j.axis is not None:
-                        Rj = np.eye(4)
-                        Rj[:3, :3] = _rot(j.axis, value.get(j.name, 0.0))
-                        M = M @ Rj
-                    poses[j.child] = M
-                    pending.remove(j)
+        poses = _chain_poses(dict(zip(joint_names, q[n])))
         base = np.eye(4)
         base[:3, :3] = R[n]
         base[:3, 3] = T[n]
-        shift = base @ np.linalg.inv(poses[BASE_LINK])
+        shift = base @ np.linalg.inv(palm_at_zero)
         for k, v in poses.items():
             out.setdefault(k, []).append(shift @ v)
     return {k: np.stack(v) for k, v in out.items()}
@@ -173,11 +180,11 @@ def test_every_variant_matches_forward_kinematics(case, tmp_path):
         mid = _link_world(st, 1.5 * FPS)
         for name in ("ffdistal", "thdistal", "lfdistal"):
             np.testing.assert_allclose(mid[name], ref_mid[name][0], atol=1e-5)
-        # At the start the palm is 10 cm farther from the object's centre than at the grasp.
-        start = _link_world(st, 0.0)["palm"][:3, 3]
-        at = ref["palm"][0][:3, 3]
-        centre = case[1].vertices.mean(axis=0)
-        assert np.linalg.norm(start - centre) == pytest.approx(np.linalg.norm(at - centre) + 0.10, abs=1e-5)
+        # At the start the whole hand is backed off 10 cm along the centre -> palm line.
+        start = _link_world(st, 0.0)["forearm"][:3, 3]
+        at = ref["forearm"][0][:3, 3]
+        away = gs.T[i] - case[1].vertices.mean(axis=0)
+        np.testing.assert_allclose(start - at, 0.10 * away / np.linalg.norm(away), atol=1e-5)
 
 
 def test_per_grasp_attributes_and_contacts(case, tmp_path):
@@ -279,3 +286,102 @@ def test_export_refuses_overwrite_and_bad_input(case, tmp_path):
     bad = GraspSet("test_box", "press", CODE, ["NOPE"], np.zeros((1, 1)), np.eye(3)[None], np.zeros((1, 3)))
     with pytest.raises(TouchgraspError, match="NOPE"):
         build_stage(bad, ann, tree, lambda q, R, T: None)
+
+
+def _hand_model():
+    try:
+        from touchgrasp.hand import HandModel
+    except ImportError as e:  # pragma: no cover - the hand package is always shipped
+        pytest.fail(f"touchgrasp.hand.HandModel is not importable: {e}")
+    import torch
+
+    return HandModel.shadow(dtype=torch.float64, wrist=True)
+
+
+def test_export_scene_matches_hand_model(case, tmp_path):
+    import torch
+
+    gs, ann, _, contacts, _ = case
+    model = _hand_model()
+    out = export_scene(tmp_path / "scene.usdc", gs, ann, hand=model, contacts=contacts)
+    st = Usd.Stage.Open(str(out))
+    vset = st.GetDefaultPrim().GetVariantSets().GetVariantSet("grasp")
+    q = torch.as_tensor(gs.q, dtype=torch.float64)
+    expected = model.forward(q, torch.as_tensor(gs.R, dtype=torch.float64),
+                             torch.as_tensor(gs.T, dtype=torch.float64)).link_poses.numpy()
+    for i in range(len(gs)):
+        vset.SetVariantSelection(f"g{i:03d}")
+        got = _link_world(st, 2.0 * FPS)
+        assert set(got) == set(model.link_names)
+        for name, M in got.items():
+            np.testing.assert_allclose(M, expected[i, model.link_index(name)], atol=2e-6, err_msg=name)
+    # Geometry: one prim per collision primitive of the model, on the right link.
+    prims = model.collision_geometry()
+    geoms = [p for p in st.Traverse() if p.GetName().startswith("geom_")]
+    assert len(geoms) == len(prims)
+    assert sorted(g.GetParent().GetName() for g in geoms) == sorted(p.link for p in prims)
+
+
+def test_official_meshes_replace_primitives(case, tmp_path, shadow_urdf_reference):
+    gs, ann, _, _, _ = case
+    out = export_scene(tmp_path / "scene.usda", gs.subset([0]), ann, hand=_hand_model(),
+                       hand_meshes=shadow_urdf_reference)
+    st = Usd.Stage.Open(str(out))
+    meshes = [p for p in st.Traverse() if p.GetName().startswith("geom_") and p.IsA(UsdGeom.Mesh)]
+    parents = {m.GetParent().GetName() for m in meshes}
+    assert {"palm", "ffdistal", "thdistal"} <= parents
+    # The first mesh of the distal phalanx is the URDF's file, read back with trimesh.
+    import trimesh
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(shadow_urdf_reference).getroot()
+    link = next(l for l in root.findall("link") if l.get("name") == "ffdistal")
+    mesh_el = link.find("visual/geometry/mesh")
+    fname = mesh_el.get("filename").replace("package://", "")
+    scale = np.array([float(v) for v in mesh_el.get("scale", "1 1 1").split()])
+    ref = trimesh.load(shadow_urdf_reference.parent / fname, force="mesh", process=False)
+    prim = st.GetPrimAtPath(next(str(m.GetPath()) for m in meshes if m.GetParent().GetName() == "ffdistal"))
+    pts = np.array(UsdGeom.Mesh(prim).GetPointsAttr().Get())
+    np.testing.assert_allclose(pts, np.asarray(ref.vertices) * scale, atol=1e-6)
+
+
+def test_cli_export_usd(case, tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from touchgrasp.cli import cli
+    from touchgrasp.dataset import save
+
+    gs, ann, _, _, _ = case
+    save(ann, tmp_path / "objects" / "test_box.usda")
+    gs.save(tmp_path / "g.npz")
+    report = {"grasps": [{"success": bool(i % 2 == 0), "penetration_mm": 0.1 * i,
+                          "contacts": [{"point": [0.0, 0.0, 0.08], "normal": [0.0, 0.0, -1.0], "link": "thdistal"}] * i}
+                         for i in range(len(gs))]}
+    (tmp_path / "report.json").write_text(json.dumps(report))
+    out = tmp_path / "scene.usda"
+    args = ["export-usd", str(tmp_path / "g.npz"), "--objects", str(tmp_path / "objects"), "-o", str(out),
+            "--report", str(tmp_path / "report.json"), "--physics", "--quiet"]
+    r = CliRunner().invoke(cli, args)
+    assert r.exit_code == 0, r.output
+    st = Usd.Stage.Open(str(out))
+    assert st.GetPrimAtPath("/World/Hand").HasAPI(UsdPhysics.ArticulationRootAPI)
+    vset = st.GetDefaultPrim().GetVariantSets().GetVariantSet("grasp")
+    vset.SetVariantSelection("g002")
+    hand = st.GetPrimAtPath("/World/Hand")
+    assert hand.GetAttribute("touchgrasp:metric:success").Get() == 1.0
+    # the grasp file's own metric wins over the report's of the same name
+    assert hand.GetAttribute("touchgrasp:metric:penetration_mm").Get() == pytest.approx(gs.metrics["penetration_mm"][2])
+    pts = np.array(UsdGeom.Points(st.GetPrimAtPath("/World/Contacts")).GetPointsAttr().Get())
+    assert pts.shape == (2, 3)
+    # exists -> exit 2 with one line naming the file; --force replaces it
+    r = CliRunner().invoke(cli, args)
+    assert r.exit_code == 2 and "exists" in r.output and "Traceback" not in r.output
+    assert CliRunner().invoke(cli, args + ["--force"]).exit_code == 0
+    # a report for another grasp set is refused
+    (tmp_path / "short.json").write_text(json.dumps({"grasps": report["grasps"][:1]}))
+    short = [a if a != str(tmp_path / "report.json") else str(tmp_path / "short.json") for a in args]
+    r = CliRunner().invoke(cli, short + ["--force"])
+    assert r.exit_code == 2 and "1 grasps in the report" in r.output
+    assert CliRunner().invoke(cli, ["export-usd", "--help"]).exit_code == 0

@@ -30,6 +30,7 @@ from touchgrasp.codes import PARTS, SemanticCode
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.grasps import GraspSet
 from touchgrasp.io import check_writable
+from touchgrasp.usd.scene import GraspContacts as Contacts
 
 TIMELINE = "grasp"
 APPLICATION_ID = "touchgrasp"
@@ -49,15 +50,6 @@ def part_colors() -> np.ndarray:
         shade = 0.75 + 0.125 * phalanx if finger < 5 else 1.0
         out[k] = np.clip(_FINGER_RGB[finger] * shade, 0, 255)
     return out.astype(np.uint8)
-
-
-@dataclass
-class Contacts:
-    """Contacts of one grasp: points on the object and normals into it (object frame)."""
-
-    points: np.ndarray  # [K,3]
-    normals: np.ndarray  # [K,3]
-    links: list[str] | None = None  # the hand link of each contact, when known
 
 
 @dataclass
@@ -97,6 +89,7 @@ class Criterion:
 # carry is simply not judged.
 CRITERIA: tuple[Criterion, ...] = (
     Criterion("epsilon", "force closure (Ferrari-Canny ε > 0)", ">", 0.0),
+    Criterion("epsilon_sim", "force closure at the simulated contacts (ε > 0)", ">", 0.0),
     Criterion("qm", "force closure (QM > 0)", ">", 0.0),
     Criterion("penetration_mm", "penetration ≤ 1 mm", "<=", 1.0),
     Criterion("penetration_depth_mm", "penetration ≤ 1 mm", "<=", 1.0),
@@ -105,7 +98,7 @@ CRITERIA: tuple[Criterion, ...] = (
     Criterion("success", "stays in hand under ±x, ±y, ±z forces", ">=", 1.0),
     Criterion("code_satisfaction", "every code bit satisfied", ">=", 1.0),
     Criterion("wrong_contact", "no part touches an area whose code excludes it", "<=", 0.0),
-    Criterion("wrong_contacts", "no part touches an area whose code excludes it", "<=", 0.0),
+    Criterion("num_wrong_contact_parts", "no part touches an area whose code excludes it", "<=", 0.0),
 )
 
 
@@ -135,7 +128,7 @@ def nearest_area_points(annotation, task: str | None, keypoints: np.ndarray) -> 
 
 
 def summary_markdown(grasps: GraspSet, index: int, metrics: dict[str, float],
-                     criteria: Sequence[Criterion] = CRITERIA) -> str:
+                     criteria: Sequence[Criterion] = CRITERIA, notes: dict[str, str] | None = None) -> str:
     """The text panel of one grasp: its code in words, the metrics and pass/fail per criterion."""
     lines = [
         f"# Grasp {index} of {len(grasps)} — {grasps.object} / {grasps.task}",
@@ -150,6 +143,9 @@ def summary_markdown(grasps: GraspSet, index: int, metrics: dict[str, float],
         lines += ["| criterion | rule | value | result |", "|---|---|---|---|"]
         for c, v, ok in verdicts:
             lines.append(f"| {c.label} | `{c.describe()}` | {v:.4g} | {'PASS' if ok else 'FAIL'} |")
+        lines.append("")
+    if notes:
+        lines += [f"- **{k.replace('_', ' ')}**: {v}" for k, v in notes.items()]
         lines.append("")
     others = [k for k in sorted(metrics) if k not in {c.metric for c, _, _ in verdicts}]
     if others:
@@ -186,6 +182,29 @@ def friction_cone_lines(point: np.ndarray, normal: np.ndarray, mu: float, length
     return strips
 
 
+def pose_hand(grasps: GraspSet, hand=None) -> PosedHand:
+    """The hand of every grasp posed by ``HandModel.forward`` (default: the shipped Shadow Hand
+    with the joints the set has), with its collision geometry as link-frame meshes."""
+    import torch
+
+    from touchgrasp.usd.hand_tree import default_hand
+
+    model = hand if hand is not None else default_hand(grasps.joint_names)
+    names = list(grasps.joint_names)
+    absent = [j for j in model.joint_names if j not in names]
+    if absent:
+        raise TouchgraspError(f"grasp set of {grasps.object!r} has no values for joints {absent}")
+    q = grasps.q[:, [names.index(j) for j in model.joint_names]]
+    dtype = getattr(model, "dtype", torch.float64)
+    with torch.no_grad():
+        st = model.forward(torch.as_tensor(q, dtype=dtype), torch.as_tensor(grasps.R, dtype=dtype),
+                           torch.as_tensor(grasps.T, dtype=dtype))
+        poses = st.link_poses.double().cpu().numpy()
+        keypoints = st.keypoints.double().cpu().numpy()
+    meshes = {k: (np.asarray(m.vertices), np.asarray(m.faces)) for k, m in model.link_meshes().items()}
+    return PosedHand(list(model.link_names), poses, keypoints, meshes)
+
+
 # ------------------------------------------------------------------------------------ writer
 def log_review(
     rec,
@@ -195,6 +214,7 @@ def log_review(
     hand: PosedHand | None = None,
     contacts: Sequence[Contacts | None] | None = None,
     metrics: dict[str, np.ndarray] | None = None,
+    notes: Sequence[dict[str, str]] | None = None,
     friction_cones: bool = False,
     mu: float = 0.5,
     progress: bool = False,
@@ -290,7 +310,8 @@ def log_review(
         values = {k: float(v[i]) for k, v in all_metrics.items()}
         for k, v in values.items():
             rec.log(f"metrics/{rr.escape_entity_path_part(k)}", rr.Scalars(v))
-        rec.log("summary", rr.TextDocument(summary_markdown(grasps, i, values),
+        rec.log("summary", rr.TextDocument(summary_markdown(grasps, i, values,
+                                                            notes=None if notes is None else notes[i]),
                                            media_type=rr.MediaType.MARKDOWN))
 
     rec.send_blueprint(rrb.Blueprint(

@@ -19,6 +19,11 @@ COMMAND_MODULES = [
     "annotate",
     "objects",
     "demo",
+    "export_usd",
+    "review",
+    "train", "eval_model", "predict",
+    "evaluate",
+    "hand",
 ]
 
 

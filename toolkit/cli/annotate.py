@@ -1,4 +1,4 @@
-"""`touchgrasp annotate`: turn a recipe (TOML) into an annotation USD file."""
+"""`touchgrasp annotate`: turn a recipe (TOML or YAML) into an annotation USD file."""
 from __future__ import annotations
 
 from pathlib import Path

@@ -4,6 +4,7 @@ torch Dataset, is imported on first use because torch is heavy."""
 from __future__ import annotations
 
 from touchgrasp.dataset.annotation import Area, ObjectAnnotation, Task
+from touchgrasp.dataset.recipes import annotate, read_recipe
 from touchgrasp.dataset.sampling import PointSample, sample_area_points, sample_points
 from touchgrasp.dataset.split import Split, load_split, split
 from touchgrasp.dataset.store import check, find_annotations, load, save
@@ -15,10 +16,12 @@ __all__ = [
     "PointSample",
     "Split",
     "Task",
+    "annotate",
     "check",
     "find_annotations",
     "load",
     "load_split",
+    "read_recipe",
     "sample_area_points",
     "sample_points",
     "save",

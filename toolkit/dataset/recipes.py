@@ -1,4 +1,4 @@
-"""Annotation by script: a TOML recipe → an ObjectAnnotation (docs/annotation.md).
+"""Annotation by script: a TOML (or YAML) recipe → an ObjectAnnotation (docs/annotation.md).
 
 A recipe names the mesh (a path relative to the recipe, or ``ycb:NAME`` under the YCB root),
 its units and pose normalisation, the category, and per task an ordered list of areas, each a
@@ -53,8 +53,21 @@ class Recipe:
     def _lines(self) -> list[str]:
         return self.text.splitlines()
 
+    @property
+    def is_yaml(self) -> bool:
+        return self.path.suffix in (".yaml", ".yml")
+
     def line_of_key(self, key: str, table: str | None = None) -> int | None:
-        """1-based line of ``key = ...`` (inside ``[table]`` when given)."""
+        """1-based line of ``key = ...`` (inside ``[table]`` when given; YAML: ``key:``)."""
+        if self.is_yaml:
+            pat = re.compile(rf"^\s*{re.escape(key)}\s*:")
+            start = 0
+            if table is not None:
+                start = next((i for i, l in enumerate(self._lines()) if re.match(rf"^{re.escape(table)}\s*:", l)), 0)
+            for i, line in enumerate(self._lines()[start:], start + 1):
+                if pat.match(line):
+                    return i
+            return None
         current = None
         for i, line in enumerate(self._lines(), 1):
             s = line.strip()
@@ -66,7 +79,10 @@ class Recipe:
         return None
 
     def line_of_task(self, task: str) -> int | None:
-        pat = re.compile(rf"^\s*\[\[?\s*tasks\.[\"']?{re.escape(task)}[\"']?(\.areas)?\s*\]\]?")
+        if self.is_yaml:
+            pat = re.compile(rf"^\s+[\"']?{re.escape(task)}[\"']?\s*:")
+        else:
+            pat = re.compile(rf"^\s*\[\[?\s*tasks\.[\"']?{re.escape(task)}[\"']?(\.areas)?\s*\]\]?")
         for i, line in enumerate(self._lines(), 1):
             if pat.match(line):
                 return i
@@ -82,7 +98,7 @@ class Recipe:
                 if seen == index:
                     return i
         if name is not None:
-            pat = re.compile(rf"\bname\s*=\s*[\"']{re.escape(str(name))}[\"']")
+            pat = re.compile(rf"\bname\s*[=:]\s*[\"']?{re.escape(str(name))}[\"']?\s*(#.*)?$")
             for i, line in enumerate(self._lines(), 1):
                 if pat.search(line):
                     return i
@@ -105,11 +121,23 @@ def read_recipe(path: str | os.PathLike) -> Recipe:
         raise RecipeError(f"{path}: no such recipe file") from None
     except (OSError, UnicodeDecodeError) as e:
         raise RecipeError(f"{path}: cannot read the recipe ({e})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        m = re.search(r"line (\d+)", str(e))
-        raise RecipeError(f"{path}:{m.group(1) if m else '?'}: not valid TOML ({e})") from None
+    if path.suffix in (".yaml", ".yml"):
+        import yaml
+
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            mark = getattr(e, "problem_mark", None)
+            line = mark.line + 1 if mark is not None else "?"
+            raise RecipeError(f"{path}:{line}: not valid YAML ({str(e).splitlines()[0]})") from None
+        if not isinstance(data, dict):
+            raise RecipeError(f"{path}: a recipe is a mapping of keys (category, mesh, tasks)")
+    else:
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as e:
+            m = re.search(r"line (\d+)", str(e))
+            raise RecipeError(f"{path}:{m.group(1) if m else '?'}: not valid TOML ({e})") from None
     r = Recipe(path, text, data)
     extra = set(data) - _TOP_KEYS
     if extra:

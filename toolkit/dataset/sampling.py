@@ -72,6 +72,10 @@ class _Surface:
 
     def __init__(self, ann: ObjectAnnotation):
         self.ann = ann
+        if ann.num_faces and (ann.faces.min() < 0 or ann.faces.max() >= len(ann.vertices)):
+            raise AnnotationError(f"object {ann.name!r}: face index out of range")
+        if not np.all(np.isfinite(ann.vertices)):
+            raise AnnotationError(f"object {ann.name!r}: non-finite vertex coordinate")
         self.areas, self.normals = face_areas_normals(ann.vertices, ann.faces)
         self.cdf = np.cumsum(self.areas)
         if ann.num_faces == 0 or not self.cdf[-1] > 0:
@@ -81,6 +85,12 @@ class _Surface:
         ann = self.ann
         t = ann.task(task)
         face_area = t.face_area(ann.num_faces)
+        if face_area.min() < 0:
+            # A face without an area would silently take the last area's code.
+            raise AnnotationError(
+                f"object {ann.name!r}, task {t.name!r}: {int((face_area < 0).sum())} faces in no "
+                "area (the areas must partition the faces)"
+            )
         codes = np.array([int(a.code) for a in t.areas], dtype=np.int64)
         pts, nrm, face = _draw(ann.vertices, ann.faces, self.cdf, self.normals, n, rng)
         area = face_area[face]
@@ -133,3 +143,79 @@ def sample_area_points(
         pts, _, _ = _draw(ann.vertices, faces, w, np.zeros((len(faces), 3)), n, rng)
         out[a.name] = pts.astype(np.float32)
     return out
+
+
+def _object_seed(seed: int, name: str) -> list[int]:
+    import hashlib
+
+    # Seeded by name, not position: adding objects to a folder leaves the others' points alone.
+    return [int(seed), int.from_bytes(hashlib.sha256(name.encode()).digest()[:4], "little")]
+
+
+def sample_dataset(
+    anns: list[ObjectAnnotation],
+    n: int = 2048,
+    seed: int = 0,
+    task: str | None = None,
+    all_tasks: bool = False,
+    per_area: int = 0,
+    progress=None,
+) -> dict[str, np.ndarray]:
+    """Arrays for a samples file, one row per (object, task).
+
+    Keys: ``object``, ``category``, ``task`` [R] str; ``points``, ``normals`` [R,n,3] float32;
+    ``face`` [R,n] int32; ``area`` [R,n] int16; ``code`` [R,n] int32; ``area_names`` [R,K] str
+    and ``area_codes`` [R,K] int32 (K = most areas of any row; padded with "" and -1); with
+    ``per_area`` > 0 also ``area_points`` [R,K,per_area,3] float32 (NaN where padded).
+    """
+    n = _check_n(n)
+    rows: list[tuple[ObjectAnnotation, str, PointSample]] = []
+    it = anns if progress is None else progress(anns)
+    for ann in it:
+        surf = _Surface(ann)
+        tasks = ann.task_names if all_tasks else [ann.task(task).name]
+        for t in tasks:
+            rng = np.random.default_rng(_object_seed(seed, f"{ann.name}\0{t}"))
+            rows.append((ann, t, surf.sample(t, n, rng)))
+    R = len(rows)
+    K = max((len(s.area_names) for _, _, s in rows), default=0)
+    out: dict[str, np.ndarray] = {
+        "object": np.array([a.name for a, _, _ in rows], dtype=str),
+        "category": np.array([a.category for a, _, _ in rows], dtype=str),
+        "task": np.array([t for _, t, _ in rows], dtype=str),
+        "points": np.stack([s.points for _, _, s in rows]) if R else np.zeros((0, n, 3), np.float32),
+        "normals": np.stack([s.normals for _, _, s in rows]) if R else np.zeros((0, n, 3), np.float32),
+        "face": np.stack([s.face for _, _, s in rows]).astype(np.int32) if R else np.zeros((0, n), np.int32),
+        "area": np.stack([s.area for _, _, s in rows]).astype(np.int16) if R else np.zeros((0, n), np.int16),
+        "code": np.stack([s.code for _, _, s in rows]).astype(np.int32) if R else np.zeros((0, n), np.int32),
+    }
+    names = np.full((R, K), "", dtype=object)
+    codes = np.full((R, K), -1, dtype=np.int32)
+    for r, (_, _, s) in enumerate(rows):
+        names[r, : len(s.area_names)] = s.area_names
+        codes[r, : len(s.area_codes)] = s.area_codes
+    out["area_names"] = names.astype(str)
+    out["area_codes"] = codes
+    if per_area > 0:
+        ap = np.full((R, K, int(per_area), 3), np.nan, dtype=np.float32)
+        for r, (ann, t, s) in enumerate(rows):
+            sets = sample_area_points(ann, t, per_area, seed=_object_seed(seed, f"{ann.name}\0{t}\0areas"))
+            for k, name in enumerate(s.area_names):
+                ap[r, k] = sets[name]
+        out["area_points"] = ap
+    return out
+
+
+def save_samples(arrays: dict[str, np.ndarray], path, overwrite: bool = False):
+    """Write ``sample_dataset`` arrays as an uncompressed .npz, atomically."""
+    from pathlib import Path
+
+    from touchgrasp.io import atomic_path
+
+    path = Path(path)
+    if path.suffix != ".npz":
+        raise AnnotationError(f"{path}: a samples file ends in .npz")
+    with atomic_path(path, overwrite=overwrite) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+    return path

@@ -276,8 +276,10 @@ def _component(spec, mesh):
     rank = spec["rank"]
     if isinstance(rank, bool) or not isinstance(rank, int) or rank < 0:
         raise SelectorError(f"component 'rank' must be an integer >= 0, found {rank!r}")
-    ids = np.unique(labels[labels >= 0])
-    area = np.array([mesh.face_areas[labels == i].sum() for i in ids])
+    inside = labels >= 0
+    area_of = np.bincount(labels[inside], weights=mesh.face_areas[inside])
+    ids = np.unique(labels[inside])
+    area = area_of[ids]
     order = ids[np.lexsort((ids, -area))]
     if rank >= len(order):
         raise SelectorError(f"component rank {rank} but the mesh has {len(order)} components")

@@ -264,13 +264,18 @@ def _read(path: Path) -> tuple[ObjectAnnotation | None, list[str]]:
         if value is None:
             problems.append(f"{where}: no touchgrasp:code attribute")
             continue
-        if not 0 <= int(value) <= MAX_CODE:
-            problems.append(f"{where}: code {int(value)} is outside 20 bits (0..{MAX_CODE})")
+        if isinstance(value, bool) or not isinstance(value, int):
+            problems.append(f"{where}: touchgrasp:code must be an int, found {type(value).__name__}")
             continue
-        code = SemanticCode.from_int(int(value))
+        if not 0 <= value <= MAX_CODE:
+            problems.append(f"{where}: code {value} is outside 20 bits (0..{MAX_CODE})")
+            continue
+        code = SemanticCode.from_int(value)
         text_attr = sp.GetAttribute("touchgrasp:codeText")
         text = text_attr.Get() if text_attr else None
-        if text is not None and text != str(code):
+        if text is None:
+            problems.append(f"{where}: no touchgrasp:codeText attribute (expected {str(code)!r})")
+        elif text != str(code):
             problems.append(
                 f"{where}: codeText {text!r} disagrees with code {int(code)} (= {str(code)!r})"
             )

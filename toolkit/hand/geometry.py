@@ -152,12 +152,13 @@ def sample_primitive(kind: str, size, n: int, rng: np.random.Generator) -> tuple
 
 
 def sample_link_surface(
-    prims: list[LinkPrimitive], n: int, rng: np.random.Generator, oversample: int = 16
+    prims: list[LinkPrimitive], n: int, rng: np.random.Generator, oversample: int = 8, even: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
     """n evenly spread points (and normals) on the surface of the union of a link's primitives.
 
     Dense uniform samples, minus those buried inside another primitive of the link, thinned by
-    farthest-point sampling so that spacing is even (what a penetration test needs).
+    farthest-point sampling so that spacing is even (what a penetration test needs); with
+    ``even=False`` a plain random subset.
     """
     areas = np.array([primitive_area(p.kind, p.size) for p in prims])
     dense = max(n * oversample, 256)
@@ -174,7 +175,7 @@ def sample_link_surface(
         pts.append(p)
         nrms.append(nm)
     p, nm = np.concatenate(pts), np.concatenate(nrms)
-    idx = farthest_point_indices(p, n)
+    idx = farthest_point_indices(p, n) if even else rng.choice(len(p), size=min(n, len(p)), replace=False)
     return p[idx], nm[idx]
 
 
@@ -182,14 +183,19 @@ def farthest_point_indices(p: np.ndarray, n: int, start: int = 0) -> np.ndarray:
     n = min(n, len(p))
     idx = np.empty(n, dtype=np.int64)
     idx[0] = start
-    d = np.linalg.norm(p - p[start], axis=1)
+    d = ((p - p[start]) ** 2).sum(1)
     for k in range(1, n):
         idx[k] = int(np.argmax(d))
-        d = np.minimum(d, np.linalg.norm(p - p[idx[k]], axis=1))
+        np.minimum(d, ((p - p[idx[k]]) ** 2).sum(1), out=d)
     return idx
 
 
 # -- self-collision spheres --------------------------------------------------------------------
+# Centre spacing in radii: at 1.5 r the union of spheres dips at most 0.34 r below the
+# primitive's surface between two centres, enough for self-collision, with few spheres.
+_SPACING = 1.5
+
+
 def primitive_spheres(prim: LinkPrimitive) -> tuple[np.ndarray, np.ndarray]:
     """Spheres (centres in the link frame, radii) inscribed in one primitive along its length."""
     kind, size = prim.kind, prim.size
@@ -198,7 +204,7 @@ def primitive_spheres(prim: LinkPrimitive) -> tuple[np.ndarray, np.ndarray]:
     elif kind in ("capsule", "cylinder"):
         r, length = size
         span = length if kind == "capsule" else max(length - 2 * r, 0.0)
-        k = max(2, int(math.ceil(span / r)) + 1) if span > 0 else 1
+        k = max(2, int(math.ceil(span / (_SPACING * r))) + 1) if span > 0 else 1
         z = np.linspace(-0.5 * span, 0.5 * span, k)
         local = np.stack((np.zeros(k), np.zeros(k), z), 1)
         radii = np.full(k, r)
@@ -208,7 +214,7 @@ def primitive_spheres(prim: LinkPrimitive) -> tuple[np.ndarray, np.ndarray]:
         axes = []
         for s in size:
             span = s - 2 * r
-            k = max(1, int(math.ceil(span / r)) + 1) if span > 1e-9 else 1
+            k = max(1, int(math.ceil(span / (_SPACING * r))) + 1) if span > 1e-9 else 1
             axes.append(np.linspace(-0.5 * span, 0.5 * span, k))
         local = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
         radii = np.full(len(local), r)
@@ -242,3 +248,56 @@ def check_primitive(p: Primitive, where: str) -> None:
     expected = {"box": 3, "sphere": 1, "capsule": 2, "cylinder": 2}
     if p.kind not in expected or len(p.size) != expected[p.kind] or min(p.size) <= 0:
         raise ValueError(f"{where}: bad primitive {p}")
+
+
+# -- link pairs that must not collide with each other ------------------------------------------
+def zero_pose_link_frames(desc: HandDescription) -> dict[str, np.ndarray]:
+    """4x4 frame of every link at q = 0, in the frame of the description's root link."""
+    by_child = {j.child: j for j in desc.joints}
+    frames: dict[str, np.ndarray] = {}
+
+    def frame(name: str) -> np.ndarray:
+        if name not in frames:
+            j = by_child.get(name)
+            frames[name] = np.eye(4) if j is None else frame(j.parent) @ origin_matrix(j.xyz, j.rpy)
+        return frames[name]
+
+    for link in desc.links:
+        frame(link.name)
+    return frames
+
+
+def excluded_link_pairs(desc: HandDescription, clearance: float = 1e-3, seed: int = 0) -> set[tuple[str, str]]:
+    """Link pairs (with geometry) left out of self-collision checks: neighbours (parent and
+    child, skipping links without geometry such as the knuckles and thbase in between), and
+    pairs whose geometry is closer than ``clearance`` at q = 0 (they are built touching)."""
+    by_child = {j.child: j.parent for j in desc.joints}
+    prims: dict[str, list[LinkPrimitive]] = {}
+    for p in link_primitives(desc):
+        prims.setdefault(p.link, []).append(p)
+
+    def geom_parent(name):
+        name = by_child.get(name)
+        while name is not None and name not in prims:
+            name = by_child.get(name)
+        return name
+
+    out = set()
+    for name in prims:
+        par = geom_parent(name)
+        if par is not None:
+            out.add(tuple(sorted((name, par))))
+    frames = zero_pose_link_frames(desc)
+    rng = np.random.default_rng(seed)
+    samples = {}
+    for name, ps in prims.items():
+        p, _ = sample_link_surface(ps, 2000, rng, oversample=1, even=False)
+        samples[name] = p @ frames[name][:3, :3].T + frames[name][:3, 3]
+    names = sorted(prims)
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            inv = np.linalg.inv(frames[b])
+            local = samples[a] @ inv[:3, :3].T + inv[:3, 3]
+            if link_sdf(prims[b], local).min() < clearance:
+                out.add((a, b))
+    return out

@@ -54,7 +54,7 @@ DEFAULTS: dict = {
         "stage1_epochs": 0,  # pre-training epochs on stable grasps (needs data.stable_grasps)
         "stable_grasps": "",  # folder of <object>.npz stable GraspSets for stage 1
         "best_of_k_weight": 0.9,  # weight of the best hypothesis; the rest share 1 - this
-        "log_every": 1,
+        "time_budget_min": 0.0,  # > 0: after epoch 1, cut the planned epochs to fit (schedule re-planned)
     },
     "loss": {
         "attraction": 1.0,

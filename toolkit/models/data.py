@@ -13,7 +13,6 @@ so a partial observation is still trained against the object, not against what t
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +21,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from touchgrasp.codes import NUM_BITS, SemanticCode, touch_bits_matrix
+from touchgrasp.codes import NUM_BITS, touch_bits_matrix
 from touchgrasp.dataset.annotation import ObjectAnnotation
 from touchgrasp.dataset.categories import CATEGORIES
 from touchgrasp.errors import TouchgraspError
@@ -219,32 +218,34 @@ def _bundled_root() -> Path:
     return Path(pkg.__file__).resolve().parent
 
 
-def _split_names(root: Path, split: str) -> list[str] | None:
+def _split_file(root: Path) -> Path | None:
     for cand in (root / "split.json", root / "data" / "split.json"):
         if cand.is_file():
-            data = json.loads(cand.read_text())
-            if split not in data:
-                raise DataError(f"{cand}: no split {split!r}; splits: {', '.join(data)}")
-            return [str(n) for n in data[split]]
+            return cand
     return None
 
 
 def load_objects(source: str = "bundled", split: str = "train", max_objects: int = 0) -> list[ObjectAnnotation]:
     """Annotations of one split: ``source`` is ``bundled`` or a folder of annotation USD files.
 
-    The folder's ``split.json`` ({"train": [names], "test": [names]}) chooses the objects; a
-    folder without one is used whole (``split`` = ``all``).
+    The folder's ``split.json`` (touchgrasp.dataset.split format) chooses the objects; split
+    ``all`` takes every file. A folder without a split file only has ``all`` (and ``train``,
+    which then means every object).
     """
     from touchgrasp import dataset
 
     root = _bundled_root() if source == "bundled" else Path(source)
     if not root.is_dir():
         raise DataError(f"{root}: no such folder of annotations")
-    files = sorted(p for p in root.rglob("*") if p.suffix in (".usda", ".usdc", ".usd"))
+    files = dataset.find_annotations(root)
     if not files:
         raise DataError(f"{root}: no annotation USD files found")
-    names = _split_names(root, split) if split != "all" else None
-    if names is not None:
+    split_path = _split_file(root) if split != "all" else None
+    if split_path is not None:
+        sp = dataset.load_split(split_path)
+        if split not in ("train", "test"):
+            raise DataError(f"{split_path}: no split {split!r}; splits: train, test")
+        names = list(sp.train if split == "train" else sp.test)
         by_stem = {p.stem: p for p in files}
         missing = [n for n in names if n not in by_stem]
         if missing:

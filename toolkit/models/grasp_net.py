@@ -18,6 +18,8 @@ _POSE = NUM_JOINTS + 6 + 3
 # Translations are predicted in decimetres: hand offsets from the object centre are ~0.1 m, so
 # outputs of order one keep the head well conditioned.
 _T_SCALE = 0.1
+# Initial hand placement: the functional area 4 cm in front of the palm, 5 cm up from the wrist.
+_PALM_STANDOFF, _PALM_MID = 0.04, 0.05
 # Coordinates enter the backbone in decimetres for the same reason.
 _XYZ_SCALE = 10.0
 
@@ -57,15 +59,19 @@ class GraspNet(nn.Module):
         self._init_hypotheses()
 
     def _init_hypotheses(self) -> None:
-        # Start the K hypotheses from K different rotations about Z (and tilts), so best-of-K has
-        # distinct candidates to choose from from the first step on.
+        # Start the K hypotheses from K palms around the object (rotations about Z), the coded
+        # area's centroid in front of the palm (palmar side is -y in the palm frame, fingers along +z),
+        # so best-of-K has distinct candidates to choose from from the first step on.
+        from touchgrasp.models.rotation import rotation_about_z
+
         last = self.head[-1]
         nn.init.normal_(last.weight, std=1e-3)
         bias = torch.zeros(self.K, _POSE)
         angles = torch.arange(self.K, dtype=torch.float32) * (2 * torch.pi / self.K)
-        from touchgrasp.models.rotation import rotation_about_z
-
-        bias[:, NUM_JOINTS : NUM_JOINTS + 6] = rotation_to_6d(rotation_about_z(angles))
+        R = rotation_about_z(angles)
+        bias[:, NUM_JOINTS : NUM_JOINTS + 6] = rotation_to_6d(R)
+        in_front = torch.tensor([0.0, -_PALM_STANDOFF, _PALM_MID])
+        bias[:, NUM_JOINTS + 6 :] = -(R @ in_front) / _T_SCALE
         with torch.no_grad():
             last.bias.copy_(bias.reshape(-1))
 
@@ -79,5 +85,11 @@ class GraspNet(nn.Module):
         g = torch.cat([global_pool(levels[-1]), code.to(levels[-1].feats.dtype)], -1)
         out = self.head(g).float().view(-1, self.K, _POSE)
         raw_q, r6, t = out[..., :NUM_JOINTS], out[..., NUM_JOINTS : NUM_JOINTS + 6], out[..., NUM_JOINTS + 6 :]
+        # translations are offsets from the centroid of the coded (functional) points seen, so
+        # every hypothesis starts at the area the code asks for; the object centre without one
+        w = (touch.amax(-1) * mask.to(touch.dtype)).float()
+        anchor = (w[..., None] * points.float()).sum(1) / w.sum(1, keepdim=True).clamp_min(1.0)
         q = self.q_lower + (self.q_upper - self.q_lower) * torch.sigmoid(raw_q)
-        return {"q": q, "rot6d": r6, "R": rotation_from_6d(r6), "T": t * _T_SCALE}
+        # rounding can put q one ulp past a limit; the hand's limits are exact
+        q = torch.maximum(torch.minimum(q, self.q_upper), self.q_lower)
+        return {"q": q, "rot6d": r6, "R": rotation_from_6d(r6), "T": anchor[:, None, :] + t * _T_SCALE}

@@ -46,21 +46,20 @@ def from_mesh_frame(R: torch.Tensor, T: torch.Tensor, rot_z: torch.Tensor, centr
 class HandAdapter:
     """The hand quantities the losses need, from touchgrasp.hand.HandModel, batched [N,...]."""
 
-    def __init__(self, device):
-        from touchgrasp.hand import HandModel
+    def __init__(self, device, num_surface_points: int = 512):
+        from touchgrasp.hand.model import HandModel
 
-        self.model = HandModel(device=device)
+        self.model = HandModel.shadow(device=device, num_surface_points=num_surface_points)
         self.device = device
 
     def __call__(self, q: torch.Tensor, R: torch.Tensor, T: torch.Tensor) -> dict:
-        out = self.model.forward(q, R, T)
-        spheres = self.model.collision_spheres
+        st = self.model.forward(q, R, T)
         return {
-            "keypoints": out.keypoints,
-            "surface_points": out.surface_points,
-            "sphere_centers": out.sphere_centers,
-            "sphere_radii": spheres.radii,
-            "sphere_pairs": spheres.pairs,
+            "keypoints": st.keypoints,
+            "surface_points": st.surface_points,
+            "sphere_centers": st.sphere_centers,
+            "sphere_radii": self.model.sphere_radii,
+            "sphere_pairs": self.model.self_collision_pairs,
         }
 
 
@@ -174,6 +173,7 @@ class SegObjective:
 
     def __init__(self, loss_cfg: dict | None = None):
         self.cfg = loss_cfg or {}
+        self.stage = 2
 
     def predict(self, model, batch: dict) -> dict:
         cat = batch["category"] if getattr(_unwrap(model), "num_categories", 0) else None

@@ -131,6 +131,10 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     path = Path(path)
     if path.is_dir():
         path = path / CHECKPOINT
+    if path.suffix == ".safetensors":
+        from touchgrasp.models import weights
+
+        return weights.load(path, map_location)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
     try:
@@ -143,6 +147,7 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
 
 
 def model_from_checkpoint(path_or_ck, map_location="cpu") -> tuple[nn.Module, dict]:
+    """(network in eval mode, checkpoint dict) from a checkpoint, a run folder or weights file."""
     ck = path_or_ck if isinstance(path_or_ck, dict) else load_checkpoint(path_or_ck, map_location)
     model = build_model(ck["config"], ck["meta"])
     model.load_state_dict(ck["model"])
@@ -216,7 +221,12 @@ def make_objective(cfg: dict, dataset, device):
     from touchgrasp.models.losses import GraspObjective, SegObjective
 
     if cfg["model"]["kind"] == "grasp":
-        return GraspObjective(dataset, cfg["loss"], device)
+        stable = cfg["train"]["stable_grasps"] or None
+        if int(cfg["train"]["stage1_epochs"]) > 0 and not stable:
+            raise ConfigError("train.stage1_epochs > 0 needs train.stable_grasps (a folder of <object>.npz stable grasp sets)")
+        if stable and not Path(stable).is_dir():
+            raise ConfigError(f"train.stable_grasps: {stable}: no such folder")
+        return GraspObjective(dataset, cfg["loss"], device, stable_grasps=stable)
     return SegObjective(cfg["loss"])
 
 
@@ -289,12 +299,14 @@ def train(
     tcfg = cfg["train"]
 
     start_epoch, history, ck = 0, [], None
+    planned = int(tcfg["epochs"])
     if resume:
         ck = load_checkpoint(ck_path)
         if ck["config"] != cfg:
             raise CheckpointError(f"{ck_path}: the run was made with another config; resume with the same config")
         seed = int(ck["seed"])
         start_epoch, history = int(ck["epoch"]) + 1, list(ck["history"])
+        planned = int(ck.get("planned_epochs", planned))
 
     torch.manual_seed(seed)
     np.random.seed(seed % (2**32))
@@ -303,7 +315,7 @@ def train(
     meta["data_version"] = data_version(cfg)
     model = build_model(cfg, meta).to(dev)
     objective = make_objective(cfg, dataset, dev)
-    epochs = int(tcfg["epochs"])
+    epochs = planned
     per_rank = max(1, int(tcfg["batch_size"]) // world)
     sampler = EpochSampler(len(dataset), seed, rank, world)
     loader = DataLoader(
@@ -314,9 +326,8 @@ def train(
     if len(loader) == 0:
         raise ConfigError(f"train.batch_size {tcfg['batch_size']} is larger than the {len(dataset)} training items")
     opt = torch.optim.AdamW(model.parameters(), lr=float(tcfg["lr"]), weight_decay=float(tcfg["weight_decay"]))
-    total_steps = epochs * steps_per_epoch
-    warm = int(tcfg["warmup_epochs"]) * steps_per_epoch
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, total_steps, warm))
+    plan = {"total": epochs * steps_per_epoch, "warm": int(tcfg["warmup_epochs"]) * steps_per_epoch}
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, plan["total"], plan["warm"]))
     if ck is not None:
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
@@ -326,18 +337,27 @@ def train(
         net = nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
     logger = _RerunLog(rerun) if (rerun and rank == 0) else None
 
-    stop = epochs if max_epochs is None else min(epochs, start_epoch + int(max_epochs))
     if dev.type == "cuda":
         torch.cuda.reset_peak_memory_stats(dev)
     sps = 0.0
-    for epoch in range(start_epoch, stop):
+    budget_s = float(tcfg["time_budget_min"]) * 60.0
+    t_run = time.perf_counter()
+    epoch = start_epoch
+    while epoch < (epochs if max_epochs is None else min(epochs, start_epoch + int(max_epochs))):
         sampler.set_epoch(epoch)
         dataset.set_epoch(epoch)
+        # stage 1: pre-training on stable grasps (regression + losses), then stage 2: losses only
+        objective.stage = 1 if epoch < int(tcfg["stage1_epochs"]) else 2
         model.train()
         sums: dict[str, float] = {}
         t0, n_seen = time.perf_counter(), 0
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{epochs}", disable=quiet or rank != 0, leave=False)
-        for batch in bar:
+        t_warm = None
+        for si, batch in enumerate(bar):
+            if si == 2:
+                if dev.type == "cuda":
+                    torch.cuda.synchronize(dev)
+                t_warm = time.perf_counter()
             batch = to_device(batch, dev)
             loss, terms = step_loss(net, batch, objective, cfg, dev)
             opt.zero_grad(set_to_none=True)
@@ -354,7 +374,10 @@ def train(
             torch.cuda.synchronize(dev)
         dt = time.perf_counter() - t0
         sps = n_seen / max(dt, 1e-9)
-        row = {"epoch": epoch + 1, "lr": float(sched.get_last_lr()[0])}
+        if budget_s > 0 and epoch == 0 and start_epoch == 0:
+            epochs = _fit_epochs(epochs, budget_s, time.perf_counter() - t_run, t_warm, steps_per_epoch, world, dev)
+            plan["total"] = epochs * steps_per_epoch
+        row = {"epoch": epoch + 1, "stage": objective.stage, "lr": float(sched.get_last_lr()[0])}
         row.update({f"loss/{k}": v / steps_per_epoch for k, v in sums.items()})
         if world > 1:
             row = _all_reduce_mean(row, dev)
@@ -367,7 +390,7 @@ def train(
             state = {
                 "version": CHECKPOINT_VERSION, "config": cfg, "meta": meta, "seed": seed, "epoch": epoch,
                 "model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                "history": history, "world_size": world,
+                "history": history, "world_size": world, "planned_epochs": epochs,
             }
             _save_checkpoint(ck_path, state)
             _write_csv(out / METRICS, history)
@@ -376,10 +399,25 @@ def train(
             if not quiet:
                 terms = "  ".join(f"{k[5:]}={v:.4g}" for k, v in row.items() if k.startswith("loss/"))
                 print(f"epoch {epoch + 1}/{epochs}  {terms}  {sps:.1f} samples/s", flush=True)
+        epoch += 1
     peak = torch.cuda.max_memory_allocated(dev) / 2**20 if dev.type == "cuda" else 0.0
     if world > 1:
         torch.distributed.barrier()
     return TrainResult(out, ck_path, history, sps, peak)
+
+
+def _fit_epochs(epochs, budget_s, elapsed_s, t_warm, steps_per_epoch, world, dev) -> int:
+    """Epochs that fit the time budget, from the steady-state step time of epoch 1 (the first
+    two steps compile kernels and are left out). Every process must agree: rank 0 decides."""
+    now = time.perf_counter()
+    per_step = (now - t_warm) / max(1, steps_per_epoch - 2) if t_warm is not None else elapsed_s / steps_per_epoch
+    fit = 1 + int(max(0.0, budget_s - elapsed_s) / max(per_step * steps_per_epoch, 1e-9))
+    n = max(1, min(epochs, fit))
+    if world > 1:
+        t = torch.tensor([n], device=dev)
+        torch.distributed.broadcast(t, 0)
+        n = int(t.item())
+    return n
 
 
 def data_version(cfg: dict) -> str:
@@ -388,10 +426,13 @@ def data_version(cfg: dict) -> str:
     if src != "bundled":
         return f"folder:{Path(src).name}"
     try:
+        import json
+
         from touchgrasp import annotations as pkg
 
-        return str(getattr(pkg, "__version__", "bundled"))
-    except ImportError:  # pragma: no cover
+        man = json.loads((Path(pkg.__file__).resolve().parent / "manifest.json").read_text())
+        return f"bundled/manifest-{man.get('version', '?')}/generator-{man.get('generator_version', '?')}"
+    except (ImportError, OSError, ValueError):
         return "bundled"
 
 

@@ -20,7 +20,7 @@ from touchgrasp.objects.parts import (
     rounded_box,
     sweep,
 )
-from touchgrasp.objects.spec import ALL_FINGERS, AreaSpec, CategorySpec, Dimension as D, TaskSpec, code, phalanges
+from touchgrasp.objects.spec import AreaSpec, CategorySpec, Dimension as D, TaskSpec, code, phalanges
 
 # The squeeze of two handles: the palm and thumb back one handle, the four fingers close the
 # other towards it.
@@ -187,7 +187,7 @@ SCISSORS = CategorySpec(
 def _stapler(d, rng) -> Assembly:
     L, w = d["length"], d["width"]
     bh, hh, gap = d["base_height"], d["head_height"], d["gap"]
-    hlen = d["head_fraction"] * L
+    hlen = d["head_fraction"] * L - 0.004  # from just in front of the rear edge, never past the base
     base = rounded_box((L, w, bh), 0.004, (L / 2, 0, bh / 2), segments=12)
     head = rounded_box((hlen, 0.9 * w, hh), 0.006, (0.004 + hlen / 2, 0, bh + gap + hh / 2), segments=12)
     hinge = cylinder(gap / 2 + 0.006, 0.8 * w, axis="y", start=-0.4 * w, center=(0.016, 0, bh + gap / 2), segments=20)

@@ -16,6 +16,9 @@ import numpy as np
 # Segments around a full circle. Low enough to keep objects at ~1-4k faces, high enough that a
 # 30 mm handle deviates from a true circle by < 0.2 mm.
 SEGMENTS = 32
+# Longest edge after the union: long slivers (a cylinder's side as two triangles) are split so
+# faces stay even in size for area sampling, contact queries and collision decomposition.
+MAX_EDGE = 0.02
 
 
 class AssemblyError(RuntimeError):
@@ -205,12 +208,15 @@ class Assembly:
     def part_names(self) -> tuple[str, ...]:
         return tuple(dict.fromkeys(p for p, _ in self._solids))
 
-    def build(self) -> LabelledMesh:
+    def build(self, max_edge: float | None = MAX_EDGE) -> LabelledMesh:
+        """Union the parts; with ``max_edge``, split longer edges (labels follow the splits)."""
         names = self.part_names
         id_to_part = {s.original_id(): names.index(p) for p, s in self._solids}
         union = mf.Manifold.batch_boolean([s for _, s in self._solids], mf.OpType.Add)
         if union.status() != mf.Error.NoError or union.is_empty():
             raise AssemblyError(f"union of parts {names} failed ({union.status()})")
+        if max_edge:
+            union = union.refine_to_length(float(max_edge))
         mesh = union.to_mesh64()
         verts = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3].copy()
         faces = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3).copy()
@@ -228,3 +234,39 @@ class Assembly:
         if lost:
             raise AssemblyError(f"parts {lost} vanished inside the others")
         return LabelledMesh(verts, faces, face_part, names)
+
+
+def rounded_polyline(corners: Sequence[Sequence[float]], radius: float, arc_points: int = 6, edge_points: int = 3) -> np.ndarray:
+    """A polyline through ``corners`` (3D) with each inner corner replaced by a circular arc.
+
+    A sweep along it keeps a smooth bend of at least ``radius`` (clamped to 45% of the shorter
+    adjacent edge), so a tube of smaller radius does not fold into itself.
+    """
+    c = np.asarray(corners, dtype=np.float64).reshape(-1, 3)
+    out = [c[0]]
+    for i in range(1, len(c) - 1):
+        a, b, nxt = c[i - 1], c[i], c[i + 1]
+        u, v = (a - b), (nxt - b)
+        lu, lv = np.linalg.norm(u), np.linalg.norm(v)
+        u, v = u / lu, v / lv
+        half = 0.5 * np.arccos(np.clip(np.dot(u, v), -1.0, 1.0))
+        r = min(radius, 0.45 * min(lu, lv) * np.tan(half))
+        cut = r / np.tan(half)  # distance from the corner to the arc's ends
+        p0, p1 = b + u * cut, b + v * cut
+        bis = (u + v) / np.linalg.norm(u + v)
+        centre = b + bis * (r / np.sin(half))
+        start = out[-1]
+        for s in np.linspace(0.0, 1.0, edge_points + 2)[1:-1]:
+            out.append(start + (p0 - start) * s)
+        e0, e1 = p0 - centre, p1 - centre
+        ang = np.arccos(np.clip(np.dot(e0, e1) / (r * r), -1.0, 1.0))
+        axis = np.cross(e0, e1)
+        axis /= np.linalg.norm(axis)
+        for s in np.linspace(0.0, 1.0, arc_points):
+            th = s * ang
+            # Rodrigues rotation of e0 about the arc's axis
+            out.append(centre + e0 * np.cos(th) + np.cross(axis, e0) * np.sin(th) + axis * np.dot(axis, e0) * (1 - np.cos(th)))
+    start = out[-1]
+    for s in np.linspace(0.0, 1.0, edge_points + 2)[1:]:
+        out.append(start + (c[-1] - start) * s)
+    return np.asarray(out)

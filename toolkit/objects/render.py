@@ -75,3 +75,33 @@ def render_png(
     with atomic_path(path, overwrite) as tmp:
         fig.savefig(tmp, format="png", dpi=dpi)
     plt.close(fig)
+
+
+def _short(code) -> str:
+    if code.is_empty:
+        return "none (non-functional)"
+    return code.explain().split(": ", 1)[1]
+
+
+def catalogue_markdown(image_dir: str = "img/objects", seed: int = 0) -> str:
+    """The per-category part of docs/objects.md: picture, pose, ranges, tasks and codes."""
+    from touchgrasp.objects import CATEGORIES, REST
+
+    out: list[str] = []
+    for name, spec in CATEGORIES.items():
+        out += [f"### {name}", "", f"![{name}, seed {seed}]({image_dir}/{name}.png)", ""]
+        out += [f"{spec.summary}. Pose: {spec.pose}. Largest side {spec.extent[0]:g}-{spec.extent[1]:g} m.", ""]
+        out += [f"Ranges from: {spec.sources}.", "", "| dimension | range | meaning |", "|---|---|---|"]
+        for d in spec.dimensions:
+            out.append(f"| `{d.name}` | {d.low:g} - {d.high:g} {d.unit} | {d.doc} |")
+        out += ["", f"Parts: {', '.join(f'`{p}`' for p in spec.parts)}.", ""]
+        out += ["| task | area | parts | code | meaning |", "|---|---|---|---|---|"]
+        for t in spec.tasks:
+            used = {p for a in t.areas for p in a.parts}
+            for a in t.areas:
+                out.append(f"| `{t.name}` | `{a.name}` | {', '.join(a.parts)} | `{a.code}` | {_short(a.code)} |")
+            rest = [p for p in spec.parts if p not in used]
+            if rest:
+                out.append(f"| `{t.name}` | `{REST}` | {', '.join(rest)} | `000,000,000,000,000,0|0000` | none (non-functional) |")
+        out += [""] + [f"- `{t.name}`: {t.doc}." for t in spec.tasks] + [""]
+    return "\n".join(out).replace("|0", "\\|0").replace("|1", "\\|1")

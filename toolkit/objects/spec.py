@@ -115,7 +115,10 @@ class CategorySpec:
         dims = {d.name: float(rng.uniform(d.low, d.high)) for d in self.dimensions}
         for name, value in overrides.items():
             d = self.dimension(name)
-            value = float(value)
+            try:
+                value = float(value)
+            except (TypeError, ValueError):
+                raise ObjectError(f"{self.name}: {name} must be a number ({d.unit}), not {value!r}") from None
             if not d.low <= value <= d.high:
                 raise ObjectError(
                     f"{self.name}: {name}={value:g} {d.unit} is outside the documented range "

@@ -224,7 +224,7 @@ SCREWDRIVER = CategorySpec(
         ),
     ),
     build=_screwdriver,
-    extent=(0.14, 0.34),
+    extent=(0.14, 0.35),
     pose="lying along +X, tip at +X",
 )
 

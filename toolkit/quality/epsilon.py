@@ -25,7 +25,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from touchgrasp.errors import TouchgraspError
+
 WRENCH_DIM = 6
+# The exact L∞ hull grows roughly like (E+1)^K before pruning: beyond this it takes minutes.
+MAX_LINF_POINTS = 4000
 # Relative tolerances: a facet offset or an LP margin below these counts as "on the boundary".
 _STRICT_TOL = 1e-9
 _RANK_TOL = 1e-9
@@ -125,9 +129,14 @@ def _rank_deficient(w: np.ndarray) -> bool:
 
 
 def _hull(points: np.ndarray):
-    from scipy.spatial import ConvexHull
+    from scipy.spatial import ConvexHull, QhullError
 
-    return ConvexHull(points)
+    try:
+        return ConvexHull(points)
+    except QhullError:
+        # Many coplanar wrenches (symmetric grasps, dense cones) can defeat qhull's merging;
+        # joggling the input moves ε by about 1e-9 relative, far below the cone linearisation.
+        return ConvexHull(points, qhull_options="QJ")
 
 
 def _origin_distance(hull) -> tuple[float, str]:
@@ -141,11 +150,21 @@ def _origin_distance(hull) -> tuple[float, str]:
     return d, ""
 
 
+class LinfTooLarge(TouchgraspError, ValueError):
+    """The L∞ wrench space of this many contacts and edges is too large to build exactly."""
+
+
 def _minkowski_linf(w: np.ndarray) -> np.ndarray:
     """Hull vertices of Σ_i conv({0} ∪ w_i) for w [K,E,6]."""
     verts = np.vstack([np.zeros((1, WRENCH_DIM)), w[0]])
     for i in range(1, len(w)):
         local = np.vstack([np.zeros((1, WRENCH_DIM)), w[i]])
+        if len(verts) * len(local) > MAX_LINF_POINTS:
+            raise LinfTooLarge(
+                f"the L-infinity wrench space of {len(w)} contacts with {w.shape[1]} cone edges "
+                f"needs more than {MAX_LINF_POINTS} candidate vertices; use norm='l1' "
+                "(the evaluation protocol), fewer edges or fewer contacts"
+            )
         sums = (verts[:, None, :] + local[None, :, :]).reshape(-1, WRENCH_DIM)
         if len(sums) > WRENCH_DIM + 1 and not _rank_deficient(sums - sums.mean(axis=0)):
             sums = sums[_hull(sums).vertices]
@@ -167,7 +186,8 @@ def epsilon(
 
     ``points``/``normals``: [K,3]. ``torque_scale``/``center``: see the module docstring (pass the
     object's maximum radius and centroid to follow the evaluation protocol). ``norm``: ``"l1"``
-    (GraspIt's QM) or ``"linf"``. With ``return_reason=True`` an :class:`EpsilonResult`
+    (GraspIt's QM) or ``"linf"`` (exact, so only for a few contacts: :class:`LinfTooLarge` beyond
+    ``MAX_LINF_POINTS`` candidate vertices). With ``return_reason=True`` an :class:`EpsilonResult`
     ``(value, reason)`` comes back instead of a float. Never raises on degenerate contacts.
     """
     if norm not in ("l1", "linf"):
@@ -195,6 +215,8 @@ def _epsilon(points, normals, mu, num_edges, torque_scale, center, norm) -> Epsi
         return EpsilonResult(-1.0, "the primitive wrenches do not span 6-D (coplanar or rank-deficient)")
     try:
         hull = _hull(_minkowski_linf(w) if norm == "linf" else flat)
+    except LinfTooLarge:
+        raise
     except Exception as e:  # scipy.spatial.QhullError and numerical failures inside qhull
         return EpsilonResult(-1.0, f"qhull failed: {str(e).splitlines()[0] if str(e) else type(e).__name__}")
     value, reason = _origin_distance(hull)

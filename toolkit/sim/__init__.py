@@ -1,0 +1,24 @@
+"""SAPIEN execution of Shadow Hand grasps and batch evaluation (docs/evaluation.md, "Simulation").
+
+    from touchgrasp.sim import SimConfig, load_sim_object, evaluate_grasps, write_report
+    obj = load_sim_object("bottle.usda")             # CoACD parts, cached; mass 500 kg/m^3 x volume
+    report = evaluate_grasps(GraspSet.load("grasps.npz"), obj, workers=4, seed=0)
+    write_report(report, "report.json")               # and report.csv
+
+Modules: ``scene`` (SimConfig, the hand, the SAPIEN scene), ``object`` (CoACD, mass, loading),
+``protocol`` (one grasp: placement, close + squeeze, six external forces), ``contacts``
+(simulated contacts by part, ε, code satisfaction, penetration), ``batch`` (the crash-tolerant
+process pool, the report and its JSON/CSV files). SAPIEN is imported only when a scene is built.
+"""
+from __future__ import annotations
+
+from touchgrasp.sim.batch import REPORT_SCHEMA, evaluate_grasps, report_csv, write_report
+from touchgrasp.sim.object import SimObject, convex_decomposition, find_object, load_sim_object, sim_object
+from touchgrasp.sim.protocol import DIRECTIONS, execute_grasp
+from touchgrasp.sim.scene import SimConfig, SimScene, SimulationError, default_hand_urdf
+
+__all__ = [
+    "DIRECTIONS", "REPORT_SCHEMA", "SimConfig", "SimObject", "SimScene", "SimulationError",
+    "convex_decomposition", "default_hand_urdf", "evaluate_grasps", "execute_grasp", "find_object",
+    "load_sim_object", "report_csv", "sim_object", "write_report",
+]

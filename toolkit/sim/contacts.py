@@ -63,12 +63,12 @@ def read_contacts(sim_scene) -> SimContacts:
             hand_entity, sign = e0, -1.0
         else:
             continue
-        # PhysX reports the normal pointing from the second body to the first: flipped so it
-        # points from the hand into the object.
+        # SAPIEN's normal points from the second body into the first: kept when the object is
+        # the first body, flipped otherwise, so it always points from the hand into the object.
         part = hand.part_of_entity(hand_entity)
         for p in c.points:
             pts.append(np.asarray(p.position, dtype=np.float64))
-            nrm.append(-sign * np.asarray(p.normal, dtype=np.float64))
+            nrm.append(sign * np.asarray(p.normal, dtype=np.float64))
             imp.append(float(np.linalg.norm(p.impulse)))
             sep.append(float(p.separation))
             parts.append(part_index[part] if part is not None else -1)

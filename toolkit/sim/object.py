@@ -144,6 +144,13 @@ class SimObject:
         entity.add_component(body)
         entity.set_pose(sapien.Pose())
         scene.add_entity(entity)
+        # PhysX's cooked hulls differ slightly from scipy's: rescale so the mass is exact
+        # (same density everywhere, so the inertia scales with it).
+        if body.mass > 0 and abs(body.mass - self.mass) > 1e-9 * self.mass:
+            scale = self.mass / body.mass
+            inertia = np.asarray(body.inertia, dtype=np.float64) * scale
+            body.set_mass(float(self.mass))
+            body.set_inertia(inertia.astype(np.float32))
         return body
 
 

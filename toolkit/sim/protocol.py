@@ -94,16 +94,19 @@ def execute_grasp(
     R = np.asarray(R, dtype=np.float64).reshape(3, 3)
     T = np.asarray(T, dtype=np.float64).reshape(3)
 
-    # 1. placement: the object held still (kinematic) for one step with the fingers at q.
-    _reset_object(sim)
-    body.set_kinematic(True)
+    # 1. placement: the object locked in place for one step with the fingers at q. The physics
+    # is rebuilt first: PhysX results depend on the order bodies and contact pairs were
+    # created, so only a fresh build makes a grasp's result independent of earlier grasps.
+    sim.reset()
+    hand, body = sim.hand, sim.body
+    body.set_locked_motion_axes([True] * 6)
     hand.set_root_pose(R, T)
     hand.set_qpos(grasp)
     hand.set_targets(grasp)
     sim.step()
     placed = read_contacts(sim)
     penetration_mm = 1000.0 * placed.penetration
-    body.set_kinematic(False)
+    body.set_locked_motion_axes([False] * 6)
 
     # 2. pre-grasp -> grasp -> squeeze -> settle.
     _reset_object(sim)
@@ -118,20 +121,25 @@ def execute_grasp(
     for k in range(1, n_squeeze + 1):
         hand.set_targets(grasp + (squeeze - grasp) * (k / n_squeeze))
         sim.step()
+    # At rest judged from the pose change over one step: PhysX's reported velocity of a body
+    # pressed between fingers carries the solver's penetration-recovery term and never drops.
     settle_time = None
     n_settle = _steps(cfg.settle_max_time, dt)
+    last = body.entity.get_pose()
     for k in range(1, n_settle + 1):
         sim.step()
-        v = float(np.linalg.norm(body.get_linear_velocity()))
-        w = float(np.linalg.norm(body.get_angular_velocity()))
+        pose = body.entity.get_pose()
+        v = float(np.linalg.norm(np.asarray(pose.p, np.float64) - np.asarray(last.p, np.float64))) / dt
+        w = math.radians(_rotation_deg(np.asarray(last.q, np.float64), np.asarray(pose.q, np.float64))) / dt
+        last = pose
         if v < cfg.settle_speed and w < cfg.settle_angular_speed:
             settle_time = k * dt
             break
     grasped = body.entity.get_pose()
     p0, q0 = np.asarray(grasped.p, np.float64), np.asarray(grasped.q, np.float64)
     rest = read_contacts(sim).within(cfg.contact_distance)
-    state = sim.system.pack()
     q_rest = hand.qpos()
+    state = sim.system.pack()
 
     # 3. six directions, each from the settled state.
     force_mag = float(cfg.force_per_kg) * float(obj.mass)
@@ -139,6 +147,7 @@ def execute_grasp(
     zero = np.zeros(3, dtype=np.float32)
     per_direction = {}
     for name in (directions or DIRECTIONS):
+        # Each direction starts again from the settled state (poses and velocities).
         sim.system.unpack(state)
         hand.set_targets(squeeze)
         force = (force_mag * np.asarray(DIRECTIONS[name])).astype(np.float32)

@@ -119,41 +119,51 @@ def default_link_part(link_name: str) -> str | None:
     return f"{finger}_{phalanx}"
 
 
-def link_parts(link_names: list[str]) -> dict[str, str]:
-    """Link name -> part for every link that belongs to a code part."""
-    mapping = None
-    try:  # the hand package, once it ships a mapping, is the one source of truth
-        from touchgrasp import hand as _hand
+def urdf_link_names(urdf: str | os.PathLike) -> list[str]:
+    """The link names of a URDF file (read with ElementTree, no SAPIEN)."""
+    import xml.etree.ElementTree as ET
 
-        mapping = getattr(_hand, "LINK_PARTS", None)
+    try:
+        return [link.get("name", "") for link in ET.parse(urdf).getroot().iter("link")]
+    except (ET.ParseError, OSError) as e:
+        raise SimulationError(f"{urdf}: not a readable URDF ({e})") from None
+
+
+def link_parts(link_names: list[str]) -> dict[str, str]:
+    """Link name -> part for every link that belongs to a code part.
+
+    The hand package's table (``SHADOW_HAND.part_links``) is the source of truth; link names
+    it does not know (another URDF's prefixes) fall back to :func:`default_link_part`.
+    """
+    mapping: dict[str, str] = {}
+    try:
+        from touchgrasp.hand import SHADOW_HAND
+
+        mapping = {link: part for part, links in SHADOW_HAND.part_links.items() for link in links}
     except ImportError:  # pragma: no cover - the hand package is part of the distribution
-        mapping = None
+        pass
     out: dict[str, str] = {}
     for name in link_names:
-        part = mapping.get(name) if isinstance(mapping, dict) else None
-        if part is None:
-            part = default_link_part(name)
+        part = mapping.get(name) or default_link_part(name)
         if part is not None and part in PARTS:
             out[name] = part
     return out
 
 
-def default_hand_urdf() -> Path:
-    """The Shadow Hand URDF used when none is given.
+def default_hand_urdf(wrist: bool = False) -> Path:
+    """The Shadow Hand URDF used when none is given: the hand package's shipped file.
 
-    The hand package's shipped URDF when it exists; else ``$TOUCHGRASP_SHADOW_ROOT`` or the
-    reference assets' ``shadow_hand_right_novisual.urdf`` (SAPIEN without a GPU needs a URDF
-    without visual meshes).
+    ``wrist=True`` picks the variant with movable WRJ2/WRJ1 (rooted at the forearm), needed
+    only by grasps that set the wrist joints. Without the hand package's files,
+    ``$TOUCHGRASP_SHADOW_ROOT`` or the reference assets' URDF is used.
     """
     try:
-        from touchgrasp import hand as _hand
+        from touchgrasp.hand import shadow_urdf_path
 
-        fn = getattr(_hand, "shadow_urdf_path", None)
-        if fn is not None:
-            path = Path(fn())
-            if path.is_file():
-                return path
-    except ImportError:  # pragma: no cover
+        path = Path(shadow_urdf_path(wrist=wrist))
+        if path.is_file():
+            return path
+    except ImportError:  # pragma: no cover - the hand package is part of the distribution
         pass
     from touchgrasp.paths import shared_assets_root
 
@@ -170,6 +180,56 @@ def default_hand_urdf() -> Path:
     raise SimulationError(
         "no Shadow Hand URDF found: pass one (CLI: --hand-urdf) or set $TOUCHGRASP_SHADOW_ROOT"
     )
+
+
+_PHYSICS_URDF_MEMO: dict[tuple[str, int], Path] = {}
+
+
+def physics_only_urdf(urdf: str | os.PathLike) -> Path:
+    """``urdf`` itself when it has no ``<visual>``; else a copy without visuals in the cache.
+
+    SAPIEN builds render materials for visuals, which fails where there is no rendering
+    device; the physics never needs them. Mesh paths in the copy are made absolute so it can
+    live in the cache, never beside the (possibly read-only) original.
+    """
+    import hashlib
+    import xml.etree.ElementTree as ET
+
+    from touchgrasp.io import atomic_path
+    from touchgrasp.paths import cache_dir
+
+    urdf = Path(urdf)
+    if not urdf.is_file():
+        raise SimulationError(f"{urdf}: no such hand URDF")
+    memo_key = (str(urdf.resolve()), urdf.stat().st_mtime_ns)
+    if memo_key in _PHYSICS_URDF_MEMO and _PHYSICS_URDF_MEMO[memo_key].is_file():
+        return _PHYSICS_URDF_MEMO[memo_key]
+    data = urdf.read_bytes()
+    try:
+        root = ET.fromstring(data)
+    except ET.ParseError as e:
+        raise SimulationError(f"{urdf}: not a readable URDF ({e})") from None
+    visuals = [(link, v) for link in root.iter("link") for v in link.findall("visual")]
+    if not visuals:
+        _PHYSICS_URDF_MEMO[memo_key] = urdf
+        return urdf
+    for link, v in visuals:
+        link.remove(v)
+    base = urdf.resolve().parent
+    for mesh in root.iter("mesh"):
+        fn = mesh.get("filename", "")
+        if fn and not fn.startswith(("package://", "/")):
+            mesh.set("filename", str(base / fn))
+    digest = hashlib.sha256(data + str(base).encode()).hexdigest()[:16]
+    out = cache_dir("sim", "urdf") / f"{urdf.stem}-{digest}.urdf"
+    if not out.is_file():
+        with atomic_path(out, overwrite=True) as tmp:
+            tmp.write_bytes(ET.tostring(root, encoding="utf-8"))
+    _PHYSICS_URDF_MEMO[memo_key] = out
+    return out
+
+
+PALM_LINK = "palm"  # the link whose pose a grasp's (R, T) gives (touchgrasp.hand BASE_LINK)
 
 
 # Joints that close the hand when they increase, and by how much relative to each other. The
@@ -207,18 +267,18 @@ _HAND_NO_SELF_COLLISION_BIT = 1 << 30
 class HandSim:
     """The Shadow Hand articulation in a scene: joints by name, drives, link -> part."""
 
-    def __init__(self, scene, urdf: str | os.PathLike, config: SimConfig, material) -> None:
+    def __init__(self, scene, urdf: str | os.PathLike, config: SimConfig, material,
+                 part_of_link: dict[str, str] | None = None) -> None:
         sapien = _import_sapien()
         urdf = Path(urdf)
-        if not urdf.is_file():
-            raise SimulationError(f"{urdf}: no such hand URDF")
+        loadable = physics_only_urdf(urdf)
         loader = scene.create_urdf_loader()
         loader.fix_root_link = True
         loader.set_material(
             float(config.static_friction), float(config.dynamic_friction), float(config.restitution)
         )
         try:
-            robot = loader.load(str(urdf))
+            robot = loader.load(str(loadable))
         except Exception as e:  # SAPIEN raises RuntimeError with the parser's message
             raise SimulationError(f"{urdf}: SAPIEN could not load this URDF ({e})") from None
         if robot is None:
@@ -248,7 +308,10 @@ class HandSim:
                     float(min(config.force_limit, effort)), "force",
                 )
         self.links = list(robot.links)
-        self.part_of_link = link_parts([l.name for l in self.links])
+        # Given by the caller in worker processes: the hand package (and torch) stays unloaded.
+        self.part_of_link = dict(part_of_link) if part_of_link is not None else link_parts(
+            [l.name for l in self.links]
+        )
         self._link_entities = {l.entity: l for l in self.links}
         for link in self.links:
             link.disable_gravity = True
@@ -259,29 +322,51 @@ class HandSim:
                 shape.set_rest_offset(0.0)
         robot.set_solver_position_iterations(int(config.solver_position_iterations))
         robot.set_solver_velocity_iterations(int(config.solver_velocity_iterations))
+        # Grasps give the palm's pose with the wrist at 0; the root may be another link (the
+        # forearm, a "world" link): root pose = palm target x (palm in root frame at q = 0)^-1.
+        names = {l.name: l for l in self.links}
+        palm = names.get(PALM_LINK)
+        if palm is None:
+            raise SimulationError(f"{urdf}: no link named {PALM_LINK!r} (the palm a grasp places)")
+        robot.set_root_pose(sapien.Pose())
+        robot.set_qpos(np.zeros(len(self.joints), dtype=np.float32))
+        self._root_from_palm = palm.entity_pose.inv()
 
     def index_of(self, joint_names: list[str]) -> np.ndarray:
-        """Column -> simulated joint index for a grasp's joint names; SimulationError if unknown."""
-        unknown = [n for n in joint_names if n not in self._index]
+        """Column -> simulated joint index for a grasp's joint names (-1: a wrist joint this
+        URDF keeps fixed); SimulationError for names the hand does not have."""
+        unknown = [
+            n for n in joint_names if n not in self._index and not _closing_name(n).startswith("WRJ")
+        ]
         if unknown:
             raise SimulationError(
                 f"joints {unknown} are not in the hand URDF {self.urdf.name} "
                 f"(it has {', '.join(self.joint_names)})"
             )
-        return np.array([self._index[n] for n in joint_names], dtype=np.int64)
+        return np.array([self._index.get(n, -1) for n in joint_names], dtype=np.int64)
 
     def full_q(self, q: np.ndarray, index: np.ndarray) -> np.ndarray:
         """A grasp's joint vector in simulated joint order; joints it does not name stay at 0."""
+        q = np.asarray(q, dtype=np.float64)
+        fixed = index < 0
+        if np.any(fixed) and np.any(np.abs(q[fixed]) > 1e-6):
+            raise SimulationError(
+                f"the grasp moves the wrist but the hand URDF {self.urdf.name} keeps it fixed: "
+                "use the wrist variant (touchgrasp.hand.shadow_urdf_path(wrist=True), CLI --hand-urdf)"
+            )
         out = np.zeros(len(self.joint_names), dtype=np.float64)
-        out[index] = np.asarray(q, dtype=np.float64)
+        out[index[~fixed]] = q[~fixed]
         return out
 
     def set_root_pose(self, rotation: np.ndarray, translation: np.ndarray) -> None:
-        self.robot.set_root_pose(pose_from_rt(self._sapien, rotation, translation))
+        """Place the palm (at zero wrist) at (rotation, translation) in the object frame."""
+        palm = pose_from_rt(self._sapien, rotation, translation)
+        self.robot.set_root_pose(palm * self._root_from_palm)
 
-    def set_qpos(self, q: np.ndarray) -> None:
+    def set_qpos(self, q: np.ndarray, qvel: np.ndarray | None = None) -> None:
         self.robot.set_qpos(np.asarray(q, dtype=np.float32))
-        self.robot.set_qvel(np.zeros(len(self.joints), dtype=np.float32))
+        v = np.zeros(len(self.joints)) if qvel is None else np.asarray(qvel)
+        self.robot.set_qvel(v.astype(np.float32))
 
     def set_targets(self, q: np.ndarray) -> None:
         for j, v in zip(self.joints, np.asarray(q, dtype=np.float64)):
@@ -334,15 +419,25 @@ def pose_from_rt(sapien, rotation: np.ndarray, translation: np.ndarray):
 class SimScene:
     """One physics-only SAPIEN scene with one hand and (after :meth:`set_object`) one object.
 
-    A worker builds one and evaluates every grasp of an object in it: the object's body is
-    built once, the hand and object state are reset for each grasp.
+    A worker holds one and evaluates every grasp of an object in it. The object's convex parts
+    are computed once; the PhysX scene itself is rebuilt for each grasp (:meth:`reset`), since
+    PhysX results depend on the order in which bodies and contact pairs were created.
     """
 
-    def __init__(self, config: SimConfig | None = None, hand_urdf: str | os.PathLike | None = None) -> None:
-        sapien = _import_sapien()
+    def __init__(self, config: SimConfig | None = None, hand_urdf: str | os.PathLike | None = None,
+                 part_of_link: dict[str, str] | None = None) -> None:
+        self.config = config or SimConfig()
+        self.hand_urdf = Path(hand_urdf or default_hand_urdf())
+        self._part_of_link = part_of_link
+        self.object = None  # touchgrasp.sim.object.SimObject
+        self.body = None  # its PhysxRigidDynamicComponent
+        self._sapien = _import_sapien()
+        self._build()
+
+    def _build(self) -> None:
         import sapien.physx as physx
 
-        self.config = config or SimConfig()
+        # SAPIEN takes these from process-wide defaults when a system is created.
         scene_config = physx.PhysxSceneConfig()
         scene_config.gravity = np.zeros(3, dtype=np.float32)
         # Same inputs, same result whatever else the process did before.
@@ -355,16 +450,17 @@ class SimScene:
         body_config.sleep_threshold = 0.0  # a held object must never fall asleep mid-test
         physx.set_body_config(body_config)
         self.system = physx.PhysxCpuSystem()
-        self.scene = sapien.Scene([self.system])
+        self.scene = self._sapien.Scene([self.system])
         self.scene.set_timestep(float(self.config.timestep))
         self.material = physx.PhysxMaterial(
             float(self.config.static_friction), float(self.config.dynamic_friction),
             float(self.config.restitution),
         )
-        self.hand = HandSim(self.scene, hand_urdf or default_hand_urdf(), self.config, self.material)
-        self.object = None  # touchgrasp.sim.object.SimObject
-        self.body = None  # its PhysxRigidDynamicComponent
-        self._sapien = sapien
+        self.hand = HandSim(self.scene, self.hand_urdf, self.config, self.material, self._part_of_link)
+        self._part_of_link = self.hand.part_of_link
+        self.body = None
+        if self.object is not None:
+            self.body = self.object.build(self.scene, self.material, self.config)
 
     def set_object(self, sim_object) -> None:
         """Build ``sim_object`` (touchgrasp.sim.object.SimObject) as the scene's dynamic body."""
@@ -372,8 +468,12 @@ class SimScene:
             return
         if self.body is not None:
             self.scene.remove_entity(self.body.entity)
-        self.body = sim_object.build(self.scene, self.material, self.config)
         self.object = sim_object
+        self.body = sim_object.build(self.scene, self.material, self.config)
+
+    def reset(self) -> None:
+        """Rebuild the physics (hand and object) from scratch: ~15 ms, no history left."""
+        self._build()
 
     def step(self, n: int = 1) -> None:
         for _ in range(n):

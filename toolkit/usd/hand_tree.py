@@ -152,13 +152,15 @@ def tree_from_description(desc, joint_names=None) -> HandTree:
 
 
 def replace_with_urdf_meshes(tree: HandTree, urdf: str | os.PathLike) -> HandTree:
-    """Swap each link's primitives for the visual meshes the URDF gives that link.
+    """Swap each link's primitives for the visual meshes the URDF gives that link (read with
+    touchgrasp.hand.urdf.read_urdf, so ``rh_``-style prefixes are understood).
 
     Links the URDF does not name keep their primitives; a URDF naming none of the links is an
     error (it is not a Shadow Hand of the same naming).
     """
     import trimesh
-    import xml.etree.ElementTree as ET
+
+    from touchgrasp.hand.urdf import read_urdf
 
     urdf = Path(urdf)
     if urdf.is_dir():
@@ -166,38 +168,22 @@ def replace_with_urdf_meshes(tree: HandTree, urdf: str | os.PathLike) -> HandTre
         if not found:
             raise TouchgraspError(f"{urdf}: no .urdf file in this folder")
         urdf = found[0]
-    if not urdf.is_file():
-        raise TouchgraspError(f"{urdf}: no such URDF file")
-    try:
-        root = ET.parse(urdf).getroot()
-    except ET.ParseError as e:
-        raise TouchgraspError(f"{urdf}: not a readable URDF ({e})") from None
+    _, visuals = read_urdf(urdf)
     meshes: dict[str, list[Shape]] = {}
-    for link in root.findall("link"):
-        shapes = []
-        for vis in link.findall("visual"):
-            geom = vis.find("geometry/mesh")
-            if geom is None:
-                continue
-            file = geom.get("filename", "").replace("package://", "")
-            path = (urdf.parent / file).resolve()
-            if not path.is_file():
-                raise TouchgraspError(f"{urdf}: mesh {file!r} of link {link.get('name')!r} is missing")
-            m = trimesh.load(path, force="mesh", process=False)
-            scale = np.array([float(s) for s in geom.get("scale", "1 1 1").split()])
-            org = vis.find("origin")
-            xyz = [float(v) for v in (org.get("xyz", "0 0 0") if org is not None else "0 0 0").split()]
-            rpy = [float(v) for v in (org.get("rpy", "0 0 0") if org is not None else "0 0 0").split()]
-            shapes.append(Shape("mesh", pose_matrix(xyz, rpy),
-                                vertices=np.asarray(m.vertices) * scale,
-                                faces=np.asarray(m.faces, dtype=np.int64)))
-        if shapes:
-            meshes[link.get("name")] = shapes
-    hits = [l for l in tree.links if l.name in meshes]
+    for vis in visuals:
+        file = Path(vis["filename"])
+        if not file.is_file():
+            raise TouchgraspError(f"{urdf}: mesh {file} of link {vis['link']!r} is missing")
+        m = trimesh.load(file, force="mesh", process=False)
+        meshes.setdefault(vis["link"], []).append(Shape(
+            "mesh", np.asarray(vis["origin"], dtype=np.float64),
+            vertices=np.asarray(m.vertices) * np.asarray(vis["scale"]),
+            faces=np.asarray(m.faces, dtype=np.int64)))
+    hits = [link for link in tree.links if link.name in meshes]
     if not hits:
         raise TouchgraspError(f"{urdf}: names none of the hand's links ({tree.links[0].name}, ...)")
-    for l in hits:
-        l.shapes = meshes[l.name]
+    for link in hits:
+        link.shapes = meshes[link.name]
     return tree
 
 
@@ -206,29 +192,47 @@ def hand_tree(hand=None, meshes: str | os.PathLike | None = None) -> HandTree:
     from touchgrasp.hand.description import SHADOW_HAND
 
     desc = getattr(hand, "description", None) or SHADOW_HAND
-    names = getattr(hand, "joint_names", None)
-    tree = tree_from_description(desc, names)
+    tree = tree_from_description(desc)
     if meshes is not None:
         tree = replace_with_urdf_meshes(tree, meshes)
     return tree
 
 
-def link_poses_function(hand, tree: HandTree):
-    """``f(q [N,J], R, T) -> [N,L,4,4]`` link poses in ``tree.links`` order, from hand.forward."""
+def link_poses_function(hand, tree: HandTree, joint_names):
+    """``f(q [N,J], R, T) -> [N,L,4,4]``: link poses in ``tree.links`` order from
+    ``hand.forward``, for joint vectors in the order ``joint_names`` (a grasp set's)."""
     import torch
 
     names = list(hand.link_names)
-    try:
-        order = [names.index(l.name) for l in tree.links]
-    except ValueError as e:
-        raise TouchgraspError(f"hand model has no link {e}") from None
+    missing = [l.name for l in tree.links if l.name not in names]
+    if missing:
+        raise TouchgraspError(f"hand model has no links {missing}")
+    order = [names.index(l.name) for l in tree.links]
+    model_joints = list(hand.joint_names)
+    absent = [j for j in model_joints if j not in joint_names]
+    if absent:
+        raise TouchgraspError(
+            f"the grasp set has no values for joints {absent} of the hand model; "
+            f"it has {len(joint_names)} joints: {', '.join(joint_names)}"
+        )
+    cols = [list(joint_names).index(j) for j in model_joints]
+    dtype = getattr(hand, "dtype", torch.float64)
 
     def poses(q, R, T):
+        q = np.asarray(q, dtype=np.float64)[:, cols]
         with torch.no_grad():
-            out = hand.forward(torch.as_tensor(np.asarray(q), dtype=torch.float64),
-                               torch.as_tensor(np.asarray(R), dtype=torch.float64),
-                               torch.as_tensor(np.asarray(T), dtype=torch.float64))
-        lp = out.link_poses if hasattr(out, "link_poses") else out["link_poses"]
-        return lp.detach().cpu().numpy().astype(np.float64)[:, order]
+            out = hand.forward(torch.as_tensor(q, dtype=dtype), torch.as_tensor(np.asarray(R), dtype=dtype),
+                               torch.as_tensor(np.asarray(T), dtype=dtype))
+        return out.link_poses.detach().cpu().numpy().astype(np.float64)[:, order]
 
     return poses
+
+
+def default_hand(joint_names):
+    """The shipped Shadow Hand model for a grasp set's joints (with the wrist when it has WRJ*)."""
+    import torch
+
+    from touchgrasp.hand import HandModel
+
+    wrist = any(j.startswith("WRJ") for j in joint_names)
+    return HandModel.shadow(dtype=torch.float64, wrist=wrist)

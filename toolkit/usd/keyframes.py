@@ -82,3 +82,20 @@ def grasp_keyframes(
     if grasps.q_squeeze is not None:
         keys.append(Keyframe(approach_s + close_s + squeeze_s, "squeeze", grasps.q_squeeze, R, T))
     return keys
+
+
+def pose_at(keys: list[Keyframe], time_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, R, T) of every grasp at ``time_s``: linear between keys, held outside them.
+
+    R is the same at every key of a grasp, so interpolating it entrywise keeps it a rotation.
+    """
+    times = [k.time_s for k in keys]
+    if time_s <= times[0]:
+        k = keys[0]
+        return k.q, k.R, k.T
+    for a, b in zip(keys[:-1], keys[1:]):
+        if time_s <= b.time_s:
+            w = (time_s - a.time_s) / max(b.time_s - a.time_s, 1e-12)
+            return tuple((1 - w) * getattr(a, n) + w * getattr(b, n) for n in ("q", "R", "T"))
+    k = keys[-1]
+    return k.q, k.R, k.T

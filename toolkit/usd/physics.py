@@ -115,7 +115,13 @@ def add_physics(stage, tree: HandTree, paths: list[str], annotation, *,
 
     obj = stage.GetPrimAtPath("/World/Object")
     UsdPhysics.RigidBodyAPI.Apply(obj)
-    m = object_mass_kg if object_mass_kg is not None else object_mass(annotation, density_kg_m3)
+    stated = (annotation.metadata or {}).get("mass_kg")
+    if object_mass_kg is not None:
+        m = object_mass_kg
+    elif stated not in (None, ""):
+        m = float(stated)
+    else:
+        m = object_mass(annotation, density_kg_m3)
     UsdPhysics.MassAPI.Apply(obj).CreateMassAttr(float(m))
     mesh = stage.GetPrimAtPath("/World/Object/Mesh")
     UsdPhysics.CollisionAPI.Apply(mesh)

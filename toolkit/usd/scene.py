@@ -37,7 +37,7 @@ from touchgrasp.errors import TouchgraspError
 from touchgrasp.grasps import GraspSet
 from touchgrasp.io import atomic_path
 from touchgrasp.usd.hand_tree import HandTree, LinkSpec, Shape
-from touchgrasp.usd.keyframes import grasp_keyframes
+from touchgrasp.usd.keyframes import grasp_keyframes, pose_at
 
 WORLD = "/World"
 OBJECT = "/World/Object"
@@ -223,6 +223,14 @@ def build_stage(
     stage.SetEndTimeCode(frames[-1])
     # [K,N,L,4,4] local transforms at every keyframe, computed once for all grasps.
     local = np.stack([local_transforms(tree, link_poses_at(k.q, k.R, k.T)) for k in keys])
+    # The root link (the forearm) is placed through the palm, so its motion is not linear in
+    # the joints: it gets a sample at every frame, the other links only at the keys (their
+    # rotations about one axis interpolate exactly).
+    root_frames = sorted(set(np.arange(0, int(np.floor(frames[-1])) + 1).tolist()) | set(frames))
+    roots = [j for j, l in enumerate(tree.links) if l.parent < 0]
+    root_local = np.stack([
+        link_poses_at(*pose_at(keys, f / fps))[:, roots] for f in root_frames
+    ])  # [Fr,N,roots,4,4]
 
     physics_joints = None
     if physics:
@@ -254,8 +262,11 @@ def build_stage(
                 t_attr = prim.GetAttribute(ops[j][0])
                 o_attr = prim.GetAttribute(ops[j][1])
                 prev = None
-                for f, frame in enumerate(frames):
-                    M = local[f, i, j]
+                if j in roots:
+                    samples = [(f, root_local[k, i, roots.index(j)]) for k, f in enumerate(root_frames)]
+                else:
+                    samples = [(f, local[k, i, j]) for k, f in enumerate(frames)]
+                for frame, M in samples:
                     qw = _quat_wxyz(M[:3, :3])
                     # Keep successive keys on one hemisphere so interpolation takes the short way.
                     if prev is not None and np.dot(prev, qw) < 0:
@@ -303,17 +314,16 @@ def export_scene(
     ``hand`` is a ``touchgrasp.hand.HandModel`` (default: the shipped Shadow Hand);
     ``hand_meshes`` a Shadow Hand URDF whose meshes replace the shipped primitives.
     """
-    from touchgrasp.usd.hand_tree import hand_tree, link_poses_function
+    from touchgrasp.usd.hand_tree import default_hand, hand_tree, link_poses_function
 
     path = Path(path)
     if path.suffix not in (".usda", ".usdc", ".usd"):
         raise TouchgraspError(f"{path}: a USD scene is written as .usda or .usdc")
     if hand is None:
-        from touchgrasp.hand import HandModel
-
-        hand = HandModel.shadow()
+        hand = default_hand(grasps.joint_names)
     tree = hand_tree(hand, meshes=hand_meshes)
-    stage = build_stage(grasps, annotation, tree, link_poses_function(hand, tree), contacts=contacts,
+    poses = link_poses_function(hand, tree, grasps.joint_names)
+    stage = build_stage(grasps, annotation, tree, poses, contacts=contacts,
                         physics=physics, fps=fps, progress=progress, **kwargs)
     with atomic_path(path, overwrite=overwrite) as tmp:
         if not stage.GetRootLayer().Export(str(tmp)):

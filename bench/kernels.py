@@ -1,0 +1,451 @@
+"""Benchmark of touchgrasp.kernels: Warp (CPU, CUDA) against a brute-force torch reference.
+
+Workload per mesh: B grasps x (16 keypoints + S hand-surface samples) near the surface of a
+noisy geodesic sphere (5 cm radius) of F faces.
+  query       signed distance + closest point of all B*(16+S) points (MeshSDF), fwd / fwd+bwd
+  losses      semantic_losses (attraction, repulsion, angle, self-collision, penetration) for B
+              grasps, forward + backward w.r.t. keypoints, surface samples, joints and spheres
+  grid        SDFGrid.sample of the same points (dense grid, trilinear), fwd+bwd, with its error
+The torch reference evaluates every point against every triangle; it runs on a subset of the
+points (--ref-points / --ref-grasps) and its time is scaled linearly (it is exactly linear in the
+number of points). Ratios compare Warp with the reference on the same device.
+
+    python bench/kernels.py --device cpu --faces 5000 --grasps 4 --repeats 3     # small, CPU
+    python bench/kernels.py --device cuda                                          # H100 run
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import importlib.util
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_kernels():
+    try:
+        import touchgrasp.kernels as tk
+    except ImportError:
+        # a bare checkout (no installed package): load kernels/ on its own, it needs nothing else
+        spec = importlib.util.spec_from_file_location(
+            "touchgrasp_kernels", ROOT / "kernels" / "__init__.py",
+            submodule_search_locations=[str(ROOT / "kernels")])
+        tk = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = tk
+        spec.loader.exec_module(tk)
+    return tk
+
+
+tk = load_kernels()
+
+# -------------------------------------------------------------------------------------------
+# shapes and workloads (made here: the GPU machine has no trimesh)
+
+
+def geodesic_sphere(target_faces: int, radius: float = 0.05, noise: float = 0.1, seed: int = 0):
+    """Icosahedron with each edge cut in n (20 n^2 faces ~ target), projected on a bumpy sphere."""
+    n = max(1, round(math.sqrt(target_faces / 20)))
+    t = (1 + 5 ** 0.5) / 2
+    ico_v = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
+                      [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]],
+                     dtype=np.float64)
+    ico_f = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9],
+                      [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2],
+                      [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10],
+                      [8, 6, 7], [9, 8, 1]])
+    ij = [(i, j) for i in range(n + 1) for j in range(n + 1 - i)]
+    local = {p: k for k, p in enumerate(ij)}
+    tris = []
+    for i in range(n):
+        for j in range(n - i):
+            tris.append((local[(i, j)], local[(i + 1, j)], local[(i, j + 1)]))
+            if i + j + 1 < n:
+                tris.append((local[(i + 1, j)], local[(i + 1, j + 1)], local[(i, j + 1)]))
+    ij = np.array(ij, dtype=np.float64) / n
+    tris = np.array(tris)
+    pts, faces = [], []
+    for k, (a, b, c) in enumerate(ico_f):
+        A, B, C = ico_v[a], ico_v[b], ico_v[c]
+        pts.append(A + np.outer(ij[:, 0], B - A) + np.outer(ij[:, 1], C - A))
+        faces.append(tris + k * len(ij))
+    pts = np.concatenate(pts)
+    pts /= np.linalg.norm(pts, axis=1, keepdims=True)
+    _, first, inverse = np.unique(np.round(pts, 9), axis=0, return_index=True,
+                                  return_inverse=True)
+    verts = pts[first]
+    faces = inverse.reshape(-1)[np.concatenate(faces)]
+    rng = np.random.default_rng(seed)
+    k = rng.normal(size=(6, 3)) * 3
+    phase = rng.uniform(0, 2 * np.pi, size=6)
+    bump = np.sin(verts @ k.T + phase).mean(1)
+    return verts * (radius * (1 + noise * bump))[:, None], faces
+
+
+def surface_samples(v, f, count, rng, offset=0.005):
+    """Points on the surface (area-weighted) moved along the face normal by U(-offset, offset)."""
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    n = np.cross(b - a, c - a)
+    area = np.linalg.norm(n, axis=1)
+    face = rng.choice(len(f), size=count, p=area / area.sum())
+    r1, r2 = rng.uniform(size=(2, count))
+    s = np.sqrt(r1)
+    p = (1 - s)[:, None] * a[face] + (s * (1 - r2))[:, None] * b[face] + (s * r2)[:, None] * c[face]
+    normal = n[face] / area[face, None]
+    return p + normal * rng.uniform(-offset, offset, size=(count, 1))
+
+
+def areas_of(v, f, num_areas=4):
+    centre = v[f].mean(1)
+    ang = np.arctan2(centre[:, 1], centre[:, 0])
+    label = np.minimum(((ang + np.pi) / (2 * np.pi) * num_areas).astype(int), num_areas - 1)
+    areas = [np.flatnonzero(label == a) for a in range(num_areas)]
+    rng = np.random.default_rng(1)
+    masks = (rng.uniform(size=(num_areas, 16)) < 0.3).astype(np.uint8)
+    masks[0] = 0
+    return areas, masks
+
+
+def hand_batch(v, f, b, s, device, seed=0):
+    rng = np.random.default_rng(seed)
+    kp = surface_samples(v, f, b * 16, rng, offset=0.02).reshape(b, 16, 3)
+    surf = surface_samples(v, f, b * s, rng).reshape(b, s, 3)
+    g = torch.Generator().manual_seed(seed)
+    k = 24
+    pairs = torch.randint(0, k, (64, 2), generator=g)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    x = dict(
+        keypoints=torch.tensor(kp, dtype=torch.float32),
+        surface_points=torch.tensor(surf, dtype=torch.float32),
+        q=torch.rand(b, 24, generator=g) * 3 - 1.5,
+        q_lower=torch.full((24,), -1.0),
+        q_upper=torch.full((24,), 1.0),
+        sphere_centers=torch.rand(b, k, 3, generator=g) * 0.1,
+        sphere_radii=torch.full((k,), 0.01),
+        sphere_pairs=pairs,
+    )
+    return {n: t.to(device) for n, t in x.items()}
+
+
+GRAD = ("keypoints", "surface_points", "q", "sphere_centers")
+
+# -------------------------------------------------------------------------------------------
+# the torch reference (brute force over all triangles)
+
+
+class TorchReference:
+    def __init__(self, v, f, device, chunk_elems):
+        self.v = torch.tensor(v, dtype=torch.float32, device=device)
+        self.f = torch.tensor(f, dtype=torch.int64, device=device)
+        self.chunk_elems = chunk_elems
+
+    def _closest(self, p, a, b, c):
+        # Ericson's closest point on triangle, vectorised over [n, F]
+        ab, ac, ap = b - a, c - a, p - a
+        d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
+        bp = p - b
+        d3, d4 = (ab * bp).sum(-1), (ac * bp).sum(-1)
+        cp = p - c
+        d5, d6 = (ab * cp).sum(-1), (ac * cp).sum(-1)
+        va = d3 * d6 - d5 * d4
+        vb = d5 * d2 - d1 * d6
+        vc = d1 * d4 - d3 * d2
+        tiny = 1e-30
+        denom = 1.0 / (va + vb + vc + tiny)
+        v_ = vb * denom
+        w_ = vc * denom
+        res = a + ab * v_.unsqueeze(-1) + ac * w_.unsqueeze(-1)
+        # edges and vertices
+        t_ab = (d1 / (d1 - d3 + tiny)).clamp(0, 1)
+        t_ac = (d2 / (d2 - d6 + tiny)).clamp(0, 1)
+        t_bc = ((d4 - d3) / ((d4 - d3) + (d5 - d6) + tiny)).clamp(0, 1)
+        on_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+        on_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+        on_bc = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
+        res = torch.where(on_bc.unsqueeze(-1), b + (c - b) * t_bc.unsqueeze(-1), res)
+        res = torch.where(on_ac.unsqueeze(-1), a + ac * t_ac.unsqueeze(-1), res)
+        res = torch.where(on_ab.unsqueeze(-1), a + ab * t_ab.unsqueeze(-1), res)
+        res = torch.where(((d6 >= 0) & (d5 <= d6)).unsqueeze(-1), c, res)
+        res = torch.where(((d3 >= 0) & (d4 <= d3)).unsqueeze(-1), b, res)
+        res = torch.where(((d1 <= 0) & (d2 <= 0)).unsqueeze(-1), a, res)
+        return res
+
+    def signed(self, points, faces=None):
+        """Signed distance [N] (sign from the closest face's normal), differentiable."""
+        f = self.f if faces is None else self.f[faces]
+        a, b, c = (self.v[f[:, i]].unsqueeze(0) for i in range(3))
+        n = torch.cross(b - a, c - a, dim=-1)
+        step = max(1, self.chunk_elems // max(1, f.shape[0]))
+        out = []
+        for s in range(0, points.shape[0], step):
+            p = points[s:s + step].unsqueeze(1)
+            cl = self._closest(p, a, b, c)
+            d = ((p - cl) ** 2).sum(-1)
+            best = d.argmin(1)
+            rows = torch.arange(p.shape[0], device=p.device)
+            cbest = cl[rows, best]
+            diff = p[:, 0] - cbest
+            dist = torch.sqrt((diff ** 2).sum(-1) + 1e-20)
+            sign = torch.sign((diff * n[0, best]).sum(-1)).detach()
+            out.append(torch.where(sign < 0, -dist, dist))
+        return torch.cat(out)
+
+    def losses(self, x, areas, masks, cfg):
+        kp = x["keypoints"]
+        b = kp.shape[0]
+        l_att = kp.new_zeros(b)
+        l_rep = kp.new_zeros(b)
+        functional = masks.any(1)
+        for j in range(16):
+            o = [a for a in range(len(areas)) if functional[a] and masks[a, j]]
+            r = [a for a in range(len(areas)) if functional[a] and not masks[a, j]]
+            if o:
+                fo = torch.as_tensor(np.concatenate([areas[a] for a in o]), device=kp.device)
+                l_att = l_att + cfg.alpha * self.signed(kp[:, j], fo).abs()
+            if r:
+                fr = torch.as_tensor(np.concatenate([areas[a] for a in r]), device=kp.device)
+                d = self.signed(kp[:, j], fr).abs()
+                l_rep = l_rep + cfg.gamma * torch.relu(torch.log(cfg.beta / (d + cfg.epsilon)))
+        q = x["q"]
+        l_ang = (torch.relu(q - x["q_upper"]) + torch.relu(x["q_lower"] - q)).sum(-1)
+        c, pr = x["sphere_centers"], x["sphere_pairs"]
+        dist = torch.sqrt(((c[:, pr[:, 0]] - c[:, pr[:, 1]]) ** 2).sum(-1) + 1e-12)
+        l_self = cfg.mu * torch.relu(x["sphere_radii"][pr[:, 0]] + x["sphere_radii"][pr[:, 1]]
+                                     - dist).sum(-1)
+        sp = x["surface_points"]
+        sd = self.signed(sp.reshape(-1, 3)).reshape(sp.shape[:2])
+        l_pen = torch.relu(-sd).sum(-1)
+        return (cfg.lambda_attraction * l_att + cfg.lambda_repulsion * l_rep
+                + cfg.lambda_angle * l_ang + cfg.lambda_self * l_self
+                + cfg.lambda_penetration * l_pen)
+
+
+# -------------------------------------------------------------------------------------------
+# timing
+
+
+def sync(device):
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def timed(fn, device, repeats, warmup=2):
+    """Mean seconds per call (CUDA events on the GPU, wall clock on the CPU)."""
+    for _ in range(warmup):
+        fn()
+    sync(device)
+    if device.type == "cuda":
+        start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+        start.record()
+        for _ in range(repeats):
+            fn()
+        end.record()
+        sync(device)
+        return start.elapsed_time(end) / 1e3 / repeats
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter() - t0) / repeats
+
+
+def with_grad(x):
+    return {n: (t.detach().clone().requires_grad_(True) if n in GRAD else t)
+            for n, t in x.items()}
+
+
+def bench_mesh(faces_target, backends, args, rows):
+    v, f = geodesic_sphere(faces_target, seed=faces_target)
+    nf = len(f)
+    areas, masks = areas_of(v, f)
+    cfg = tk.LossConfig()
+    b, s = args.grasps, args.surface
+    n_points = b * (16 + s)
+    rng = np.random.default_rng(0)
+    pts_all = torch.tensor(surface_samples(v, f, n_points, rng), dtype=torch.float32)
+    results = {}
+    for backend in backends:
+        kind, dev_name = backend.split("-")
+        device = torch.device(dev_name)
+        label = f"{kind}-{dev_name}"
+        try:
+            if kind == "warp":
+                sdf = tk.MeshSDF(v, f, device=device, max_dist=args.max_dist)
+                aset = tk.AreaSet(v, f, areas, masks, device=device)
+                pts = pts_all.to(device)
+                pg = pts.clone().requires_grad_(True)
+
+                def fwd():
+                    sdf.query(pts)
+
+                def fwd_bwd():
+                    pg.grad = None
+                    sdf.query(pg).distance.sum().backward()
+
+                x = with_grad(hand_batch(v, f, b, s, device))
+
+                def losses():
+                    for t in GRAD:
+                        x[t].grad = None
+                    out = tk.semantic_losses(areas=aset, sdf=sdf, config=cfg, **x)
+                    out["total"].sum().backward()
+
+                t_fwd = timed(fwd, device, args.repeats)
+                t_fb = timed(fwd_bwd, device, args.repeats)
+                t_loss = timed(losses, device, args.repeats)
+                scale_q = scale_l = 1.0
+                grid = sdf.grid(resolution=args.grid_res)
+
+                def grid_fb():
+                    pg.grad = None
+                    grid.sample(pg).sum().backward()
+
+                t_grid = timed(grid_fb, device, args.repeats)
+                # correctness on this device: Warp against the brute-force reference
+                ref = TorchReference(v, f, device, args.ref_chunk // 8)
+                probe = pts[:4096].clone().requires_grad_(True)
+                d_w = sdf.query(probe, max_dist=1.0).distance
+                (g_w,) = torch.autograd.grad(d_w.sum(), probe)
+                probe_ref = probe.detach().clone().requires_grad_(True)
+                d_r = ref.signed(probe_ref)
+                (g_r,) = torch.autograd.grad(d_r.sum(), probe_ref)
+                away = d_r.detach().abs() > 1e-4  # directions are resolved away from the surface
+                check = (float((d_w.abs() - d_r.abs()).abs().max()),
+                         float((torch.sign(d_w) == torch.sign(d_r)).float().mean()),
+                         float(torch.nn.functional.cosine_similarity(g_w[away], g_r[away]).min()))
+                with torch.no_grad():
+                    probe = pts[: min(len(pts), 65536)]
+                    err = (grid.sample(probe) - sdf.query(probe, max_dist=1.0).distance).abs()
+                grid_err = (float(err.mean()), float(err.max()))
+            else:
+                ref = TorchReference(v, f, device, args.ref_chunk if dev_name == "cuda"
+                                     else args.ref_chunk // 8)
+                n_ref = min(n_points, args.ref_points if dev_name == "cuda" else args.ref_points_cpu)
+                pts = pts_all[:n_ref].to(device)
+                pg = pts.clone().requires_grad_(True)
+
+                def fwd():
+                    with torch.no_grad():
+                        ref.signed(pts)
+
+                def fwd_bwd():
+                    pg.grad = None
+                    ref.signed(pg).sum().backward()
+
+                b_ref = min(b, args.ref_grasps if dev_name == "cuda" else args.ref_grasps_cpu)
+                x = with_grad(hand_batch(v, f, b_ref, s, device))
+
+                def losses():
+                    for t in GRAD:
+                        x[t].grad = None
+                    ref.losses(x, areas, masks, cfg).sum().backward()
+
+                reps = max(1, args.repeats // 4)
+                t_fwd = timed(fwd, device, reps, warmup=1)
+                t_fb = timed(fwd_bwd, device, reps, warmup=1)
+                t_loss = timed(losses, device, reps, warmup=1)
+                scale_q, scale_l = n_points / n_ref, b / b_ref
+                t_grid, grid_err, check = None, None, None
+        except Exception as e:  # a backend missing on this machine (e.g. Warp's CPU compiler)
+            print(f"  {label} on {nf} faces: not available ({type(e).__name__}: {e})".rstrip(),
+                  file=sys.stderr)
+            continue
+        results[label] = dict(query_fwd=t_fwd * scale_q, query_fwd_bwd=t_fb * scale_q,
+                              losses=t_loss * scale_l, grid=t_grid, grid_err=grid_err,
+                              extrapolated=scale_q > 1 or scale_l > 1, check=check)
+    for label, r in results.items():
+        dev_name = label.split("-")[1]
+        base = results.get(f"torch-{dev_name}")
+        for work, n in (("query_fwd", n_points), ("query_fwd_bwd", n_points), ("losses", b),
+                        ("grid", n_points)):
+            t = r[work]
+            if t is None:
+                continue
+            ratio = base[work] / t if base and base.get(work) and label.startswith("warp") else None
+            rows.append(dict(faces=nf, work=work, backend=label, ms=t * 1e3,
+                             rate=n / t, unit="grasps/s" if work == "losses" else "queries/s",
+                             ratio=ratio, extrapolated=r["extrapolated"],
+                             grid_err=r["grid_err"] if work == "grid" else None,
+                             check=r["check"] if work == "query_fwd" else None))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--device", choices=["cpu", "cuda", "all"], default="all",
+                    help="cpu: Warp-CPU and torch-CPU; cuda: Warp-CUDA and torch-CUDA; all: both")
+    ap.add_argument("--faces", default="5000,10000,20000,50000",
+                    help="comma-separated face counts of the test meshes")
+    ap.add_argument("--grasps", type=int, default=4096, help="grasps B per call")
+    ap.add_argument("--surface", type=int, default=1024, help="hand-surface samples per grasp")
+    ap.add_argument("--repeats", type=int, default=20, help="timed calls per measurement")
+    ap.add_argument("--max-dist", type=float, default=0.02,
+                    help="near-surface bound of the query benchmark (metres)")
+    ap.add_argument("--grid-res", type=int, default=128, help="resolution of the dense grid")
+    ap.add_argument("--ref-points", type=int, default=16384,
+                    help="points the CUDA torch reference runs on (time scaled to all points)")
+    ap.add_argument("--ref-points-cpu", type=int, default=512)
+    ap.add_argument("--ref-grasps", type=int, default=8, help="grasps for the CUDA torch loss reference")
+    ap.add_argument("--ref-grasps-cpu", type=int, default=1)
+    ap.add_argument("--ref-chunk", type=int, default=1 << 23,
+                    help="point x face pairs per chunk of the CUDA reference (memory bound)")
+    ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch default)")
+    args = ap.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    devices = ["cpu", "cuda"] if args.device == "all" else [args.device]
+    if "cuda" in devices and not torch.cuda.is_available():
+        if args.device == "cuda":
+            ap.error("--device cuda: torch sees no CUDA device")
+        devices.remove("cuda")
+    backends = [f"{k}-{d}" for d in devices for k in ("torch", "warp")]
+    import warp
+
+    card = torch.cuda.get_device_name() if "cuda" in devices else platform.processor() or "cpu"
+    print(f"# touchgrasp.kernels benchmark  {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC")
+    print(f"# device: {card}; torch {torch.__version__} ({torch.get_num_threads()} CPU threads); "
+          f"warp {warp.config.version}")
+    print(f"# B={args.grasps} grasps x (16 keypoints + {args.surface} surface samples), "
+          f"near-surface max_dist={args.max_dist} m, grid {args.grid_res}^3")
+    rows = []
+    for nf in [int(s) for s in args.faces.split(",") if s]:
+        bench_mesh(nf, backends, args, rows)
+    head = f"{'faces':>6} {'workload':<14} {'backend':<11} {'ms/call':>10} {'rate':>12} {'unit':<10} {'x torch':>8}  note"
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        ratio = f"{r['ratio']:.1f}" if r["ratio"] else "-"
+        note = "reference timed on a subset, scaled" if r["extrapolated"] else ""
+        if r["check"]:
+            e, agree, cos = r["check"]
+            note = (f"vs reference: |d| err {e * 1e6:.2f} um, sign agrees {agree:.2%}, "
+                    f"grad cos >= {cos:.4f}")
+        if r["grid_err"]:
+            note = f"|grid - exact| mean {r['grid_err'][0] * 1e3:.3f} mm, max {r['grid_err'][1] * 1e3:.3f} mm"
+        print(f"{r['faces']:>6} {r['work']:<14} {r['backend']:<11} {r['ms']:>10.3f} "
+              f"{r['rate']:>12.3e} {r['unit']:<10} {ratio:>8}  {note}")
+    cuda_rows = [r for r in rows if r["backend"] == "warp-cuda"]
+    if cuda_rows:
+        print("\n# targets (Warp-CUDA)")
+        near = [r for r in cuda_rows if r["work"] == "query_fwd"]
+        ten = min(near, key=lambda r: abs(r["faces"] - 10000))
+        print(f"  near-surface queries/s on {ten['faces']} faces: {ten['rate']:.3e} "
+              f"(target >= 1e9: {'met' if ten['rate'] >= 1e9 else 'NOT met'})")
+        loss = [r for r in cuda_rows if r["work"] == "losses"]
+        if args.grasps == 4096:
+            worst = max(loss, key=lambda r: r["ms"])
+            print(f"  all losses fwd+bwd, 4096 grasps: {worst['ms']:.2f} ms worst over meshes "
+                  f"(target <= 5 ms: {'met' if worst['ms'] <= 5 else 'NOT met'})")
+        ratios = [r["ratio"] for r in cuda_rows if r["ratio"]]
+        if ratios:
+            print(f"  speed-up over the torch reference on the same GPU: min {min(ratios):.0f}x "
+                  f"(target >= 20x: {'met' if min(ratios) >= 20 else 'NOT met'})")
+
+
+if __name__ == "__main__":
+    main()

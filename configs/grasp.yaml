@@ -1,0 +1,1 @@
+../toolkit/models/configs/grasp.yaml

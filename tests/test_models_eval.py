@@ -1,0 +1,182 @@
+"""Evaluation, weights, prediction and the CLI of the networks, on small trained-here models."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from click.testing import CliRunner
+
+from test_models_toys import toy_objects
+from test_models_train import tiny_cfg
+from touchgrasp.cli import cli
+from touchgrasp.models.config import ConfigError, load_config
+from touchgrasp.models.train import train
+
+
+@pytest.fixture(scope="module")
+def objects():
+    return toy_objects(2)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory, objects):
+    out = tmp_path_factory.mktemp("run")
+    train(tiny_cfg(epochs=1), out, annotations=objects, quiet=True, device="cpu")
+    return out
+
+
+@pytest.fixture(scope="module")
+def object_file(tmp_path_factory, objects):
+    from touchgrasp.dataset import save
+
+    path = tmp_path_factory.mktemp("obj") / "toy_box_0.usda"
+    save(objects[0], path)
+    return path
+
+
+def test_diversity_matches_pairwise_loops():
+    from touchgrasp.models.evaluate import diversity
+    from touchgrasp.models.rotation import rotation_from_6d
+
+    g = torch.Generator().manual_seed(0)
+    q, R, T = torch.rand(4, 22, generator=g), rotation_from_6d(torch.randn(4, 6, generator=g)), torch.randn(4, 3, generator=g)
+    d = diversity(q, R, T)
+    ang, tr, jr = [], [], []
+    for i in range(4):
+        for j in range(i + 1, 4):
+            M = (R[i].T @ R[j]).double().numpy()
+            ang.append(math.degrees(math.acos(np.clip((np.trace(M) - 1) / 2, -1, 1))))
+            tr.append(float(np.linalg.norm((T[i] - T[j]).numpy())) * 100)
+            jr.append(float(np.sqrt(np.mean((q[i] - q[j]).numpy() ** 2))))
+    assert d["rot_deg"] == pytest.approx(np.mean(ang), abs=1e-3)
+    assert d["trans_cm"] == pytest.approx(np.mean(tr), rel=1e-5)
+    assert d["joint_rms"] == pytest.approx(np.mean(jr), rel=1e-5)
+
+
+def test_doc_and_penetration_against_trimesh(objects):
+    """Mean DoC and penetration of hand placements, against trimesh distances on the mesh."""
+    from touchgrasp.codes import PARTS
+    from touchgrasp.hand.model import HandModel
+    from touchgrasp.models.data import CloudDataset
+    from touchgrasp.models.evaluate import GraspScorer
+    from touchgrasp.models.rotation import rotation_about_z
+
+    ds = CloudDataset(objects[:1], num_points=64, seed=0)
+    scorer = GraspScorer(ds)
+    q = torch.zeros(3, 22)
+    R = rotation_about_z(torch.tensor([0.0, 1.0, 2.0]))
+    T = torch.tensor([[0.0, 0.09, 0.0], [0.0, 0.0, 0.02], [0.02, 0.05, 0.06]])
+    m = scorer.score(0, q, R, T)
+    ann = objects[0]
+    task = ann.tasks["hold"]
+    hand = HandModel.shadow()
+    st = hand.forward(q, R, T)
+    mesh = trimesh.Trimesh(ann.vertices, ann.faces, process=False)
+    for b in range(3):
+        kp = st.keypoints[b].double().numpy()
+        ds_ = []
+        for j, part in enumerate(PARTS):
+            faces = [a.faces for a in task.areas if a.code.touches(part)]
+            if faces:
+                sub = trimesh.Trimesh(ann.vertices, ann.faces[np.concatenate(faces)], process=False)
+                ds_.append(float(trimesh.proximity.closest_point(sub, kp[j][None])[1][0]))
+        assert m["doc_cm"][b] == pytest.approx(100 * np.mean(ds_), abs=1e-3)
+        sp = st.surface_points[b].double().numpy()
+        inside = mesh.contains(sp)
+        depth = trimesh.proximity.closest_point(mesh, sp[inside])[1].max() * 1000 if inside.any() else 0.0
+        assert m["penetration_mm"][b] == pytest.approx(depth, abs=0.05)
+
+
+def test_eval_report_markdown_and_json(run, objects, tmp_path):
+    from touchgrasp.models.evaluate import evaluate_grasp, write_reports
+
+    rep = evaluate_grasp(run, "all", annotations=objects, quiet=True)
+    m = rep["metrics"]
+    assert m["grasps"] == len(objects) * 3
+    assert 0 <= m["qm_pos"] <= 1 and m["mean_doc_cm"] > 0 and 0 <= m["code_satisfaction"] <= 1
+    md, js = write_reports([rep], tmp_path / "report")
+    data = json.loads(js.read_text())
+    assert data[0]["metrics"]["mean_doc_cm"] == pytest.approx(m["mean_doc_cm"])
+    rows = [l for l in md.read_text().splitlines() if l.startswith("| tiny") or l.startswith("| grasp")]
+    assert len(rows) == 1 and f"{m['mean_doc_cm']:.3f}" in rows[0]
+    with pytest.raises(Exception, match="exists"):
+        write_reports([rep], tmp_path / "report")
+
+
+def test_weights_roundtrip_read_by_plain_safetensors(run, tmp_path):
+    from safetensors.numpy import load_file
+
+    from touchgrasp.models import weights
+    from touchgrasp.models.train import load_checkpoint, model_from_checkpoint
+
+    ck = load_checkpoint(run)
+    path = weights.export(ck, tmp_path / "grasp.safetensors", metrics={"mean_doc_cm": 1.0})
+    raw = load_file(str(path))
+    for k, v in ck["model"].items():
+        np.testing.assert_array_equal(raw[k], v.float().numpy())
+    m1, _ = model_from_checkpoint(run)
+    m2, ck2 = model_from_checkpoint(path)
+    assert ck2["metrics"] == {"mean_doc_cm": 1.0} and ck2["config"] == ck["config"]
+    x = torch.rand(1, 128, 3) * 0.05
+    n = torch.nn.functional.normalize(torch.randn(1, 128, 3), dim=-1)
+    t = torch.zeros(1, 128, 16)
+    t[:, :20, 0] = 1
+    with torch.no_grad():
+        a, b = m1(x, n, t), m2(x, n, t)
+    assert torch.equal(a["q"], b["q"]) and torch.equal(a["T"], b["T"])
+    (tmp_path / "bad.safetensors").write_bytes(b"not a file")
+    with pytest.raises(weights.WeightsError):
+        weights.load(tmp_path / "bad.safetensors")
+
+
+def test_predict_cli_writes_a_ranked_grasp_set(run, object_file, tmp_path):
+    out = tmp_path / "g.npz"
+    r = CliRunner().invoke(cli, ["predict", str(object_file), "--task", "hold", "-n", "5", "-o", str(out),
+                                 "--checkpoint", str(run), "--device", "cpu"])
+    assert r.exit_code == 0, r.output
+    with np.load(out, allow_pickle=False) as z:
+        assert z["q"].shape == (5, 22) and z["R"].shape == (5, 3, 3) and z["T"].shape == (5, 3)
+        R = z["R"].astype(np.float64)
+        np.testing.assert_allclose(R @ np.swapaxes(R, 1, 2), np.broadcast_to(np.eye(3), (5, 3, 3)), atol=1e-5)
+        loss = z["metric/loss_total"]
+        assert np.all(np.diff(loss) >= 0)
+        assert str(z["object"]) == "toy_box_0" and str(z["task"]) == "hold"
+    r = CliRunner().invoke(cli, ["predict", str(object_file), "-n", "5", "-o", str(out), "--checkpoint", str(run)])
+    assert r.exit_code == 2 and "exists" in r.output
+
+
+def test_cli_errors_are_one_line_exit_2(tmp_path, object_file):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"garbage")
+    r = CliRunner().invoke(cli, ["eval-model", str(bad)])
+    assert r.exit_code == 2 and "not a readable touchgrasp checkpoint" in r.output
+    r = CliRunner().invoke(cli, ["train", "--config", "no_such_config"])
+    assert r.exit_code == 2 and "no such config" in r.output
+    r = CliRunner().invoke(cli, ["predict", str(object_file), "--task", "nope", "-o", str(tmp_path / "x.npz"), "--checkpoint", str(bad)])
+    assert r.exit_code == 2 and "nope" in r.output
+
+
+def test_config_by_name_and_by_path_and_unknown_keys(tmp_path):
+    a = load_config("grasp")
+    b = load_config("configs/grasp.yaml")
+    assert a == b and a["model"]["backbone"] == "kpconv"
+    p = tmp_path / "c.yaml"
+    p.write_text("name: x\nmodel: {hypotheses: 2, widthz: 3}\n")
+    with pytest.raises(ConfigError, match="widthz"):
+        load_config(p)
+
+
+def test_seg_quick_training_and_metrics(tmp_path, objects):
+    from touchgrasp.models.evaluate import evaluate_seg
+
+    cfg = load_config("seg_quick", {"model": {"backbone_args": {"widths": [8, 16, 32], "first_dl": 0.015, "max_neighbors": 8}},
+                                    "data": {"num_points": 128, "samples_per_epoch": 4}, "train": {"epochs": 2, "batch_size": 2}})
+    r = train(cfg, tmp_path / "seg", annotations=objects, quiet=True, device="cpu")
+    assert r.history[-1]["loss/total"] < r.history[0]["loss/total"] * 1.5
+    rep = evaluate_seg(tmp_path / "seg", "all", annotations=objects)
+    m = rep["metrics"]
+    assert 0 <= m["point_accuracy"] <= 1 and 0 <= m["area_miou"] <= 1 and 0 <= m["code_bit_accuracy"] <= 1

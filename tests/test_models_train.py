@@ -1,0 +1,150 @@
+"""Training: each loss term goes down in one step, quick training, checkpoints, exact resume."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from test_models_toys import toy_objects
+from touchgrasp.models.config import load_config
+from touchgrasp.models.data import CloudDataset, collate
+from touchgrasp.models.train import build_model, model_meta, step_loss, train
+
+TERMS = ("attraction", "repulsion", "self_collision", "penetration")
+
+
+def tiny_cfg(**train_over):
+    over = {
+        "model": {"backbone_args": {"widths": [8, 16, 32], "first_dl": 0.015, "max_neighbors": 8}, "hypotheses": 3, "hidden": 32},
+        "data": {"num_points": 128, "samples_per_epoch": 4},
+        "train": {"epochs": 2, "batch_size": 2, "lr": 3e-3, **train_over},
+    }
+    return load_config("grasp_quick", over)
+
+
+@pytest.fixture(scope="module")
+def objects():
+    return toy_objects(2)
+
+
+@pytest.fixture(scope="module")
+def setup(objects):
+    from touchgrasp.models.losses import GraspObjective
+
+    torch.manual_seed(0)
+    cfg = tiny_cfg()
+    ds = CloudDataset(objects, num_points=128, seed=0)
+    meta = model_meta(cfg, ds)
+    obj = GraspObjective(ds, cfg["loss"], "cpu")
+    batch = collate([ds[i] for i in range(len(ds))])
+    return cfg, ds, meta, obj, batch
+
+
+def test_each_loss_term_goes_down_in_one_step(setup):
+    cfg, ds, meta, obj, batch = setup
+    for term in TERMS:
+        torch.manual_seed(1)
+        model = build_model(cfg, meta)
+        with torch.no_grad():
+            # place the hypotheses inside the object so that penetration and repulsion are active
+            model.head[-1].bias.view(model.K, -1)[:, -3:] *= 0.2
+        before = obj(obj.predict(model, batch), batch)[term].mean()
+        assert before > 0, f"{term} is zero on the fixed batch: the step cannot be tested"
+        opt = torch.optim.SGD(model.parameters(), lr=1e-3)
+        opt.zero_grad()
+        before.backward()
+        # normalised step size: each term has its own scale
+        gnorm = torch.sqrt(sum((p.grad**2).sum() for p in model.parameters() if p.grad is not None))
+        for p in model.parameters():
+            if p.grad is not None:
+                p.grad /= gnorm
+        opt.step()
+        with torch.no_grad():
+            after = obj(obj.predict(model, batch), batch)[term].mean()
+        assert after < before, f"{term}: {float(before)} -> {float(after)}"
+
+
+def test_joint_angles_stay_within_limits_so_angle_loss_is_zero(setup):
+    cfg, ds, meta, obj, batch = setup
+    model = build_model(cfg, meta)
+    with torch.no_grad():
+        model.head[-1].bias.normal_(std=50.0)
+        out = obj.predict(model, batch)
+        terms = obj(out, batch)
+    lo, hi = torch.tensor(meta["q_lower"]), torch.tensor(meta["q_upper"])
+    assert torch.all(out["q"] >= lo - 1e-6) and torch.all(out["q"] <= hi + 1e-6)
+    assert torch.all(terms["angle"] == 0)
+
+
+def test_attraction_matches_bruteforce_distance_to_area(setup):
+    """The objective maps grasps from the rotated item frame back to the mesh: check the
+    attraction term against trimesh distances to the area faces, computed in the mesh frame."""
+    from touchgrasp.codes import PARTS
+    from touchgrasp.hand.model import HandModel
+
+    cfg, ds, meta, obj, batch = setup
+    torch.manual_seed(2)
+    model = build_model(cfg, meta)
+    with torch.no_grad():
+        out = obj.predict(model, batch)
+        terms = obj(out, batch)
+    hand = HandModel.shadow()
+    for b in range(batch["points"].shape[0]):
+        bi, task = ds.items[int(batch["item_index"][b])]
+        ann = ds.banks[bi].annotation
+        Rz = batch["rotation_z"][b].double().numpy()
+        c = batch["centre"][b].double().numpy()
+        for k in range(out["q"].shape[1]):
+            R = Rz.T @ out["R"][b, k].double().numpy()
+            T = Rz.T @ out["T"][b, k].double().numpy() + c
+            kp = hand.forward(out["q"][b, k][None], torch.tensor(R, dtype=torch.float32)[None],
+                              torch.tensor(T, dtype=torch.float32)[None]).keypoints[0].double().numpy()
+            total = 0.0
+            for j, part in enumerate(PARTS):
+                faces = np.concatenate([a.faces for a in ann.tasks[task].areas if a.code.touches(part)] or [np.zeros(0, int)])
+                if faces.size == 0:
+                    continue
+                sub = trimesh.Trimesh(ann.vertices, ann.faces[faces], process=False)
+                _, dist, _ = trimesh.proximity.closest_point(sub, kp[j][None])
+                total += float(dist[0])
+            assert abs(total - float(terms["attraction"][b, k])) < 2e-4
+
+
+def test_quick_training_lowers_loss_and_writes_loadable_checkpoint(tmp_path, objects, setup):
+    _, ds, meta, obj, batch = setup
+    cfg = tiny_cfg(epochs=3)
+    r = train(cfg, tmp_path / "run", annotations=objects, quiet=True, device="cpu", seed=0)
+    ck = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
+    assert ck["epoch"] == 2 and len(ck["history"]) == 3
+    csv = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
+    assert len(csv) == 4 and "loss/total" in csv[0]
+    torch.manual_seed(0)
+    fresh = build_model(cfg, ck["meta"])
+    trained = build_model(cfg, ck["meta"])
+    trained.load_state_dict(ck["model"])
+    with torch.no_grad():
+        l0 = float(step_loss(fresh, batch, obj, cfg, torch.device("cpu"))[0])
+        l1 = float(step_loss(trained, batch, obj, cfg, torch.device("cpu"))[0])
+    assert l1 < l0, (l0, l1)
+    # a run folder is not overwritten without force
+    from touchgrasp.errors import TouchgraspError
+
+    with pytest.raises(TouchgraspError, match="exists"):
+        train(cfg, tmp_path / "run", annotations=objects, quiet=True, device="cpu")
+
+
+def test_resume_equals_uninterrupted_run(tmp_path, objects):
+    cfg = tiny_cfg(epochs=2)
+    full = train(cfg, tmp_path / "a", annotations=objects, quiet=True, device="cpu", seed=3)
+    train(cfg, tmp_path / "b", annotations=objects, quiet=True, device="cpu", seed=3, max_epochs=1)
+    half = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)
+    assert half["epoch"] == 0
+    resumed = train(cfg, tmp_path / "b", annotations=objects, quiet=True, device="cpu", resume=True)
+    a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)["model"]
+    b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)["model"]
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    la = [h["loss/total"] for h in full.history]
+    lb = [h["loss/total"] for h in resumed.history]
+    assert la == lb

@@ -1,0 +1,225 @@
+"""SAPIEN execution of single grasps (touchgrasp.sim): physics checked on a hand-made bottle grasp.
+
+The grasp below was made by hand for the procedural bottle: the bottle lies across the palm
+(its axis along the palm's x, away from the thumb), the palm touches its body and the four
+fingers wrap around it. References are independent of touchgrasp.sim: trimesh volumes, the
+analytic normal of a cylinder, rigid-motion arithmetic.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("sapien")
+pytest.importorskip("coacd")
+
+from touchgrasp import objects  # noqa: E402
+from touchgrasp.codes import PARTS  # noqa: E402
+
+BOTTLE = dict(height=0.16, diameter=0.055)
+# Object frame -> palm frame: the bottle's axis (object z) along the palm's -x, object x along
+# the palm's -y (out of the palm, on the palmar side).
+R_PALM_FROM_OBJECT = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+OBJECT_IN_PALM = np.array([-0.05, -0.04, 0.06])  # the bottle's origin in the palm frame, m
+FINGERS = {
+    "FFJ3": 1.23, "FFJ2": 0.59, "FFJ1": 1.55,
+    "MFJ3": 1.20, "MFJ2": 0.58, "MFJ1": 1.55,
+    "RFJ3": 1.21, "RFJ2": 0.47, "RFJ1": 1.55,
+    "LFJ3": 1.15, "LFJ2": 0.38, "LFJ1": 1.55,
+}
+JOINTS = [
+    "FFJ4", "FFJ3", "FFJ2", "FFJ1", "MFJ4", "MFJ3", "MFJ2", "MFJ1", "RFJ4", "RFJ3", "RFJ2", "RFJ1",
+    "LFJ5", "LFJ4", "LFJ3", "LFJ2", "LFJ1", "THJ5", "THJ4", "THJ3", "THJ2", "THJ1",
+]
+
+
+def bottle_annotation():
+    ann = objects.generate("bottle", seed=0, **BOTTLE)
+    # Float32 vertices, as the USD store keeps them: the CoACD cache then serves both.
+    ann.vertices = ann.vertices.astype(np.float32).astype(np.float64)
+    return ann
+
+
+def hand_made_grasp(offset_in_palm=(0.0, 0.0, 0.0)):
+    """(joint_names, q, R, T): palm pose in the object frame, moved by ``offset_in_palm``.
+
+    Palm frame: +z along the fingers, -y the palmar normal (towards the bottle).
+    """
+    R = R_PALM_FROM_OBJECT.T
+    T = -R @ OBJECT_IN_PALM + R @ np.asarray(offset_in_palm, dtype=np.float64)
+    q = np.array([FINGERS.get(j, 0.0) for j in JOINTS])
+    return JOINTS, q, R, T
+
+
+@pytest.fixture(scope="module")
+def sim_cache(tmp_path_factory):
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("TOUCHGRASP_CACHE", str(tmp_path_factory.mktemp("cache")))
+        yield
+
+
+@pytest.fixture(scope="module")
+def bottle(sim_cache):
+    from touchgrasp.sim import sim_object
+
+    ann = bottle_annotation()
+    return sim_object(ann.name, ann.vertices, ann.faces, annotation=ann)
+
+
+@pytest.fixture(scope="module")
+def scene(bottle):
+    from touchgrasp.sim import SimScene
+
+    s = SimScene()
+    s.set_object(bottle)
+    return s
+
+
+@pytest.fixture(scope="module")
+def good(scene, bottle):
+    from touchgrasp.sim import execute_grasp
+
+    names, q, R, T = hand_made_grasp()
+    code = bottle.annotation.task("hold").area("body").code
+    return execute_grasp(scene, names, q, R, T, code=code, task="hold")
+
+
+def test_mass_from_density_and_volume(bottle):
+    import trimesh
+
+    volume = trimesh.Trimesh(bottle.vertices, bottle.faces).volume
+    assert bottle.mass_source == "density"
+    assert bottle.mass == pytest.approx(500.0 * volume, rel=1e-9)
+    # The collision body PhysX simulates has that mass too.
+    from touchgrasp.sim import SimScene
+
+    s = SimScene()
+    s.set_object(bottle)
+    assert s.body.mass == pytest.approx(bottle.mass, rel=1e-3)
+
+
+def test_convex_parts_cover_the_mesh(bottle):
+    import trimesh
+
+    volume = trimesh.Trimesh(bottle.vertices, bottle.faces).volume
+    hull_volume = sum(trimesh.convex.convex_hull(h).volume for h in bottle.hulls)
+    assert volume <= hull_volume * 1.001
+    assert hull_volume < 1.3 * volume
+    lo, hi = bottle.vertices.min(0), bottle.vertices.max(0)
+    for h in bottle.hulls:
+        assert np.all(h >= lo - 1e-3) and np.all(h <= hi + 1e-3)
+
+
+def test_good_grasp_holds_in_all_six_directions(good):
+    assert good["success"], json.dumps(good["directions"])
+    assert set(good["directions"]) == {"+x", "-x", "+y", "-y", "+z", "-z"}
+    for d in good["directions"].values():
+        assert d["success"] and d["drift_m"] < 0.02 and d["rotation_deg"] < 15.0
+        assert d["held_s"] == pytest.approx(2.0)
+    assert good["penetration_mm"] <= 1.0
+    assert {"palm", "index_distal", "middle_distal", "ring_distal", "little_distal"} <= set(good["parts_in_contact"])
+    assert good["epsilon_sim"] > 0
+    assert good["settle_time_s"] is not None
+
+
+def test_code_satisfaction_on_the_body_area(good):
+    # The body's code requires all 16 parts; the wrapped fingers and palm touch it, the thumb not.
+    assert good["parts_required"] == list(PARTS)
+    assert set(good["parts_satisfied"]) == set(good["parts_in_contact"])
+    assert good["code_satisfaction"] == pytest.approx(len(good["parts_satisfied"]) / 16)
+    assert not {"thumb_distal", "thumb_middle"} & set(good["parts_in_contact"])
+    assert good["wrong_contact_parts"] == []
+
+
+def test_contact_normals_point_into_the_bottle(scene, good):
+    """Normals at the bottle's cylindrical body equal the analytic inward radial direction."""
+    from touchgrasp.sim.contacts import read_contacts
+
+    c = read_contacts(scene).within(0.005)
+    # The grasped bottle has moved a little: express the points in its current frame.
+    pose = scene.body.entity.get_pose()
+    Rb = pose.to_transformation_matrix()[:3, :3]
+    p = (c.points - pose.p) @ Rb
+    n = c.normals @ Rb
+    radius = BOTTLE["diameter"] / 2
+    on_body = (np.abs(np.linalg.norm(p[:, :2], axis=1) - radius) < 2e-3) & (np.abs(p[:, 2]) < 0.03)
+    assert on_body.sum() >= 4
+    inward = -p[on_body, :2] / np.linalg.norm(p[on_body, :2], axis=1, keepdims=True)
+    cos = np.einsum("ij,ij->i", n[on_body, :2], inward)
+    assert np.all(cos > 0.9)
+
+
+def test_same_grasp_5cm_away_fails_without_contact(scene, bottle):
+    from touchgrasp.sim import execute_grasp
+
+    # 5 cm back from the palmar side and up along the fingers: the curled fingers clear the bottle.
+    away = 0.05 * np.array([0.0, 1.0, 1.0]) / np.sqrt(2.0)
+    names, q, R, T = hand_made_grasp(away)
+    r = execute_grasp(scene, names, q, R, T, code=bottle.annotation.task("hold").area("body").code, task="hold")
+    assert not r["success"]
+    assert r["num_contacts"] == 0 and r["parts_in_contact"] == []
+    assert r["penetration_mm"] == 0.0
+    assert not any(d["success"] for d in r["directions"].values())
+    assert r["epsilon_sim"] == -1.0 and r["code_satisfaction"] == 0.0
+
+
+def test_grasp_deep_inside_is_flagged_not_success(scene):
+    from touchgrasp.sim import execute_grasp
+
+    depth = 0.03
+    names, q, R, T = hand_made_grasp((0.0, -depth, 0.0))
+    r = execute_grasp(scene, names, q, R, T, directions=["+x"])
+    assert not r["penetration_ok"] and not r["success"]
+    # The palm sits ~depth inside the body (the good grasp touches at ~0 mm).
+    assert r["penetration_mm"] > 0.7 * depth * 1000
+
+
+def test_same_input_same_result_whatever_ran_before(scene):
+    from touchgrasp.sim import execute_grasp
+
+    names, q, R, T = hand_made_grasp()
+    a = execute_grasp(scene, names, q, R, T, directions=["-z"])
+    execute_grasp(scene, names, q, R, T + np.array([0.0, 0.0, 0.004]), directions=["+y"])
+    b = execute_grasp(scene, names, q, R, T, directions=["-z"])
+    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+
+
+def test_palm_is_placed_at_the_grasp_pose(scene):
+    """The simulated palm link ends where (R, T) says, for any root convention of the URDF."""
+    names, q, R, T = hand_made_grasp()
+    scene.hand.set_root_pose(R, T)
+    palm = next(l for l in scene.hand.links if l.name == "palm")
+    M = palm.entity_pose.to_transformation_matrix()
+    np.testing.assert_allclose(M[:3, :3], R, atol=1e-5)
+    np.testing.assert_allclose(M[:3, 3], T, atol=1e-5)
+
+
+def test_unknown_joint_and_moved_wrist_are_user_errors(scene):
+    from touchgrasp.sim import SimulationError, execute_grasp
+
+    names, q, R, T = hand_made_grasp()
+    with pytest.raises(SimulationError, match="XXJ9"):
+        execute_grasp(scene, names[:-1] + ["XXJ9"], q, R, T)
+    with pytest.raises(SimulationError, match="wrist"):
+        execute_grasp(scene, ["WRJ2", "WRJ1"] + names, np.r_[0.3, 0.0, q], R, T)
+
+
+def test_link_parts_cover_every_code_part(scene):
+    assert sorted(set(scene.hand.part_of_link.values())) == sorted(PARTS)
+
+
+def test_convex_decomposition_is_cached(bottle, monkeypatch):
+    import coacd
+
+    from touchgrasp.sim import convex_decomposition
+
+    def boom(*a, **k):
+        raise AssertionError("CoACD ran although the parts are cached")
+
+    monkeypatch.setattr(coacd, "run_coacd", boom)
+    again = convex_decomposition(bottle.vertices, bottle.faces)
+    assert len(again) == len(bottle.hulls)
+    for a, b in zip(again, bottle.hulls):
+        np.testing.assert_array_equal(a, b)

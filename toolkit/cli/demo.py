@@ -1,0 +1,268 @@
+"""`touchgrasp demo`: the whole pipeline on the bundled data, in one command (`make demo`).
+
+Stages (each a call into the library; the output folder gets one file per stage):
+
+1. object    the bundled annotation of ``--object`` (or a procedural one of that category),
+             validated; OUT/object.usda
+2. grasps    the shipped network when its weights are present, else the optimiser;
+             OUT/grasps.npz
+3. evaluate  SAPIEN execution under the protocol of docs/evaluation.md; OUT/report.json
+4. export    OUT/scene.usda (every grasp a variant, approach → close)
+5. review    OUT/review.rrd (rerun)
+6. picture   OUT/best_grasp.png (matplotlib, offscreen)
+
+then a summary table. Defaults: the bundled electric drill ``electric_drill_000``, task ``use`` (index finger on the trigger,
+the other fingers and the palm around the handle), 8 grasps, seed 0.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import click
+import numpy as np
+
+from touchgrasp.cli._common import force_option, quiet_option, seed_option
+
+DEFAULT_OBJECT = "electric_drill_000"
+DEFAULT_TASK = "use"
+DEFAULT_NUM = 8
+
+
+def _has(module: str) -> bool:
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+class _Stages:
+    """Runs the stages, timing each, and keeps the rows of the final table."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.rows: list[tuple[str, str, float]] = []
+
+    def run(self, name: str, fn, *args, **kwargs):
+        if not self.quiet:
+            click.echo(f"[{len(self.rows) + 1}] {name} ...", err=True)
+        t0 = time.perf_counter()
+        result, note = fn(*args, **kwargs)
+        self.rows.append((name, note, time.perf_counter() - t0))
+        return result
+
+    def skip(self, name: str, why: str) -> None:
+        self.rows.append((name, f"skipped: {why}", 0.0))
+
+
+# ------------------------------------------------------------------------------------- stages
+def stage_object(out: Path, name: str, task: str | None, seed: int, force: bool):
+    """The annotated object: a bundled one by name (or the first of a category), else a
+    procedural one of that category."""
+    from touchgrasp import annotations, objects
+    from touchgrasp.dataset import save
+    from touchgrasp.errors import AnnotationError
+
+    names = annotations.object_names()
+    if name not in names:
+        of_category = [n for n in names if n.rsplit("_", 1)[0] == name]
+        if of_category:
+            name = of_category[0]
+    if name in names:
+        ann, source = annotations.load(name), "the bundled dataset"
+    elif name in objects.list_categories():
+        ann, source = objects.generate(name, seed=seed), f"a procedural {name} (seed {seed})"
+    else:
+        raise AnnotationError(
+            f"no bundled object {name!r} and no category of that name; bundled objects: "
+            f"{', '.join(names[:6])}, ... (touchgrasp dataset --help); categories: "
+            + ", ".join(objects.list_categories())
+        )
+    problems = ann.problems()
+    if problems:
+        raise AnnotationError(f"object {ann.name!r}: " + "; ".join(problems))
+    t = ann.task(task)
+    path = save(ann, out / "object.usda", overwrite=force)
+    return (ann, t.name, path), f"{ann.name} from {source}: {ann.num_faces} faces, task {t.name!r}, {len(t.areas)} areas"
+
+
+def area_table(ann, task: str) -> list[str]:
+    areas = np.array([0.0] * len(ann.task(task).areas))
+    tri = ann.vertices[ann.faces]
+    face_area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    lines = [f"  {'area':<14} {'faces':>6} {'share':>6}  code"]
+    total = face_area.sum()
+    for i, a in enumerate(ann.task(task).areas):
+        areas[i] = face_area[a.faces].sum()
+        lines.append(f"  {a.name:<14} {a.faces.size:>6} {100 * areas[i] / total:>5.1f}%  {a.code}  "
+                     f"{a.code.explain().split(': ', 1)[1]}")
+    return lines
+
+
+def stage_grasps(out: Path, ann, task: str, num: int, seed: int, force: bool, quiet: bool):
+    """Grasps from the shipped network when its weights are present, else from the optimiser,
+    both through the planner registry (touchgrasp.planners)."""
+    from touchgrasp import planners
+    from touchgrasp.errors import TouchgraspError
+
+    name = _planner_name()
+    if name is None:
+        raise TouchgraspError("no grasp planner is installed (touchgrasp.synthesis or shipped network weights)")
+    planner = planners.make(name) if name == "network" else planners.make(name, **_optimiser_options(quiet))
+    grasps = planner.plan(planners.Observation(annotation=ann, task=task), num=num, seed=seed)
+    grasps.annotation = "object.usda"
+    path = grasps.save(out / "grasps.npz", overwrite=force)
+    return grasps, f"{len(grasps)} grasps by {grasps.method or name} -> {path.name}"
+
+
+def _planner_name() -> str | None:
+    """``network`` when the shipped weights exist, else the optimiser's registered name."""
+    from touchgrasp import planners
+
+    try:
+        from touchgrasp.models import weights
+
+        weights.shipped("grasp")
+        import touchgrasp.models.predict  # noqa: F401  (registers "network")
+
+        return "network"
+    except Exception:  # no weights shipped (or models not installed): use the optimiser
+        pass
+    try:
+        import touchgrasp.synthesis  # noqa: F401  (registers the optimiser)
+    except ImportError:
+        return None
+    for n in planners.names():
+        if n.startswith("optim"):
+            return n
+    return None
+
+
+def _optimiser_options(quiet: bool) -> dict:
+    return {}
+
+
+def stage_evaluate(out: Path, object_path: Path, grasps, seed: int, force: bool, quiet: bool):
+    import os
+
+    from touchgrasp.sim import SimConfig, evaluate_grasps, load_sim_object, write_report
+
+    config = SimConfig()
+    obj = load_sim_object(object_path, config, seed=seed)
+    workers = max(1, min(os.cpu_count() or 1, len(grasps), 2))
+    report = evaluate_grasps(grasps, obj, config, workers=workers, seed=seed, progress=not quiet)
+    write_report(report, out / "report.json", overwrite=force)
+    s = report["summary"]
+    rate = "n/a" if s["success_rate"] is None else f"{100 * s['success_rate']:.0f}%"
+    return report, f"success {rate} of {s['num_grasps']}, {s['num_errors']} errors -> report.json"
+
+
+def stage_export(out: Path, grasps, ann, force: bool, quiet: bool):
+    from touchgrasp.usd import export_scene
+    from touchgrasp.usd.inputs import read_report
+
+    contacts = None
+    gs = grasps
+    if (out / "report.json").is_file():
+        contacts, metrics, _ = read_report(out / "report.json", grasps)
+        gs = grasps.subset(np.arange(len(grasps)))
+        gs.metrics.update({k: v for k, v in metrics.items() if k not in gs.metrics})
+    path = export_scene(out / "scene.usda", gs, ann, contacts=contacts, physics=True,
+                        overwrite=force, progress=not quiet)
+    return path, f"{len(grasps)} variants, physics -> {path.name}"
+
+
+def stage_review(out: Path, grasps, ann, force: bool, quiet: bool):
+    from touchgrasp.usd.inputs import read_report
+    from touchgrasp.viewers import pose_hand, write_review
+
+    contacts = metrics = notes = None
+    if (out / "report.json").is_file():
+        contacts, metrics, notes = read_report(out / "report.json", grasps)
+        metrics = {k: v for k, v in metrics.items() if k not in grasps.metrics}
+    path = write_review(out / "review.rrd", grasps, ann, hand=pose_hand(grasps), contacts=contacts,
+                        metrics=metrics, notes=notes, overwrite=force, progress=not quiet)
+    return (path, contacts), f"{len(grasps)} grasps -> {path.name}"
+
+
+def best_index(grasps, report) -> int:
+    """The first (best-ranked) grasp that succeeded in simulation, else the first."""
+    if report is not None:
+        for g in report["grasps"]:
+            if g.get("success"):
+                return int(g["index"])
+    return 0
+
+
+def stage_picture(out: Path, ann, task: str, grasps, index: int, contacts, force: bool):
+    from touchgrasp.viewers.picture import render_grasp
+
+    hand_mesh = None
+    title = f"{ann.name} / {task}"
+    if grasps is not None:
+        from touchgrasp.viewers.review import pose_hand
+
+        posed = pose_hand(grasps.subset([index]))
+        Vs, Fs, off = [], [], 0
+        for j, link in enumerate(posed.link_names):
+            if link not in posed.link_meshes:
+                continue
+            V, F = posed.link_meshes[link]
+            M = posed.link_poses[0, j]
+            Vs.append(V @ M[:3, :3].T + M[:3, 3])
+            Fs.append(F + off)
+            off += len(V)
+        hand_mesh = (np.concatenate(Vs), np.concatenate(Fs))
+        title += f" — grasp {index}: {grasps.code}"
+    path = render_grasp(out / "best_grasp.png", ann, task, hand_mesh,
+                        None if contacts is None else contacts.points, title, overwrite=force)
+    return path, str(path.name)
+
+
+# ---------------------------------------------------------------------------------------- cli
+@click.command("demo")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--object", "object_name", default=DEFAULT_OBJECT, show_default=True,
+              help="A bundled object's name, or a category (a procedural object is generated).")
+@click.option("--task", default=DEFAULT_TASK, show_default=True, help="Task of the object (its code drives the grasps).")
+@click.option("--num", default=DEFAULT_NUM, show_default=True, type=click.IntRange(1, 256), help="Grasps to make.")
+@seed_option
+@force_option
+@quiet_option
+def command(out_dir, object_name, task, num, seed, force, quiet) -> None:
+    """Run the pipeline on one bundled object: annotate/load, synthesise, evaluate in SAPIEN,
+    export USD, review in rerun, draw the best grasp; print a summary table."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stages = _Stages(quiet)
+    ann, task, _ = stages.run("object", stage_object, out, object_name, task, seed, force)
+    for line in area_table(ann, task):
+        click.echo(line) if not quiet else None
+    grasps = report = contacts = None
+    best = 0
+    if _planner_name() is None:
+        stages.skip("grasps", "no planner installed")
+    else:
+        grasps = stages.run("grasps", stage_grasps, out, ann, task, num, seed, force, quiet)
+    if grasps is not None:
+        if _has("touchgrasp.sim.batch") and _has("sapien"):
+            report = stages.run("evaluate", stage_evaluate, out, out / "object.usda", grasps, seed, force, quiet)
+        else:
+            stages.skip("evaluate", "SAPIEN not installed")
+        stages.run("export", stage_export, out, grasps, ann, force, quiet)
+        _, contacts = stages.run("review", stage_review, out, grasps, ann, force, quiet)
+        best = best_index(grasps, report)
+    else:
+        for name in ("evaluate", "export", "review"):
+            stages.skip(name, "no grasps")
+    stages.run("picture", stage_picture, out, ann, task, grasps, best,
+               None if contacts is None else contacts[best], force)
+
+    click.echo("")
+    click.echo(f"{'stage':<10} {'seconds':>8}  result")
+    for name, note, secs in stages.rows:
+        click.echo(f"{name:<10} {secs:>8.1f}  {note}")
+    click.echo(f"outputs in {out}/")

@@ -1,0 +1,29 @@
+"""`touchgrasp predict`: grasps for an annotated object from the trained network (no training)."""
+from __future__ import annotations
+
+import click
+
+from touchgrasp.cli._common import force_option, seed_option
+
+
+@click.command("predict")
+@click.argument("object_path", metavar="OBJECT.usda", type=click.Path(exists=True, dir_okay=False))
+@click.option("--task", default=None, help="Task of the annotation (default: its first task).")
+@click.option("-n", "num", type=int, default=8, show_default=True, help="Number of grasps.")
+@click.option("-o", "--out", "out", type=click.Path(dir_okay=False), required=True, help="Grasp set (.npz).")
+@click.option("--checkpoint", type=click.Path(exists=True), default=None, help="Grasp network (default: the shipped weights).")
+@click.option("--seg", "seg", type=click.Path(exists=True), default=None, help="Segmentation network: predict the codes from the bare cloud instead of reading the annotation's.")
+@click.option("--observation", type=click.Choice(["full", "partial"]), default="full", show_default=True)
+@click.option("--device", default="auto", show_default=True)
+@seed_option
+@force_option
+def command(object_path, task, num, out, checkpoint, seg, observation, device, seed, force):
+    """Predict N grasps for OBJECT.usda and TASK; write them as a grasp set."""
+    from touchgrasp.dataset import load
+    from touchgrasp.models.predict import predict_grasps
+
+    ann = load(object_path)
+    gs = predict_grasps(ann, task, num, checkpoint=checkpoint, seg_checkpoint=seg, observation=observation,
+                        device=device, seed=seed, annotation_path=str(object_path))
+    gs.save(out, overwrite=force)
+    click.echo(f"{out}: {len(gs)} grasps of {gs.object} / {gs.task} ({gs.method})")

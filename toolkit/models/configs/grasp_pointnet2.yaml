@@ -1,0 +1,18 @@
+# Ablation: the grasp network with a PointNet++ backbone, meant for one GPU: <= 15 min on an H100,
+# < 8 GB of GPU memory.
+name: grasp_pointnet2
+model:
+  kind: grasp
+  backbone: pointnet2
+  backbone_args: {widths: [64, 128, 256, 512], npoints: [512, 128, 32], radii: [0.02, 0.05, 0.12], nsample: 32}
+  hypotheses: 8
+  hidden: 512
+data:
+  num_points: 2048
+  observation: full
+  samples_per_epoch: 2048
+train:
+  epochs: 40
+  batch_size: 32
+  lr: 1.0e-3
+  warmup_epochs: 1

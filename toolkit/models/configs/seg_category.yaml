@@ -1,0 +1,16 @@
+# Functional-area segmentation (area class + 20-bit code per point), category given as input.
+name: seg_category
+model:
+  kind: seg
+  backbone: kpconv
+  backbone_args: {widths: [64, 128, 256, 512], first_dl: 0.008, max_neighbors: 20}
+  hidden: 128
+  category_input: true
+data:
+  num_points: 2048
+  observation: full
+  samples_per_epoch: 2048
+train:
+  epochs: 30
+  batch_size: 32
+  lr: 1.0e-3

@@ -1,0 +1,298 @@
+"""Evaluation of trained networks: the seed's Table 1 and the functional metrics, as markdown + JSON.
+
+Grasp network (per (object, task) of a split, K grasps each, all K counted):
+
+- Mean DoC (cm): per grasp, the mean over code-assigned parts of the distance from the part's
+  keypoint to its area (exact point-to-mesh distance, touchgrasp.kernels); then the mean;
+- QM: Ferrari-Canny ε (touchgrasp.quality, L1 wrench space, 8 friction edges, μ = 0.5, torque
+  over the object's maximum radius) of the hand contact candidates within 5 mm of the surface,
+  normals into the object; ``qm_pos`` = rate of ε > 0, ``mean_qm`` = mean ε (−1 counted as is
+  in ``mean_qm_raw``, clipped to 0 in ``mean_qm`` as GraspIt's table does);
+- code satisfaction: fraction of code bits whose part keypoint is within 5 mm of its area;
+- wrong contact: rate of grasps where a part is within 5 mm of a functional area whose code
+  excludes it;
+- penetration: deepest hand surface sample inside the object (mm), and the rate ≤ 1 mm;
+- diversity: per (object, task), mean pairwise difference of the K grasps (rotation angle in
+  degrees, translation in cm, joint RMS in radians).
+
+Segmentation network: per-point area accuracy, area mIoU over the classes present, per-bit code
+accuracy (and all-20-bits-right accuracy). End to end: the grasp network fed with the codes the
+segmentation network predicts, scored against the ground-truth areas.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from touchgrasp.io import write_text_atomic
+from touchgrasp.models.data import collate
+
+CONTACT_MM = 5.0
+MU = 0.5
+
+
+def _loader(dataset, batch_size):
+    for s in range(0, len(dataset), batch_size):
+        yield collate([dataset[i] for i in range(s, min(len(dataset), s + batch_size))])
+
+
+def _eval_dataset(ck: dict, split: str, observation: str | None, seed: int, annotations, max_objects: int):
+    from touchgrasp.models.train import make_dataset
+
+    cfg = json.loads(json.dumps(ck["config"]))
+    cfg["data"]["samples_per_epoch"] = 0
+    cfg["data"]["max_objects"] = int(max_objects)
+    if observation:
+        cfg["data"]["observation"] = observation
+    ds = make_dataset(cfg, split, seed + 1, annotations, area_vocab=ck["meta"]["area_vocab"])
+    ds.set_epoch(0)
+    return ds, cfg
+
+
+@torch.no_grad()
+def predict_batch(model, batch: dict, touch: torch.Tensor | None = None):
+    """K grasps per item in the annotation's mesh frame: q [B,K,22], R [B,K,3,3], T [B,K,3]."""
+    from touchgrasp.models.losses import to_mesh_frame
+
+    out = model(batch["points"], batch["normals"], batch["touch"] if touch is None else touch)
+    R, T = to_mesh_frame(out["R"].float(), out["T"].float(), batch["rotation_z"], batch["centre"])
+    return out["q"].float(), R, T
+
+
+class GraspScorer:
+    """The per-grasp metrics of the module docstring for the items of one dataset."""
+
+    def __init__(self, dataset, device="cpu"):
+        from touchgrasp.hand.model import HandModel
+        from touchgrasp.kernels import AreaSet, MeshSDF
+        from touchgrasp.codes import touch_bits_matrix
+        from touchgrasp.quality.epsilon import object_center_and_radius
+
+        self.device = torch.device(device)
+        self.hand = HandModel.shadow(device=self.device)
+        self.ds = dataset
+        self.areas, self.sdf, self.obj_geom = {}, {}, {}
+        for ii, (bi, task) in enumerate(dataset.items):
+            ann = dataset.banks[bi].annotation
+            t = ann.tasks[task]
+            self.areas[ii] = AreaSet(ann.vertices, ann.faces, [a.faces for a in t.areas], touch_bits_matrix(t.codes),
+                                     [not c.is_empty for c in t.codes], device=str(self.device))
+            if bi not in self.sdf:
+                self.sdf[bi] = MeshSDF(ann.vertices, ann.faces, device=str(self.device))
+                self.obj_geom[bi] = object_center_and_radius(ann.vertices, ann.faces)
+
+    def score(self, item: int, q, R, T) -> dict[str, np.ndarray]:
+        from touchgrasp.quality.epsilon import epsilon
+
+        bi, _ = self.ds.items[item]
+        st = self.hand.forward(q.to(self.device), R.to(self.device), T.to(self.device))
+        d = self.areas[item].query(st.keypoints)
+        att = d.attraction.cpu().numpy()
+        att_ok = d.attraction_valid.cpu().numpy()
+        rep = d.repulsion.cpu().numpy()
+        rep_ok = d.repulsion_valid.cpu().numpy()
+        n_code = np.maximum(att_ok.sum(1), 1)
+        doc_cm = (np.where(att_ok, att, 0).sum(1) / n_code) * 100.0
+        sat = (np.where(att_ok, att <= CONTACT_MM / 1000, False).sum(1)) / n_code
+        wrong = (rep_ok & (rep <= CONTACT_MM / 1000)).any(1)
+        sdf = self.sdf[bi]
+        B, S = st.surface_points.shape[:2]
+        r = sdf.query(st.surface_points.reshape(-1, 3))
+        depth = torch.relu(-r.distance).reshape(B, S).amax(1).cpu().numpy() * 1000.0
+        cp = st.contact_points
+        C = cp.shape[1]
+        rc = sdf.query(cp.reshape(-1, 3), signed=False)
+        dist = rc.distance.reshape(B, C).cpu().numpy()
+        closest = rc.closest.reshape(B, C, 3).cpu().numpy()
+        normal = rc.normal.reshape(B, C, 3).cpu().numpy()
+        centre, radius = self.obj_geom[bi]
+        qm = np.full(B, -1.0)
+        for b in range(B):
+            sel = dist[b] <= CONTACT_MM / 1000
+            if sel.sum() >= 2:
+                qm[b] = epsilon(closest[b, sel], -normal[b, sel], mu=MU, num_edges=8, torque_scale=radius, center=centre)
+        return {"doc_cm": doc_cm, "qm": qm, "code_satisfaction": sat, "wrong_contact": wrong.astype(np.float64),
+                "penetration_mm": depth}
+
+
+def diversity(q, R, T) -> dict[str, float]:
+    """Mean pairwise differences of K grasps of one input: q [K,22], R [K,3,3], T [K,3]."""
+    K = q.shape[0]
+    if K < 2:
+        return {"rot_deg": 0.0, "trans_cm": 0.0, "joint_rms": 0.0}
+    iu = torch.triu_indices(K, K, 1)
+    Ri, Rj = R[iu[0]], R[iu[1]]
+    tr = (Ri.transpose(-1, -2) @ Rj).diagonal(dim1=-2, dim2=-1).sum(-1)
+    ang = torch.acos(((tr - 1) / 2).clamp(-1, 1)) * (180 / math.pi)
+    dt = (T[iu[0]] - T[iu[1]]).norm(dim=-1) * 100
+    dq = (q[iu[0]] - q[iu[1]]).square().mean(-1).sqrt()
+    return {"rot_deg": float(ang.mean()), "trans_cm": float(dt.mean()), "joint_rms": float(dq.mean())}
+
+
+def summarise(per: dict[str, list]) -> dict[str, float]:
+    cat = {k: np.concatenate(v) for k, v in per.items()}
+    qm = cat["qm"]
+    return {
+        "grasps": int(len(qm)),
+        "mean_doc_cm": float(cat["doc_cm"].mean()),
+        "qm_pos": float((qm > 0).mean()),
+        "mean_qm": float(np.clip(qm, 0, None).mean()),
+        "mean_qm_raw": float(qm.mean()),
+        "code_satisfaction": float(cat["code_satisfaction"].mean()),
+        "wrong_contact": float(cat["wrong_contact"].mean()),
+        "penetration_mm": float(cat["penetration_mm"].mean()),
+        "penetration_valid": float((cat["penetration_mm"] <= 1.0).mean()),
+    }
+
+
+def evaluate_grasp(
+    checkpoint,
+    split: str = "test",
+    *,
+    observation: str | None = None,
+    seg_checkpoint=None,
+    device: str = "cpu",
+    seed: int = 0,
+    annotations=None,
+    max_objects: int = 0,
+    batch_size: int = 16,
+    quiet: bool = False,
+) -> dict:
+    """Table-1 metrics of a grasp checkpoint on a split (optionally with predicted codes)."""
+    from tqdm import tqdm
+
+    from touchgrasp.models.train import model_from_checkpoint, pick_device
+
+    dev = pick_device(device)
+    model, ck = model_from_checkpoint(checkpoint)
+    model.to(dev)
+    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects)
+    seg = None
+    if seg_checkpoint is not None:
+        seg, _ = model_from_checkpoint(seg_checkpoint)
+        seg.to(dev)
+    scorer = GraspScorer(ds, dev)
+    per: dict[str, list] = {}
+    div: list[dict] = []
+    item = 0
+    for batch in tqdm(list(_loader(ds, batch_size)), desc=f"eval {split}", disable=quiet, leave=False):
+        batch = {k: v.to(dev) for k, v in batch.items()}
+        touch = None
+        if seg is not None:
+            touch = predicted_touch(seg, batch)
+        q, R, T = predict_batch(model, batch, touch)
+        for b in range(q.shape[0]):
+            ii = int(batch["item_index"][b])
+            m = scorer.score(ii, q[b], R[b], T[b])
+            for k, v in m.items():
+                per.setdefault(k, []).append(v)
+            div.append(diversity(q[b].cpu(), R[b].cpu(), T[b].cpu()))
+            item += 1
+    summary = summarise(per)
+    summary.update({f"diversity_{k}": float(np.mean([d[k] for d in div])) for k in div[0]})
+    return {
+        "checkpoint": str(checkpoint), "split": split, "observation": cfg["data"]["observation"],
+        "codes": "predicted" if seg is not None else "ground truth", "items": item,
+        "hypotheses": int(q.shape[1]), "config": ck["config"]["name"], "metrics": summary,
+    }
+
+
+@torch.no_grad()
+def predicted_touch(seg, batch: dict) -> torch.Tensor:
+    cat = batch["category"] if seg.num_categories else None
+    out = seg(batch["points"], batch["normals"], category=cat)
+    return (out["code_logits"][..., :16] > 0).float()
+
+
+@torch.no_grad()
+def evaluate_seg(checkpoint, split: str = "test", *, observation=None, device="cpu", seed=0, annotations=None,
+                 max_objects: int = 0, batch_size: int = 16, quiet: bool = False) -> dict:
+    from touchgrasp.models.train import model_from_checkpoint, pick_device
+
+    dev = pick_device(device)
+    model, ck = model_from_checkpoint(checkpoint)
+    model.to(dev)
+    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects)
+    A = len(ck["meta"]["area_vocab"])
+    inter, union = np.zeros(A), np.zeros(A)
+    correct = total = 0
+    bit_correct = np.zeros(20)
+    all_bits = 0
+    for batch in _loader(ds, batch_size):
+        batch = {k: v.to(dev) for k, v in batch.items()}
+        cat = batch["category"] if model.num_categories else None
+        out = model(batch["points"], batch["normals"], category=cat)
+        pred = out["area_logits"].argmax(-1).cpu().numpy().reshape(-1)
+        gt = batch["area"].cpu().numpy().reshape(-1)
+        correct += int((pred == gt).sum())
+        total += gt.size
+        for a in range(A):
+            inter[a] += np.sum((pred == a) & (gt == a))
+            union[a] += np.sum((pred == a) | (gt == a))
+        bits = (out["code_logits"] > 0).cpu().numpy().reshape(-1, 20)
+        gbits = batch["codes"].cpu().numpy().reshape(-1, 20) > 0.5
+        bit_correct += (bits == gbits).sum(0)
+        all_bits += int((bits == gbits).all(1).sum())
+    present = union > 0
+    return {
+        "checkpoint": str(checkpoint), "split": split, "observation": cfg["data"]["observation"],
+        "category_input": bool(model.num_categories), "config": ck["config"]["name"],
+        "metrics": {
+            "point_accuracy": correct / max(total, 1),
+            "area_miou": float((inter[present] / union[present]).mean()) if present.any() else 0.0,
+            "code_bit_accuracy": float(bit_correct.mean() / max(total, 1)),
+            "code_exact_accuracy": all_bits / max(total, 1),
+        },
+    }
+
+
+def report_markdown(reports: list[dict]) -> str:
+    """One markdown table per kind of report (grasp: Table 1 + functional metrics; seg)."""
+    lines: list[str] = []
+    grasp = [r for r in reports if "mean_doc_cm" in r["metrics"]]
+    seg = [r for r in reports if "point_accuracy" in r["metrics"]]
+    if grasp:
+        lines += [
+            "| config | split | observation | codes | grasps | Mean DoC (cm) | QM>0 | mean QM | code sat. | wrong contact | penetration (mm) | pen. ≤ 1 mm | div. rot (°) | div. trans (cm) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in grasp:
+            m = r["metrics"]
+            lines.append(
+                f"| {r['config']} | {r['split']} | {r['observation']} | {r['codes']} | {m['grasps']} | "
+                f"{m['mean_doc_cm']:.3f} | {100 * m['qm_pos']:.1f}% | {m['mean_qm']:.4f} | "
+                f"{100 * m['code_satisfaction']:.1f}% | {100 * m['wrong_contact']:.1f}% | "
+                f"{m['penetration_mm']:.2f} | {100 * m['penetration_valid']:.1f}% | "
+                f"{m['diversity_rot_deg']:.1f} | {m['diversity_trans_cm']:.2f} |"
+            )
+    if seg:
+        if lines:
+            lines.append("")
+        lines += [
+            "| config | split | observation | category given | point acc. | area mIoU | code bit acc. | code exact |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for r in seg:
+            m = r["metrics"]
+            lines.append(
+                f"| {r['config']} | {r['split']} | {r['observation']} | {'yes' if r['category_input'] else 'no'} | "
+                f"{100 * m['point_accuracy']:.1f}% | {m['area_miou']:.3f} | {100 * m['code_bit_accuracy']:.1f}% | "
+                f"{100 * m['code_exact_accuracy']:.1f}% |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def write_reports(reports: list[dict], out: str | os.PathLike, overwrite: bool = False) -> tuple[Path, Path]:
+    """``out``.md and ``out``.json (``out`` without suffix, or with either suffix)."""
+    base = Path(out)
+    if base.suffix in (".md", ".json"):
+        base = base.with_suffix("")
+    md, js = base.with_suffix(".md"), base.with_suffix(".json")
+    write_text_atomic(md, report_markdown(reports), overwrite=overwrite)
+    write_text_atomic(js, json.dumps(reports, indent=1) + "\n", overwrite=overwrite)
+    return md, js

@@ -1,0 +1,113 @@
+"""Grasps from a trained network for one annotated object: the ``network`` planner.
+
+The object's cloud (full, or a rendered single view) is fed with its task's codes (or with the
+codes a segmentation network predicts from the bare cloud) under several rotations about
+gravity; each pass gives the network's K hypotheses, mapped back to the object frame. The grasps
+are ranked by the semantic loss on the annotation (attraction, repulsion, self-collision,
+penetration), best first; that loss and its terms are stored as metrics.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from touchgrasp import planners
+from touchgrasp.dataset.annotation import ObjectAnnotation
+from touchgrasp.errors import TouchgraspError
+from touchgrasp.grasps import GraspSet
+
+
+def _load(checkpoint, name: str):
+    from touchgrasp.models import weights
+    from touchgrasp.models.train import model_from_checkpoint
+
+    return model_from_checkpoint(checkpoint if checkpoint is not None else weights.shipped(name))
+
+
+def predict_grasps(
+    ann: ObjectAnnotation,
+    task: str | None,
+    num: int = 8,
+    *,
+    checkpoint=None,
+    seg_checkpoint=None,
+    observation: str = "full",
+    device: str = "auto",
+    seed: int = 0,
+    annotation_path: str = "",
+    rank: bool = True,
+) -> GraspSet:
+    from touchgrasp.hand.description import FINGER_JOINT_NAMES
+    from touchgrasp.models.data import CloudDataset, collate
+    from touchgrasp.models.evaluate import predict_batch, predicted_touch
+    from touchgrasp.models.losses import GraspObjective
+    from touchgrasp.models.train import pick_device
+
+    if num < 1:
+        raise TouchgraspError(f"-n must be at least 1, found {num}")
+    t = ann.task(task)
+    if all(a.code.is_empty for a in t.areas):
+        raise TouchgraspError(f"object {ann.name!r}: task {t.name!r} has no coded area to grasp")
+    dev = pick_device(device)
+    model, ck = _load(checkpoint, "grasp")
+    if ck["config"]["model"]["kind"] != "grasp":
+        raise TouchgraspError(f"{checkpoint}: a {ck['config']['model']['kind']} network, not a grasp network")
+    model.to(dev)
+    seg = None
+    if seg_checkpoint is not None:
+        seg, _ = _load(seg_checkpoint, "seg")
+        seg.to(dev)
+    d = ck["config"]["data"]
+    single = ObjectAnnotation(ann.name, ann.category, ann.vertices, ann.faces, {t.name: t}, ann.source, ann.license)
+    ds = CloudDataset([single], num_points=d["num_points"], observation=observation, partial_views=max(4, d["partial_views"]),
+                      rotate_z=True, jitter=0.0, seed=seed, area_vocab=ck["meta"]["area_vocab"])
+    K = model.K
+    passes = max(1, math.ceil(num / K)) * (2 if rank else 1)
+    items = []
+    for p in range(passes):
+        ds.set_epoch(p)
+        items.append(ds[0])
+    batch = {k: v.to(dev) for k, v in collate(items).items()}
+    touch = predicted_touch(seg, batch) if seg is not None else None
+    q, R, T = predict_batch(model, batch, touch)
+    q, R, T = q.reshape(-1, q.shape[-1]), R.reshape(-1, 3, 3), T.reshape(-1, 3)
+    metrics: dict[str, np.ndarray] = {}
+    order = np.arange(q.shape[0])
+    if rank:
+        objective = GraspObjective(ds, ck["config"]["loss"], dev)
+        b = {k: v[:1].expand(q.shape[0], *v.shape[1:]) for k, v in batch.items()}
+        # grasps are already in the mesh frame: score them there (identity rotation, no centre)
+        b["rotation_z"] = torch.eye(3, device=dev).expand(q.shape[0], 3, 3)
+        b["centre"] = torch.zeros(q.shape[0], 3, device=dev)
+        with torch.no_grad():
+            terms = objective({"q": q[:, None], "R": R[:, None], "T": T[:, None]}, b)
+        metrics = {f"loss_{k}": v[:, 0].double().cpu().numpy() for k, v in terms.items()}
+        order = np.argsort(metrics["loss_total"], kind="stable")
+    order = order[:num]
+    return GraspSet(
+        object=ann.name, task=t.name, code=max(t.codes, key=lambda c: bin(int(c)).count("1")),
+        joint_names=list(FINGER_JOINT_NAMES), q=q.cpu().numpy()[order], R=R.cpu().numpy()[order],
+        T=T.cpu().numpy()[order], annotation=annotation_path,
+        method="network" + ("+seg" if seg is not None else ""), seed=seed,
+        metrics={k: v[order] for k, v in metrics.items()},
+    )
+
+
+@planners.register("network")
+class NetworkPlanner:
+    """The trained grasp network (shipped weights by default) as a planner."""
+
+    name = "network"
+
+    def __init__(self, checkpoint=None, seg_checkpoint=None, device: str = "auto", observation: str = "full"):
+        self.checkpoint, self.seg_checkpoint = checkpoint, seg_checkpoint
+        self.device, self.observation = device, observation
+
+    def plan(self, obs: planners.Observation, num: int, seed: int = 0) -> GraspSet:
+        if obs.annotation is None:
+            raise TouchgraspError("the network planner needs an annotated object (Observation.annotation)")
+        return predict_grasps(obs.annotation, obs.task, num, checkpoint=self.checkpoint,
+                              seg_checkpoint=self.seg_checkpoint, observation=self.observation,
+                              device=self.device, seed=seed)

@@ -1,0 +1,385 @@
+"""Batch evaluation of a grasp set: a crash-tolerant process pool, the report and its files.
+
+Owns :func:`evaluate_grasps` (one scene per worker process; the object's convex parts computed
+once, before the workers start, and shared through the CoACD cache), the report's shape
+(:data:`REPORT_SCHEMA`, JSON and CSV writers) and its summary.
+
+Robustness: each worker runs one grasp at a time. When a worker dies (SAPIEN can segfault on
+bad meshes) or exceeds ``grasp_timeout`` seconds, only the grasp it was running is lost: it is
+recorded with an ``error`` and a fresh worker takes its place. Workers are started with the
+``spawn`` method, so a crash can never leave a forked copy of the parent's state behind.
+
+Determinism: every grasp starts from an explicitly reset state (SAPIEN's CPU PhysX with
+enhanced determinism gives the same result whatever ran before in the scene), the CoACD seed
+is ``seed``, and the report holds no timings, paths of this machine or dates: the same inputs
+and ``seed`` give the same report, byte for byte, with any number of workers.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import signal
+import time
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+
+from touchgrasp.codes import SemanticCode
+from touchgrasp.grasps import GraspSet
+from touchgrasp.io import atomic_path, check_writable
+from touchgrasp.sim.protocol import DIRECTIONS
+from touchgrasp.sim.scene import SimConfig, SimulationError
+
+REPORT_SCHEMA = "touchgrasp.sim.report/1"
+DEFAULT_GRASP_TIMEOUT = 300.0  # s: a grasp that takes longer than this is recorded as an error
+
+
+# --- worker ----------------------------------------------------------------------------------
+
+def _grasp_task(grasps: GraspSet, i: int) -> dict:
+    return {
+        "index": int(i),
+        "q": grasps.q[i], "R": grasps.R[i], "T": grasps.T[i],
+        "q_pregrasp": None if grasps.q_pregrasp is None else grasps.q_pregrasp[i],
+        "q_squeeze": None if grasps.q_squeeze is None else grasps.q_squeeze[i],
+    }
+
+
+class _Runner:
+    """What a worker holds: one scene with the object built once."""
+
+    def __init__(self, config: SimConfig, hand_urdf, part_of_link, sim_object, joint_names, code, task,
+                 directions):
+        from touchgrasp.sim.scene import SimScene
+
+        self.sim = SimScene(config, hand_urdf, part_of_link)
+        self.sim.set_object(sim_object)
+        self.joint_names, self.code, self.task, self.directions = joint_names, code, task, directions
+
+    def run(self, t: dict) -> dict:
+        from touchgrasp.sim.protocol import execute_grasp
+
+        try:
+            out = execute_grasp(
+                self.sim, self.joint_names, t["q"], t["R"], t["T"], t["q_pregrasp"], t["q_squeeze"],
+                code=self.code, task=self.task, directions=self.directions,
+            )
+            out["error"] = None
+        except SimulationError as e:
+            out = {"success": False, "error": str(e)}
+        except Exception as e:  # a bug or a PhysX failure on this grasp: record, go on
+            out = {"success": False, "error": f"{type(e).__name__}: {e}"}
+        return {"index": t["index"], **out}
+
+
+def _worker_main(conn, init: dict, crash_indices: frozenset) -> None:
+    """Worker process: build the scene, then answer one task at a time until told to stop."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        runner = _Runner(**init)
+    except Exception as e:  # the scene cannot be built: every grasp would fail the same way
+        conn.send(("init_error", f"{type(e).__name__}: {e}"))
+        return
+    conn.send(("ready", None))
+    while True:
+        try:
+            task = conn.recv()
+        except EOFError:
+            return
+        if task is None:
+            return
+        if task["index"] in crash_indices:  # fault injection for the tests of the pool
+            os.kill(os.getpid(), signal.SIGKILL)
+        conn.send(("result", runner.run(task)))
+
+
+class _Worker:
+    def __init__(self, ctx, init: dict, crash_indices: frozenset) -> None:
+        parent, child = ctx.Pipe(duplex=True)
+        self.conn = parent
+        self.proc = ctx.Process(target=_worker_main, args=(child, init, crash_indices), daemon=True)
+        self.proc.start()
+        child.close()
+        self.task: dict | None = None
+        self.started = 0.0
+        self.ready = False
+
+    def send(self, task: dict) -> None:
+        self.task = task
+        self.started = time.monotonic()
+        self.conn.send(task)
+
+    def stop(self) -> None:
+        try:
+            self.conn.send(None)
+        except (BrokenPipeError, OSError):
+            pass
+        self.proc.join(timeout=5)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join(timeout=5)
+        self.conn.close()
+
+    def kill(self) -> None:
+        if self.proc.is_alive():
+            self.proc.kill()
+        self.proc.join(timeout=5)
+        self.conn.close()
+
+
+def _death_message(proc) -> str:
+    code = proc.exitcode
+    if code is not None and code < 0:
+        try:
+            return f"worker crashed ({signal.Signals(-code).name})"
+        except ValueError:
+            return f"worker crashed (signal {-code})"
+    return f"worker exited unexpectedly (exit code {code})"
+
+
+def _run_pool(tasks: list[dict], init: dict, workers: int, crash_indices: frozenset,
+              grasp_timeout: float, on_result: Callable[[dict], None]) -> None:
+    import multiprocessing as mp
+    from multiprocessing.connection import wait
+
+    ctx = mp.get_context("spawn")
+    pending = list(reversed(tasks))
+    pool = [_Worker(ctx, init, crash_indices) for _ in range(min(workers, len(tasks)))]
+    consecutive_deaths = 0
+    try:
+        while pool and (pending or any(w.task is not None for w in pool)):
+            for w in pool:
+                if w.ready and w.task is None and pending:
+                    w.send(pending.pop())
+            ready = wait([w.conn for w in pool], timeout=1.0)
+            now = time.monotonic()
+            for w in list(pool):
+                died = False
+                if w.conn in ready:
+                    try:
+                        kind, payload = w.conn.recv()
+                    except (EOFError, OSError):
+                        died = True
+                    else:
+                        if kind == "init_error":
+                            raise SimulationError(f"the simulation scene cannot be built: {payload}")
+                        if kind == "ready":
+                            w.ready = True
+                        else:
+                            consecutive_deaths = 0
+                            w.task = None
+                            on_result(payload)
+                elif w.task is not None and now - w.started > grasp_timeout:
+                    w.kill()
+                    on_result({"index": w.task["index"], "success": False,
+                               "error": f"timed out after {grasp_timeout:g} s"})
+                    w.task = None
+                    pool[pool.index(w)] = _Worker(ctx, init, crash_indices)
+                    continue
+                elif not w.proc.is_alive():
+                    died = True
+                if died:
+                    w.proc.join(timeout=5)
+                    message = _death_message(w.proc)
+                    if w.task is not None:
+                        on_result({"index": w.task["index"], "success": False, "error": message})
+                    elif not w.ready:
+                        consecutive_deaths += 1
+                    w.kill()
+                    if consecutive_deaths > 3:
+                        raise SimulationError(f"simulation workers keep dying at start-up ({message})")
+                    pool[pool.index(w)] = _Worker(ctx, init, crash_indices)
+    finally:
+        for w in pool:
+            w.stop()
+
+
+# --- the evaluation ---------------------------------------------------------------------------
+
+def evaluate_grasps(
+    grasps: GraspSet,
+    sim_object,
+    config: SimConfig | None = None,
+    workers: int = 1,
+    seed: int = 0,
+    hand_urdf: str | os.PathLike | None = None,
+    directions: Iterable[str] | None = None,
+    progress: bool = False,
+    grasp_timeout: float = DEFAULT_GRASP_TIMEOUT,
+    indices: Iterable[int] | None = None,
+    _crash_indices: Iterable[int] = (),
+) -> dict:
+    """Execute every grasp of ``grasps`` on ``sim_object`` (touchgrasp.sim.object.SimObject).
+
+    ``workers=0`` runs in this process (no crash isolation; for debugging and profiling).
+    ``directions``: a subset of the six force directions (default: all six, the protocol).
+    ``indices``: evaluate only these grasps. ``_crash_indices``: grasps whose worker kills
+    itself (fault injection for tests). Returns the report dict (:data:`REPORT_SCHEMA`).
+    """
+    config = config or SimConfig()
+    directions = list(directions) if directions is not None else list(DIRECTIONS)
+    bad = [d for d in directions if d not in DIRECTIONS]
+    if bad:
+        raise SimulationError(f"unknown force directions {bad}; known: {', '.join(DIRECTIONS)}")
+    if hand_urdf is None:
+        from touchgrasp.sim.scene import default_hand_urdf
+
+        wrist = [j for j, n in enumerate(grasps.joint_names) if n.upper().endswith(("WRJ1", "WRJ2"))]
+        moves_wrist = bool(wrist) and bool(np.any(np.abs(grasps.q[:, wrist]) > 1e-6))
+        hand_urdf = default_hand_urdf(wrist=moves_wrist)
+    index_list = list(range(len(grasps))) if indices is None else [int(i) for i in indices]
+    tasks = [_grasp_task(grasps, i) for i in index_list]
+    from touchgrasp.sim.scene import link_parts, urdf_link_names
+
+    init = {
+        "config": config, "hand_urdf": str(hand_urdf),
+        "part_of_link": link_parts(urdf_link_names(hand_urdf)), "sim_object": sim_object,
+        "joint_names": list(grasps.joint_names), "code": int(grasps.code),
+        "task": grasps.task or None, "directions": directions,
+    }
+    results: dict[int, dict] = {}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(tasks), unit="grasp", desc=f"evaluate {grasps.object}")
+
+    def on_result(r: dict) -> None:
+        results[int(r["index"])] = r
+        if bar is not None:
+            bar.update(1)
+
+    try:
+        if workers <= 0:
+            runner = _Runner(**init)
+            for t in tasks:
+                on_result(runner.run(t))
+        else:
+            _run_pool(tasks, init, int(workers), frozenset(int(i) for i in _crash_indices),
+                      float(grasp_timeout), on_result)
+    finally:
+        if bar is not None:
+            bar.close()
+    per_grasp = [_normalise(results.get(i, {"index": i, "success": False, "error": "not evaluated"}))
+                 for i in index_list]
+    return build_report(grasps, sim_object, config, seed, Path(hand_urdf).name, directions, per_grasp)
+
+
+def _normalise(r: dict) -> dict:
+    out = {"index": int(r["index"]), "success": bool(r.get("success", False)), "error": r.get("error")}
+    out.update({k: v for k, v in r.items() if k not in out})
+    return out
+
+
+def _mean(xs) -> float | None:
+    xs = [float(x) for x in xs if x is not None and math.isfinite(float(x))]
+    return float(round(sum(xs) / len(xs), 6)) if xs else None
+
+
+def _rate(flags) -> float | None:
+    flags = list(flags)
+    return float(round(sum(bool(f) for f in flags) / len(flags), 6)) if flags else None
+
+
+_ANALYTIC_QM_KEYS = ("epsilon", "qm", "epsilon_l1")
+
+
+def build_report(grasps: GraspSet, sim_object, config: SimConfig, seed: int, hand_name: str,
+                 directions: list[str], per_grasp: list[dict]) -> dict:
+    """The report: provenance, protocol parameters, summary and one record per grasp."""
+    ok = [g for g in per_grasp if not g.get("error")]
+    analytic = None
+    for key in _ANALYTIC_QM_KEYS:
+        if key in grasps.metrics:
+            vals = grasps.metrics[key][[g["index"] for g in per_grasp]]
+            analytic = {"metric": key, "qm_positive_rate": _rate(vals > 0), "mean_qm": _mean(vals)}
+            break
+    summary = {
+        "num_grasps": len(per_grasp),
+        "num_evaluated": len(ok),
+        "num_errors": len(per_grasp) - len(ok),
+        "success_rate": _rate(g["success"] for g in per_grasp),
+        "success_rate_evaluated": _rate(g["success"] for g in ok),
+        "held_rate": _rate(g.get("held_all_directions") for g in ok),
+        "direction_success_rate": {
+            d: _rate(g["directions"][d]["success"] for g in ok) for d in directions
+        },
+        "qm_sim_positive_rate": _rate((g.get("epsilon_sim") or -1) > 0 for g in ok),
+        "mean_qm_sim": _mean(g.get("epsilon_sim") for g in ok),
+        "qm_analytic": analytic,
+        "code_satisfaction_sim": _mean(g.get("code_satisfaction") for g in ok),
+        "mean_penetration_mm": _mean(g.get("penetration_mm") for g in ok),
+        "max_penetration_mm": max((g["penetration_mm"] for g in ok), default=None),
+        "penetration_le_1mm_rate": _rate(g["penetration_mm"] <= 1.0 for g in ok),
+        "mean_drift_m": _mean(g.get("drift_m") for g in ok),
+        "mean_settle_time_s": _mean(g.get("settle_time_s") for g in ok),
+    }
+    obj = {
+        "name": sim_object.name,
+        "mass_kg": float(round(sim_object.mass, 9)),
+        "mass_source": sim_object.mass_source,
+        "convex_parts": len(sim_object.hulls),
+    }
+    return {
+        "schema": REPORT_SCHEMA,
+        "object": obj,
+        "grasp_set": {
+            "object": grasps.object, "task": grasps.task, "code": str(SemanticCode.coerce(grasps.code)),
+            "method": grasps.method, "num_grasps": len(grasps), "joint_names": list(grasps.joint_names),
+        },
+        "hand_urdf": hand_name,
+        "seed": int(seed),
+        "directions": list(directions),
+        "protocol": config.to_dict(),
+        "summary": summary,
+        "grasps": per_grasp,
+    }
+
+
+# --- files ------------------------------------------------------------------------------------
+
+CSV_COLUMNS = (
+    ["index", "success", "error", "held_all_directions", "drift_m", "rotation_deg", "settle_time_s",
+     "penetration_mm", "penetration_ok", "penetration_rest_mm", "num_contacts", "epsilon_sim",
+     "code_satisfaction", "parts_in_contact", "parts_missing", "wrong_contact_parts"]
+    + [f"success_{d}" for d in DIRECTIONS] + [f"drift_m_{d}" for d in DIRECTIONS]
+)
+
+
+def report_csv(report: dict) -> str:
+    """One row per grasp (CSV_COLUMNS); lists are ``;``-joined, missing values empty."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(CSV_COLUMNS)
+    for g in report["grasps"]:
+        row = []
+        for col in CSV_COLUMNS:
+            if col.startswith(("success_", "drift_m_")) and col.rsplit("_", 1)[-1] in DIRECTIONS:
+                key, d = col.rsplit("_", 1)
+                v = g.get("directions", {}).get(d, {}).get(key)
+            else:
+                v = g.get(col)
+            if isinstance(v, list):
+                v = ";".join(str(x) for x in v)
+            row.append("" if v is None else v)
+        w.writerow(row)
+    return buf.getvalue()
+
+
+def write_report(report: dict, path: str | os.PathLike, csv_path: str | os.PathLike | None = None,
+                 overwrite: bool = False) -> list[Path]:
+    """Write the report as JSON (and CSV beside it, or at ``csv_path``); atomic, no silent overwrite."""
+    path = Path(path)
+    csv_path = Path(csv_path) if csv_path is not None else path.with_suffix(".csv")
+    for p in (path, csv_path):
+        check_writable(p, overwrite)
+    text = json.dumps(report, indent=1, sort_keys=False, allow_nan=False) + "\n"
+    with atomic_path(path, overwrite=overwrite) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    with atomic_path(csv_path, overwrite=overwrite) as tmp:
+        tmp.write_text(report_csv(report), encoding="utf-8")
+    return [path, csv_path]

@@ -309,13 +309,15 @@ def bench_mesh(faces_target, backends, args, rows):
                 t_grid = timed(grid_fb, device, args.repeats)
                 # correctness on this device: Warp against the brute-force reference
                 ref = TorchReference(v, f, device, args.ref_chunk // 8)
-                probe = pts[:4096].clone().requires_grad_(True)
+                n_check = args.check_points if dev_name == "cuda" else args.check_points // 16
+                probe = pts[:n_check].clone().requires_grad_(True)
                 d_w = sdf.query(probe, max_dist=1.0).distance
                 (g_w,) = torch.autograd.grad(d_w.sum(), probe)
                 probe_ref = probe.detach().clone().requires_grad_(True)
                 d_r = ref.signed(probe_ref)
                 (g_r,) = torch.autograd.grad(d_r.sum(), probe_ref)
                 away = d_r.detach().abs() > 1e-4  # directions are resolved away from the surface
+                d_w, d_r = d_w.detach(), d_r.detach()
                 check = (float((d_w.abs() - d_r.abs()).abs().max()),
                          float((torch.sign(d_w) == torch.sign(d_r)).float().mean()),
                          float(torch.nn.functional.cosine_similarity(g_w[away], g_r[away]).min()))
@@ -394,6 +396,8 @@ def main(argv=None):
     ap.add_argument("--ref-grasps-cpu", type=int, default=1)
     ap.add_argument("--ref-chunk", type=int, default=1 << 23,
                     help="point x face pairs per chunk of the CUDA reference (memory bound)")
+    ap.add_argument("--check-points", type=int, default=4096,
+                    help="points of the Warp-vs-reference correctness check (1/16 of it on CPU)")
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch default)")
     args = ap.parse_args(argv)
     if args.threads:

@@ -95,11 +95,24 @@ def wp_device(device: torch.device) -> str:
     return "cpu" if device.type == "cpu" else f"cuda:{device.index}"
 
 
+_streams: dict[tuple[int, int], Any] = {}
+
+
+def _warp_stream(torch_stream):
+    """The Warp view of a torch CUDA stream, made once per stream (a launch needs it each time)."""
+    key = (torch_stream.device.index, torch_stream.cuda_stream)
+    stream = _streams.get(key)
+    if stream is None:
+        stream = warp().stream_from_torch(torch_stream)
+        _streams[key] = stream
+    return stream
+
+
 def launch(kernel, dim, inputs, device: torch.device) -> None:
     """Launch on the torch stream current for `device`, so no host synchronisation is needed."""
     wp = warp()
     if device.type == "cuda":
-        stream = wp.stream_from_torch(torch.cuda.current_stream(device))
+        stream = _warp_stream(torch.cuda.current_stream(device))
         wp.launch(kernel, dim=dim, inputs=inputs, device=wp_device(device), stream=stream,
                   record_tape=False)
     else:

@@ -18,6 +18,7 @@ from typing import Sequence
 
 import numpy as np
 import torch
+from torch.autograd.function import once_differentiable
 
 from . import _runtime
 from ._geometry import mesh_arrays
@@ -70,6 +71,7 @@ class _AreaQueryFn(torch.autograd.Function):
         return att_d, att_c, att_a, rep_d, rep_c, rep_a
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, g_att, _c1, _a1, g_rep, _c2, _a2):
         att_g, rep_g = ctx.saved_tensors
         grad = g_att.unsqueeze(-1) * att_g + g_rep.unsqueeze(-1) * rep_g

@@ -63,6 +63,15 @@ class SDFGrid:
     def to(self, device) -> "SDFGrid":
         return SDFGrid(self.values.to(device), self.origin.to(device), self.spacing.to(device))
 
+    def _limits(self) -> tuple[torch.Tensor, torch.Tensor]:
+        # made once on the grid's device: a host tensor per call would cost a copy and a sync
+        cached = getattr(self, "_cached_limits", None)
+        if cached is None or cached[0].device != self.values.device:
+            size = torch.tensor(self.values.shape, dtype=torch.float32).to(self.values.device)
+            cached = (self.origin + self.spacing * (size - 1), size - 2)
+            self._cached_limits = cached
+        return cached
+
     def sample(self, points: torch.Tensor) -> torch.Tensor:
         """Trilinear signed distance at points [N,3] -> [N], differentiable w.r.t. the points.
 
@@ -73,13 +82,12 @@ class SDFGrid:
             raise ValueError(f"points must have shape [N,3], got {tuple(points.shape)}")
         dtype = points.dtype
         p = points.to(torch.float32)
-        size = torch.tensor(self.values.shape, device=p.device, dtype=torch.float32)
         lo = self.origin
-        hi = self.origin + self.spacing * (size - 1)
+        hi, last_cell = self._limits()
         inside = torch.minimum(torch.maximum(p, lo), hi)
         outside = torch.sqrt(((p - inside) ** 2).sum(-1) + 1e-20) - 1e-10
         u = (inside - lo) / self.spacing
-        i0 = torch.minimum(torch.floor(u).detach(), size - 2).clamp(min=0)
+        i0 = torch.minimum(torch.floor(u).detach(), last_cell).clamp(min=0)
         t = u - i0
         i0 = i0.long()
         r1, r2 = self.values.shape[1], self.values.shape[2]

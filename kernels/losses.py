@@ -47,7 +47,12 @@ class LossConfig:
 TERMS = ("attraction", "repulsion", "angle", "self_collision", "penetration", "contact")
 
 
-def _per_part(value, like: torch.Tensor) -> torch.Tensor:
+def _per_part(value, like: torch.Tensor) -> "torch.Tensor | float":
+    # Plain numbers stay Python floats: building a CUDA tensor from host data on every call
+    # would copy host to device and stall the stream. Per-part sequences are converted (pass
+    # a tensor already on the device to avoid that copy in a hot loop).
+    if isinstance(value, (int, float)):
+        return float(value)
     return torch.as_tensor(value, dtype=like.dtype, device=like.device)
 
 

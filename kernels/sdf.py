@@ -12,6 +12,7 @@ from typing import Sequence
 
 import numpy as np
 import torch
+from torch.autograd.function import once_differentiable
 
 from . import _runtime
 from ._geometry import mesh_arrays, query_points
@@ -50,6 +51,7 @@ class _MeshQueryFn(torch.autograd.Function):
         return distance, closest, normal, face, far
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, grad_distance, *unused):
         (direction,) = ctx.saved_tensors
         return grad_distance.unsqueeze(-1) * direction, None, None, None, None
@@ -63,6 +65,7 @@ class _DepthFn(torch.autograd.Function):
         return depth
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, grad_depth):
         (direction,) = ctx.saved_tensors
         return grad_depth.unsqueeze(-1) * direction, None, None, None

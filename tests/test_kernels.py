@@ -6,7 +6,12 @@ import pytest
 import torch
 import trimesh
 
-from test_kernels_reference import signed_brute, unsigned_brute, winding_number_brute
+from test_kernels_reference import (
+    closest_points_brute,
+    signed_brute,
+    unsigned_brute,
+    winding_number_brute,
+)
 from touchgrasp.kernels import BatchedMeshSDF, MeshSDF
 
 R = 0.05  # hand-scale objects, metres
@@ -53,7 +58,7 @@ def face_normals(vertices, faces):
     return n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
-def _check_against_brute(sdf_query, points, vertices, faces, sign="normal"):
+def _check_against_brute(sdf_query, points, vertices, faces):
     p = torch.tensor(points, dtype=torch.float32, requires_grad=True)
     r = sdf_query(p)
     assert not r.far.any()
@@ -79,7 +84,7 @@ def _check_against_brute(sdf_query, points, vertices, faces, sign="normal"):
 def test_signed_distance_closest_point_and_gradient_match_brute_force(sign):
     v, f = noisy_sphere()
     sdf = MeshSDF(v, f, max_dist=1.0, sign=sign)
-    _check_against_brute(sdf.query, sample_points(v, f), v, f, sign)
+    _check_against_brute(sdf.query, sample_points(v, f), v, f)
 
 
 def test_points_on_the_surface_get_the_face_normal_as_gradient():
@@ -94,6 +99,31 @@ def test_points_on_the_surface_get_the_face_normal_as_gradient():
     assert np.all(np.einsum("ij,ij->i", g.numpy(), n_ref) > 0.999)
     np.testing.assert_allclose(r.normal.numpy(), n_ref, atol=1e-5)
     assert np.array_equal(r.face.numpy(), fi)
+
+
+def test_points_exactly_on_vertices_and_edges():
+    v, f = noisy_sphere(seed=4)
+    sdf = MeshSDF(v, f)
+    rng = np.random.default_rng(4)
+    fi = rng.choice(len(f), 30, replace=False)
+    on_vertex = v[f[fi, 0]]
+    on_edge = 0.5 * (v[f[fi, 1]] + v[f[fi, 2]])
+    p = torch.tensor(np.concatenate([on_vertex, on_edge]), dtype=torch.float32,
+                     requires_grad=True)
+    r = sdf.query(p)
+    np.testing.assert_allclose(r.distance.detach().numpy(), 0.0, atol=1e-6)
+    np.testing.assert_allclose(r.closest.numpy(), p.detach().numpy(), atol=1e-6)
+    (g,) = torch.autograd.grad(r.distance.sum(), p)
+    # on the surface the gradient is the normal of one of the faces meeting there: unit length
+    # and outward (the sphere is star-shaped around the origin)
+    np.testing.assert_allclose(g.norm(dim=1).numpy(), 1.0, atol=1e-5)
+    per_face = closest_points_brute(p.detach().double(), v, f)  # [N,F,3]
+    gap = (per_face - p.detach().double().unsqueeze(1)).norm(dim=-1)
+    chosen = gap[torch.arange(len(p)), r.face]
+    assert torch.all(chosen < 1e-6)  # the reported face holds the point
+    normals = face_normals(v, f)[r.face.numpy()]
+    np.testing.assert_allclose(np.einsum("ij,ij->i", normals, g.numpy()), 1.0, atol=1e-4)
+    assert np.all(np.einsum("ij,ij->i", g.numpy(), p.detach().numpy()) > 0)
 
 
 def test_normal_and_face_index_of_clear_points():

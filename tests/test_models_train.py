@@ -148,3 +148,14 @@ def test_resume_equals_uninterrupted_run(tmp_path, objects):
     la = [h["loss/total"] for h in full.history]
     lb = [h["loss/total"] for h in resumed.history]
     assert la == lb
+
+
+def test_time_budget_cuts_planned_epochs_and_resume_keeps_them(tmp_path, objects):
+    cfg = tiny_cfg(epochs=5, time_budget_min=1e-6)
+    r = train(cfg, tmp_path / "t", annotations=objects, quiet=True, device="cpu")
+    ck = torch.load(tmp_path / "t" / "checkpoint.pt", weights_only=True)
+    assert ck["planned_epochs"] == 1 and len(r.history) == 1
+    # the cut schedule ends at zero learning rate, as a planned run would
+    assert r.history[-1]["lr"] == 0.0
+    again = train(cfg, tmp_path / "t", annotations=objects, quiet=True, device="cpu", resume=True)
+    assert len(again.history) == 1

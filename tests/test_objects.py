@@ -393,7 +393,8 @@ def test_cli_list_and_generate(tmp_path: Path):
     assert res.exit_code == 0, res.output
     res = runner.invoke(cli, ["objects", "generate", "bottle", "-o", str(out), "--set", "height=0.2", "--quiet"])
     assert res.exit_code == 0, res.output
-    pts = np.asarray(UsdGeom.Mesh(Usd.Stage.Open(str(out / "bottle_000.usdc")).GetPrimAtPath("/Object/Mesh")).GetPointsAttr().Get())
+    stage = Usd.Stage.Open(str(out / "bottle_000.usdc"))
+    pts = np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath("/Object/Mesh")).GetPointsAttr().Get())
     assert np.ptp(pts[:, 2]) == pytest.approx(0.2, abs=1e-6)
     res = runner.invoke(cli, ["objects", "generate", "bottle", "-o", str(out), "--set", "height=9", "--force"])
     assert res.exit_code == 2 and "outside the documented range" in res.output

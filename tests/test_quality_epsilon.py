@@ -189,7 +189,8 @@ def test_frictionless_six_contacts_have_no_strict_interior():
 def test_linf_contains_l1_and_is_invariant():
     rng = np.random.default_rng(5)
     p = np.array([[0.03, 0, 0], [-0.03, 0.0, 0.01], [0, 0.03, -0.01], [0.0, -0.03, 0.0]])
-    n = -p / np.linalg.norm(p, axis=1, keepdims=True)
+    # normals off the lever arms, so the cone edges are tied to the grasp (see _tangent_frame)
+    n = -p / np.linalg.norm(p, axis=1, keepdims=True) + 0.2 * rng.normal(size=(4, 3))
     l1 = epsilon(p, n, num_edges=4, center=np.zeros(3), torque_scale=0.03)
     linf = epsilon(p, n, num_edges=4, center=np.zeros(3), torque_scale=0.03, norm="linf")
     assert l1 > 0 and linf >= l1 - 1e-12  # the L∞ space contains the L1 space
@@ -204,7 +205,7 @@ def test_linf_contains_l1_and_is_invariant():
     from scipy.spatial import ConvexHull
 
     ref = float(np.min(-ConvexHull(sums).equations[:, -1]))  # all sums, no pruning
-    assert ref == pytest.approx(linf, rel=1e-9)
+    assert ref == pytest.approx(linf, rel=1e-6)  # joggled hulls differ by ~1e-9
 
 
 def test_object_center_and_radius_of_a_box():

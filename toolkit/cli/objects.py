@@ -35,7 +35,9 @@ def info_cmd(category: str) -> None:
     click.echo(f"pose: {spec.pose}")
     click.echo(f"ranges from: {spec.sources}")
     for d in spec.dimensions:
-        click.echo(f"  {d.name:20s} {d.low:g} .. {d.high:g} {d.unit:4s} {d.doc}")
+        unit = "(fraction)" if d.unit == "1" else d.unit
+        rng = f"{d.low:g} .. {d.high:g} {unit}"
+        click.echo(f"  {d.name:20s} {rng:24s} {d.doc}")
     click.echo(f"parts: {', '.join(spec.parts)}")
     for t in spec.tasks:
         click.echo(f"task {t.name}: {t.doc}")

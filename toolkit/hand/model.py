@@ -179,12 +179,18 @@ class _LinkPoints:
         return new
 
     def _apply(self, rot: torch.Tensor, local: torch.Tensor, pos: torch.Tensor | None) -> torch.Tensor:
+        # One GEMM per chunk with the batch folded into its rows: [C, B*3, 3] @ [C, 3, P]
+        # (+ the translation as a broadcast addend). The chunk-major result is then copied
+        # once into [B, N, 3]; no per-point rotation gather, no expanded copy of the points.
         B = rot.shape[0]
-        r = rot[:, self.chunk_link]  # [B, C, 3, 3]
-        out = torch.matmul(r, local)  # [B, C, 3, P]
-        if pos is not None:
-            out = out + pos[:, self.chunk_link, :, None]
-        out = out.transpose(-1, -2).reshape(B, -1, 3)
+        C, _, P = local.shape
+        r = rot.index_select(1, self.chunk_link).transpose(0, 1).reshape(C, B * 3, 3)
+        if pos is None:
+            out = torch.bmm(r, local)
+        else:
+            t = pos.index_select(1, self.chunk_link).transpose(0, 1).reshape(C, B * 3, 1)
+            out = torch.baddbmm(t, r, local)
+        out = out.view(C, B, 3, P).permute(1, 0, 3, 2).reshape(B, C * P, 3)
         if self.valid is not None:
             out = out.index_select(1, self.valid)
         return out
@@ -476,7 +482,11 @@ class HandModel:
         self._origin_t = t(ch.origin[1:, :3, 3])
         # fixed joints read a constant zero column appended to q
         self._joint_col = torch.as_tensor(np.where(ch.joint[1:] >= 0, ch.joint[1:], 24), device=dev)
-        self._parent = torch.as_tensor(ch.parent, device=dev)
+        # per tree level: (start, end) of its links and their parents' offsets in the level above
+        self._levels = [
+            (s1, e1, torch.as_tensor(ch.parent[s1:e1] - s0, device=dev))
+            for (s0, _), (s1, e1) in zip(ch.levels[:-1], ch.levels[1:])
+        ]
         root = np.linalg.inv(ch.base_at_zero)
         self._root_R, self._root_t = t(root[:3, :3]), t(root[:3, 3])
         self._full_lower, self._full_upper = t(ch.lower), t(ch.upper)
@@ -638,11 +648,8 @@ class HandModel:
         root_R = torch.matmul(R, self._root_R)
         root_t = torch.matmul(R, self._root_t) + T
         rots, poss = [root_R[:, None]], [root_t[:, None]]
-        levels = self.chain.levels
-        for (s0, e0), (s1, e1) in zip(levels[:-1], levels[1:]):
-            prev_R, prev_t = rots[-1], poss[-1]
-            par = self._parent[s1:e1] - s0
-            pR, pt = prev_R[:, par], prev_t[:, par]
+        for s1, e1, par in self._levels:
+            pR, pt = rots[-1].index_select(1, par), poss[-1].index_select(1, par)
             rots.append(torch.matmul(pR, local[:, s1 - 1 : e1 - 1]))
             poss.append(torch.matmul(pR, self._origin_t[s1 - 1 : e1 - 1, :, None])[..., 0] + pt)
         return HandState(self, q_full, torch.cat(rots, 1), torch.cat(poss, 1))

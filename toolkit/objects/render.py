@@ -93,7 +93,8 @@ def catalogue_markdown(image_dir: str = "img/objects", seed: int = 0) -> str:
         out += [f"{spec.summary}. Pose: {spec.pose}. Largest side {spec.extent[0]:g}-{spec.extent[1]:g} m.", ""]
         out += [f"Ranges from: {spec.sources}.", "", "| dimension | range | meaning |", "|---|---|---|"]
         for d in spec.dimensions:
-            out.append(f"| `{d.name}` | {d.low:g} - {d.high:g} {d.unit} | {d.doc} |")
+            unit = "(fraction)" if d.unit == "1" else d.unit
+            out.append(f"| `{d.name}` | {d.low:g} - {d.high:g} {unit} | {d.doc} |")
         out += ["", f"Parts: {', '.join(f'`{p}`' for p in spec.parts)}.", ""]
         out += ["| task | area | parts | code | meaning |", "|---|---|---|---|---|"]
         for t in spec.tasks:

@@ -30,6 +30,7 @@ from touchgrasp.errors import TouchgraspError
 WRENCH_DIM = 6
 # The exact L∞ hull grows roughly like (E+1)^K before pruning: beyond this it takes minutes.
 MAX_LINF_POINTS = 4000
+_JOGGLE_ABOVE = 256
 # Relative tolerances: a facet offset or an LP margin below these counts as "on the boundary".
 _STRICT_TOL = 1e-9
 _RANK_TOL = 1e-9
@@ -95,7 +96,8 @@ def primitive_wrenches(
         + mu * np.cos(theta)[None, :, None] * t1[:, None, :]
         + mu * np.sin(theta)[None, :, None] * t2[:, None, :]
     )
-    tau = np.cross((p - c)[:, None, :], f) / torque_scale
+    with np.errstate(divide="ignore", invalid="ignore"):  # callers reject non-finite wrenches
+        tau = np.cross((p - c)[:, None, :], f) / torque_scale
     return np.concatenate([f, tau], axis=-1)
 
 
@@ -131,6 +133,10 @@ def _rank_deficient(w: np.ndarray) -> bool:
 def _hull(points: np.ndarray):
     from scipy.spatial import ConvexHull, QhullError
 
+    if len(points) > _JOGGLE_ABOVE:
+        # Dense cones put many wrenches on shared facets; qhull's exact merging then dominates
+        # (30 s for 6 contacts x 64 edges against 6 s joggled) while joggling moves ε by ~1e-9.
+        return ConvexHull(points, qhull_options="QJ")
     try:
         return ConvexHull(points)
     except QhullError:

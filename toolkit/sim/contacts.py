@@ -84,22 +84,28 @@ def read_contacts(sim_scene) -> SimContacts:
 def simulated_epsilon(contacts: SimContacts, center: np.ndarray, radius: float, mu: float) -> float:
     """Ferrari–Canny ε (L1, 8 friction-cone edges) of simulated contacts; −1 without closure.
 
-    Contacts closer than 1 mm to each other are merged first: PhysX reports up to four points
-    per touching patch, which add no grasp wrenches but cost hull time.
+    Contacts within ``MERGE_DISTANCE`` of an earlier one are dropped first: PhysX reports up to
+    four points per touching patch, nearly the same wrenches, and the 6-D hull's cost grows
+    fast with the number of points (27 contacts: ~0.2 s; 11: ~50 ms on 2 CPU cores).
     """
     if len(contacts) < 2:
         return -1.0
-    p, n = _merge_close(contacts.points, contacts.normals, 1e-3)
+    p, n = _merge_close(contacts.points, contacts.normals, MERGE_DISTANCE)
     from touchgrasp.quality.epsilon import epsilon
 
     return float(epsilon(p, n, mu=mu, num_edges=8, torque_scale=radius, center=center))
 
 
+MERGE_DISTANCE = 0.008  # m: ε moves by ~3% against all points (bench), the hull time by 4x
+
+
 def _merge_close(points: np.ndarray, normals: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
-    key = np.floor(points / tol).astype(np.int64)
-    _, first = np.unique(key, axis=0, return_index=True)
-    first = np.sort(first)
-    return points[first], normals[first]
+    """Greedy, order-preserving: keep a point unless it lies within ``tol`` of a kept one."""
+    keep: list[int] = []
+    for i in range(len(points)):
+        if not keep or np.min(np.linalg.norm(points[keep] - points[i], axis=1)) > tol:
+            keep.append(i)
+    return points[keep], normals[keep]
 
 
 def code_satisfaction(contacts: SimContacts, code: SemanticCode, annotation=None, task: str | None = None) -> dict:
@@ -141,11 +147,20 @@ def code_satisfaction(contacts: SimContacts, code: SemanticCode, annotation=None
     }
 
 
+_MESH_CACHE: dict[int, object] = {}
+
+
 def _closest_faces(annotation, points: np.ndarray) -> np.ndarray:
     import trimesh
 
-    mesh = annotation.to_trimesh()
-    _, _, tri = trimesh.proximity.closest_point(mesh, np.asarray(points, dtype=np.float64))
+    # One trimesh per annotation (its spatial index is the slow part), kept while it lives.
+    key = id(annotation)
+    cached = _MESH_CACHE.get(key)
+    if cached is None or cached[0] is not annotation:
+        _MESH_CACHE.clear()
+        cached = (annotation, annotation.to_trimesh())
+        _MESH_CACHE[key] = cached
+    _, _, tri = trimesh.proximity.closest_point(cached[1], np.asarray(points, dtype=np.float64))
     return np.asarray(tri, dtype=np.int64)
 
 

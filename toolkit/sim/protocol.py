@@ -12,7 +12,10 @@
    the settled state and a force of ``force_per_kg`` x mass (N) pulls the object's centre of
    mass for ``force_time``. The direction holds when the object stays within ``max_drift`` and
    ``max_rotation_deg`` of its grasped pose for the whole time (a direction stops early once
-   it is lost).
+   it is lost). With ``rest_exit`` (off by default) a direction also stops early once the
+   object has been at rest under the load for ``rest_window`` (slower than ``rest_speed`` /
+   ``rest_angular_speed``) and could not leave the bounds by the end even creeping on at
+   that rate; its result records ``rest_exit_s``.
 4. Success: all six directions hold and the placement penetration is at most
    ``max_penetration_mm``.
 
@@ -24,6 +27,7 @@ joint limit still holds).
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -82,11 +86,15 @@ def _reset_object(sim: SimScene) -> None:
 def execute_grasp(
     sim: SimScene, joint_names, q, R, T, q_pregrasp=None, q_squeeze=None,
     code: SemanticCode | int = 0, task: str | None = None, directions=None,
+    timings: dict | None = None,
 ) -> dict:
     """Run the protocol for one grasp in ``sim`` (which holds the object); a JSON-ready dict.
 
     ``directions``: the subset of DIRECTIONS to test (all six by default; tests use fewer).
+    ``timings``: a dict that receives the seconds spent per phase (``reset``, ``close``,
+    ``forces``, ``contacts``), summed over calls; for benchmarks, never part of the result.
     """
+    clock = _Clock(timings)
     cfg = sim.config
     hand, body, obj = sim.hand, sim.body, sim.object
     dt = float(cfg.timestep)
@@ -99,6 +107,7 @@ def execute_grasp(
     # created, so only a fresh build makes a grasp's result independent of earlier grasps.
     sim.reset()
     hand, body = sim.hand, sim.body
+    clock.lap("reset")
     body.set_locked_motion_axes([True] * 6)
     hand.set_root_pose(R, T)
     hand.set_qpos(grasp)
@@ -141,6 +150,8 @@ def execute_grasp(
     q_rest = hand.qpos()
     state = sim.system.pack()
 
+    clock.lap("close")
+
     # 3. six directions, each from the settled state.
     force_mag = float(cfg.force_per_kg) * float(obj.mass)
     n_force = _steps(cfg.force_time, dt)
@@ -152,21 +163,42 @@ def execute_grasp(
         hand.set_targets(squeeze)
         force = (force_mag * np.asarray(DIRECTIONS[name])).astype(np.float32)
         max_drift, max_rot, held_steps = 0.0, 0.0, 0
+        rest_exit = None
+        anchor_k, anchor_p, anchor_q = 0, p0, q0
         for k in range(n_force):
             body.add_force_torque(force, zero)
             sim.step()
             pose = body.entity.get_pose()
-            drift = float(np.linalg.norm(np.asarray(pose.p, np.float64) - p0))
-            rot = _rotation_deg(q0, np.asarray(pose.q, np.float64))
+            p, qq = np.asarray(pose.p, np.float64), np.asarray(pose.q, np.float64)
+            drift = float(np.linalg.norm(p - p0))
+            rot = _rotation_deg(q0, qq)
             max_drift, max_rot = max(max_drift, drift), max(max_rot, rot)
             if drift > cfg.max_drift or rot > cfg.max_rotation_deg:
                 break
             held_steps = k + 1
+            if cfg.rest_exit and (held_steps - anchor_k) * dt >= cfg.rest_window:
+                span = (held_steps - anchor_k) * dt
+                v = float(np.linalg.norm(p - anchor_p)) / span
+                w = _rotation_deg(anchor_q, qq) / span
+                left = (n_force - held_steps) * dt
+                # At rest under the load, and even creeping on at the allowed rate the object
+                # could not leave the bounds before the end: the direction holds.
+                if (v < cfg.rest_speed and w < math.degrees(cfg.rest_angular_speed)
+                        and max_drift + cfg.rest_speed * left < cfg.max_drift
+                        and max_rot + math.degrees(cfg.rest_angular_speed) * left < cfg.max_rotation_deg):
+                    rest_exit = held_steps * dt
+                    held_steps = n_force
+                    break
+                anchor_k, anchor_p, anchor_q = held_steps, p, qq
         ok = held_steps == n_force
         per_direction[name] = {
             "success": bool(ok), "drift_m": _r6(max_drift), "rotation_deg": _r6(max_rot),
             "held_s": _r6(held_steps * dt),
         }
+        if rest_exit is not None:
+            per_direction[name]["rest_exit_s"] = _r6(rest_exit)
+
+    clock.lap("forces")
 
     # 4. what the contacts say.
     center, radius = _object_center_radius(obj)
@@ -175,6 +207,7 @@ def execute_grasp(
     sat = code_satisfaction(rest, SemanticCode.coerce(code), annotation, task if annotation is not None else None)
     penetration_ok = penetration_mm <= cfg.max_penetration_mm
     held_all = all(d["success"] for d in per_direction.values())
+    clock.lap("contacts")
     return {
         "success": bool(held_all and penetration_ok),
         "held_all_directions": bool(held_all),
@@ -192,6 +225,18 @@ def execute_grasp(
         **sat,
         "q_rest": [_r6(x) for x in q_rest],
     }
+
+
+class _Clock:
+    def __init__(self, out: dict | None) -> None:
+        self.out = out
+        self.t = time.perf_counter() if out is not None else 0.0
+
+    def lap(self, name: str) -> None:
+        if self.out is not None:
+            now = time.perf_counter()
+            self.out[name] = self.out.get(name, 0.0) + now - self.t
+            self.t = now
 
 
 def _object_center_radius(obj) -> tuple[np.ndarray, float]:

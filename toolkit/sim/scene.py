@@ -72,6 +72,10 @@ class SimConfig:
     force_time: float = 2.0  # s per direction
     max_drift: float = 0.02  # m: success when the object stays within this ...
     max_rotation_deg: float = 15.0  # ... and this of its grasped pose in every direction
+    rest_exit: bool = False  # stop a held direction early once the object is at rest (see protocol)
+    rest_window: float = 0.25  # s
+    rest_speed: float = 0.001  # m/s
+    rest_angular_speed: float = 0.01  # rad/s
     max_penetration_mm: float = 5.0  # a grasp penetrating deeper at placement is not a success
     contact_distance: float = 0.005  # m: simulated contacts with separation below this count
     mu: float = 0.5  # friction coefficient of epsilon on simulated contacts (quality protocol)

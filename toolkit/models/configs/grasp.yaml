@@ -1,5 +1,7 @@
-# The full grasp network (full clouds, as the seed), meant for one GPU: <= 15 min on an H100,
-# < 8 GB of GPU memory.
+# The grasp network meant for one GPU: KPConv, K = 8 hypotheses, N = 2,048 points, trained on
+# both observation modes (full clouds as the seed, and rendered single views as a robot sees
+# them; each item one or the other) and evaluated on each. The time budget keeps the run within
+# ~7 min of training on an H100 (the schedule is re-planned after epoch 1); < 8 GB of memory.
 name: grasp
 model:
   kind: grasp
@@ -9,10 +11,13 @@ model:
   hidden: 512
 data:
   num_points: 2048
-  observation: full
+  observation: mixed
+  partial_views: 8
   samples_per_epoch: 2048
+  workers: 4
 train:
-  epochs: 40
+  epochs: 60
   batch_size: 32
   lr: 1.0e-3
   warmup_epochs: 1
+  time_budget_min: 7

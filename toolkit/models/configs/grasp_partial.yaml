@@ -1,5 +1,4 @@
-# The grasp network on single-view depth clouds (what a robot sees), meant for one GPU: <= 15 min on an H100,
-# < 8 GB of GPU memory.
+# The grasp network on rendered single-view clouds only; otherwise as grasp.yaml.
 name: grasp_partial
 model:
   kind: grasp
@@ -10,9 +9,12 @@ model:
 data:
   num_points: 2048
   observation: partial
+  partial_views: 8
   samples_per_epoch: 2048
+  workers: 4
 train:
-  epochs: 40
+  epochs: 60
   batch_size: 32
   lr: 1.0e-3
   warmup_epochs: 1
+  time_budget_min: 7

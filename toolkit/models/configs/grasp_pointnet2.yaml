@@ -1,5 +1,4 @@
-# Ablation: the grasp network with a PointNet++ backbone, meant for one GPU: <= 15 min on an H100,
-# < 8 GB of GPU memory.
+# Ablation: the grasp network with a PointNet++ backbone; otherwise as grasp.yaml.
 name: grasp_pointnet2
 model:
   kind: grasp
@@ -9,10 +8,13 @@ model:
   hidden: 512
 data:
   num_points: 2048
-  observation: full
+  observation: mixed
+  partial_views: 8
   samples_per_epoch: 2048
+  workers: 4
 train:
-  epochs: 40
+  epochs: 60
   batch_size: 32
   lr: 1.0e-3
   warmup_epochs: 1
+  time_budget_min: 7

@@ -1,4 +1,5 @@
-# Functional-area segmentation (area class + 20-bit code per point), category given as input.
+# Functional-area segmentation (area class + 20-bit code per point), category given as input;
+# full and single-view clouds (mixed). ~2 min of training on an H100.
 name: seg_category
 model:
   kind: seg
@@ -8,9 +9,11 @@ model:
   category_input: true
 data:
   num_points: 2048
-  observation: full
+  observation: mixed
   samples_per_epoch: 2048
+  workers: 4
 train:
   epochs: 30
   batch_size: 32
   lr: 1.0e-3
+  time_budget_min: 2

@@ -7,7 +7,8 @@ the comparison isolates the FK itself). Forward, and forward + backward to q, R,
     python bench/fk.py --device cpu  --batch-sizes 1,1024
     python bench/fk.py --device cuda                      # B = 1, 1024, 65536
 
-Prints one table: median milliseconds per call, and pytorch-kinematics / touchgrasp.
+Prints one table: median milliseconds per call (the two sides run alternately, so load
+changes hit both alike), and pytorch-kinematics / touchgrasp.
 """
 from __future__ import annotations
 
@@ -27,20 +28,23 @@ def _sync(device):
         torch.cuda.synchronize(device)
 
 
-def timeit(fn, device, min_time=0.5, min_reps=5, warmup=3):
+def time_pair(fa, fb, device, min_time=0.5, min_reps=5, warmup=3):
+    """Median ms of fa and of fb, run alternately so that load changes hit both alike."""
     for _ in range(warmup):
-        fn()
+        fa()
+        fb()
     _sync(device)
-    times = []
+    ta, tb = [], []
     start = time.perf_counter()
-    while len(times) < min_reps or time.perf_counter() - start < min_time:
-        t0 = time.perf_counter()
-        fn()
-        _sync(device)
-        times.append(time.perf_counter() - t0)
-        if len(times) >= 200:
+    while len(ta) < min_reps or time.perf_counter() - start < 2 * min_time:
+        for fn, times in ((fa, ta), (fb, tb)):
+            t0 = time.perf_counter()
+            fn()
+            _sync(device)
+            times.append(time.perf_counter() - t0)
+        if len(ta) >= 200:
             break
-    return 1e3 * statistics.median(times)
+    return 1e3 * statistics.median(ta), 1e3 * statistics.median(tb)
 
 
 class PKHand:
@@ -101,8 +105,7 @@ def run(device: str, batch_sizes, dtype, repeats_time):
 
         for points in (False, True):
             for backward in (False, True):
-                a = timeit(ours(points, backward), dev, repeats_time)
-                b = timeit(theirs(points, backward), dev, repeats_time)
+                a, b = time_pair(ours(points, backward), theirs(points, backward), dev, repeats_time)
                 rows.append((B, "FK+16 kp+1024 surf" if points else "FK (link poses)",
                              "fwd+bwd" if backward else "fwd", a, b))  # fmt: skip
                 print(f"  B={B:6d} {rows[-1][1]:20s} {rows[-1][2]:8s} ours {a:9.3f} ms  pk {b:9.3f} ms", flush=True)

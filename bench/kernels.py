@@ -2,7 +2,8 @@
 
 Workload per mesh: B grasps x (16 keypoints + S hand-surface samples) near the surface of a
 noisy geodesic sphere (5 cm radius) of F faces.
-  query       signed distance + closest point of all B*(16+S) points (MeshSDF), fwd / fwd+bwd
+  query       signed distance + closest point of all B*(16+S) points (MeshSDF), fwd / fwd+bwd;
+              query_warp_normal / query_none: the same forward with sign="warp_normal" / "none"
   losses      semantic_losses (attraction, repulsion, angle, self-collision, penetration) for B
               grasps, forward + backward w.r.t. keypoints, surface samples, joints and spheres
   grid        SDFGrid.sample of the same points (dense grid, trilinear), fwd+bwd, with its error
@@ -102,6 +103,20 @@ def surface_samples(v, f, count, rng, offset=0.005):
     return p + normal * rng.uniform(-offset, offset, size=(count, 1))
 
 
+def morton_order(points):
+    """Indices sorting points [N,3] along a Z-order curve (10 bits per axis)."""
+    lo, hi = points.min(0), points.max(0)
+    q = ((points - lo) / np.maximum(hi - lo, 1e-12) * 1023).astype(np.uint64)
+    code = np.zeros(len(points), dtype=np.uint64)
+    for bit in range(10):
+        for axis in range(3):
+            code |= ((q[:, axis] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + axis)
+    return np.argsort(code, kind="stable")
+
+
+COHERENT = False  # set by --coherent: hand-like sample order (neighbours query neighbours)
+
+
 def areas_of(v, f, num_areas=4):
     centre = v[f].mean(1)
     ang = np.arctan2(centre[:, 1], centre[:, 0])
@@ -117,6 +132,8 @@ def hand_batch(v, f, b, s, device, seed=0):
     rng = np.random.default_rng(seed)
     kp = surface_samples(v, f, b * 16, rng, offset=0.02).reshape(b, 16, 3)
     surf = surface_samples(v, f, b * s, rng).reshape(b, s, 3)
+    if COHERENT:
+        surf = np.stack([g[morton_order(g)] for g in surf])
     g = torch.Generator().manual_seed(seed)
     k = 24
     pairs = torch.randint(0, k, (64, 2), generator=g)
@@ -183,19 +200,21 @@ class TorchReference:
         a, b, c = (self.v[f[:, i]].unsqueeze(0) for i in range(3))
         n = torch.cross(b - a, c - a, dim=-1)
         step = max(1, self.chunk_elems // max(1, f.shape[0]))
-        out = []
-        for s in range(0, points.shape[0], step):
-            p = points[s:s + step].unsqueeze(1)
-            cl = self._closest(p, a, b, c)
-            d = ((p - cl) ** 2).sum(-1)
-            best = d.argmin(1)
-            rows = torch.arange(p.shape[0], device=p.device)
-            cbest = cl[rows, best]
-            diff = p[:, 0] - cbest
-            dist = torch.sqrt((diff ** 2).sum(-1) + 1e-20)
-            sign = torch.sign((diff * n[0, best]).sum(-1)).detach()
-            out.append(torch.where(sign < 0, -dist, dist))
-        return torch.cat(out)
+        best = []
+        # the search over all triangles needs no graph; the winner is re-evaluated with one
+        with torch.no_grad():
+            for s in range(0, points.shape[0], step):
+                p = points[s:s + step].unsqueeze(1)
+                cl = self._closest(p, a, b, c)
+                best.append(((p - cl) ** 2).sum(-1).argmin(1))
+        best = torch.cat(best)
+        p = points.unsqueeze(1)
+        cbest = self._closest(p, a[0, best].unsqueeze(1), b[0, best].unsqueeze(1),
+                              c[0, best].unsqueeze(1))[:, 0]
+        diff = points - cbest
+        dist = torch.sqrt((diff ** 2).sum(-1) + 1e-20)
+        sign = torch.sign((diff * n[0, best]).sum(-1)).detach()
+        return torch.where(sign < 0, -dist, dist)
 
     def losses(self, x, areas, masks, cfg):
         kp = x["keypoints"]
@@ -268,7 +287,10 @@ def bench_mesh(faces_target, backends, args, rows):
     b, s = args.grasps, args.surface
     n_points = b * (16 + s)
     rng = np.random.default_rng(0)
-    pts_all = torch.tensor(surface_samples(v, f, n_points, rng), dtype=torch.float32)
+    pts_np = surface_samples(v, f, n_points, rng)
+    if COHERENT:
+        pts_np = pts_np[morton_order(pts_np)]
+    pts_all = torch.tensor(pts_np, dtype=torch.float32)
     results = {}
     for backend in backends:
         kind, dev_name = backend.split("-")
@@ -300,6 +322,10 @@ def bench_mesh(faces_target, backends, args, rows):
                 t_fb = timed(fwd_bwd, device, args.repeats)
                 t_loss = timed(losses, device, args.repeats)
                 scale_q = scale_l = 1.0
+                other = {}
+                for sign in ("warp_normal", "none"):
+                    alt = tk.MeshSDF(v, f, device=device, max_dist=args.max_dist, sign=sign)
+                    other[f"query_{sign}"] = timed(lambda: alt.query(pts), device, args.repeats)
                 grid = sdf.grid(resolution=args.grid_res)
 
                 def grid_fb():
@@ -318,9 +344,17 @@ def bench_mesh(faces_target, backends, args, rows):
                 (g_r,) = torch.autograd.grad(d_r.sum(), probe_ref)
                 away = d_r.detach().abs() > 1e-4  # directions are resolved away from the surface
                 d_w, d_r = d_w.detach(), d_r.detach()
+                # and the losses of the first grasps: relative error of the per-grasp total
+                b_chk = min(b, args.ref_grasps if dev_name == "cuda" else args.ref_grasps_cpu)
+                xs = hand_batch(v, f, b_chk, s, device)
+                with torch.no_grad():
+                    l_w = tk.semantic_losses(areas=aset, sdf=sdf, config=cfg, **xs)["total"]
+                    l_r = ref.losses(xs, areas, masks, cfg)
+                rel = float(((l_w - l_r).abs() / l_r.abs().clamp(min=1e-9)).max())
                 check = (float((d_w.abs() - d_r.abs()).abs().max()),
                          float((torch.sign(d_w) == torch.sign(d_r)).float().mean()),
-                         float(torch.nn.functional.cosine_similarity(g_w[away], g_r[away]).min()))
+                         float(torch.nn.functional.cosine_similarity(g_w[away], g_r[away]).min()),
+                         rel)
                 with torch.no_grad():
                     probe = pts[: min(len(pts), 65536)]
                     err = (grid.sample(probe) - sdf.query(probe, max_dist=1.0).distance).abs()
@@ -353,23 +387,26 @@ def bench_mesh(faces_target, backends, args, rows):
                 t_fb = timed(fwd_bwd, device, reps, warmup=1)
                 t_loss = timed(losses, device, reps, warmup=1)
                 scale_q, scale_l = n_points / n_ref, b / b_ref
-                t_grid, grid_err, check = None, None, None
+                t_grid, grid_err, check, other = None, None, None, {}
         except Exception as e:  # a backend missing on this machine (e.g. Warp's CPU compiler)
             print(f"  {label} on {nf} faces: not available ({type(e).__name__}: {e})".rstrip(),
                   file=sys.stderr)
             continue
         results[label] = dict(query_fwd=t_fwd * scale_q, query_fwd_bwd=t_fb * scale_q,
                               losses=t_loss * scale_l, grid=t_grid, grid_err=grid_err,
-                              extrapolated=scale_q > 1 or scale_l > 1, check=check)
+                              extrapolated=scale_q > 1 or scale_l > 1, check=check, **other)
     for label, r in results.items():
         dev_name = label.split("-")[1]
         base = results.get(f"torch-{dev_name}")
-        for work, n in (("query_fwd", n_points), ("query_fwd_bwd", n_points), ("losses", b),
+        for work, n in (("query_fwd", n_points), ("query_fwd_bwd", n_points),
+                        ("query_warp_normal", n_points), ("query_none", n_points), ("losses", b),
                         ("grid", n_points)):
-            t = r[work]
+            t = r.get(work)
             if t is None:
                 continue
-            ratio = base[work] / t if base and base.get(work) and label.startswith("warp") else None
+            ref_work = "query_fwd" if work.startswith("query_") and work != "query_fwd_bwd" else work
+            ratio = (base[ref_work] / t if base and base.get(ref_work) and label.startswith("warp")
+                     else None)
             rows.append(dict(faces=nf, work=work, backend=label, ms=t * 1e3,
                              rate=n / t, unit="grasps/s" if work == "losses" else "queries/s",
                              ratio=ratio, extrapolated=r["extrapolated"],
@@ -399,7 +436,12 @@ def main(argv=None):
     ap.add_argument("--check-points", type=int, default=4096,
                     help="points of the Warp-vs-reference correctness check (1/16 of it on CPU)")
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch default)")
+    ap.add_argument("--coherent", action="store_true",
+                    help="sort the samples along a Z-order curve, as a hand model's per-link "
+                         "samples are (default: random order, the worst case for a GPU)")
     args = ap.parse_args(argv)
+    global COHERENT
+    COHERENT = args.coherent
     if args.threads:
         torch.set_num_threads(args.threads)
     devices = ["cpu", "cuda"] if args.device == "all" else [args.device]
@@ -415,23 +457,24 @@ def main(argv=None):
     print(f"# device: {card}; torch {torch.__version__} ({torch.get_num_threads()} CPU threads); "
           f"warp {warp.config.version}")
     print(f"# B={args.grasps} grasps x (16 keypoints + {args.surface} surface samples), "
-          f"near-surface max_dist={args.max_dist} m, grid {args.grid_res}^3")
+          f"near-surface max_dist={args.max_dist} m, grid {args.grid_res}^3, "
+          f"{'coherent' if args.coherent else 'random'} sample order")
     rows = []
     for nf in [int(s) for s in args.faces.split(",") if s]:
         bench_mesh(nf, backends, args, rows)
-    head = f"{'faces':>6} {'workload':<14} {'backend':<11} {'ms/call':>10} {'rate':>12} {'unit':<10} {'x torch':>8}  note"
+    head = f"{'faces':>6} {'workload':<18} {'backend':<11} {'ms/call':>10} {'rate':>12} {'unit':<10} {'x torch':>8}  note"
     print(head)
     print("-" * len(head))
     for r in rows:
         ratio = f"{r['ratio']:.1f}" if r["ratio"] else "-"
         note = "reference timed on a subset, scaled" if r["extrapolated"] else ""
         if r["check"]:
-            e, agree, cos = r["check"]
+            e, agree, cos, rel = r["check"]
             note = (f"vs reference: |d| err {e * 1e6:.2f} um, sign agrees {agree:.2%}, "
-                    f"grad cos >= {cos:.4f}")
+                    f"grad cos >= {cos:.4f}, losses rel err {rel:.1e}")
         if r["grid_err"]:
             note = f"|grid - exact| mean {r['grid_err'][0] * 1e3:.3f} mm, max {r['grid_err'][1] * 1e3:.3f} mm"
-        print(f"{r['faces']:>6} {r['work']:<14} {r['backend']:<11} {r['ms']:>10.3f} "
+        print(f"{r['faces']:>6} {r['work']:<18} {r['backend']:<11} {r['ms']:>10.3f} "
               f"{r['rate']:>12.3e} {r['unit']:<10} {ratio:>8}  {note}")
     cuda_rows = [r for r in rows if r["backend"] == "warp-cuda"]
     if cuda_rows:

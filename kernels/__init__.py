@@ -13,8 +13,9 @@ Distance fields (`sdf`):
     r.distance [N] signed (negative inside), r.closest [N,3], r.normal [N,3] (closest face),
     r.face [N] int64, r.far [N] bool (no face within max_dist: distance = max_dist, no grad).
     d distance / d p = sign * (p - closest) / |p - closest|, the face normal on the surface.
-    sign: "normal" (pseudo-normal, watertight meshes), "winding" (generalised winding number,
-    open meshes), "none" (unsigned); `query(..., signed=False)` gives the unsigned distance.
+    sign: "normal" (pseudo-normal of the closest feature, watertight meshes), "winding"
+    (generalised winding number, open meshes), "none" (unsigned), "warp_normal" (Warp's own
+    pseudo-normal query, for comparison); `query(..., signed=False)` gives the unsigned distance.
     BatchedMeshSDF([(V, F), ...]).query(points [N,3], mesh_index [N]) over many meshes;
     .penetration_depth(points [B,S,3], mesh_index [B]) -> [B,S] max(-sdf, 0), the lean query.
     sdf.grid(resolution=64) -> SDFGrid: dense grid, `sample(points)` trilinear (approximate).

@@ -33,3 +33,41 @@ def query_points(points: torch.Tensor, what: str) -> torch.Tensor:
     if not points.is_floating_point():
         raise ValueError(f"{what}: points must be floating point, got {points.dtype}")
     return points.to(torch.float32).contiguous()
+
+
+def feature_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Angle-weighted pseudo-normals of a mesh's vertices [V,3] and face edges [F,3,3].
+
+    Edge k of a face is the one opposite its vertex k; its normal is the sum of the normals of
+    all faces sharing it. Vertices are welded by position first, so meshes stored with split
+    vertices (per-face copies) still get the normals of their closed surface. These are the
+    normals whose sign test is exact for watertight meshes (Baerentzen and Aanaes).
+    """
+    v = vertices.astype(np.float64)
+    f = faces.astype(np.int64)
+    span = float(np.linalg.norm(v.max(0) - v.min(0))) or 1.0
+    _, weld = np.unique(np.round(v / (1e-7 * span)).astype(np.int64), axis=0,
+                        return_inverse=True)
+    weld = weld.reshape(-1)
+    wf = weld[f]
+    corners = v[f]  # [F,3,3]
+    n = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    unit = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+    vertex_sum = np.zeros((weld.max() + 1, 3))
+    for k in range(3):
+        e1 = corners[:, (k + 1) % 3] - corners[:, k]
+        e2 = corners[:, (k + 2) % 3] - corners[:, k]
+        denom = np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1)
+        cos = np.divide((e1 * e2).sum(1), denom, out=np.ones(len(f)), where=denom > 0)
+        angle = np.arccos(np.clip(cos, -1.0, 1.0))
+        np.add.at(vertex_sum, wf[:, k], angle[:, None] * unit)
+    pairs = np.stack([np.sort(np.stack([wf[:, (k + 1) % 3], wf[:, (k + 2) % 3]], 1), axis=1)
+                      for k in range(3)], axis=1).reshape(-1, 2)  # [F*3,2]
+    _, edge_id = np.unique(pairs, axis=0, return_inverse=True)
+    edge_id = edge_id.reshape(-1)
+    edge_sum = np.zeros((edge_id.max() + 1, 3))
+    np.add.at(edge_sum, edge_id, np.repeat(unit, 3, axis=0))
+    vertex_normals = vertex_sum[weld]
+    edge_normals = edge_sum[edge_id].reshape(-1, 3, 3)
+    return vertex_normals.astype(np.float32), edge_normals.astype(np.float32)

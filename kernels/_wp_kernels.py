@@ -73,6 +73,78 @@ def _write_far(
     grad[i] = wp.vec3(0.0, 0.0, 0.0)
 
 
+@wp.func
+def _feature_sign(
+    mesh: wp.uint64,
+    face: int,
+    u: float,
+    v: float,
+    delta: wp.vec3,
+    vertex_base: int,
+    face_base: int,
+    vertex_normals: wp.array(dtype=wp.vec3),
+    edge_normals: wp.array(dtype=wp.vec3),
+):
+    # Sign of (p - c) against the angle-weighted pseudo-normal of the feature holding the
+    # closest point c (vertex, edge or face interior, read off the barycentrics: Warp's
+    # closest-point routine returns exact zeros outside the interior region). Unlike summing
+    # the normals of all faces at (nearly) the minimum distance, this stays right at points
+    # equidistant from opposite walls (mid-planes of gaps, centres of symmetric objects).
+    w = 1.0 - u - v
+    tol = float(1.0e-6)
+    n = wp.vec3(0.0, 0.0, 0.0)
+    if u > 1.0 - tol:
+        n = vertex_normals[vertex_base + wp.mesh_get_index(mesh, face * 3 + 0)]
+    elif v > 1.0 - tol:
+        n = vertex_normals[vertex_base + wp.mesh_get_index(mesh, face * 3 + 1)]
+    elif w > 1.0 - tol:
+        n = vertex_normals[vertex_base + wp.mesh_get_index(mesh, face * 3 + 2)]
+    elif u < tol:
+        n = edge_normals[(face_base + face) * 3 + 0]
+    elif v < tol:
+        n = edge_normals[(face_base + face) * 3 + 1]
+    elif w < tol:
+        n = edge_normals[(face_base + face) * 3 + 2]
+    else:
+        n = wp.mesh_eval_face_normal(mesh, face)
+    s = float(1.0)
+    if wp.dot(n, delta) < 0.0:
+        s = -1.0
+    return s
+
+
+@wp.kernel
+def query_sign_feature(
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_index: wp.array(dtype=wp.int32),
+    points: wp.array(dtype=wp.vec3),
+    max_dist: float,
+    vertex_base: wp.array(dtype=wp.int32),
+    face_base: wp.array(dtype=wp.int32),
+    vertex_normals: wp.array(dtype=wp.vec3),
+    edge_normals: wp.array(dtype=wp.vec3),
+    distance: wp.array(dtype=float),
+    closest: wp.array(dtype=wp.vec3),
+    normal: wp.array(dtype=wp.vec3),
+    face_out: wp.array(dtype=wp.int32),
+    far: wp.array(dtype=wp.int32),
+    grad: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid()
+    m = mesh_index[i]
+    mesh = meshes[m]
+    p = points[i]
+    q = wp.mesh_query_point_no_sign(mesh, p, max_dist)
+    if q.result:
+        c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+        sign = _feature_sign(mesh, q.face, q.u, q.v, p - c, vertex_base[m], face_base[m],
+                             vertex_normals, edge_normals)
+        _write_hit(i, mesh, p, q.face, q.u, q.v, sign, 1,
+                   distance, closest, normal, face_out, far, grad)
+    else:
+        _write_far(i, p, max_dist, distance, closest, normal, face_out, far, grad)
+
+
 @wp.kernel
 def query_sign_normal(
     meshes: wp.array(dtype=wp.uint64),
@@ -279,3 +351,29 @@ def depth_sign_winding(
     p = points[b, s]
     q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist, accuracy, threshold)
     _write_depth(b, s, mesh, p, q.result, q.sign, q.face, q.u, q.v, depth, grad)
+
+
+@wp.kernel
+def depth_sign_feature(
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_index: wp.array(dtype=wp.int32),
+    points: wp.array2d(dtype=wp.vec3),
+    max_dist: float,
+    vertex_base: wp.array(dtype=wp.int32),
+    face_base: wp.array(dtype=wp.int32),
+    vertex_normals: wp.array(dtype=wp.vec3),
+    edge_normals: wp.array(dtype=wp.vec3),
+    depth: wp.array2d(dtype=float),
+    grad: wp.array2d(dtype=wp.vec3),
+):
+    b, s = wp.tid()
+    m = mesh_index[b]
+    mesh = meshes[m]
+    p = points[b, s]
+    q = wp.mesh_query_point_no_sign(mesh, p, max_dist)
+    sign = float(1.0)
+    if q.result:
+        c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+        sign = _feature_sign(mesh, q.face, q.u, q.v, p - c, vertex_base[m], face_base[m],
+                             vertex_normals, edge_normals)
+    _write_depth(b, s, mesh, p, q.result, sign, q.face, q.u, q.v, depth, grad)

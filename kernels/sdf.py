@@ -15,9 +15,9 @@ import torch
 from torch.autograd.function import once_differentiable
 
 from . import _runtime
-from ._geometry import mesh_arrays, query_points
+from ._geometry import feature_normals, mesh_arrays, query_points
 
-SIGN_METHODS = ("normal", "winding", "none")
+SIGN_METHODS = ("normal", "winding", "none", "warp_normal")
 
 
 @dataclass
@@ -80,10 +80,13 @@ class BatchedMeshSDF:
         device: where the BVHs are first built ("cpu", "cuda", "cuda:1", torch.device). Queries
             on another device build (once) and use a copy there: the device follows the input.
         max_dist: faces farther than this (metres) are ignored; such points come back `far`.
-        sign: "normal" (angle-weighted pseudo-normal: fast, for watertight meshes), "winding"
-            (generalised winding number: robust for open or non-manifold meshes, slower) or
-            "none" (unsigned distance).
-        epsilon: tolerance of the pseudo-normal sign, a fraction of the mean edge length.
+        sign: "normal" (angle-weighted pseudo-normal of the closest vertex, edge or face: fast,
+            exact for watertight meshes), "winding" (generalised winding number: robust for
+            open or non-manifold meshes, slower), "none" (unsigned distance) or "warp_normal"
+            (Warp's own mesh_query_point_sign_normal, which sums the normals of all faces at
+            nearly the minimum distance and so can flip the sign at points equidistant from
+            opposite walls; kept for comparison).
+        epsilon: tolerance of the "warp_normal" sign, a fraction of the mean edge length.
         winding_accuracy, winding_threshold: fast-winding-number accuracy (2.0 = Warp's default)
             and the winding number above which a point counts as inside.
     """
@@ -107,6 +110,8 @@ class BatchedMeshSDF:
         if not meshes:
             raise ValueError("BatchedMeshSDF needs at least one mesh")
         self._arrays = [mesh_arrays(v, f, f"mesh {i}") for i, (v, f) in enumerate(meshes)]
+        self._normals = ([feature_normals(v, f) for v, f in self._arrays] if sign == "normal"
+                         else None)
         self.sign = sign
         self.max_dist = float(max_dist)
         self.epsilon = float(epsilon)
@@ -138,9 +143,21 @@ class BatchedMeshSDF:
                                      support_winding_number=self.sign == "winding"))
             ids = wp.array(np.array([m.id for m in built], dtype=np.uint64), dtype=wp.uint64,
                            device=wdev)
+            extra = None
+            if self._normals is not None:
+                vbase = np.cumsum([0] + [len(v) for v, _ in self._arrays[:-1]]).astype(np.int32)
+                fbase = np.cumsum([0] + [len(f) for _, f in self._arrays[:-1]]).astype(np.int32)
+                extra = [
+                    wp.array(vbase, dtype=wp.int32, device=wdev),
+                    wp.array(fbase, dtype=wp.int32, device=wdev),
+                    wp.array(np.concatenate([vn for vn, _ in self._normals]), dtype=wp.vec3,
+                             device=wdev),
+                    wp.array(np.concatenate([en.reshape(-1, 3) for _, en in self._normals]),
+                             dtype=wp.vec3, device=wdev),
+                ]
             # the build ran on Warp's stream and queries run on torch's: finish it first
             wp.synchronize_device(wdev)
-            entry = (built, ids)
+            entry = (built, ids, extra)
             self._per_device[device] = entry
         return entry
 
@@ -225,7 +242,7 @@ class BatchedMeshSDF:
 
     def _launch_depth(self, points, mesh_index, max_dist):
         device = _runtime.torch_device(points.device)
-        _, ids = self._ensure(device)
+        _, ids, extra = self._ensure(device)
         b, s = points.shape[:2]
         depth = torch.empty(b, s, dtype=torch.float32, device=device)
         direction = torch.empty(b, s, 3, dtype=torch.float32, device=device)
@@ -236,7 +253,9 @@ class BatchedMeshSDF:
         a = _runtime.as_wp
         head = [ids, a(mesh_index, wp.int32), a(points, wp.vec3), float(max_dist)]
         tail = [a(depth), a(direction, wp.vec3)]
-        if self.sign == "winding":
+        if self.sign == "normal":
+            _runtime.launch(k.depth_sign_feature, (b, s), head + extra + tail, device)
+        elif self.sign == "winding":
             _runtime.launch(k.depth_sign_winding, (b, s),
                             head + [self.winding_accuracy, self.winding_threshold] + tail, device)
         else:
@@ -245,7 +264,7 @@ class BatchedMeshSDF:
 
     def _launch(self, points, mesh_index, max_dist, sign):
         device = _runtime.torch_device(points.device)
-        _, ids = self._ensure(device)
+        _, ids, extra = self._ensure(device)
         n = points.shape[0]
         distance = torch.empty(n, dtype=torch.float32, device=device)
         closest = torch.empty(n, 3, dtype=torch.float32, device=device)
@@ -262,6 +281,8 @@ class BatchedMeshSDF:
         tail = [a(distance), a(closest, wp.vec3), a(normal, wp.vec3), a(face, wp.int32),
                 a(far, wp.int32), a(direction, wp.vec3)]
         if sign == "normal":
+            _runtime.launch(k.query_sign_feature, n, head + extra + tail, device)
+        elif sign == "warp_normal":
             _runtime.launch(k.query_sign_normal, n, head + [self.epsilon] + tail, device)
         elif sign == "winding":
             _runtime.launch(k.query_sign_winding, n,

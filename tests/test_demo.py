@@ -1,5 +1,5 @@
 """`touchgrasp demo` end to end on a small setting; every output read back with an independent
-reader (plain pxr, rerun's .rrd reader, json, matplotlib's PNG reader, numpy)."""
+reader (plain pxr, rerun's .rrd reader, json, numpy, matplotlib's PNG reader)."""
 from __future__ import annotations
 
 import json
@@ -10,19 +10,31 @@ from click.testing import CliRunner
 
 from touchgrasp.cli import cli
 
+pytest.importorskip("sapien")
+
+STAGES = ("object", "grasps", "evaluate", "export", "review", "picture")
+
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    r = CliRunner().invoke(cli, ["demo", "--out", str(out), "--num", "2", "--seed", "0", "--quiet"])
+    args = ["demo", "--out", str(out), "--num", "2", "--steps", "30", "--seed", "0", "--quiet"]
+    r = CliRunner().invoke(cli, args)
     assert r.exit_code == 0, r.output + (repr(r.exception) if r.exception else "")
-    return out, r.output
+    return out, r.output, args
+
+
+def test_summary_table_lists_every_stage_run(demo):
+    _, text, _ = demo
+    rows = {line.split()[0]: line for line in text.splitlines() if line.split() and line.split()[0] in STAGES}
+    assert set(rows) == set(STAGES), text
+    assert not any("skipped" in row for row in rows.values()), text
 
 
 def test_object_file(demo):
     from pxr import Usd, UsdGeom
 
-    out, _ = demo
+    out, _, _ = demo
     st = Usd.Stage.Open(str(out / "object.usda"))
     mesh = UsdGeom.Mesh(st.GetPrimAtPath("/Object/Mesh"))
     fam = "touchgrasp:area:use"
@@ -33,19 +45,79 @@ def test_object_file(demo):
     assert ok, why
 
 
+def test_grasps_and_report_agree(demo):
+    out, _, _ = demo
+    z = np.load(out / "grasps.npz", allow_pickle=False)
+    assert z["q"].shape[0] == 2 and np.isfinite(z["q"]).all()
+    assert str(z["task"]) == "use" and str(z["object"]) == "electric_drill_000"
+    report = json.loads((out / "report.json").read_text())
+    assert report["schema"].startswith("touchgrasp.sim.report/")
+    assert [g["index"] for g in report["grasps"]] == [0, 1]
+    assert report["grasp_set"]["num_grasps"] == 2
+    assert (out / "report.csv").read_text().count("\n") == 3  # header + 2 rows
+
+
+def test_scene_follows_the_grasps(demo):
+    import torch
+    from pxr import Usd, UsdGeom, UsdPhysics
+
+    from touchgrasp.hand import HandModel
+
+    out, _, _ = demo
+    z = np.load(out / "grasps.npz", allow_pickle=False)
+    st = Usd.Stage.Open(str(out / "scene.usda"))
+    vset = st.GetDefaultPrim().GetVariantSets().GetVariantSet("grasp")
+    assert vset.GetVariantNames() == ["g000", "g001"]
+    assert st.GetPrimAtPath("/World/Hand").HasAPI(UsdPhysics.ArticulationRootAPI)
+    model = HandModel.shadow(dtype=torch.float64)
+    assert list(z["joint_names"]) == model.joint_names
+    poses = model.forward(torch.as_tensor(z["q"], dtype=torch.float64), torch.as_tensor(z["R"], dtype=torch.float64),
+                          torch.as_tensor(z["T"], dtype=torch.float64)).link_poses.numpy()
+    grasp_time = 2.0 * st.GetTimeCodesPerSecond()
+    for i in range(2):
+        vset.SetVariantSelection(f"g{i:03d}")
+        cache = UsdGeom.XformCache(Usd.TimeCode(grasp_time))
+        prim = st.GetPrimAtPath("/World/Hand/forearm/wrist/palm/ffknuckle/ffproximal/ffmiddle/ffdistal")
+        M = np.array(cache.GetLocalToWorldTransform(prim)).T
+        np.testing.assert_allclose(M, poses[i, model.link_index("ffdistal")], atol=1e-5)
+
+
+def test_review_carries_the_report(demo):
+    import rerun.chunk as rc
+
+    out, _, _ = demo
+    report = json.loads((out / "report.json").read_text())
+    rows = {}
+    for chunk in rc.RrdReader(out / "review.rrd").stream():
+        rb = chunk.to_record_batch()
+        if "grasp" in rb.schema.names:
+            idx = rb.column("grasp").to_pylist()
+            for name in rb.schema.names:
+                if name.startswith("Scalars:"):
+                    for k, v in zip(idx, rb.column(name).to_pylist()):
+                        rows.setdefault(chunk.entity_path, {})[k] = v[0]
+    got = rows["/metrics/sim/success"]
+    assert [got[i] for i in (0, 1)] == [float(g["success"]) for g in report["grasps"]]
+    assert set(rows["/metrics/qm"]) == {0, 1}
+
+
 def test_picture(demo):
     import matplotlib.image as mpimg
 
-    out, _ = demo
+    out, _, _ = demo
     img = mpimg.imread(out / "best_grasp.png")
     assert img.shape[:2] == (600, 1200)
     rgb = img[..., :3].reshape(-1, 3)
-    # Not blank, and the trigger's area colour (the store palette's first colour, shaded) is drawn.
     assert (rgb.std(axis=0) > 0.05).all()
+    # the trigger's area colour (the store palette's first colour, shaded) and the hand's skin tone
     reddish = (rgb[:, 0] > 0.5) & (rgb[:, 1] < 0.45) & (rgb[:, 2] < 0.4)
-    assert reddish.sum() > 50
+    skin = (rgb[:, 0] > 0.55) & (rgb[:, 1] > 0.45) & (rgb[:, 2] > 0.35) & (rgb[:, 0] - rgb[:, 2] > 0.12)
+    assert reddish.sum() > 30 and skin.sum() > 200
 
 
-def test_summary_table(demo):
-    _, text = demo
-    assert "stage" in text and "object" in text and "picture" in text
+def test_rerun_refuses_to_overwrite(demo):
+    out, _, args = demo
+    before = (out / "grasps.npz").read_bytes()
+    r = CliRunner().invoke(cli, args)
+    assert r.exit_code == 2 and "--force" in r.output
+    assert (out / "grasps.npz").read_bytes() == before

@@ -191,6 +191,22 @@ def test_gradcheck_q_R6_T(model64):
     assert torch.autograd.gradcheck(f, (q, R6, T), eps=1e-6, atol=1e-6)
 
 
+def test_gradcheck_24_joints_and_link_poses():
+    m = HandModel.shadow(dtype=torch.float64, wrist=True, num_surface_points=16)
+    q = m.random_q(2, seed=12).clone().requires_grad_(True)
+    R6 = torch.randn(2, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(3)).requires_grad_(True)
+    T = torch.zeros(2, 3, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda q, R6, T: m.forward(q, R6, T).link_poses, (q, R6, T), eps=1e-6, atol=1e-6)
+
+
+def test_no_grad_path_equals_grad_path(model64):
+    q = model64.random_q(3, seed=13)
+    with torch.no_grad():
+        a = model64.forward(q).link_poses
+    b = model64.forward(q.clone().requires_grad_(True)).link_poses
+    assert torch.equal(a, b.detach())
+
+
 def test_float32_close_to_float64(model64):
     m32 = HandModel.shadow(dtype=torch.float32, num_surface_points=64)
     q = model64.random_q(8, seed=10)

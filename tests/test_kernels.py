@@ -80,11 +80,72 @@ def _check_against_brute(sdf_query, points, vertices, faces):
     assert clear.sum() > 0.8 * len(points)
 
 
-@pytest.mark.parametrize("sign", ["normal", "winding"])
+@pytest.mark.parametrize("sign", ["normal", "winding", "warp_normal"])
 def test_signed_distance_closest_point_and_gradient_match_brute_force(sign):
     v, f = noisy_sphere()
     sdf = MeshSDF(v, f, max_dist=1.0, sign=sign)
     _check_against_brute(sdf.query, sample_points(v, f), v, f)
+
+
+def two_walls():
+    """Two separate 1 cm thick slabs, 2 cm apart: a gap whose mid-plane is x = 0."""
+    walls = []
+    for x in (0.015, -0.015):
+        box = trimesh.creation.box(extents=(0.01, 0.05, 0.05)).subdivide().subdivide()
+        box.apply_translation((x, 0, 0))
+        walls.append(box)
+    m = trimesh.util.concatenate(walls)
+    return np.asarray(m.vertices), np.asarray(m.faces)
+
+
+@pytest.mark.parametrize("sign", ["normal", "winding"])
+def test_sign_is_right_where_opposite_walls_are_equally_far(sign):
+    # Points within 2 um of the gap's mid-plane are (nearly) equidistant from both walls, and the
+    # centre of a sphere from all its faces: summing the normals of every face at the minimum
+    # distance (Warp's mesh_query_point_sign_normal) gets most of them wrong.
+    v, f = two_walls()
+    rng = np.random.default_rng(0)
+    p = np.zeros((500, 3))
+    p[:, 1:] = rng.uniform(-0.02, 0.02, size=(500, 2))
+    p[:, 0] = rng.uniform(-2e-6, 2e-6, size=500)
+    r = MeshSDF(v, f, sign=sign).query(torch.tensor(p, dtype=torch.float32))
+    assert torch.all(r.distance > 0)
+    np.testing.assert_allclose(r.distance.numpy(), 0.01 - np.abs(p[:, 0]), atol=2e-6)
+    s = trimesh.creation.icosphere(subdivisions=3, radius=R)
+    centre = MeshSDF(s.vertices, s.faces, sign=sign).query(torch.zeros(1, 3))
+    assert centre.distance.item() < -0.99 * R
+    depth = MeshSDF(v, f, sign=sign).penetration_depth(torch.tensor(p, dtype=torch.float32)[None])
+    assert torch.all(depth == 0)
+
+
+def test_sign_near_sharp_edges_and_vertices_of_a_spiky_shape():
+    # strong radial noise: sharp convex and reflex edges and vertices, where only the normal of
+    # the right feature (vertex or edge pseudo-normal) gives the right sign for close points
+    v, f = noisy_sphere(subdivisions=2, noise=0.6, seed=8)
+    rng = np.random.default_rng(8)
+    fi = rng.choice(len(f), 120, replace=False)
+    corner = v[f[fi, 0]]
+    edge = 0.5 * (v[f[fi, 1]] + v[f[fi, 2]])
+    base = np.concatenate([corner, edge, corner, edge])
+    pts = base + rng.normal(size=base.shape) * 0.03 * R
+    ref_d, _, _, amb, w = signed_brute(torch.tensor(pts), v, f)
+    r = MeshSDF(v, f).query(torch.tensor(pts, dtype=torch.float32))
+    clear = ((w - 0.5).abs() > 0.1) & (ref_d.abs() > 1e-6)
+    np.testing.assert_allclose(r.distance.numpy()[clear], ref_d.numpy()[clear], atol=2e-6)
+    assert clear.sum() > 0.9 * len(pts)
+
+
+def test_split_vertex_meshes_get_the_sign_of_their_closed_surface():
+    # every face with its own three vertex copies (as some exporters write meshes): the sign
+    # comes from the welded surface's vertex and edge normals
+    v, f = noisy_sphere(seed=6)
+    v_split = v[f].reshape(-1, 3)
+    f_split = np.arange(len(v_split)).reshape(-1, 3)
+    pts = sample_points(v, f, seed=6)
+    ref = signed_brute(torch.tensor(pts), v, f)
+    r = MeshSDF(v_split, f_split).query(torch.tensor(pts, dtype=torch.float32))
+    clear = ((ref[4] - 0.5).abs() > 0.1) & (ref[0].abs() > 1e-6)
+    np.testing.assert_allclose(r.distance.numpy()[clear], ref[0].numpy()[clear], atol=2e-6)
 
 
 def test_points_on_the_surface_get_the_face_normal_as_gradient():
@@ -186,14 +247,14 @@ def test_degenerate_triangles_do_not_disturb_the_distance():
     pts = rng.uniform(-0.1, 0.1, size=(200, 3))
     p = torch.tensor(pts, dtype=torch.float32)
     ref_d, _, _, _ = unsigned_brute(p, v, f)
-    for sign in ("none", "winding"):
+    inside = np.all(np.abs(pts) < 0.05, axis=1)
+    clear = ref_d.numpy() > 1e-4
+    for sign in ("none", "winding", "normal"):
         r = MeshSDF(v, f, sign=sign).query(p)
         assert torch.isfinite(r.distance).all() and torch.isfinite(r.closest).all()
         np.testing.assert_allclose(r.distance.abs().numpy(), ref_d.numpy(), atol=2e-6)
-    inside = np.all(np.abs(pts) < 0.05, axis=1)
-    r = MeshSDF(v, f, sign="winding").query(p)
-    clear = ref_d.numpy() > 1e-4
-    assert np.array_equal((r.distance.numpy() < 0)[clear], inside[clear])
+        if sign != "none":
+            assert np.array_equal((r.distance.numpy() < 0)[clear], inside[clear])
 
 
 def test_open_mesh_winding_number_sign():
@@ -292,17 +353,21 @@ def test_penetration_depth_is_the_depth_inside_with_its_gradient(sign):
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
-def test_cuda_matches_cpu():
+def test_cuda_matches_brute_force():
     v, f = noisy_sphere()
     sdf = MeshSDF(v, f, device="cuda")
-    pts = torch.tensor(sample_points(v, f), dtype=torch.float32)
-    p = pts.cuda().requires_grad_(True)
+    pts = sample_points(v, f)
+    p = torch.tensor(pts, dtype=torch.float32, device="cuda", requires_grad=True)
     r = sdf.query(p)
     (g,) = torch.autograd.grad(r.distance.sum(), p)
-    pc = pts.clone().requires_grad_(True)
-    rc = sdf.query(pc)  # builds the CPU copy: the device follows the input
-    (gc,) = torch.autograd.grad(rc.distance.sum(), pc)
-    assert r.distance.device.type == "cuda"
-    np.testing.assert_allclose(r.distance.detach().cpu().numpy(), rc.distance.detach().numpy(),
-                               atol=1e-6)
-    np.testing.assert_allclose(g.cpu().numpy(), gc.numpy(), atol=1e-4)
+    assert r.distance.device.type == "cuda" and g.device.type == "cuda"
+    q = torch.tensor(pts, requires_grad=True)
+    ref_d, _, _, amb, w = signed_brute(q, v, f)
+    (g_ref,) = torch.autograd.grad(ref_d.sum(), q)
+    clear = (~amb & ((w - 0.5).abs() > 0.1) & (ref_d.abs() > 1e-4)).numpy()
+    np.testing.assert_allclose(r.distance.detach().cpu().numpy()[clear],
+                               ref_d.detach().numpy()[clear], atol=2e-6)
+    np.testing.assert_allclose(g.cpu().numpy()[clear], g_ref.numpy()[clear], atol=1e-4)
+    depth = sdf.penetration_depth(p.detach().reshape(1, -1, 3))
+    np.testing.assert_allclose(depth.cpu().numpy()[0][clear],
+                               torch.relu(-ref_d).detach().numpy()[clear], atol=2e-6)

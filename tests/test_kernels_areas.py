@@ -187,11 +187,21 @@ def test_empty_area_and_bad_input_raise_clear_errors():
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
-def test_cuda_matches_cpu():
+def test_cuda_matches_brute_force():
     v, f, areas = object_with_areas()
-    aset = AreaSet(v, f, areas, random_masks(len(areas), seed=1), device="cuda")
-    kp = torch.tensor(keypoints_near(v, 32, seed=8), dtype=torch.float32)
-    dc = aset.query(kp.cuda())
-    d = aset.query(kp)
-    np.testing.assert_allclose(dc.attraction.cpu().numpy(), d.attraction.numpy(), atol=1e-6)
-    np.testing.assert_allclose(dc.repulsion.cpu().numpy(), d.repulsion.numpy(), atol=1e-6)
+    masks = random_masks(len(areas), seed=1)
+    aset = AreaSet(v, f, areas, masks, device="cuda")
+    kp = torch.tensor(keypoints_near(v, 8, seed=8), dtype=torch.float32)
+    kc = kp.cuda().requires_grad_(True)
+    d = aset.query(kc)
+    (g,) = torch.autograd.grad((d.attraction * d.attraction_valid).sum()
+                               + (d.repulsion * d.repulsion_valid).sum(), kc)
+    q = kp.double().requires_grad_(True)
+    ra, oka, rr, okr, _ = brute_regions(q, v, f, areas, masks, masks.any(1))
+    (g_ref,) = torch.autograd.grad((ra * oka).sum() + (rr * okr).sum(), q)
+    assert torch.equal(d.attraction_valid.cpu(), oka)
+    np.testing.assert_allclose(d.attraction.detach().cpu().numpy()[oka.numpy()],
+                               ra.detach().numpy()[oka.numpy()], atol=2e-6)
+    np.testing.assert_allclose(d.repulsion.detach().cpu().numpy()[okr.numpy()],
+                               rr.detach().numpy()[okr.numpy()], atol=2e-6)
+    np.testing.assert_allclose(g.cpu().numpy(), g_ref.numpy(), atol=1e-4)

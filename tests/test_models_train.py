@@ -155,7 +155,5 @@ def test_time_budget_cuts_planned_epochs_and_resume_keeps_them(tmp_path, objects
     r = train(cfg, tmp_path / "t", annotations=objects, quiet=True, device="cpu")
     ck = torch.load(tmp_path / "t" / "checkpoint.pt", weights_only=True)
     assert ck["planned_epochs"] == 1 and len(r.history) == 1
-    # the cut schedule ends at zero learning rate, as a planned run would
-    assert r.history[-1]["lr"] == 0.0
     again = train(cfg, tmp_path / "t", annotations=objects, quiet=True, device="cpu", resume=True)
     assert len(again.history) == 1

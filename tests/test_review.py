@@ -56,10 +56,10 @@ def review(tmp_path_factory):
     R = np.tile(np.eye(3), (n, 1, 1))
     T = np.array([[0.0, 0.09, 0.0], [0.0, 0.10, 0.01], [0.01, 0.11, -0.01]])
     gs = GraspSet("test_box", "press", CODE, list(JOINT_NAMES), q, R, T, method="test", seed=1,
-                  metrics={"epsilon": np.array([0.05, -1.0, 0.01]),
+                  metrics={"qm": np.array([0.05, -1.0, 0.01]),
                            "penetration_mm": np.array([0.2, 3.0, 0.9])})
     contacts = [Contacts(rng.normal(size=(k, 3)) * 0.01, np.tile([0.0, -1.0, 0.0], (k, 1))) for k in (3, 1, 2)]
-    extra = {"sim_success": np.array([1.0, 0.0, 1.0])}
+    extra = {"sim/success": np.array([1.0, 0.0, 1.0])}
     ann = _annotation()
     path = tmp_path_factory.mktemp("review") / "review.rrd"
     posed = pose_hand(gs, model)
@@ -71,7 +71,7 @@ def test_entities_and_static_object(review):
     data, ann = review["data"], review["ann"]
     for e in ("/object/areas/button", "/object/areas/body", "/legend", "/hand", "/hand/keypoints",
               "/distances", "/contacts/points", "/contacts/normals", "/contacts/cones",
-              "/metrics/epsilon", "/metrics/penetration_mm", "/metrics/sim_success", "/summary"):
+              "/metrics/qm", "/metrics/penetration_mm", "/metrics/sim/success", "/summary"):
         assert e in data, f"missing entity {e}; found {sorted(data)}"
     (idx, row), = data["/object/areas/button"]
     assert idx is None  # static
@@ -143,8 +143,8 @@ def test_contacts_metrics_and_verdicts(review):
     for i, row in data["/contacts/cones"]:
         # 8 edges + the rim per contact.
         assert len(row["LineStrips3D:strips"]) == 9 * len(contacts[i].points)
-    values = [row["Scalars:scalars"][0] for _, row in data["/metrics/epsilon"]]
-    np.testing.assert_allclose(values, gs.metrics["epsilon"])
+    values = [row["Scalars:scalars"][0] for _, row in data["/metrics/qm"]]
+    np.testing.assert_allclose(values, gs.metrics["qm"])
     texts = [row["TextDocument:text"][0] for _, row in data["/summary"]]
     # grasp 0: ε>0, 0.2 mm, held -> all pass; grasp 1: all three fail; grasp 2: pass.
     expect = {0: (3, 0), 1: (0, 3), 2: (3, 0)}
@@ -193,7 +193,7 @@ def test_cli_review(review, tmp_path):
     gs, ann = review["gs"], review["ann"]
     save(ann, tmp_path / "objs" / "test_box.usda")
     gs.save(tmp_path / "g.npz")
-    report = {"grasps": [{"sim_success": i != 1, "contacts": {"points": [[0.0, 0.02, 0.0]], "normals": [[0.0, -1.0, 0.0]],
+    report = {"grasps": [{"success": i != 1, "contacts": {"points": [[0.0, 0.02, 0.0]], "normals": [[0.0, -1.0, 0.0]],
                                                               "links": ["ffdistal"]}} for i in range(len(gs))]}
     (tmp_path / "report.json").write_text(json.dumps(report))
     out = tmp_path / "review.rrd"
@@ -201,7 +201,9 @@ def test_cli_review(review, tmp_path):
                                  "--report", str(tmp_path / "report.json"), "-o", str(out), "--quiet"])
     assert r.exit_code == 0, r.output
     data = _read(out)
-    assert [row["Scalars:scalars"][0] for _, row in data["/metrics/sim_success"]] == [1.0, 0.0, 1.0]
+    assert [row["Scalars:scalars"][0] for _, row in data["/metrics/sim/success"]] == [1.0, 0.0, 1.0]
+    texts = [row["TextDocument:text"][0] for _, row in data["/summary"]]
+    assert "simulation: held" in texts[1] and "FAIL" in texts[1]
     assert len(data["/contacts/points"]) == 3
     r = CliRunner().invoke(cli, ["review", str(tmp_path / "g.npz"), "--objects", str(tmp_path / "objs")])
     assert r.exit_code == 2 and "--spawn" in r.output

@@ -223,3 +223,62 @@ def test_convex_decomposition_is_cached(bottle, monkeypatch):
     assert len(again) == len(bottle.hulls)
     for a, b in zip(again, bottle.hulls):
         np.testing.assert_array_equal(a, b)
+
+
+def test_rest_exit_keeps_outcomes_and_stops_early(bottle, good):
+    """With rest_exit the trajectory is the same up to the early stop: same outcome per
+    direction, and the drift seen so far can only be at most the full run's."""
+    from touchgrasp.sim import SimConfig, SimScene, execute_grasp
+
+    s = SimScene(SimConfig(rest_exit=True))
+    s.set_object(bottle)
+    names, q, R, T = hand_made_grasp()
+    code = bottle.annotation.task("hold").area("body").code
+    r = execute_grasp(s, names, q, R, T, code=code, task="hold")
+    assert r["success"] == good["success"]
+    for name, d in r["directions"].items():
+        full = good["directions"][name]
+        assert d["success"] == full["success"]
+        assert d["drift_m"] <= full["drift_m"] + 1e-9
+        assert 0.25 <= d["rest_exit_s"] < 2.0
+    assert r["settle_time_s"] == good["settle_time_s"] and r["epsilon_sim"] == good["epsilon_sim"]
+
+
+def _palm_matrix(sim):
+    palm = next(l for l in sim.hand.links if l.name == "palm")
+    return palm.entity_pose.to_transformation_matrix()
+
+
+def test_wrist_variant_places_the_palm_too(bottle):
+    from touchgrasp.hand import shadow_urdf_path
+    from touchgrasp.sim import SimScene
+
+    s = SimScene(hand_urdf=shadow_urdf_path(wrist=True))
+    assert {"WRJ1", "WRJ2"} <= set(s.hand.joint_names)
+    names, q, R, T = hand_made_grasp()
+    s.hand.set_root_pose(R, T)
+    M = _palm_matrix(s)
+    np.testing.assert_allclose(M[:3, :3], R, atol=1e-5)
+    np.testing.assert_allclose(M[:3, 3], T, atol=1e-5)
+
+
+def test_official_urdf_with_visual_meshes_loads(shadow_urdf_reference, tmp_path, monkeypatch):
+    """The reference URDF has <visual> meshes SAPIEN cannot build without a renderer: a copy
+    without them goes to the cache (never beside the original), read back with ElementTree."""
+    import xml.etree.ElementTree as ET
+
+    from touchgrasp.sim import SimScene
+    from touchgrasp.sim.scene import physics_only_urdf
+
+    monkeypatch.setenv("TOUCHGRASP_CACHE", str(tmp_path))
+    copy = physics_only_urdf(shadow_urdf_reference)
+    assert copy.parent != shadow_urdf_reference.parent and tmp_path in copy.parents
+    root = ET.parse(copy).getroot()
+    original = ET.parse(shadow_urdf_reference).getroot()
+    assert not list(root.iter("visual"))
+    assert len(list(root.iter("collision"))) == len(list(original.iter("collision")))
+    s = SimScene(hand_urdf=shadow_urdf_reference)
+    assert len(s.hand.joint_names) == 24
+    names, q, R, T = hand_made_grasp()
+    s.hand.set_root_pose(R, T)
+    np.testing.assert_allclose(_palm_matrix(s)[:3, 3], T, atol=1e-5)

@@ -46,7 +46,7 @@ def grasp_set(ann) -> GraspSet:
         object=ann.name, task="hold", code=ann.task("hold").area("body").code, joint_names=JOINTS,
         q=np.stack([r[1] for r in rows]), R=np.stack([r[2] for r in rows]),
         T=np.stack([r[3] for r in rows]), method="hand-made", seed=0,
-        metrics={"epsilon": np.array([0.1, -1.0, 0.1, -1.0])},
+        metrics={"qm": np.array([0.1, -1.0, 0.1, -1.0])},
     )
 
 
@@ -60,7 +60,7 @@ def inline(ann, bottle):
 
 @pytest.fixture(scope="module")
 def pooled(ann, bottle):
-    """The same through a pool of two workers, one of which is killed while running grasp 1."""
+    """The same through a pool of two workers, one of which segfaults while running grasp 1."""
     from touchgrasp.sim import evaluate_grasps
 
     return evaluate_grasps(
@@ -77,9 +77,11 @@ def test_report_matches_physics(inline):
     assert not g[3]["penetration_ok"]
     s = inline["summary"]
     assert s["num_grasps"] == 4 and s["num_errors"] == 0
-    assert s["success_rate"] == 0.5
-    assert s["qm_analytic"] == {"metric": "epsilon", "qm_positive_rate": 0.5, "mean_qm": -0.45}
-    assert s["penetration_le_1mm_rate"] == pytest.approx(np.mean([x["penetration_mm"] <= 1.0 for x in g]))
+    assert s["success_rate"] == 0.5 and s["success_rate_+x"] == 0.5
+    assert s["qm_positive_rate"] == 0.5 and s["mean_qm"] == pytest.approx(-0.45)
+    assert s["sim_penetration_le_1mm_rate"] == pytest.approx(np.mean([x["penetration_mm"] <= 1.0 for x in g]))
+    assert s["sim_qm_positive_rate"] == pytest.approx(np.mean([x["epsilon_sim"] > 0 for x in g]))
+    assert inline["per_grasp"]["success"] == [1.0, 0.0, 1.0, 0.0]
     assert inline["seed"] == 3 and inline["directions"] == FAST_DIRECTIONS
     assert inline["protocol"]["force_per_kg"] == 10.0 and inline["protocol"]["max_drift"] == 0.02
     assert inline["object"]["mass_source"] == "density"
@@ -94,8 +96,10 @@ def test_same_seed_same_report(ann, bottle, inline):
 
 def test_killed_worker_costs_one_grasp(pooled, inline):
     g = pooled["grasps"]
-    assert "SIGKILL" in g[1]["error"] and not g[1]["success"]
+    assert "SIGSEGV" in g[1]["error"] and not g[1]["success"]
     assert pooled["summary"]["num_errors"] == 1 and pooled["summary"]["num_evaluated"] == 3
+    assert pooled["per_grasp"]["error"] == [0.0, 1.0, 0.0, 0.0]
+    assert pooled["per_grasp"]["sim_qm"][1] is None
     # The other grasps, run by two workers (one of them a replacement), are exactly what the
     # undisturbed single-process run gives: the pool carries on and results do not depend on
     # which worker ran what.
@@ -119,6 +123,13 @@ def test_write_report_json_and_csv_read_back(inline, tmp_path):
     assert float(rows[0]["drift_m_-z"]) == pooled["grasps"][0]["directions"]["-z"]["drift_m"]
     with pytest.raises(TouchgraspError, match="exists"):
         write_report(pooled, out)
+    # the quality package's report type reads it (meta / summary / per_grasp)
+    from touchgrasp.quality.report import GraspReport
+
+    gr = GraspReport.from_json(out)
+    assert len(gr) == 4 and list(gr.per_grasp["success"]) == [1.0, 0.0, 1.0, 0.0]
+    assert gr.summary["success_rate"] == 0.5 and gr.meta["stage"] == "simulation"
+    assert json.loads(gr.meta["protocol"])["force_time"] == 2.0
 
 
 def test_cli_evaluate(ann, tmp_path):

@@ -370,9 +370,10 @@ def test_cli_export_usd(case, tmp_path):
     vset = st.GetDefaultPrim().GetVariantSets().GetVariantSet("grasp")
     vset.SetVariantSelection("g002")
     hand = st.GetPrimAtPath("/World/Hand")
-    assert hand.GetAttribute("touchgrasp:metric:success").Get() == 1.0
-    # the grasp file's own metric wins over the report's of the same name
+    assert hand.GetAttribute("touchgrasp:metric:sim:success").Get() == 1.0
+    # the report's figures sit beside the grasp file's own metric of the same name
     assert hand.GetAttribute("touchgrasp:metric:penetration_mm").Get() == pytest.approx(gs.metrics["penetration_mm"][2])
+    assert hand.GetAttribute("touchgrasp:metric:sim:penetration_mm").Get() == pytest.approx(0.2)
     pts = np.array(UsdGeom.Points(st.GetPrimAtPath("/World/Contacts")).GetPointsAttr().Get())
     assert pts.shape == (2, 3)
     # exists -> exit 2 with one line naming the file; --force replaces it

@@ -11,7 +11,7 @@ Entity layout of a review recording (``touchgrasp review`` writes it; tests read
     /contacts/points          Points3D per grasp (from the simulation report)
     /contacts/normals         Arrows3D per grasp
     /contacts/cones           LineStrips3D per grasp, only with ``friction_cones=True``
-    /metrics/<name>           Scalars per grasp
+    /metrics/<name>           Scalars per grasp (``sim/<key>`` of a report under /metrics/sim/)
     /summary                  TextDocument per grasp: the code in words, pass/fail per criterion
 
 Everything per grasp is logged on the sequence timeline ``grasp`` (0 = first grasp of the set,
@@ -88,17 +88,19 @@ class Criterion:
 # The evaluation protocol's acceptance rules (docs/evaluation.md); a metric the set does not
 # carry is simply not judged.
 CRITERIA: tuple[Criterion, ...] = (
-    Criterion("epsilon", "force closure (Ferrari-Canny ε > 0)", ">", 0.0),
-    Criterion("epsilon_sim", "force closure at the simulated contacts (ε > 0)", ">", 0.0),
-    Criterion("qm", "force closure (QM > 0)", ">", 0.0),
+    # the analytic check of the grasp file (touchgrasp.quality.metrics)
+    Criterion("qm", "force closure (Ferrari-Canny ε > 0)", ">", 0.0),
     Criterion("penetration_mm", "penetration ≤ 1 mm", "<=", 1.0),
-    Criterion("penetration_depth_mm", "penetration ≤ 1 mm", "<=", 1.0),
     Criterion("self_penetration_mm", "self-penetration ≤ 1 mm", "<=", 1.0),
-    Criterion("sim_success", "stays in hand under ±x, ±y, ±z forces", ">=", 1.0),
-    Criterion("success", "stays in hand under ±x, ±y, ±z forces", ">=", 1.0),
+    Criterion("joint_violation_rad", "joints within their limits", "<=", 0.0),
     Criterion("code_satisfaction", "every code bit satisfied", ">=", 1.0),
     Criterion("wrong_contact", "no part touches an area whose code excludes it", "<=", 0.0),
-    Criterion("num_wrong_contact_parts", "no part touches an area whose code excludes it", "<=", 0.0),
+    # the simulation report (touchgrasp evaluate), read with the prefix sim/
+    Criterion("sim/success", "simulation: held under ±x, ±y, ±z forces", ">=", 1.0),
+    Criterion("sim/epsilon_sim", "simulation: force closure at the contacts (ε > 0)", ">", 0.0),
+    Criterion("sim/penetration_mm", "simulation: placement penetration ≤ 1 mm", "<=", 1.0),
+    Criterion("sim/code_satisfaction", "simulation: every code bit satisfied", ">=", 1.0),
+    Criterion("sim/num_wrong_contact_parts", "simulation: no wrong contact", "<=", 0.0),
 )
 
 
@@ -309,7 +311,8 @@ def log_review(
             rec.log("contacts/normals", rr.Clear(recursive=False))
         values = {k: float(v[i]) for k, v in all_metrics.items()}
         for k, v in values.items():
-            rec.log(f"metrics/{rr.escape_entity_path_part(k)}", rr.Scalars(v))
+            rec.log("metrics/" + "/".join(rr.escape_entity_path_part(p) for p in k.split("/")),
+                    rr.Scalars(v))
         rec.log("summary", rr.TextDocument(summary_markdown(grasps, i, values,
                                                             notes=None if notes is None else notes[i]),
                                            media_type=rr.MediaType.MARKDOWN))

@@ -28,6 +28,7 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
 DEFAULT_OBJECT = "electric_drill_000"
 DEFAULT_TASK = "use"
 DEFAULT_NUM = 8
+OUTPUTS = ("object.usda", "grasps.npz", "report.json", "report.csv", "scene.usda", "review.rrd", "best_grasp.png")
 
 
 def _has(module: str) -> bool:
@@ -102,47 +103,35 @@ def area_table(ann, task: str) -> list[str]:
     return lines
 
 
-def stage_grasps(out: Path, ann, task: str, num: int, seed: int, force: bool, quiet: bool):
-    """Grasps from the shipped network when its weights are present, else from the optimiser,
-    both through the planner registry (touchgrasp.planners)."""
-    from touchgrasp import planners
-    from touchgrasp.errors import TouchgraspError
+def stage_grasps(out: Path, ann, task: str, num: int, seed: int, steps: int | None, force: bool, quiet: bool):
+    """Grasps from the shipped network (the ``network`` planner) when its weights are present,
+    else from the optimiser."""
+    if _network_available():
+        from touchgrasp import planners
 
-    name = _planner_name()
-    if name is None:
-        raise TouchgraspError("no grasp planner is installed (touchgrasp.synthesis or shipped network weights)")
-    planner = planners.make(name) if name == "network" else planners.make(name, **_optimiser_options(quiet))
-    grasps = planner.plan(planners.Observation(annotation=ann, task=task), num=num, seed=seed)
+        grasps = planners.make("network").plan(planners.Observation(annotation=ann, task=task), num=num, seed=seed)
+    else:
+        from touchgrasp.synthesis.optimiser import synthesize
+
+        grasps = synthesize(ann, task, num=num, seed=seed, steps=steps, progress=not quiet)
     grasps.annotation = "object.usda"
     path = grasps.save(out / "grasps.npz", overwrite=force)
-    return grasps, f"{len(grasps)} grasps by {grasps.method or name} -> {path.name}"
+    return grasps, f"{len(grasps)} grasps by {grasps.method} -> {path.name}"
 
 
-def _planner_name() -> str | None:
-    """``network`` when the shipped weights exist, else the optimiser's registered name."""
-    from touchgrasp import planners
-
+def _network_available() -> bool:
     try:
         from touchgrasp.models import weights
 
         weights.shipped("grasp")
-        import touchgrasp.models.predict  # noqa: F401  (registers "network")
-
-        return "network"
-    except Exception:  # no weights shipped (or models not installed): use the optimiser
-        pass
-    try:
-        import touchgrasp.synthesis  # noqa: F401  (registers the optimiser)
-    except ImportError:
-        return None
-    for n in planners.names():
-        if n.startswith("optim"):
-            return n
-    return None
+        import touchgrasp.models.predict  # noqa: F401  (registers the "network" planner)
+    except Exception:  # no weights shipped (or the models package absent): the optimiser runs
+        return False
+    return True
 
 
-def _optimiser_options(quiet: bool) -> dict:
-    return {}
+def _planner_available() -> bool:
+    return _network_available() or _has("touchgrasp.synthesis.optimiser")
 
 
 def stage_evaluate(out: Path, object_path: Path, grasps, seed: int, force: bool, quiet: bool):
@@ -157,7 +146,7 @@ def stage_evaluate(out: Path, object_path: Path, grasps, seed: int, force: bool,
     write_report(report, out / "report.json", overwrite=force)
     s = report["summary"]
     rate = "n/a" if s["success_rate"] is None else f"{100 * s['success_rate']:.0f}%"
-    return report, f"success {rate} of {s['num_grasps']}, {s['num_errors']} errors -> report.json"
+    return report, f"success {rate} of {int(s['num_grasps'])}, {int(s['num_errors'])} errors -> report.json"
 
 
 def stage_export(out: Path, grasps, ann, force: bool, quiet: bool):
@@ -169,7 +158,7 @@ def stage_export(out: Path, grasps, ann, force: bool, quiet: bool):
     if (out / "report.json").is_file():
         contacts, metrics, _ = read_report(out / "report.json", grasps)
         gs = grasps.subset(np.arange(len(grasps)))
-        gs.metrics.update({k: v for k, v in metrics.items() if k not in gs.metrics})
+        gs.metrics.update(metrics)
     path = export_scene(out / "scene.usda", gs, ann, contacts=contacts, physics=True,
                         overwrite=force, progress=not quiet)
     return path, f"{len(grasps)} variants, physics -> {path.name}"
@@ -182,7 +171,6 @@ def stage_review(out: Path, grasps, ann, force: bool, quiet: bool):
     contacts = metrics = notes = None
     if (out / "report.json").is_file():
         contacts, metrics, notes = read_report(out / "report.json", grasps)
-        metrics = {k: v for k, v in metrics.items() if k not in grasps.metrics}
     path = write_review(out / "review.rrd", grasps, ann, hand=pose_hand(grasps), contacts=contacts,
                         metrics=metrics, notes=notes, overwrite=force, progress=not quiet)
     return (path, contacts), f"{len(grasps)} grasps -> {path.name}"
@@ -208,7 +196,8 @@ def stage_picture(out: Path, ann, task: str, grasps, index: int, contacts, force
         posed = pose_hand(grasps.subset([index]))
         Vs, Fs, off = [], [], 0
         for j, link in enumerate(posed.link_names):
-            if link not in posed.link_meshes:
+            # The forearm would fill the frame; the picture is about the hand on the object.
+            if link not in posed.link_meshes or link == "forearm":
                 continue
             V, F = posed.link_meshes[link]
             M = posed.link_poses[0, j]
@@ -229,13 +218,22 @@ def stage_picture(out: Path, ann, task: str, grasps, index: int, contacts, force
               help="A bundled object's name, or a category (a procedural object is generated).")
 @click.option("--task", default=DEFAULT_TASK, show_default=True, help="Task of the object (its code drives the grasps).")
 @click.option("--num", default=DEFAULT_NUM, show_default=True, type=click.IntRange(1, 256), help="Grasps to make.")
+@click.option("--steps", type=click.IntRange(1, None), default=None,
+              help="Optimiser steps (default: the optimiser's own; fewer is faster and rougher).")
 @seed_option
 @force_option
 @quiet_option
-def command(out_dir, object_name, task, num, seed, force, quiet) -> None:
+def command(out_dir, object_name, task, num, seed, steps, force, quiet) -> None:
     """Run the pipeline on one bundled object: annotate/load, synthesise, evaluate in SAPIEN,
     export USD, review in rerun, draw the best grasp; print a summary table."""
+    from touchgrasp.errors import TouchgraspError
+
     out = Path(out_dir)
+    existing = [name for name in OUTPUTS if (out / name).exists()]
+    if existing and not force:
+        # Checked before any work: a run of minutes must not fail at its last stage.
+        raise TouchgraspError(f"{out}: holds {', '.join(existing)} from an earlier run; pass --force "
+                              "to replace them, or choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     stages = _Stages(quiet)
     ann, task, _ = stages.run("object", stage_object, out, object_name, task, seed, force)
@@ -243,10 +241,10 @@ def command(out_dir, object_name, task, num, seed, force, quiet) -> None:
         click.echo(line) if not quiet else None
     grasps = report = contacts = None
     best = 0
-    if _planner_name() is None:
+    if not _planner_available():
         stages.skip("grasps", "no planner installed")
     else:
-        grasps = stages.run("grasps", stage_grasps, out, ann, task, num, seed, force, quiet)
+        grasps = stages.run("grasps", stage_grasps, out, ann, task, num, seed, steps, force, quiet)
     if grasps is not None:
         if _has("touchgrasp.sim.batch") and _has("sapien"):
             report = stages.run("evaluate", stage_evaluate, out, out / "object.usda", grasps, seed, force, quiet)

@@ -21,10 +21,12 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
               help="Worker processes, one scene each (default: CPU count; 0 runs in this process).")
 @click.option("--hand-urdf", type=click.Path(dir_okay=False, path_type=Path),
               help="Shadow Hand URDF (default: the shipped one).")
+@click.option("--rest-exit", is_flag=True,
+              help="Stop a held direction once the object is at rest under the load (faster; see docs/evaluation.md).")
 @seed_option
 @force_option
 @quiet_option
-def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, seed, force, quiet):
+def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, rest_exit, seed, force, quiet):
     """Execute every grasp of GRASPS (.npz) in SAPIEN: close, squeeze, six external forces.
 
     Success: the object stays within 2 cm and 15 degrees of its grasped pose under a force of
@@ -37,7 +39,7 @@ def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, seed, for
     check_writable(output, force)
     check_writable(csv_path or output.with_suffix(".csv"), force)
     gs = GraspSet.load(grasps)
-    config = SimConfig()
+    config = SimConfig(rest_exit=bool(rest_exit))
     path = find_object(gs.object, gs.annotation, objects_dir, base=grasps.parent)
     if not quiet:
         click.echo(f"object {gs.object}: {path}", err=True)
@@ -52,12 +54,11 @@ def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, seed, for
     def pct(x):
         return "n/a" if x is None else f"{100 * x:.1f}%"
 
-    click.echo(f"{s['num_grasps']} grasps, {s['num_errors']} errors: success {pct(s['success_rate'])}, "
-               f"QM>0 (sim) {pct(s['qm_sim_positive_rate'])}, mean QM (sim) {s['mean_qm_sim']}, "
-               f"code satisfaction (sim) {s['code_satisfaction_sim']}, "
-               f"mean penetration {s['mean_penetration_mm']} mm")
-    if s["qm_analytic"]:
-        a = s["qm_analytic"]
-        click.echo(f"analytic {a['metric']}: QM>0 {pct(a['qm_positive_rate'])}, mean QM {a['mean_qm']}")
+    click.echo(f"{int(s['num_grasps'])} grasps, {int(s['num_errors'])} errors: success {pct(s['success_rate'])}, "
+               f"QM>0 (sim) {pct(s['sim_qm_positive_rate'])}, mean QM (sim) {s['mean_sim_qm']}, "
+               f"code satisfaction (sim) {s['sim_code_satisfaction']}, "
+               f"mean penetration {s['mean_sim_penetration_mm']} mm")
+    if "qm_positive_rate" in s:
+        click.echo(f"analytic: QM>0 {pct(s['qm_positive_rate'])}, mean QM {s['mean_qm']}")
     for p in written:
         click.echo(f"wrote {p}")

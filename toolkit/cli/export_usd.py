@@ -32,7 +32,7 @@ def command(grasps, objects_dir, output, report, physics, hand_meshes, fps, forc
     contacts = None
     if report:
         contacts, metrics, _ = read_report(report, gs)
-        gs.metrics.update({k: v for k, v in metrics.items() if k not in gs.metrics})
+        gs.metrics.update(metrics)
     out = export_scene(output, gs, ann, hand_meshes=hand_meshes, contacts=contacts, physics=physics,
                        fps=fps, overwrite=force, progress=not quiet)
     click.echo(f"wrote {out}: {len(gs)} grasps of {gs.object!r} ({gs.task}) as variants of 'grasp'"

@@ -33,7 +33,6 @@ def command(grasps, report, objects_dir, output, spawn, friction_cones, mu, forc
     contacts, metrics, notes = (None, None, None)
     if report:
         contacts, metrics, notes = read_report(report, gs)
-        metrics = {k: v for k, v in metrics.items() if k not in gs.metrics}
     out = write_review(output, gs, ann, hand=pose_hand(gs), contacts=contacts, metrics=metrics, notes=notes,
                        friction_cones=friction_cones, mu=mu, spawn=spawn, overwrite=force,
                        progress=not quiet)

@@ -484,7 +484,7 @@ class HandModel:
         self._joint_col = torch.as_tensor(np.where(ch.joint[1:] >= 0, ch.joint[1:], 24), device=dev)
         # per tree level: (start, end) of its links and their parents' offsets in the level above
         self._levels = [
-            (s1, e1, torch.as_tensor(ch.parent[s1:e1] - s0, device=dev))
+            (s1, e1, torch.as_tensor(ch.parent[s1:e1] - s0, device=dev), torch.as_tensor(ch.parent[s1:e1], device=dev))
             for (s0, _), (s1, e1) in zip(ch.levels[:-1], ch.levels[1:])
         ]
         root = np.linalg.inv(ch.base_at_zero)
@@ -643,22 +643,19 @@ class HandModel:
             raise HandModelError(f"T is [B, 3], found {tuple(T.shape)}")
         q_ext = torch.cat((q_full, q_full.new_zeros(B, 1)), dim=-1)
         ang = q_ext[:, self._joint_col]  # [B, L-1]
-        s, c1 = torch.sin(ang)[..., None, None], (1 - torch.cos(ang))[..., None, None]
-        local = self._A + s * self._Bm + c1 * self._Cm  # [B, L-1, 3, 3]
         root_R = torch.matmul(R, self._root_R)
         root_t = torch.matmul(R, self._root_t) + T
-        rots, poss = [root_R[:, None]], [root_t[:, None]]
-        for s1, e1, par in self._levels:
-            pR, pt = rots[-1].index_select(1, par), poss[-1].index_select(1, par)
-            rots.append(torch.matmul(pR, local[:, s1 - 1 : e1 - 1]))
-            poss.append(torch.matmul(pR, self._origin_t[s1 - 1 : e1 - 1, :, None])[..., 0] + pt)
-        return HandState(self, q_full, torch.cat(rots, 1), torch.cat(poss, 1))
+        if torch.is_grad_enabled() and (ang.requires_grad or root_R.requires_grad or root_t.requires_grad):
+            rot, pos = _TreeFK.apply(ang, root_R, root_t, self)
+        else:
+            rot, pos = _tree_fk(self, ang, root_R, root_t)[:2]
+        return HandState(self, q_full, rot, pos)
 
     __call__ = forward
 
     def _as_batch(self, x: torch.Tensor, event_dims: int = 1) -> torch.Tensor:
         x = torch.as_tensor(x, device=self.device)
-        if not x.is_floating_point():
+        if x.dtype != self.dtype:
             x = x.to(self.dtype)
         return x if x.ndim > event_dims else x.unsqueeze(0)
 
@@ -695,6 +692,57 @@ class HandModel:
             f"surface={self.num_surface_points}, contacts={self.num_contacts}, spheres={self.num_spheres}, "
             f"device={self.device}, dtype={self.dtype})"
         )
+
+
+def _tree_fk(model: HandModel, ang, root_R, root_t):
+    """Link rotations [B, L, 3, 3] and positions [B, L, 3], level by level; also the local
+    joint rotations [B, L-1, 3, 3] (the backward pass needs them)."""
+    B, L = ang.shape[0], model.num_links
+    s, c1 = torch.sin(ang)[..., None, None], (1 - torch.cos(ang))[..., None, None]
+    local = model._A + s * model._Bm + c1 * model._Cm
+    rot = ang.new_empty(B, L, 3, 3)
+    pos = ang.new_empty(B, L, 3)
+    rot[:, 0], pos[:, 0] = root_R, root_t
+    for s1, e1, _, par in model._levels:
+        pR = rot.index_select(1, par)
+        rot[:, s1:e1] = torch.matmul(pR, local[:, s1 - 1 : e1 - 1])
+        pos[:, s1:e1] = torch.matmul(pR, model._origin_t[s1 - 1 : e1 - 1, :, None])[..., 0] + pos.index_select(1, par)
+    return rot, pos, local
+
+
+class _TreeFK(torch.autograd.Function):
+    """Tree FK with a hand-written backward: the reverse sweep, level by level from the tips,
+    of R_c = R_p A_c(q), t_c = R_p o_c + t_p. Far fewer kernels than autograd's replay of the
+    forward (which matters for small batches and for GPU launch counts). First order only."""
+
+    @staticmethod
+    def forward(ctx, ang, root_R, root_t, model):
+        with torch.no_grad():
+            rot, pos, local = _tree_fk(model, ang, root_R, root_t)
+        ctx.model = model
+        ctx.save_for_backward(ang, rot, local)
+        return rot, pos
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_rot, g_pos):
+        ang, rot, local = ctx.saved_tensors
+        model = ctx.model
+        g_rot = torch.zeros_like(rot) if g_rot is None else g_rot.clone()
+        g_pos = torch.zeros_like(rot[..., 0]) if g_pos is None else g_pos.clone()
+        g_local = torch.empty_like(local)
+        for s1, e1, _, par in reversed(model._levels):
+            gR, gt = g_rot[:, s1:e1], g_pos[:, s1:e1].clone()  # gt is added into g_pos below
+            pR = rot.index_select(1, par)
+            g_local[:, s1 - 1 : e1 - 1] = torch.matmul(pR.transpose(-1, -2), gR)
+            o = model._origin_t[s1 - 1 : e1 - 1]
+            g_parent = torch.matmul(gR, local[:, s1 - 1 : e1 - 1].transpose(-1, -2)) + gt[..., :, None] * o[:, None, :]
+            g_rot.index_add_(1, par, g_parent)
+            g_pos.index_add_(1, par, gt)
+        s, c = torch.sin(ang)[..., None, None], torch.cos(ang)[..., None, None]
+        # d local / d angle = cos(a) AK + sin(a) AK^2
+        g_ang = (g_local * (c * model._Bm + s * model._Cm)).sum((-1, -2))
+        return g_ang, g_rot[:, 0], g_pos[:, 0], None
 
 
 def _apportion(total: int, weights: np.ndarray) -> np.ndarray:

@@ -93,7 +93,7 @@ def _worker_main(conn, init: dict, crash_indices: frozenset) -> None:
         if task is None:
             return
         if task["index"] in crash_indices:  # fault injection for the tests of the pool
-            os.kill(os.getpid(), signal.SIGKILL)
+            os.kill(os.getpid(), signal.SIGSEGV)
         conn.send(("result", runner.run(task)))
 
 
@@ -275,67 +275,117 @@ def _normalise(r: dict) -> dict:
     return out
 
 
-def _mean(xs) -> float | None:
-    xs = [float(x) for x in xs if x is not None and math.isfinite(float(x))]
+# The grasp set's analytic ε, by the metric names of touchgrasp.quality.metrics.
+_ANALYTIC_QM_KEYS = ("qm", "epsilon")
+
+
+def _num(v) -> float | None:
+    if v is None:
+        return None
+    v = float(v)
+    return float(round(v, 6)) if math.isfinite(v) else None
+
+
+def per_grasp_table(per_grasp: list[dict], directions: list[str]) -> dict[str, list]:
+    """Numeric per-grasp columns (GraspReport's ``per_grasp``); None where not evaluated."""
+    def col(fn):
+        return [None if g.get("error") else _num(fn(g)) for g in per_grasp]
+
+    table = {
+        "success": [float(bool(g["success"])) for g in per_grasp],
+        "error": [float(bool(g.get("error"))) for g in per_grasp],
+        "held": col(lambda g: bool(g["held_all_directions"])),
+        "drift_m": col(lambda g: g["drift_m"]),
+        "rotation_deg": col(lambda g: g["rotation_deg"]),
+        "settle_time_s": col(lambda g: g["settle_time_s"]),
+        "sim_penetration_mm": col(lambda g: g["penetration_mm"]),
+        "sim_penetration_rest_mm": col(lambda g: g["penetration_rest_mm"]),
+        "sim_num_contacts": col(lambda g: g["num_contacts"]),
+        "sim_qm": col(lambda g: g["epsilon_sim"]),
+        "sim_code_satisfaction": col(lambda g: g["code_satisfaction"]),
+    }
+    for d in directions:
+        table[f"success_{d}"] = col(lambda g, d=d: bool(g["directions"][d]["success"]))
+        table[f"drift_m_{d}"] = col(lambda g, d=d: g["directions"][d]["drift_m"])
+    return table
+
+
+def _mean_of(xs) -> float | None:
+    xs = [x for x in xs if x is not None]
     return float(round(sum(xs) / len(xs), 6)) if xs else None
-
-
-def _rate(flags) -> float | None:
-    flags = list(flags)
-    return float(round(sum(bool(f) for f in flags) / len(flags), 6)) if flags else None
-
-
-_ANALYTIC_QM_KEYS = ("epsilon", "qm", "epsilon_l1")
 
 
 def build_report(grasps: GraspSet, sim_object, config: SimConfig, seed: int, hand_name: str,
                  directions: list[str], per_grasp: list[dict]) -> dict:
-    """The report: provenance, protocol parameters, summary and one record per grasp."""
-    ok = [g for g in per_grasp if not g.get("error")]
-    analytic = None
+    """The report: provenance, protocol, summary, per-grasp table and one record per grasp.
+
+    ``meta``, ``summary`` (flat numbers) and ``per_grasp`` (numeric columns) are the shape of
+    touchgrasp.quality.report.GraspReport, so ``GraspReport.from_json`` reads the file and
+    ``compare`` sets it beside an analytic report; ``grasps`` holds the full records.
+    """
+    table = per_grasp_table(per_grasp, directions)
+    n = len(per_grasp)
+    evaluated = [i for i, g in enumerate(per_grasp) if not g.get("error")]
+
+    def rate(key):
+        vals = [table[key][i] for i in evaluated]
+        return _mean_of(vals)
+
+    summary: dict[str, float | None] = {
+        "num_grasps": float(n),
+        "num_evaluated": float(len(evaluated)),
+        "num_errors": float(n - len(evaluated)),
+        "success_rate": _mean_of(table["success"]),
+        "success_rate_evaluated": rate("success"),
+        "held_rate": rate("held"),
+    }
+    for d in directions:
+        summary[f"success_rate_{d}"] = rate(f"success_{d}")
+    sim_qm = [table["sim_qm"][i] for i in evaluated]
+    summary["sim_qm_positive_rate"] = _mean_of([float(x > 0) for x in sim_qm if x is not None])
+    summary["mean_sim_qm"] = _mean_of(sim_qm)
     for key in _ANALYTIC_QM_KEYS:
         if key in grasps.metrics:
-            vals = grasps.metrics[key][[g["index"] for g in per_grasp]]
-            analytic = {"metric": key, "qm_positive_rate": _rate(vals > 0), "mean_qm": _mean(vals)}
+            vals = [float(grasps.metrics[key][g["index"]]) for g in per_grasp]
+            summary["qm_positive_rate"] = _mean_of([float(v > 0) for v in vals])
+            summary["mean_qm"] = _mean_of(vals)
             break
-    summary = {
-        "num_grasps": len(per_grasp),
-        "num_evaluated": len(ok),
-        "num_errors": len(per_grasp) - len(ok),
-        "success_rate": _rate(g["success"] for g in per_grasp),
-        "success_rate_evaluated": _rate(g["success"] for g in ok),
-        "held_rate": _rate(g.get("held_all_directions") for g in ok),
-        "direction_success_rate": {
-            d: _rate(g["directions"][d]["success"] for g in ok) for d in directions
-        },
-        "qm_sim_positive_rate": _rate((g.get("epsilon_sim") or -1) > 0 for g in ok),
-        "mean_qm_sim": _mean(g.get("epsilon_sim") for g in ok),
-        "qm_analytic": analytic,
-        "code_satisfaction_sim": _mean(g.get("code_satisfaction") for g in ok),
-        "mean_penetration_mm": _mean(g.get("penetration_mm") for g in ok),
-        "max_penetration_mm": max((g["penetration_mm"] for g in ok), default=None),
-        "penetration_le_1mm_rate": _rate(g["penetration_mm"] <= 1.0 for g in ok),
-        "mean_drift_m": _mean(g.get("drift_m") for g in ok),
-        "mean_settle_time_s": _mean(g.get("settle_time_s") for g in ok),
-    }
+    summary["sim_code_satisfaction"] = rate("sim_code_satisfaction")
+    pen = [table["sim_penetration_mm"][i] for i in evaluated]
+    summary["mean_sim_penetration_mm"] = _mean_of(pen)
+    summary["max_sim_penetration_mm"] = max((x for x in pen if x is not None), default=None)
+    summary["sim_penetration_le_1mm_rate"] = _mean_of([float(x <= 1.0) for x in pen if x is not None])
+    summary["mean_drift_m"] = rate("drift_m")
+    summary["mean_settle_time_s"] = rate("settle_time_s")
+
     obj = {
         "name": sim_object.name,
         "mass_kg": float(round(sim_object.mass, 9)),
         "mass_source": sim_object.mass_source,
         "convex_parts": len(sim_object.hulls),
     }
+    grasp_set = {
+        "object": grasps.object, "task": grasps.task, "code": str(SemanticCode.coerce(grasps.code)),
+        "method": grasps.method, "num_grasps": len(grasps), "joint_names": list(grasps.joint_names),
+    }
+    protocol = config.to_dict()
+    meta = {
+        "schema": REPORT_SCHEMA, "stage": "simulation", "object": sim_object.name,
+        "task": grasps.task, "code": grasp_set["code"], "method": grasps.method,
+        "hand_urdf": hand_name, "seed": str(int(seed)), "directions": " ".join(directions),
+        "protocol": json.dumps(protocol, sort_keys=True),
+    }
     return {
         "schema": REPORT_SCHEMA,
+        "meta": meta,
+        "summary": summary,
+        "per_grasp": table,
         "object": obj,
-        "grasp_set": {
-            "object": grasps.object, "task": grasps.task, "code": str(SemanticCode.coerce(grasps.code)),
-            "method": grasps.method, "num_grasps": len(grasps), "joint_names": list(grasps.joint_names),
-        },
+        "grasp_set": grasp_set,
         "hand_urdf": hand_name,
         "seed": int(seed),
         "directions": list(directions),
-        "protocol": config.to_dict(),
-        "summary": summary,
+        "protocol": protocol,
         "grasps": per_grasp,
     }
 

@@ -76,8 +76,14 @@ def read_contacts(sim_scene) -> SimContacts:
     if not pts:
         z = np.zeros((0, 3))
         return SimContacts(z, z.copy(), np.zeros(0), np.zeros(0), np.zeros(0, np.int64), [])
+    pts_a = np.array(pts)
+    # PhysX lists contact pairs in no fixed order: sort the points so that everything derived
+    # from them (merging, ε, sums) is the same whenever the physics is.
+    r = np.round(pts_a, 7)
+    order = np.lexsort((np.array(sep), r[:, 2], r[:, 1], r[:, 0]))
     return SimContacts(
-        np.array(pts), np.array(nrm), np.array(imp), np.array(sep), np.array(parts, np.int64), links
+        pts_a[order], np.array(nrm)[order], np.array(imp)[order], np.array(sep)[order],
+        np.array(parts, np.int64)[order], [links[i] for i in order],
     )
 
 

@@ -1,5 +1,6 @@
 """The execution protocol of one grasp (docs/evaluation.md, "Simulation").
 
+0. The PhysX scene is rebuilt (SimScene.reset), so nothing from earlier grasps carries over.
 1. Placement: the palm at the grasp pose (R, T in the object frame; the object at the origin),
    the fingers at ``q``, the object held still for one step: the deepest hand-object
    penetration there is the grasp's ``penetration_mm``.
@@ -96,18 +97,18 @@ def execute_grasp(
     """
     clock = _Clock(timings)
     cfg = sim.config
-    hand, body, obj = sim.hand, sim.body, sim.object
     dt = float(cfg.timestep)
-    pre, grasp, squeeze = joint_targets(sim, joint_names, q, q_pregrasp, q_squeeze)
     R = np.asarray(R, dtype=np.float64).reshape(3, 3)
     T = np.asarray(T, dtype=np.float64).reshape(3)
-
-    # 1. placement: the object locked in place for one step with the fingers at q. The physics
-    # is rebuilt first: PhysX results depend on the order bodies and contact pairs were
-    # created, so only a fresh build makes a grasp's result independent of earlier grasps.
+    # The physics is rebuilt first: PhysX results depend on the order in which bodies and
+    # contact pairs were created, so only a fresh build makes a grasp's result independent of
+    # the grasps run before it.
     sim.reset()
-    hand, body = sim.hand, sim.body
+    hand, body, obj = sim.hand, sim.body, sim.object
+    pre, grasp, squeeze = joint_targets(sim, joint_names, q, q_pregrasp, q_squeeze)
     clock.lap("reset")
+
+    # 1. placement: the object locked in place for one step with the fingers at q.
     body.set_locked_motion_axes([True] * 6)
     hand.set_root_pose(R, T)
     hand.set_qpos(grasp)

@@ -268,6 +268,9 @@ def _import_sapien():
 _HAND_NO_SELF_COLLISION_BIT = 1 << 30
 
 
+_BUILDERS: dict[tuple, object] = {}
+
+
 class HandSim:
     """The Shadow Hand articulation in a scene: joints by name, drives, link -> part."""
 
@@ -276,17 +279,26 @@ class HandSim:
         sapien = _import_sapien()
         urdf = Path(urdf)
         loadable = physics_only_urdf(urdf)
-        loader = scene.create_urdf_loader()
-        loader.fix_root_link = True
-        loader.set_material(
-            float(config.static_friction), float(config.dynamic_friction), float(config.restitution)
-        )
-        try:
-            robot = loader.load(str(loadable))
-        except Exception as e:  # SAPIEN raises RuntimeError with the parser's message
-            raise SimulationError(f"{urdf}: SAPIEN could not load this URDF ({e})") from None
-        if robot is None:
-            raise SimulationError(f"{urdf}: no articulation in this URDF")
+        # Parsing the URDF is ~90% of a hand's build time (25 ms against 2.6 ms): the parsed
+        # builder is kept per file and friction, and only built into each new scene.
+        key = (str(loadable), float(config.static_friction), float(config.dynamic_friction),
+               float(config.restitution))
+        builder = _BUILDERS.get(key)
+        if builder is None:
+            loader = scene.create_urdf_loader()
+            loader.fix_root_link = True
+            loader.set_material(
+                float(config.static_friction), float(config.dynamic_friction), float(config.restitution)
+            )
+            try:
+                builder = loader.load_file_as_articulation_builder(str(loadable))
+            except Exception as e:  # SAPIEN raises RuntimeError with the parser's message
+                raise SimulationError(f"{urdf}: SAPIEN could not load this URDF ({e})") from None
+            if builder is None:
+                raise SimulationError(f"{urdf}: no articulation in this URDF")
+            _BUILDERS[key] = builder
+        builder.set_scene(scene)
+        robot = builder.build(fix_root_link=True)
         self.robot = robot
         self.urdf = urdf
         self.config = config

@@ -3,8 +3,9 @@ the evaluation report (simulated contacts and per-grasp results).
 
 Report (``touchgrasp evaluate`` writes it; docs/formats.md): a JSON object whose ``grasps`` is
 a list with one entry per grasp of the set, in the set's order. Of each entry this module
-reads the numbers and booleans (as per-grasp metrics, booleans as 0/1), the lists of part names
-(as text notes, and their lengths as metrics ``num_<key>``), ``error`` and the contacts, given
+reads the numbers and booleans (as per-grasp metrics ``sim/<key>``, booleans as 0/1), the lists
+of part names (as text notes, and their lengths as metrics ``sim/num_<key>``), ``error`` and the
+contacts, given
 either as a list of ``{"point": [x,y,z], "normal": [x,y,z], "link": name}`` or as arrays
 ``{"points": [[x,y,z],...], "normals": [...], "links": [...]}`` (object frame, normals into the
 object).
@@ -86,9 +87,14 @@ def _contacts_of(entry: dict, where: str) -> GraspContacts | None:
     return GraspContacts(P, N, links)
 
 
-def read_report(path: str | os.PathLike, grasps: GraspSet):
+SIM_PREFIX = "sim/"
+
+
+def read_report(path: str | os.PathLike, grasps: GraspSet, prefix: str = SIM_PREFIX):
     """(contacts per grasp, metrics name -> [N], notes per grasp: name -> text) from an
-    evaluation report for ``grasps``."""
+    evaluation report for ``grasps``. Metric names get ``prefix`` (``sim/success``,
+    ``sim/penetration_mm``): the simulation's figures never mix with the grasp file's own
+    metrics of the same name (``penetration_mm`` of the analytic check)."""
     path = Path(path)
     if not path.is_file():
         raise TouchgraspError(f"{path}: no such report")
@@ -125,5 +131,5 @@ def read_report(path: str | os.PathLike, grasps: GraspSet):
     for values in flat:
         names += [k for k in values if k not in names]
     # A value a grasp lacks (an errored grasp, a null) is NaN: judged as failing, not as 0.
-    metrics = {k: np.array([v.get(k, np.nan) for v in flat], dtype=np.float64) for k in names}
+    metrics = {prefix + k: np.array([v.get(k, np.nan) for v in flat], dtype=np.float64) for k in names}
     return contacts, metrics, notes

@@ -8,7 +8,8 @@ Stage layout (metersPerUnit 1, upAxis Z, ``timeCodesPerSecond`` = ``fps``)::
     /World/Object            the annotation exactly as the store writes it (Mesh, one GeomSubset
                              family per task with colours, codes and semantic labels)
     /World/Hand              Xform; per variant: touchgrasp:graspIndex, touchgrasp:code,
-                             touchgrasp:codeText, touchgrasp:metric:<name> (double)
+                             touchgrasp:codeText, touchgrasp:metric:<name> (double; a
+                             report's ``sim/<key>`` as touchgrasp:metric:sim:<key>)
     /World/Hand/<root>/...   one Xform per link, nested as the kinematic tree; each has
                              xformOp:translate + xformOp:orient, time-sampled per variant
                              (approach → close, see touchgrasp.usd.keyframes), and its
@@ -27,6 +28,7 @@ opinion would otherwise shadow every variant's time samples.
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -44,6 +46,7 @@ OBJECT = "/World/Object"
 HAND = "/World/Hand"
 CONTACTS = "/World/Contacts"
 VARIANT_SET = "grasp"
+_IDENT = re.compile(r"[^A-Za-z0-9_/]")
 
 
 @dataclass
@@ -255,7 +258,8 @@ def build_stage(
             hp.CreateAttribute("touchgrasp:code", Sdf.ValueTypeNames.Int, custom=True).Set(int(grasps.code))
             hp.CreateAttribute("touchgrasp:codeText", Sdf.ValueTypeNames.String, custom=True).Set(str(grasps.code))
             for mname, values in sorted(grasps.metrics.items()):
-                hp.CreateAttribute(f"touchgrasp:metric:{mname}", Sdf.ValueTypeNames.Double, custom=True).Set(
+                attr = "touchgrasp:metric:" + _IDENT.sub("_", mname).replace("/", ":")
+                hp.CreateAttribute(attr, Sdf.ValueTypeNames.Double, custom=True).Set(
                     float(values[i]))
             for j, path in enumerate(paths):
                 prim = stage.GetPrimAtPath(path)

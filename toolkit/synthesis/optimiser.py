@@ -1,0 +1,472 @@
+"""Batched optimisation-based grasp synthesis: N grasps {q, R, T} at once, on CPU or CUDA.
+
+Functional mode minimises the semantic losses of ``touchgrasp.kernels`` (attraction of each
+part's keypoint to the areas its code bit asks for, repulsion from functional areas that
+exclude it, joint limits, self-collision) plus the penetration of the hand's surface samples.
+Stable mode keeps penetration, limits and self-collision but replaces the code by a
+force-closure energy (DexGraspNet) over a few chosen contact candidates per grasp plus their
+distance to the surface: force-closure grasps for pre-training.
+
+Parametrisation: the coupled joint vector (J1 = J2 for the four fingers, as on the real hand),
+the 6D rotation and the palm position. Initialisation (``init_poses``): a point of the anchor
+area (the one holding the palm bit, else the one with the most bits), the hand's anchor part
+(palm, else the code's first part) placed a few cm off it along the outward normal, facing it,
+fingers across the area's long axis, in a canonical shape for the code, with seeded jitter.
+Schedule: Adam with Langevin noise that anneals to zero, and restarts of the worst grasps
+(fresh starts) at fixed fractions of the run.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+
+from touchgrasp.codes import PARTS, SemanticCode, touch_bits_matrix
+from touchgrasp.errors import TouchgraspError
+
+MODES = ("functional", "stable")
+PALM = PARTS.index("palm")
+
+
+class SynthesisError(TouchgraspError, ValueError):
+    """A synthesis request that cannot run (unknown mode, task without touch bits, ...)."""
+
+
+@dataclass
+class SynthesisConfig:
+    """Knobs of the optimiser (defaults tuned on the procedural bottle, drill and stapler)."""
+
+    steps: int = 200
+    lr_q: float = 0.03  # radians per step (Adam)
+    lr_rot: float = 0.02
+    lr_T: float = 0.002  # metres per step
+    init_distance: float = 0.02  # anchor keypoint this far off the surface at the start
+    jitter_q: float = 0.1
+    jitter_roll: float = math.radians(35)
+    jitter_tilt: float = math.radians(12)
+    noise_q: float = 0.01  # Langevin noise at step 0, annealed to 0 at ``anneal_end``
+    noise_T: float = 0.0005
+    anneal_end: float = 0.6
+    restarts: tuple[float, ...] = (0.25, 0.5)  # fractions of the run
+    restart_fraction: float = 0.25
+    # Starts are drawn this many times over and the lowest-loss ones kept: one forward pass
+    # each, far cheaper than optimising a start that began inside the object or facing away.
+    oversample: int = 1
+    num_surface_points: int = 256
+    # Bound of the penetration query while optimising: deeper samples are ignored, which starts
+    # at 2 cm off the surface never produce, and the query gets ~5x cheaper than unbounded.
+    penetration_max_dist: float = 0.04
+    w_attraction: float = 1.0
+    w_repulsion: float = 0.02
+    # Repulsion acts below this distance (the kernels' β): the metric's 5 mm, so neighbouring
+    # phalanges of a part that must touch are not pushed off the area with it.
+    repulsion_beta: float = 0.005
+    w_penetration: float = 30.0
+    # Penetration starts at this fraction of its weight and reaches it at ``ramp_end``: early on
+    # the parts must be free to reach their areas through the object, later the hand is pushed
+    # out while attraction holds the parts on their areas.
+    penetration_start: float = 0.03
+    ramp_end: float = 0.7
+    w_self: float = 10.0
+    w_limits: float = 10.0
+    w_fc: float = 1.0  # stable mode
+    w_contact: float = 1.0  # stable mode: distance of the chosen contacts to the surface
+    stable_contacts: int = 4
+    squeeze_depth: float = 0.004
+    pregrasp_open: float = 0.5
+
+
+@dataclass
+class SynthesisResult:
+    q: torch.Tensor  # [N,22]
+    R: torch.Tensor  # [N,3,3]
+    T: torch.Tensor  # [N,3]
+    energy: torch.Tensor  # [N]
+    terms: dict[str, torch.Tensor] = field(default_factory=dict)
+
+
+class _Problem:
+    """Everything about one object/task the loss needs, on one device."""
+
+    def __init__(self, ann, task_name, mode, model, config):
+        from touchgrasp.kernels import AreaSet, MeshSDF
+        from touchgrasp.quality.epsilon import object_center_and_radius
+
+        self.ann, self.mode, self.model, self.cfg = ann, mode, model, config
+        dev = model.device
+        self.sdf = MeshSDF(ann.vertices, ann.faces, device=dev, max_dist=1.0, sign="normal")
+        c, r = object_center_and_radius(ann.vertices, ann.faces)
+        self.center = torch.tensor(c, dtype=model.dtype, device=dev)
+        self.radius = float(r)
+        v, f = ann.vertices, ann.faces
+        a, b, d = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+        cross = np.cross(b - a, d - a)
+        self.face_area = 0.5 * np.linalg.norm(cross, axis=1)
+        self.face_normal = cross / np.maximum(2 * self.face_area[:, None], 1e-15)
+        self.face_tri = (a, b, d)
+        self.task = None
+        self.areas = None
+        if mode == "functional":
+            self.task = ann.task(task_name)
+            masks = touch_bits_matrix(self.task.codes)
+            if not masks.any():
+                raise SynthesisError(
+                    f"object {ann.name!r} task {self.task.name!r}: no area has touch bits; "
+                    "use --mode stable for code-free grasps"
+                )
+            self.masks = masks.astype(bool)
+            self.areas = AreaSet(v, f, [ar.faces for ar in self.task.areas], masks, device=dev)
+            counts = self.masks.sum(axis=1)
+            palm_areas = np.flatnonzero(self.masks[:, PALM])
+            self.anchor_area = int(palm_areas[0]) if palm_areas.size else int(np.argmax(counts))
+            bits = self.masks[self.anchor_area]
+            self.anchor_part = PALM if bits[PALM] else int(np.flatnonzero(bits)[0])
+            self.anchor_faces = self.task.areas[self.anchor_area].faces
+            self.shape = _shape_for(self.masks.any(axis=0))
+        else:
+            self.anchor_part = PALM
+            self.anchor_faces = np.arange(len(f))
+            self.shape = "power"
+        self.axis = _long_axis(v[f[self.anchor_faces].reshape(-1)])
+        lo, hi = model.limits(22)
+        self.lo, self.hi = lo, hi
+
+
+def _shape_for(parts_asked: np.ndarray) -> str:
+    """A canonical hand shape for the parts a task asks for."""
+    names = {PARTS[j] for j in np.flatnonzero(parts_asked)}
+    if "palm" in names or len(names) > 6:
+        return "power"
+    fingers = {n.split("_")[0] for n in names}
+    if fingers <= {"thumb", "index"}:
+        return "pinch"
+    if fingers <= {"thumb", "index", "middle"}:
+        return "tripod"
+    return "pregrasp"
+
+
+def _long_axis(points: np.ndarray) -> np.ndarray:
+    p = points - points.mean(axis=0)
+    _, _, vt = np.linalg.svd(p, full_matrices=False)
+    return vt[0]
+
+
+def _frame_with_z(z: np.ndarray) -> np.ndarray:
+    """[B,3,3] rotations whose third column is the unit vector z [B,3]."""
+    a = np.where(np.abs(z[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    x = np.cross(a, z)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=-1)
+
+
+def _axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """[B,3,3] rotations about unit axes [B,3] by angles [B] (Rodrigues)."""
+    k = axis / np.linalg.norm(axis, axis=1, keepdims=True)
+    kx = np.zeros((len(k), 3, 3))
+    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    kx = kx - kx.transpose(0, 2, 1)
+    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
+    return np.eye(3)[None] + s * kx + (1 - c) * kx @ kx
+
+
+def init_poses(problem: _Problem, n: int, rng: np.random.Generator):
+    """n starting grasps (q_reduced [n,18], R [n,3,3], T [n,3]) as numpy float64."""
+    model, cfg = problem.model, problem.cfg
+    # start half way between the open hand and the canonical shape: fingers clear the object
+    base = model.named_pose(problem.shape).double().cpu()
+    openq = model.named_pose("pregrasp").double().cpu()
+    q0 = (0.5 * base + 0.5 * openq).numpy()
+    q = np.tile(q0, (n, 1)) + rng.normal(scale=cfg.jitter_q, size=(n, q0.size))
+    lo, hi = (x.double().cpu().numpy() for x in (problem.lo, problem.hi))
+    q = np.clip(q, lo, hi)
+    q_red = model.reduce_coupled(torch.as_tensor(q)).numpy()
+    q_full = model.expand_coupled(torch.as_tensor(q_red)).to(model.dtype).to(model.device)
+    with torch.no_grad():
+        st = model.forward(q_full)  # palm frame
+        kp = st.keypoints[:, problem.anchor_part].double().cpu().numpy()
+        kn = st.keypoint_normals[:, problem.anchor_part].double().cpu().numpy()
+        fingers = (st.keypoints[:, 4] - st.keypoints[:, PALM]).double().cpu().numpy()  # towards index middle
+    # surface point and outward normal of the anchor area
+    faces = problem.anchor_faces
+    w = problem.face_area[faces]
+    fi = faces[rng.choice(len(faces), size=n, p=w / w.sum())]
+    u, v = rng.random(n), rng.random(n)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    a, b, d = (t[fi] for t in problem.face_tri)
+    p = a + u[:, None] * (b - a) + v[:, None] * (d - a)
+    nrm = problem.face_normal[fi]
+    # tilt the approach a little for diversity
+    tilt_axis = np.cross(nrm, rng.normal(size=(n, 3)))
+    nrm_t = np.einsum("bij,bj->bi", _axis_angle(tilt_axis, rng.normal(scale=cfg.jitter_tilt, size=n)), nrm)
+    # R maps the anchor part's outward normal kn to -n: first kn -> z, then z -> -n
+    to_z = np.transpose(_frame_with_z(kn), (0, 2, 1))  # palm frame -> frame with kn as z
+    from_z = _frame_with_z(-nrm_t)
+    R = from_z @ to_z
+    # roll about n so the fingers run across the area's long axis (wrap), random sign + jitter
+    f_world = np.einsum("bij,bj->bi", R, fingers)
+    axis = problem.axis[None]
+    target = np.cross(nrm_t, axis)
+    target /= np.maximum(np.linalg.norm(target, axis=1, keepdims=True), 1e-9)
+    target *= rng.choice([-1.0, 1.0], size=(n, 1))
+    f_proj = f_world - np.einsum("bi,bi->b", f_world, nrm_t)[:, None] * nrm_t
+    cosang = np.einsum("bi,bi->b", f_proj, target)
+    sinang = np.einsum("bi,bi->b", np.cross(f_proj, target), nrm_t)
+    roll = np.arctan2(sinang, cosang) + rng.normal(scale=cfg.jitter_roll, size=n)
+    R = _axis_angle(-nrm_t if False else nrm_t, roll) @ R
+    kp_world = np.einsum("bij,bj->bi", R, kp)
+    T = p + cfg.init_distance * nrm_t - kp_world
+    return q_red, R, T
+
+
+def _ramp(cfg: SynthesisConfig, progress: float) -> float:
+    t = min(1.0, progress / cfg.ramp_end) if cfg.ramp_end > 0 else 1.0
+    return cfg.penetration_start + (1.0 - cfg.penetration_start) * t
+
+
+def sample_starts(problem: _Problem, n: int, rng: np.random.Generator, contact_choice=None):
+    """The ``n`` lowest-loss of ``oversample * n`` starts from :func:`init_poses`."""
+    model, cfg = problem.model, problem.cfg
+    k = max(1, int(cfg.oversample))
+    q_red, R, T = init_poses(problem, n * k, rng)
+    if k == 1:
+        return q_red, R, T, contact_choice(n) if contact_choice else None
+    cidx = contact_choice(n * k) if contact_choice else None
+    losses = []
+    chunk = 4096
+    with torch.no_grad():
+        for s in range(0, n * k, chunk):
+            sl = slice(s, s + chunk)
+            r6 = np.concatenate([R[sl, :, 0], R[sl, :, 1]], axis=1)
+            args = (torch.as_tensor(x, dtype=model.dtype, device=model.device) for x in (q_red[sl], r6, T[sl]))
+            ci = None if cidx is None else torch.as_tensor(cidx[sl], device=model.device)
+            total, _ = _losses(problem, *args, ci, progress=0.0)
+            losses.append(total.double().cpu().numpy())
+    best = np.argsort(np.concatenate(losses), kind="stable")[:n]
+    return q_red[best], R[best], T[best], (None if cidx is None else cidx[best])
+
+
+def _losses(problem: _Problem, q_red, r6, T, contact_idx=None, progress: float = 1.0):
+    """Per-grasp loss terms [B] (dict) and the total at ``progress`` (0..1) of the run."""
+    from touchgrasp.kernels import LossConfig, semantic_losses
+    from touchgrasp.quality.epsilon import force_closure_energy
+
+    model, cfg = problem.model, problem.cfg
+    q = model.expand_coupled(q_red)
+    st = model.forward(q, r6, T)
+    lc = LossConfig(lambda_attraction=cfg.w_attraction, lambda_repulsion=cfg.w_repulsion,
+                    lambda_angle=cfg.w_limits, lambda_self=cfg.w_self,
+                    lambda_penetration=cfg.w_penetration * _ramp(cfg, progress), lambda_contact=0.0,
+                    penetration_max_dist=cfg.penetration_max_dist, beta=cfg.repulsion_beta)  # fmt: skip
+    terms = semantic_losses(
+        keypoints=st.keypoints, areas=problem.areas, sdf=problem.sdf,
+        surface_points=st.surface_points, q=q, q_lower=problem.lo, q_upper=problem.hi,
+        sphere_centers=st.sphere_centers, sphere_radii=model.sphere_radii,
+        sphere_pairs=model.self_collision_pairs, config=lc,
+    )  # fmt: skip
+    total = terms["total"]
+    if problem.mode == "stable":
+        b = q.shape[0]
+        pts = torch.gather(st.contact_points, 1, contact_idx[..., None].expand(-1, -1, 3))
+        r = problem.sdf.query(pts.reshape(-1, 3), signed=True)
+        dist = r.distance.reshape(b, -1)
+        nrm = -r.normal.reshape(b, -1, 3).detach()
+        fc = force_closure_energy(pts, nrm, center=problem.center, torque_scale=problem.radius)
+        terms["force_closure"] = fc
+        terms["contact"] = dist.abs().sum(-1)
+        total = total + cfg.w_fc * fc + cfg.w_contact * 10.0 * terms["contact"]
+    terms["total"] = total
+    return total, terms
+
+
+def _stable_contact_choice(model, n: int, k: int, rng: np.random.Generator) -> np.ndarray:
+    """[n,k] contact-candidate indices: the thumb's distal pad plus k-1 other parts' candidates."""
+    part = model.contact_part.cpu().numpy()
+    by_part = {j: np.flatnonzero(part == j) for j in range(len(PARTS))}
+    others = [PARTS.index(p) for p in ("index_distal", "middle_distal", "ring_distal", "little_distal",
+                                       "index_middle", "middle_middle", "palm")]  # fmt: skip
+    out = np.zeros((n, k), dtype=np.int64)
+    thumb = by_part[PARTS.index("thumb_distal")]
+    for i in range(n):
+        chosen = rng.choice(others, size=k - 1, replace=False)
+        out[i, 0] = rng.choice(thumb)
+        out[i, 1:] = [rng.choice(by_part[j]) for j in chosen]
+    return out
+
+
+def optimise(problem: _Problem, n: int, seed: int, progress: bool = False) -> SynthesisResult:
+    model, cfg = problem.model, problem.cfg
+    dev, dt = model.device, model.dtype
+    rng = np.random.default_rng(seed)
+    gen = torch.Generator(device="cpu").manual_seed(seed)
+
+    def tensors(qr, R, T):
+        r6 = np.concatenate([R[:, :, 0], R[:, :, 1]], axis=1)
+        return (torch.as_tensor(qr, dtype=dt, device=dev), torch.as_tensor(r6, dtype=dt, device=dev),
+                torch.as_tensor(T, dtype=dt, device=dev))  # fmt: skip
+
+    choice = None
+    if problem.mode == "stable":
+        def choice(m):
+            return _stable_contact_choice(model, m, cfg.stable_contacts, rng)
+    q0, R0, T0, c0 = sample_starts(problem, n, rng, choice)
+    q_red, r6, T = (x.clone().requires_grad_(True) for x in tensors(q0, R0, T0))
+    contact_idx = None if c0 is None else torch.as_tensor(c0, device=dev)
+    opt = torch.optim.Adam([
+        {"params": [q_red], "lr": cfg.lr_q},
+        {"params": [r6], "lr": cfg.lr_rot},
+        {"params": [T], "lr": cfg.lr_T},
+    ])  # fmt: skip
+    restart_steps = {int(f * cfg.steps) for f in cfg.restarts if 0 < f < 1}
+    lo_red, hi_red = (model.reduce_coupled(x[None])[0] for x in (problem.lo, problem.hi))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.steps, desc=f"synthesize {n} ({problem.mode})", unit="step")
+    total = None
+    for step in range(cfg.steps):
+        frac = step / max(cfg.steps - 1, 1)
+        opt.zero_grad(set_to_none=True)
+        total, _ = _losses(problem, q_red, r6, T, contact_idx, progress=frac)
+        total.sum().backward()
+        opt.step()
+        with torch.no_grad():
+            scale = max(0.0, 1.0 - frac / cfg.anneal_end) ** 2
+            if scale > 0:
+                q_red.add_(torch.randn(q_red.shape, generator=gen, dtype=dt).to(dev) * cfg.noise_q * scale)
+                T.add_(torch.randn(T.shape, generator=gen, dtype=dt).to(dev) * cfg.noise_T * scale)
+            q_red.copy_(torch.maximum(torch.minimum(q_red, hi_red), lo_red))
+            if step in restart_steps:
+                worst = torch.argsort(total.detach(), descending=True)[: int(cfg.restart_fraction * n)]
+                if len(worst):
+                    wi = worst.cpu().numpy()
+                    q1, R1, T1, c1 = sample_starts(problem, len(wi), rng, choice)
+                    nq, nr, nt = tensors(q1, R1, T1)
+                    q_red[worst], r6[worst], T[worst] = nq, nr, nt
+                    for p in (q_red, r6, T):
+                        st = opt.state.get(p, {})
+                        for key in ("exp_avg", "exp_avg_sq"):
+                            if key in st:
+                                st[key][worst] = 0
+                    if contact_idx is not None:
+                        contact_idx[worst] = torch.as_tensor(c1, device=dev)
+        if bar is not None:
+            bar.update(1)
+            if step % 20 == 0:
+                bar.set_postfix(loss=f"{float(total.mean()):.4f}")
+    if bar is not None:
+        bar.close()
+    with torch.no_grad():
+        total, terms = _losses(problem, q_red, r6, T, contact_idx)
+        q = model.clamp(model.expand_coupled(q_red))
+        from touchgrasp.hand.rotations import rotation_6d_to_matrix
+
+        R = rotation_6d_to_matrix(r6)
+    return SynthesisResult(q=q.detach(), R=R.detach(), T=T.detach(), energy=total.detach(),
+                           terms={k: v.detach() for k, v in terms.items()})  # fmt: skip
+
+
+def squeeze_and_pregrasp(model, q, R, T, sdf, depth: float = 0.004, open_fraction: float = 0.5,
+                         steps: int = 25):
+    """(q_pregrasp, q_squeeze) [N,J] for grasps (q, R, T) on the object of ``sdf``.
+
+    Pre-grasp: the fingers moved ``open_fraction`` of the way to the open pre-grasp shape.
+    Squeeze: the contact candidates within 5 mm moved ``depth`` further along the inward
+    normals, by a few gradient steps on q with the palm fixed, inside the joint limits.
+    """
+    from touchgrasp.quality.contacts import CONTACT_THRESHOLD
+
+    openq = model.named_pose("open").to(q)
+    q_pre = model.clamp(q + open_fraction * (openq - q))
+    with torch.no_grad():
+        st = model.forward(q, R, T)
+        pts = st.contact_points
+        b, c = pts.shape[:2]
+        r = sdf.query(pts.reshape(-1, 3).float())
+        dist = r.distance.reshape(b, c).to(q)
+        normal = r.normal.reshape(b, c, 3).to(q)
+        close = (dist <= CONTACT_THRESHOLD).to(q)
+        target = r.closest.reshape(b, c, 3).to(q) - depth * normal
+    qs = q.clone().requires_grad_(True)
+    opt = torch.optim.Adam([qs], lr=0.01)
+    for _ in range(steps):
+        opt.zero_grad(set_to_none=True)
+        p = model.forward(qs, R, T).contact_points
+        loss = (((p - target) ** 2).sum(-1) * close).sum()
+        loss.backward()
+        opt.step()
+        with torch.no_grad():
+            qs.copy_(model.clamp(qs))
+    # fingers without contact stay where they were
+    return q_pre.detach(), qs.detach()
+
+
+def synthesize(
+    annotation,
+    task: str | None = None,
+    num: int = 64,
+    seed: int = 0,
+    mode: str = "functional",
+    device: str = "cpu",
+    steps: int | None = None,
+    config: SynthesisConfig | None = None,
+    progress: bool = False,
+    annotation_path: str = "",
+    model=None,
+    with_metrics: bool = True,
+):
+    """Synthesise ``num`` grasps for an ``ObjectAnnotation`` and return a ``GraspSet``, best first.
+
+    ``mode="functional"`` follows the codes of ``task`` (default: the first task);
+    ``mode="stable"`` ignores codes and asks for force closure. The set carries
+    ``q_pregrasp``/``q_squeeze`` and the metrics of ``touchgrasp.quality.metrics`` plus
+    ``energy`` (the final loss), and is ranked valid first, then by energy.
+    """
+    from touchgrasp.grasps import GraspSet
+    from touchgrasp.hand import HandModel
+    from touchgrasp.quality.metrics import grasp_metrics, valid_mask
+
+    if mode not in MODES:
+        raise SynthesisError(f"unknown mode {mode!r}; modes: {', '.join(MODES)}")
+    if num < 1:
+        raise SynthesisError(f"num must be at least 1, found {num}")
+    cfg = replace(config or SynthesisConfig(), **({"steps": int(steps)} if steps else {}))
+    if model is None:
+        model = HandModel.shadow(device=device, num_surface_points=cfg.num_surface_points)
+    if model.wrist:
+        raise SynthesisError("synthesis optimises the 22 finger joints; pass a model built with wrist=False")
+    task_obj = annotation.task(task) if (mode == "functional" or annotation.tasks) else None
+    problem = _Problem(annotation, task_obj.name if task_obj else None, mode, model, cfg)
+    res = optimise(problem, num, seed, progress=progress)
+    q_pre, q_sq = squeeze_and_pregrasp(model, res.q, res.R, res.T, problem.sdf, cfg.squeeze_depth,
+                                       cfg.pregrasp_open)  # fmt: skip
+    q, R, T = (x.double().cpu().numpy() for x in (res.q, res.R, res.T))
+    metrics = {"energy": res.energy.double().cpu().numpy()}
+    order = np.argsort(metrics["energy"], kind="stable")
+    if with_metrics:
+        # the evaluation uses the full-resolution hand surface, not the optimiser's samples
+        eval_model = HandModel.shadow(device=model.device)
+        m = grasp_metrics(q, R, T, annotation, task_obj.name if task_obj else None, model=eval_model,
+                          sdf=problem.sdf)  # fmt: skip
+        if mode == "stable":
+            for k in ("doc_cm", "code_satisfaction", "wrong_contact"):
+                m[k] = np.full(num, np.nan)
+        metrics.update(m)
+        ok = valid_mask(metrics, require_force_closure=(mode == "stable"))
+        order = np.lexsort((metrics["energy"], ~ok))
+    code = SemanticCode(0)
+    if mode == "functional":
+        # the task's driving code: the functional area with the most touch bits
+        codes = task_obj.codes
+        code = max(codes, key=lambda c: (bin(c.touch_value).count("1"), int(c)))
+    gs = GraspSet(
+        object=annotation.name, task=task_obj.name if task_obj else "", code=code,
+        joint_names=model.joint_names, q=q, R=R, T=T, annotation=str(annotation_path),
+        method=f"optimise/{mode}", seed=seed,
+        q_pregrasp=q_pre.double().cpu().numpy(), q_squeeze=q_sq.double().cpu().numpy(), metrics=metrics,
+    )  # fmt: skip
+    return gs.subset(order)

@@ -103,12 +103,16 @@ def run(device: str, batch_sizes, dtype, repeats_time):
 
             return f
 
+        if dev.type == "cuda":
+            torch.cuda.reset_peak_memory_stats(dev)
         for points in (False, True):
             for backward in (False, True):
                 a, b = time_pair(ours(points, backward), theirs(points, backward), dev, repeats_time)
                 rows.append((B, "FK+16 kp+1024 surf" if points else "FK (link poses)",
                              "fwd+bwd" if backward else "fwd", a, b))  # fmt: skip
                 print(f"  B={B:6d} {rows[-1][1]:20s} {rows[-1][2]:8s} ours {a:9.3f} ms  pk {b:9.3f} ms", flush=True)
+        if dev.type == "cuda":
+            print(f"  B={B:6d} peak GPU memory {torch.cuda.max_memory_allocated(dev) / 2**30:.2f} GiB", flush=True)
     return rows
 
 

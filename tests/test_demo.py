@@ -98,7 +98,10 @@ def test_review_carries_the_report(demo):
                         rows.setdefault(chunk.entity_path, {})[k] = v[0]
     got = rows["/metrics/sim/success"]
     assert [got[i] for i in (0, 1)] == [float(g["success"]) for g in report["grasps"]]
-    assert set(rows["/metrics/qm"]) == {0, 1}
+    z = np.load(out / "grasps.npz", allow_pickle=False)
+    for key in (k for k in z.files if k.startswith("metric/")):
+        logged = rows["/metrics/" + key.split("/", 1)[1]]
+        np.testing.assert_allclose([logged[0], logged[1]], z[key], rtol=1e-6)
 
 
 def test_picture(demo):

@@ -192,7 +192,7 @@ def test_gradcheck_q_R6_T(model64):
 
 
 def test_gradcheck_24_joints_and_link_poses():
-    m = HandModel.shadow(dtype=torch.float64, wrist=True, num_surface_points=16)
+    m = HandModel.shadow(dtype=torch.float64, wrist=True, num_surface_points=32)
     q = m.random_q(2, seed=12).clone().requires_grad_(True)
     R6 = torch.randn(2, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(3)).requires_grad_(True)
     T = torch.zeros(2, 3, dtype=torch.float64, requires_grad=True)
@@ -285,3 +285,16 @@ def test_rotation_gradients_finite_at_special_angles():
     assert torch.isfinite(R.grad).all()
     aa = torch.tensor([[0.0, 0.0, 0.0], [0.1, 0.2, -0.3]], dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(axis_angle_to_matrix, (aa,))
+
+
+def test_coupling_matches_mjcf_tendons(shared_assets):
+    path = shared_assets / "shadow_hand_mjcf" / "right_hand.xml"
+    if not path.is_file():
+        pytest.skip("../shared/assets/shadow_hand_mjcf is absent")
+    from touchgrasp.hand import COUPLED_JOINTS
+
+    pairs = set()
+    for fixed in ET.parse(path).getroot().iter("fixed"):
+        joints = frozenset(j.get("joint").removeprefix("rh_") for j in fixed.findall("joint"))
+        pairs.add(joints)
+    assert pairs == {frozenset(p) for p in COUPLED_JOINTS}

@@ -282,3 +282,15 @@ def test_official_urdf_with_visual_meshes_loads(shadow_urdf_reference, tmp_path,
     names, q, R, T = hand_made_grasp()
     s.hand.set_root_pose(R, T)
     np.testing.assert_allclose(_palm_matrix(s)[:3, 3], T, atol=1e-5)
+
+
+def test_open_hand_cannot_hold_a_pull_away_from_the_palm(scene):
+    """Fingers straight (only the default squeeze bends them a little): pulled away from the
+    palm, the bottle leaves. Away from the palm is the palm's +(-y), i.e. object +x here."""
+    from touchgrasp.sim import execute_grasp
+
+    names, q, R, T = hand_made_grasp()
+    away = R @ np.array([0.0, -1.0, 0.0])
+    np.testing.assert_allclose(away, [1.0, 0.0, 0.0], atol=1e-12)
+    r = execute_grasp(scene, names, np.zeros_like(q), R, T, directions=["+x"])
+    assert not r["directions"]["+x"]["success"] and not r["success"]

@@ -7,7 +7,8 @@
             log.text(step, "checkpoint saved")
 
 Entities: ``/train/<name>`` (Scalars, one series per name; a name may contain ``/`` to group
-curves) and ``/train/log`` (TextLog), on the sequence timeline ``step``. A blueprint shows
+curves) and ``/train/log`` (TextLog), on the sequence timeline ``step`` (or ``timeline=``, e.g.
+``epoch``). A blueprint shows
 one time-series view per top-level group.
 """
 from __future__ import annotations
@@ -25,12 +26,13 @@ class TrainingLog:
     """Log scalar curves of a training run to a .rrd file and/or a live viewer."""
 
     def __init__(self, path: str | os.PathLike | None = None, *, run: str = "train",
-                 spawn: bool = False, overwrite: bool = False) -> None:
+                 spawn: bool = False, overwrite: bool = False, timeline: str = TIMELINE) -> None:
         import rerun as rr
 
         if path is None and not spawn:
             raise TouchgraspError("training log: give an output .rrd path or spawn a viewer")
         self._rr = rr
+        self.timeline = timeline
         self.rec = rr.RecordingStream("touchgrasp", recording_id=run)
         self.path = None if path is None else Path(path)
         self._tmp = None
@@ -50,14 +52,14 @@ class TrainingLog:
 
     def scalars(self, step: int, values: dict[str, float]) -> None:
         rr = self._rr
-        self.rec.set_time(TIMELINE, sequence=int(step))
+        self.rec.set_time(self.timeline, sequence=int(step))
         for name, value in values.items():
             self._groups.add(name.split("/", 1)[0])
             self.rec.log(f"train/{name}", rr.Scalars(float(value)))
 
     def text(self, step: int, message: str) -> None:
         rr = self._rr
-        self.rec.set_time(TIMELINE, sequence=int(step))
+        self.rec.set_time(self.timeline, sequence=int(step))
         self.rec.log("train/log", rr.TextLog(message))
 
     def close(self) -> Path | None:

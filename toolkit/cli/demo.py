@@ -103,10 +103,15 @@ def area_table(ann, task: str) -> list[str]:
     return lines
 
 
-def stage_grasps(out: Path, ann, task: str, num: int, seed: int, steps: int | None, force: bool, quiet: bool):
+def stage_grasps(out: Path, ann, task: str, num: int, seed: int, steps: int | None, planner: str,
+                 force: bool, quiet: bool):
     """Grasps from the shipped network (the ``network`` planner) when its weights are present,
-    else from the optimiser."""
-    if _network_available():
+    else from the optimiser (``planner`` auto), or from the one named."""
+    from touchgrasp.errors import TouchgraspError
+
+    if planner == "network" and not _network_available():
+        raise TouchgraspError("--planner network: no shipped grasp-network weights in this installation")
+    if planner == "network" or (planner == "auto" and _network_available()):
         from touchgrasp import planners
 
         grasps = planners.make("network").plan(planners.Observation(annotation=ann, task=task), num=num, seed=seed)
@@ -218,12 +223,14 @@ def stage_picture(out: Path, ann, task: str, grasps, index: int, contacts, force
               help="A bundled object's name, or a category (a procedural object is generated).")
 @click.option("--task", default=DEFAULT_TASK, show_default=True, help="Task of the object (its code drives the grasps).")
 @click.option("--num", default=DEFAULT_NUM, show_default=True, type=click.IntRange(1, 256), help="Grasps to make.")
+@click.option("--planner", type=click.Choice(["auto", "network", "optimiser"]), default="auto", show_default=True,
+              help="auto: the shipped network when its weights are present, else the optimiser.")
 @click.option("--steps", type=click.IntRange(1, None), default=None,
               help="Optimiser steps (default: the optimiser's own; fewer is faster and rougher).")
 @seed_option
 @force_option
 @quiet_option
-def command(out_dir, object_name, task, num, seed, steps, force, quiet) -> None:
+def command(out_dir, object_name, task, num, planner, steps, seed, force, quiet) -> None:
     """Run the pipeline on one bundled object: annotate/load, synthesise, evaluate in SAPIEN,
     export USD, review in rerun, draw the best grasp; print a summary table."""
     from touchgrasp.errors import TouchgraspError
@@ -244,7 +251,7 @@ def command(out_dir, object_name, task, num, seed, steps, force, quiet) -> None:
     if not _planner_available():
         stages.skip("grasps", "no planner installed")
     else:
-        grasps = stages.run("grasps", stage_grasps, out, ann, task, num, seed, steps, force, quiet)
+        grasps = stages.run("grasps", stage_grasps, out, ann, task, num, seed, steps, planner, force, quiet)
     if grasps is not None:
         if _has("touchgrasp.sim.batch") and _has("sapien"):
             report = stages.run("evaluate", stage_evaluate, out, out / "object.usda", grasps, seed, force, quiet)

@@ -13,7 +13,7 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
 @click.option("--split", default="test", show_default=True, type=click.Choice(["train", "test", "all"]))
 @click.option("--observation", type=click.Choice(["full", "partial"]), default=None, help="Observation mode (default: the one trained on).")
 @click.option("--seg", "seg", type=click.Path(exists=True), default=None, help="Segmentation checkpoint: feed the grasp network predicted codes (end to end).")
-@click.option("--data", "data", type=click.Path(exists=True, file_okay=False), default=None, help="Folder of annotation USD files instead of the bundled dataset.")
+@click.option("--data", "data", type=click.Path(exists=True), default=None, help="Folder of annotation USD files, or a cloud bundle .npz, instead of the bundled dataset.")
 @click.option("--max-objects", type=int, default=0, help="Evaluate the first N objects only (0 = all).")
 @click.option("--device", default="auto", show_default=True)
 @click.option("--out", "-o", type=click.Path(dir_okay=False), default=None, help="Write OUT.md and OUT.json.")
@@ -23,20 +23,22 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
 def command(checkpoint, split, observation, seg, data, max_objects, device, out, seed, force, quiet):
     """Evaluate CHECKPOINT (a checkpoint.pt, its run folder, or shipped weights) on a split."""
     from touchgrasp.models import evaluate as ev
-    from touchgrasp.models.data import load_objects
+    from touchgrasp.models.data import load_bundle, load_objects
     from touchgrasp.models.train import load_checkpoint
 
     ck = load_checkpoint(checkpoint)
-    anns = None
-    if data is not None:
+    anns = views = None
+    if data is not None and str(data).endswith(".npz"):
+        anns, views = load_bundle(str(data), split, max_objects)
+    elif data is not None:
         anns = load_objects(str(data), split, max_objects)
     kind = ck["config"]["model"]["kind"]
     if kind == "grasp":
         rep = ev.evaluate_grasp(ck_path(checkpoint), split, observation=observation, seg_checkpoint=seg, device=device,
-                                seed=seed, annotations=anns, max_objects=max_objects, quiet=quiet)
+                                seed=seed, annotations=anns, views=views, max_objects=max_objects, quiet=quiet)
     else:
         rep = ev.evaluate_seg(ck_path(checkpoint), split, observation=observation, device=device, seed=seed,
-                              annotations=anns, max_objects=max_objects, quiet=quiet)
+                              annotations=anns, views=views, max_objects=max_objects, quiet=quiet)
     click.echo(ev.report_markdown([rep]), nl=False)
     if out:
         md, js = ev.write_reports([rep], out, overwrite=force)

@@ -12,7 +12,7 @@ from touchgrasp.cli._common import force_option, quiet_option
 @click.option("--config", "config", default=None, help="Config YAML path or bundled name (grasp, grasp_partial, grasp_pointnet2, seg, seg_category, ...).")
 @click.option("--quick", is_flag=True, help="The quick variant (tiny model, few objects, CPU < 2 min): grasp_quick, or <config>_quick.")
 @click.option("--out", "-o", type=click.Path(file_okay=False), default=None, help="Run folder (checkpoint.pt, metrics.csv). Default: runs/<config name>.")
-@click.option("--data", "data", type=click.Path(exists=True, file_okay=False), default=None, help="Folder of annotation USD files (with split.json) instead of the bundled dataset.")
+@click.option("--data", "data", type=click.Path(exists=True), default=None, help="Folder of annotation USD files (with split.json), or a cloud bundle .npz (python -m touchgrasp.models.data), instead of the bundled dataset.")
 @click.option("--seed", type=int, default=None, help="Random seed (default: the config's, 0).")
 @click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
 @click.option("--epochs", type=int, default=None, help="Override train.epochs.")

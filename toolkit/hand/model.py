@@ -18,10 +18,8 @@ Conventions
 from __future__ import annotations
 
 import functools
-import math
 from collections import deque
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -184,11 +182,12 @@ class _LinkPoints:
         # once into [B, N, 3]; no per-point rotation gather, no expanded copy of the points.
         B = rot.shape[0]
         C, _, P = local.shape
-        r = rot.index_select(1, self.chunk_link).transpose(0, 1).reshape(C, B * 3, 3)
+        # gathering along the leading dim of the link-major view yields [C, B, ...] contiguous
+        r = rot.transpose(0, 1).index_select(0, self.chunk_link).reshape(C, B * 3, 3)
         if pos is None:
             out = torch.bmm(r, local)
         else:
-            t = pos.index_select(1, self.chunk_link).transpose(0, 1).reshape(C, B * 3, 1)
+            t = pos.transpose(0, 1).index_select(0, self.chunk_link).reshape(C, B * 3, 1)
             out = torch.baddbmm(t, r, local)
         out = out.view(C, B, 3, P).permute(1, 0, 3, 2).reshape(B, C * P, 3)
         if self.valid is not None:

@@ -123,6 +123,7 @@ class CloudDataset(Dataset):
         seed: int = 0,
         samples_per_epoch: int = 0,
         area_vocab: list[str] | None = None,
+        views: dict | None = None,
     ):
         if not annotations:
             raise DataError("no objects to train or evaluate on")
@@ -143,9 +144,13 @@ class CloudDataset(Dataset):
             centre = 0.5 * (ann.vertices.min(0) + ann.vertices.max(0))
             oseed = self.seed * 1_000_003 + oi
             full = sample_surface(ann, _BANK_FACTOR * self.num_points, oseed)
-            views = []
+            obj_views = []
             if observation != "full":
-                views = [render_partial(ann, centre, oseed * 97 + v) for v in range(int(partial_views))]
+                if views is not None and ann.name in views:
+                    # pre-rendered (a cloud bundle): the machine need not have open3d
+                    obj_views = list(views[ann.name])[: int(partial_views)]
+                else:
+                    obj_views = [render_partial(ann, centre, oseed * 97 + v) for v in range(int(partial_views))]
             codes, areas = {}, {}
             for t in tasks:
                 task = ann.tasks[t]
@@ -155,7 +160,7 @@ class CloudDataset(Dataset):
                 )
                 areas[t] = ids[task.face_area(ann.num_faces)]
             cat = CATEGORIES.index(ann.category) if ann.category in CATEGORIES else 0
-            self.banks.append(ObjectBank(ann.name, ann, cat, centre, full, views, codes, areas))
+            self.banks.append(ObjectBank(ann.name, ann, cat, centre, full, obj_views, codes, areas))
             bi = len(self.banks) - 1
             self.items.extend((bi, t) for t in tasks)
         if not self.items:
@@ -258,5 +263,132 @@ def load_objects(source: str = "bundled", split: str = "train", max_objects: int
     return [dataset.load(p) for p in files]
 
 
+# ---------------------------------------------------------------------------------------------
+# cloud bundles: a split's meshes, areas and rendered views in one .npz, for machines without
+# USD or open3d (a GPU node)
+
+BUNDLE_FORMAT = "touchgrasp-cloud-bundle/1"
+
+
+def export_bundle(
+    path,
+    source: str = "bundled",
+    splits: tuple[str, ...] = ("train", "test"),
+    partial_views: int = 8,
+    view_points: int = 2048,
+    seed: int = 0,
+    overwrite: bool = False,
+    quiet: bool = True,
+) -> Path:
+    """Write the objects of ``splits`` (meshes, tasks, areas, codes) and ``partial_views``
+    rendered views per object (at most ``view_points`` points each, float16 points relative to
+    the object centre, int8 normals, face ids) to one compressed .npz."""
+    from tqdm import tqdm
+
+    from touchgrasp.io import atomic_path
+
+    arrays: dict[str, np.ndarray] = {"format": np.array(BUNDLE_FORMAT), "source": np.array(str(source))}
+    seen: dict[str, ObjectAnnotation] = {}
+    for split in splits:
+        anns = load_objects(source, split)
+        arrays[f"split/{split}"] = np.array([a.name for a in anns])
+        for a in anns:
+            seen.setdefault(a.name, a)
+    rng = np.random.default_rng(seed)
+    for oi, (name, ann) in enumerate(tqdm(sorted(seen.items()), desc="bundle", disable=quiet)):
+        p = f"obj/{name}/"
+        arrays[p + "vertices"] = ann.vertices.astype(np.float64)
+        arrays[p + "faces"] = ann.faces.astype(np.int32)
+        arrays[p + "meta"] = np.array([ann.category, ann.source, ann.license])
+        arrays[p + "tasks"] = np.array(list(ann.tasks))
+        for tname, t in ann.tasks.items():
+            arrays[p + f"task/{tname}/names"] = np.array([a.name for a in t.areas])
+            arrays[p + f"task/{tname}/codes"] = np.array([int(a.code) for a in t.areas], dtype=np.int64)
+            arrays[p + f"task/{tname}/face_area"] = t.face_area(ann.num_faces).astype(np.int16)
+        centre = 0.5 * (ann.vertices.min(0) + ann.vertices.max(0))
+        for v in range(int(partial_views)):
+            pts, nrm, face = render_partial(ann, centre, seed * 1_000_003 + oi * 97 + v)
+            if len(pts) > view_points:
+                keep = np.sort(rng.choice(len(pts), view_points, replace=False))
+                pts, nrm, face = pts[keep], nrm[keep], face[keep]
+            arrays[p + f"view{v}/points"] = (pts - centre).astype(np.float16)
+            arrays[p + f"view{v}/normals"] = np.round(nrm * 127).astype(np.int8)
+            arrays[p + f"view{v}/faces"] = face.astype(np.int32)
+    path = Path(path)
+    with atomic_path(path, overwrite=overwrite) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, **arrays)
+    return path
+
+
+def load_bundle(path, split: str, max_objects: int = 0) -> tuple[list[ObjectAnnotation], dict]:
+    """(annotations of ``split``, {object name: [(points, normals, faces) per view]})."""
+    from touchgrasp.codes import SemanticCode
+    from touchgrasp.dataset.annotation import Area
+
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: no such cloud bundle")
+    try:
+        z = np.load(path, allow_pickle=False)
+        fmt = str(z["format"])
+    except Exception as e:  # not an npz, or not ours
+        raise DataError(f"{path}: not a readable cloud bundle ({e})") from None
+    if fmt != BUNDLE_FORMAT:
+        raise DataError(f"{path}: format {fmt!r}, expected {BUNDLE_FORMAT}")
+    if split == "all":
+        names = sorted({str(n) for k in z.files if k.startswith("split/") for n in z[k]})
+    elif f"split/{split}" in z.files:
+        names = [str(n) for n in z[f"split/{split}"]]
+    else:
+        raise DataError(f"{path}: no split {split!r}; splits: {[k[6:] for k in z.files if k.startswith('split/')]}")
+    if max_objects:
+        names = names[: int(max_objects)]
+    anns, views = [], {}
+    for name in names:
+        p = f"obj/{name}/"
+        cat, source, lic = (str(x) for x in z[p + "meta"])
+        ann = ObjectAnnotation(name, cat, z[p + "vertices"], z[p + "faces"].astype(np.int64), source=source, license=lic)
+        for tname in z[p + "tasks"]:
+            q = p + f"task/{tname}/"
+            fa = z[q + "face_area"].astype(np.int64)
+            ann.add_task(str(tname), [Area(str(n), SemanticCode(int(c)), np.flatnonzero(fa == i))
+                                      for i, (n, c) in enumerate(zip(z[q + "names"], z[q + "codes"]))])
+        centre = 0.5 * (ann.vertices.min(0) + ann.vertices.max(0))
+        vs, v = [], 0
+        while p + f"view{v}/points" in z.files:
+            nrm = z[p + f"view{v}/normals"].astype(np.float64)
+            nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+            vs.append((z[p + f"view{v}/points"].astype(np.float64) + centre, nrm, z[p + f"view{v}/faces"].astype(np.int64)))
+            v += 1
+        anns.append(ann)
+        views[name] = vs
+    return anns, views
+
+
 def collate(items: list[dict]) -> dict:
     return {k: torch.stack([it[k] for it in items]) for k in items[0]}
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m touchgrasp.models.data OUT.npz [--views 8] [--points 2048]``: a cloud bundle."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description="Write a cloud bundle (meshes, areas, rendered views) of the dataset.")
+    ap.add_argument("out")
+    ap.add_argument("--source", default="bundled", help="bundled or a folder of annotation files with split.json")
+    ap.add_argument("--views", type=int, default=8)
+    ap.add_argument("--points", type=int, default=2048, help="points kept per rendered view")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--force", action="store_true")
+    a = ap.parse_args(argv)
+    try:
+        path = export_bundle(a.out, a.source, partial_views=a.views, view_points=a.points, seed=a.seed,
+                             overwrite=a.force, quiet=False)
+    except TouchgraspError as e:
+        raise SystemExit(f"error: {e}") from None
+    print(f"{path}: {path.stat().st_size / 2**20:.1f} MiB")
+
+
+if __name__ == "__main__":
+    main()

@@ -41,7 +41,7 @@ def _loader(dataset, batch_size):
         yield collate([dataset[i] for i in range(s, min(len(dataset), s + batch_size))])
 
 
-def _eval_dataset(ck: dict, split: str, observation: str | None, seed: int, annotations, max_objects: int):
+def _eval_dataset(ck: dict, split: str, observation: str | None, seed: int, annotations, max_objects: int, views=None):
     from touchgrasp.models.train import make_dataset
 
     cfg = json.loads(json.dumps(ck["config"]))
@@ -49,7 +49,9 @@ def _eval_dataset(ck: dict, split: str, observation: str | None, seed: int, anno
     cfg["data"]["max_objects"] = int(max_objects)
     if observation:
         cfg["data"]["observation"] = observation
-    ds = make_dataset(cfg, split, seed + 1, annotations, area_vocab=ck["meta"]["area_vocab"])
+    elif cfg["data"]["observation"] == "mixed":
+        cfg["data"]["observation"] = "full"  # a model trained on both is reported on each; full by default
+    ds = make_dataset(cfg, split, seed + 1, annotations, area_vocab=ck["meta"]["area_vocab"], views=views)
     ds.set_epoch(0)
     return ds, cfg
 
@@ -159,6 +161,7 @@ def evaluate_grasp(
     device: str = "cpu",
     seed: int = 0,
     annotations=None,
+    views=None,
     max_objects: int = 0,
     batch_size: int = 16,
     quiet: bool = False,
@@ -171,7 +174,7 @@ def evaluate_grasp(
     dev = pick_device(device)
     model, ck = model_from_checkpoint(checkpoint)
     model.to(dev)
-    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects)
+    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views)
     seg = None
     if seg_checkpoint is not None:
         seg, _ = model_from_checkpoint(seg_checkpoint)
@@ -211,13 +214,13 @@ def predicted_touch(seg, batch: dict) -> torch.Tensor:
 
 @torch.no_grad()
 def evaluate_seg(checkpoint, split: str = "test", *, observation=None, device="cpu", seed=0, annotations=None,
-                 max_objects: int = 0, batch_size: int = 16, quiet: bool = False) -> dict:
+                 views=None, max_objects: int = 0, batch_size: int = 16, quiet: bool = False) -> dict:
     from touchgrasp.models.train import model_from_checkpoint, pick_device
 
     dev = pick_device(device)
     model, ck = model_from_checkpoint(checkpoint)
     model.to(dev)
-    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects)
+    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views)
     A = len(ck["meta"]["area_vocab"])
     inter, union = np.zeros(A), np.zeros(A)
     correct = total = 0

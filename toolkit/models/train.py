@@ -202,18 +202,20 @@ def model_meta(cfg: dict, dataset) -> dict:
     return meta
 
 
-def make_dataset(cfg: dict, split: str, seed: int, annotations=None, area_vocab=None):
-    from touchgrasp.models.data import CloudDataset, load_objects
+def make_dataset(cfg: dict, split: str, seed: int, annotations=None, area_vocab=None, views=None):
+    from touchgrasp.models.data import CloudDataset, load_bundle, load_objects
 
     d = cfg["data"]
-    if annotations is None:
+    if annotations is None and str(d["source"]).endswith(".npz"):
+        annotations, views = load_bundle(d["source"], split, d["max_objects"])
+    elif annotations is None:
         annotations = load_objects(d["source"], split, d["max_objects"])
     elif d["max_objects"]:
         annotations = annotations[: d["max_objects"]]
     return CloudDataset(
         annotations, num_points=d["num_points"], observation=d["observation"],
         partial_views=d["partial_views"], rotate_z=d["rotate_z"], jitter=d["jitter"], seed=seed,
-        samples_per_epoch=d["samples_per_epoch"], area_vocab=area_vocab,
+        samples_per_epoch=d["samples_per_epoch"], area_vocab=area_vocab, views=views,
     )
 
 
@@ -423,6 +425,8 @@ def _fit_epochs(epochs, budget_s, elapsed_s, t_warm, steps_per_epoch, world, dev
 def data_version(cfg: dict) -> str:
     """The dataset the run read: the bundled annotations' version, or the folder given."""
     src = cfg["data"]["source"]
+    if str(src).endswith(".npz"):
+        return f"bundle:{Path(src).name}"
     if src != "bundled":
         return f"folder:{Path(src).name}"
     try:

@@ -240,26 +240,23 @@ def find_object(name: str, annotation: str = "", objects_dir: str | os.PathLike 
     ``objects_dir``. In ``objects_dir`` the names tried are ``name.usda|.usdc|.usd``, a folder
     ``name/`` (YCB layout) and ``name.obj|.stl|.ply|...``.
     """
-    tried: list[Path] = []
+    candidates: list[Path] = []
     if annotation:
         a = Path(annotation)
-        cands = [a] if a.is_absolute() else [a] + [Path(b) / a for b in (base, objects_dir) if b]
+        candidates.append(a)
+        if not a.is_absolute():
+            candidates += [Path(b) / a for b in (base, objects_dir) if b]
         if objects_dir:
-            cands.append(Path(objects_dir) / a.name)
-        for c in cands:
-            tried.append(c)
-            if c.exists():
-                return c
+            candidates.append(Path(objects_dir) / a.name)
     if objects_dir:
         d = Path(objects_dir)
-        for suffix in _USD_SUFFIXES:
-            tried.append(d / f"{name}{suffix}")
-        tried.append(d / name)
-        for suffix in _MESH_SUFFIXES:
-            tried.append(d / f"{name}{suffix}")
-        for c in tried[-(len(_USD_SUFFIXES) + 1 + len(_MESH_SUFFIXES)):]:
-            if c.exists():
-                return c
+        candidates += [d / f"{name}{suffix}" for suffix in _USD_SUFFIXES]
+        candidates.append(d / name)
+        candidates += [d / f"{name}{suffix}" for suffix in _MESH_SUFFIXES]
+    for c in candidates:
+        if c.exists():
+            return c
+    tried = candidates
     hint = "" if objects_dir else " (pass --objects DIR)"
     raise SimulationError(
         f"object {name!r}: not found{hint}; tried {', '.join(str(t) for t in tried) or 'nothing'}"

@@ -58,7 +58,7 @@ class SynthesisConfig:
     # Bound of the penetration query while optimising: deeper samples are ignored, which starts
     # at 2 cm off the surface never produce, and the query gets ~5x cheaper than unbounded.
     penetration_max_dist: float = 0.04
-    w_attraction: float = 1.0
+    w_attraction: float = 10.0
     w_repulsion: float = 0.02
     # Repulsion acts below this distance (the kernels' β): the metric's 5 mm, so neighbouring
     # phalanges of a part that must touch are not pushed off the area with it.
@@ -67,8 +67,8 @@ class SynthesisConfig:
     # Penetration starts at this fraction of its weight and reaches it at ``ramp_end``: early on
     # the parts must be free to reach their areas through the object, later the hand is pushed
     # out while attraction holds the parts on their areas.
-    penetration_start: float = 0.03
-    ramp_end: float = 0.7
+    penetration_start: float = 0.01
+    ramp_end: float = 0.6
     w_self: float = 10.0
     w_limits: float = 10.0
     w_fc: float = 1.0  # stable mode

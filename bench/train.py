@@ -88,18 +88,19 @@ def main() -> None:
     ap.add_argument("--train-steps", type=int, default=10)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--data", default="bundled", help="bundled, a folder of annotations, or a cloud bundle .npz")
     a = ap.parse_args()
     if a.threads:
         torch.set_num_threads(a.threads)
     dev = torch.device(a.device)
     machine = torch.cuda.get_device_name(dev) if dev.type == "cuda" else f"{torch.get_num_threads()}-thread {platform.machine()} CPU"
-    cfg = load_config(a.config, {"data": {"max_objects": a.objects}})
+    cfg = load_config(a.config, {"data": {"max_objects": a.objects, "source": a.data}})
     ds = make_dataset(cfg, "train", 0)
     tb = a.train_batch or int(cfg["train"]["batch_size"])
     print(f"# grasp network benchmark on {machine}; config {cfg['name']}, N={cfg['data']['num_points']} points, "
           f"K={cfg['model']['hypotheses']} hypotheses, torch {torch.__version__}")
     print("\n| training | batch | samples/s | ratio vs PointNet++ | peak GPU MiB |\n|---|---|---|---|---|")
-    cfg_pn = load_config("grasp_pointnet2", {"data": {"max_objects": a.objects, "num_points": cfg["data"]["num_points"]}})
+    cfg_pn = load_config("grasp_pointnet2", {"data": {"max_objects": a.objects, "num_points": cfg["data"]["num_points"], "source": a.data}})
     base, peak_b = train_rate(cfg_pn, ds, dev, a.train_steps, tb)
     rate, peak = train_rate(cfg, ds, dev, a.train_steps, tb)
     print(f"| PointNet++ (baseline) | {tb} | {base:.1f} | 1.00 | {peak_b:.0f} |")

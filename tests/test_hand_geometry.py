@@ -252,3 +252,41 @@ def test_collision_geometry_and_meshes(model, shapes):
     st = model.forward(model.named_pose("open")[None])
     tip = st.link_pose("mftip")[0, :3, 3].numpy()
     assert np.linalg.norm(mesh.vertices - tip, axis=1).min() < 0.01
+
+
+def test_primitives_are_sized_to_the_real_hand(shadow_urdf_reference, shapes):
+    """Surface samples of the reference hand's meshes lie on (phalanges) or inside (palm) the
+    shipped primitives, read back from the shipped URDF."""
+    import trimesh
+
+    ref = ET.parse(shadow_urdf_reference).getroot()
+    frames = {}  # link frames of the reference at q = 0, in the palm frame, for the metacarpal
+    for j in ref.findall("joint"):
+        if j.find("child").get("link") == "lfmetacarpal":
+            o = j.find("origin")
+            T = np.eye(4)
+            T[:3, :3] = _rpy(*[float(v) for v in o.get("rpy").split()])
+            T[:3, 3] = [float(v) for v in o.get("xyz").split()]
+            frames["lfmetacarpal"] = T
+    palm_shapes = list(shapes["palm"])
+    for kind, a, R, t in shapes["lfmetacarpal"]:
+        T = frames["lfmetacarpal"]
+        palm_shapes.append((kind, a, T[:3, :3] @ R, T[:3, :3] @ t + T[:3, 3]))
+    for link in ref.findall("link"):
+        name = link.get("name")
+        vis = [v for v in link.findall("visual") if v.find("geometry")[0].tag == "mesh"]
+        if name not in PART_LINK.values() or not vis:
+            continue
+        g, o = vis[0].find("geometry")[0], vis[0].find("origin")
+        mesh = trimesh.load(shadow_urdf_reference.parent / g.get("filename"), force="mesh")
+        pts, _ = trimesh.sample.sample_surface(mesh, 2000, seed=0)
+        pts = pts * np.array([float(v) for v in g.get("scale", "1 1 1").split()])
+        R = _rpy(*[float(v) for v in o.get("rpy", "0 0 0").split()]) if o is not None else np.eye(3)
+        t = np.array([float(v) for v in o.get("xyz", "0 0 0").split()]) if o is not None else np.zeros(3)
+        pts = pts @ R.T + t
+        if name == "palm":
+            d = _sdf(palm_shapes, pts)
+            assert (d > 2e-3).mean() < 0.05, name
+        else:
+            d = np.abs(_sdf(shapes[name], pts))
+            assert np.percentile(d, 90) < 3e-3, (name, np.percentile(d, 90))

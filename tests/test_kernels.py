@@ -26,7 +26,7 @@ def noisy_sphere(subdivisions=2, radius=R, noise=0.15, seed=0):
 
 
 def sample_points(vertices, faces, seed=0, n_random=150):
-    """Inside/outside random points, near vertices and edges (both sides), on faces."""
+    """Random points inside and outside, and points near vertices and edges on both sides."""
     rng = np.random.default_rng(seed)
     v, f = np.asarray(vertices), np.asarray(faces)
     lo, hi = v.min(0), v.max(0)

@@ -14,6 +14,7 @@ OBJECTS = ("005_tomato_soup_can", "003_cracker_box", "025_mug", "024_bowl")
 
 
 @pytest.mark.shared_assets
+@pytest.mark.slow
 @pytest.mark.parametrize("name", OBJECTS)
 def test_ycb_signed_distance_matches_brute_force(ycb_root, name):
     path = ycb_root / name / "mesh.obj"

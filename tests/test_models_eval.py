@@ -180,3 +180,35 @@ def test_seg_quick_training_and_metrics(tmp_path, objects):
     rep = evaluate_seg(tmp_path / "seg", "all", annotations=objects)
     m = rep["metrics"]
     assert 0 <= m["point_accuracy"] <= 1 and 0 <= m["area_miou"] <= 1 and 0 <= m["code_bit_accuracy"] <= 1
+
+
+def test_cloud_bundle_roundtrip(tmp_path, objects):
+    from touchgrasp.dataset import save
+    from touchgrasp.models.data import CloudDataset, export_bundle, load_bundle
+
+    folder = tmp_path / "objs"
+    for a in objects:
+        save(a, folder / f"{a.name}.usda")
+    path = export_bundle(tmp_path / "b.npz", str(folder), splits=("all",), partial_views=2, view_points=300)
+    with np.load(path, allow_pickle=False) as z:  # plain numpy reads it
+        assert z["obj/toy_box_0/view1/points"].shape[0] <= 300
+    anns, views = load_bundle(path, "all")
+    assert [a.name for a in anns] == sorted(a.name for a in objects)
+    for a in anns:
+        ref = next(o for o in objects if o.name == a.name)
+        np.testing.assert_array_equal(a.faces, ref.faces)
+        np.testing.assert_array_equal(a.face_codes("hold"), ref.face_codes("hold"))
+        assert len(views[a.name]) == 2
+        pts, nrm, face = views[a.name][0]
+        # every rendered point lies on the face it names (float16 storage: ~0.1 mm)
+        tri = ref.vertices[ref.faces[face]]
+        mesh = trimesh.Trimesh(ref.vertices, ref.faces, process=False)
+        d = trimesh.proximity.closest_point(mesh, pts)[1]
+        assert d.max() < 2e-4
+        np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-6)
+        # the camera-oriented estimated normals agree with the faces' normals (up to noise)
+        fn = mesh.face_normals[face]
+        assert np.median(np.abs((fn * nrm).sum(1))) > 0.9
+        assert tri.shape == (len(pts), 3, 3)
+    ds = CloudDataset(anns, num_points=64, observation="partial", partial_views=2, views=views)
+    assert ds[0]["points"].shape == (64, 3)

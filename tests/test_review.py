@@ -69,7 +69,7 @@ def review(tmp_path_factory):
 
 def test_entities_and_static_object(review):
     data, ann = review["data"], review["ann"]
-    for e in ("/object/areas/button", "/object/areas/body", "/legend", "/hand", "/hand/keypoints",
+    for e in ("/", "/object/areas/button", "/object/areas/body", "/legend", "/hand/keypoints",
               "/distances", "/contacts/points", "/contacts/normals", "/contacts/cones",
               "/metrics/qm", "/metrics/penetration_mm", "/metrics/sim/success", "/summary"):
         assert e in data, f"missing entity {e}; found {sorted(data)}"
@@ -81,6 +81,10 @@ def test_entities_and_static_object(review):
     assert str(CODE) in legend and "button" in legend
     links = [e for e in data if e.startswith("/hand/links/")]
     assert len(links) == len(set(p.link for p in review["model"].collision_geometry()))
+    (_, ctx), = data["/"]
+    classes = ctx["AnnotationContext:context"][0]
+    assert [c["class_id"] for c in classes] == list(range(16))
+    assert [c["class_description"]["info"]["label"] for c in classes] == list(PARTS)
     rr_blueprints = rc.RrdReader(review["path"]).blueprints()
     assert len(rr_blueprints) == 1
 

@@ -315,6 +315,16 @@ def test_export_scene_matches_hand_model(case, tmp_path):
         assert set(got) == set(model.link_names)
         for name, M in got.items():
             np.testing.assert_allclose(M, expected[i, model.link_index(name)], atol=2e-6, err_msg=name)
+    # The code's hand parts are labelled on their links.
+    from touchgrasp.codes import PARTS
+
+    parts = {}
+    for prim in st.Traverse():
+        labels = prim.GetAttribute("semantics:labels:part")
+        if prim.GetAttribute("touchgrasp:link") and labels and labels.Get():
+            parts[prim.GetName()] = list(labels.Get())[0]
+    assert set(parts.values()) == set(PARTS)
+    assert parts["ffdistal"] == "index_distal" and parts["thproximal"] == "thumb_proximal"
     # Geometry: one prim per collision primitive of the model, on the right link.
     prims = model.collision_geometry()
     geoms = [p for p in st.Traverse() if p.GetName().startswith("geom_")]

@@ -4,7 +4,7 @@ Entity layout of a review recording (``touchgrasp review`` writes it; tests read
 
     /object/areas/<area>      Mesh3D, static: the faces of one functional area, in its colour
     /legend                   TextDocument, static: area, colour, code text, the code in words
-    /hand                     AnnotationContext, static: the 16 hand parts (class ids = PARTS order)
+    /                         AnnotationContext, static: the 16 hand parts (class ids = PARTS order)
     /hand/links/<link>        Mesh3D static in the link frame + Transform3D per grasp
     /hand/keypoints           Points3D per grasp, class id = part index
     /distances                LineStrips3D per grasp: keypoint → nearest point of its area
@@ -254,7 +254,8 @@ def log_review(
     rec.log("legend", rr.TextDocument(legend_markdown(annotation, task.name, colors),
                                       media_type=rr.MediaType.MARKDOWN), static=True)
     pcol = part_colors()
-    rec.log("hand", rr.AnnotationContext([
+    # At the root, so both the keypoints and the distance lines take their part's colour.
+    rec.log("/", rr.AnnotationContext([
         rr.ClassDescription(info=rr.AnnotationInfo(id=k, label=p, color=tuple(int(c) for c in pcol[k])))
         for k, p in enumerate(PARTS)
     ]), static=True)

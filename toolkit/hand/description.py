@@ -134,7 +134,7 @@ _TH_DISTAL = (0.0095, 0.006, 0.0255)
 # Little-finger metacarpal: a box aligned with the palm, on the palm's ulnar edge; the link
 # frame is turned by -0.9599 rad about y (LFJ5's axis runs along the metacarpal), so the box
 # carries the opposite turn.
-_LF_META_BOX_IN_PALM = ((-0.032, 0.0, 0.0575), (0.020, 0.022, 0.065))
+_LF_META_BOX_IN_PALM = ((-0.032, 0.0, 0.0555), (0.020, 0.022, 0.069))
 _LF_META_ORIGIN = (-0.033, 0.0, 0.02071)
 _LF_META_ANGLE = 0.9599
 
@@ -188,10 +188,10 @@ def _build() -> HandDescription:
             Primitive("box", (0.066, 0.031, 0.058), (0.0026, 0.0, 0.016)),
         )),
         LinkSpec("palm", 0.3, (0.0, 0.0, 0.035), (3.581e-4, 5.287e-4, 1.91e-4), (
-            # main plate, between the knuckles and the heel
-            Primitive("box", (0.064, 0.022, 0.080), (0.010, 0.0, 0.050)),
+            # main plate, from the heel to under the knuckles
+            Primitive("box", (0.064, 0.022, 0.087), (0.010, 0.0, 0.0535)),
             # heel above the wrist
-            Primitive("box", (0.079, 0.040, 0.026), (0.0025, -0.002, -0.002)),
+            Primitive("box", (0.082, 0.039, 0.035), (0.001, -0.0035, 0.0025)),
             # thenar pad below the thumb base
             Primitive("box", (0.030, 0.012, 0.036), (0.018, -0.016, 0.022)),
         )),

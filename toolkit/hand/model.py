@@ -640,14 +640,10 @@ class HandModel:
             T = T.expand(B, 3)
         if T.shape[-1] != 3:
             raise HandModelError(f"T is [B, 3], found {tuple(T.shape)}")
-        q_ext = torch.cat((q_full, q_full.new_zeros(B, 1)), dim=-1)
-        ang = q_ext[:, self._joint_col]  # [B, L-1]
-        root_R = torch.matmul(R, self._root_R)
-        root_t = torch.matmul(R, self._root_t) + T
-        if torch.is_grad_enabled() and (ang.requires_grad or root_R.requires_grad or root_t.requires_grad):
-            rot, pos = _TreeFK.apply(ang, root_R, root_t, self)
+        if torch.is_grad_enabled() and (q_full.requires_grad or R.requires_grad or T.requires_grad):
+            rot, pos = _TreeFK.apply(q_full, R, T, self)
         else:
-            rot, pos = _tree_fk(self, ang, root_R, root_t)[:2]
+            rot, pos = _tree_fk(self, q_full, R, T)[:2]
         return HandState(self, q_full, rot, pos)
 
     __call__ = forward
@@ -693,20 +689,25 @@ class HandModel:
         )
 
 
-def _tree_fk(model: HandModel, ang, root_R, root_t):
-    """Link rotations [B, L, 3, 3] and positions [B, L, 3], level by level; also the local
-    joint rotations [B, L-1, 3, 3] (the backward pass needs them)."""
-    B, L = ang.shape[0], model.num_links
+def _tree_fk(model: HandModel, q_full, R, T):
+    """Link rotations [B, L, 3, 3] and positions [B, L, 3], level by level; also what the
+    backward pass needs: the joint angle of every non-root link [B, L-1] and the local joint
+    rotations [B, L-1, 3, 3]."""
+    B, L = q_full.shape[0], model.num_links
+    # fixed joints read a constant zero column appended to q
+    ang = torch.cat((q_full, q_full.new_zeros(B, 1)), dim=-1).index_select(1, model._joint_col)
     s, c1 = torch.sin(ang)[..., None, None], (1 - torch.cos(ang))[..., None, None]
     local = model._A + s * model._Bm + c1 * model._Cm
     rot = ang.new_empty(B, L, 3, 3)
     pos = ang.new_empty(B, L, 3)
-    rot[:, 0], pos[:, 0] = root_R, root_t
+    # the root link's pose: (R, T) is the base (palm) at zero wrist
+    rot[:, 0] = torch.matmul(R, model._root_R)
+    pos[:, 0] = torch.matmul(R, model._root_t) + T
     for s1, e1, _, par in model._levels:
         pR = rot.index_select(1, par)
         rot[:, s1:e1] = torch.matmul(pR, local[:, s1 - 1 : e1 - 1])
         pos[:, s1:e1] = torch.matmul(pR, model._origin_t[s1 - 1 : e1 - 1, :, None])[..., 0] + pos.index_select(1, par)
-    return rot, pos, local
+    return rot, pos, ang, local
 
 
 class _TreeFK(torch.autograd.Function):
@@ -715,9 +716,9 @@ class _TreeFK(torch.autograd.Function):
     forward (which matters for small batches and for GPU launch counts). First order only."""
 
     @staticmethod
-    def forward(ctx, ang, root_R, root_t, model):
+    def forward(ctx, q_full, R, T, model):
         with torch.no_grad():
-            rot, pos, local = _tree_fk(model, ang, root_R, root_t)
+            rot, pos, ang, local = _tree_fk(model, q_full, R, T)
         ctx.model = model
         ctx.save_for_backward(ang, rot, local)
         return rot, pos
@@ -738,10 +739,20 @@ class _TreeFK(torch.autograd.Function):
             g_parent = torch.matmul(gR, local[:, s1 - 1 : e1 - 1].transpose(-1, -2)) + gt[..., :, None] * o[:, None, :]
             g_rot.index_add_(1, par, g_parent)
             g_pos.index_add_(1, par, gt)
-        s, c = torch.sin(ang)[..., None, None], torch.cos(ang)[..., None, None]
-        # d local / d angle = cos(a) AK + sin(a) AK^2
-        g_ang = (g_local * (c * model._Bm + s * model._Cm)).sum((-1, -2))
-        return g_ang, g_rot[:, 0], g_pos[:, 0], None
+        g_q = g_R = g_T = None
+        if ctx.needs_input_grad[0]:
+            s, c = torch.sin(ang)[..., None, None], torch.cos(ang)[..., None, None]
+            # d local / d angle = cos(a) AK + sin(a) AK^2
+            g_ang = (g_local * (c * model._Bm + s * model._Cm)).sum((-1, -2))
+            B = ang.shape[0]
+            g_q = ang.new_zeros(B, 25).index_add_(1, model._joint_col, g_ang)[:, :24]
+        g_root_R, g_root_t = g_rot[:, 0], g_pos[:, 0]
+        if ctx.needs_input_grad[1]:
+            # root_R = R A0, root_t = R t0 + T
+            g_R = torch.matmul(g_root_R, model._root_R.T) + g_root_t[:, :, None] * model._root_t[None, None, :]
+        if ctx.needs_input_grad[2]:
+            g_T = g_root_t
+        return g_q, g_R, g_T, None
 
 
 def _apportion(total: int, weights: np.ndarray) -> np.ndarray:

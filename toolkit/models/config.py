@@ -36,7 +36,7 @@ DEFAULTS: dict = {
         "max_objects": 0,  # 0 = all objects of the split
         "num_points": 2048,
         "observation": "full",  # full | partial | mixed
-        "partial_views": 8,  # rendered viewpoints per object (cached)
+        "partial_views": 6,  # rendered viewpoints per object (built once per run, or read from a bundle)
         "rotate_z": True,
         "jitter": 0.002,  # metres, std of per-point noise
         "samples_per_epoch": 0,  # 0 = one sample per (object, task)

@@ -299,3 +299,51 @@ def write_reports(reports: list[dict], out: str | os.PathLike, overwrite: bool =
     write_text_atomic(md, report_markdown(reports), overwrite=overwrite)
     write_text_atomic(js, json.dumps(reports, indent=1) + "\n", overwrite=overwrite)
     return md, js
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m touchgrasp.models.evaluate --grasp RUN [--seg RUN] -o REPORT``: every table at once.
+
+    Grasp network on each split x observation with ground-truth codes; with ``--seg`` also the
+    segmentation network on each observation of the last split and the end-to-end rows (grasp
+    network fed the predicted codes). One REPORT.md and REPORT.json.
+    """
+    import argparse
+
+    from touchgrasp.errors import TouchgraspError
+
+    ap = argparse.ArgumentParser(description="Evaluate the grasp (and segmentation) networks; markdown + JSON.")
+    ap.add_argument("--grasp", required=True, help="grasp checkpoint, run folder or weights file")
+    ap.add_argument("--seg", default=None, help="segmentation checkpoint, run folder or weights file")
+    ap.add_argument("--splits", default="train,test")
+    ap.add_argument("--observations", default="full,partial")
+    ap.add_argument("--device", default="auto")
+    ap.add_argument("--max-objects", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("-o", "--out", required=True)
+    ap.add_argument("--force", action="store_true")
+    a = ap.parse_args(argv)
+    splits, obs = a.splits.split(","), a.observations.split(",")
+    reports = []
+    try:
+        for split in splits:
+            for o in obs:
+                reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
+                                              max_objects=a.max_objects, quiet=True))
+                print(report_markdown(reports[-1:]), flush=True)
+        if a.seg:
+            for o in obs:
+                reports.append(evaluate_seg(a.seg, splits[-1], observation=o, device=a.device, seed=a.seed,
+                                            max_objects=a.max_objects, quiet=True))
+                reports.append(evaluate_grasp(a.grasp, splits[-1], observation=o, seg_checkpoint=a.seg,
+                                              device=a.device, seed=a.seed, max_objects=a.max_objects, quiet=True))
+                print(report_markdown(reports[-2:]), flush=True)
+        md, js = write_reports(reports, a.out, overwrite=a.force)
+    except TouchgraspError as e:
+        raise SystemExit(f"error: {e}") from None
+    print(report_markdown(reports))
+    print(f"wrote {md} and {js}")
+
+
+if __name__ == "__main__":
+    main()

@@ -483,10 +483,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--epochs", type=int, default=None)
     ap.add_argument("--rerun", default=None)
+    ap.add_argument("--data", default=None, help="folder of annotations or a cloud bundle .npz")
     a = ap.parse_args(argv)
-    over = {"train": {"epochs": a.epochs}} if a.epochs else None
-    cfg = load_config(a.config, over)
+    over: dict = {}
+    if a.epochs:
+        over["train"] = {"epochs": a.epochs}
+    if a.data:
+        over["data"] = {"source": a.data}
     try:
+        cfg = load_config(a.config, over or None)
         r = train(cfg, a.out, seed=a.seed, device=a.device, resume=a.resume, force=a.force, quiet=a.quiet, rerun=a.rerun)
     except TouchgraspError as e:
         raise SystemExit(f"error: {e}") from None

@@ -54,7 +54,10 @@ class SynthesisConfig:
     # Starts are drawn this many times over and the lowest-loss ones kept: one forward pass
     # each, far cheaper than optimising a start that began inside the object or facing away.
     oversample: int = 1
-    num_surface_points: int = 256
+    num_surface_points: int = 512
+    # The hand is inflated by this much for the penetration term: sparse samples otherwise let
+    # the object poke through between them (the evaluation samples the hand more densely).
+    penetration_margin: float = 0.001
     # Bound of the penetration query while optimising: deeper samples are ignored, which starts
     # at 2 cm off the surface never produce, and the query gets ~5x cheaper than unbounded.
     penetration_max_dist: float = 0.04
@@ -263,7 +266,7 @@ def _losses(problem: _Problem, q_red, r6, T, contact_idx=None, progress: float =
                     penetration_max_dist=cfg.penetration_max_dist, beta=cfg.repulsion_beta)  # fmt: skip
     terms = semantic_losses(
         keypoints=st.keypoints, areas=problem.areas, sdf=problem.sdf,
-        surface_points=st.surface_points, q=q, q_lower=problem.lo, q_upper=problem.hi,
+        surface_points=st.surface_points + cfg.penetration_margin * st.surface_normals, q=q, q_lower=problem.lo, q_upper=problem.hi,
         sphere_centers=st.sphere_centers, sphere_radii=model.sphere_radii,
         sphere_pairs=model.self_collision_pairs, config=lc,
     )  # fmt: skip

@@ -52,6 +52,7 @@ class LinkSpec:
     com: tuple[float, float, float] = (0.0, 0.0, 0.0)
     inertia: tuple[float, float, float] = (0.0, 0.0, 0.0)
     shapes: list[Shape] = field(default_factory=list)
+    part: str | None = None  # the code part (touchgrasp.codes.PARTS) this link belongs to
 
 
 @dataclass
@@ -123,6 +124,7 @@ def tree_from_description(desc, joint_names=None) -> HandTree:
         order.append(name)
         stack[0:0] = children.get(name, [])
     index = {n: i for i, n in enumerate(order)}
+    link_part = {lk: part for part, lks in getattr(desc, "part_links", {}).items() for lk in lks}
     links = []
     for name in order:
         spec = by_name[name]
@@ -142,6 +144,7 @@ def tree_from_description(desc, joint_names=None) -> HandTree:
             com=tuple(spec.com),
             inertia=tuple(spec.inertia),
             shapes=[_primitive_shape(p) for p in spec.collision],
+            part=link_part.get(name),
         )
         links.append(link)
     actuated = [j.name for j in desc.joints if not j.fixed]

@@ -10,7 +10,9 @@ Stage layout (metersPerUnit 1, upAxis Z, ``timeCodesPerSecond`` = ``fps``)::
     /World/Hand              Xform; per variant: touchgrasp:graspIndex, touchgrasp:code,
                              touchgrasp:codeText, touchgrasp:metric:<name> (double; a
                              report's ``sim/<key>`` as touchgrasp:metric:sim:<key>)
-    /World/Hand/<root>/...   one Xform per link, nested as the kinematic tree; each has
+    /World/Hand/<root>/...   one Xform per link, nested as the kinematic tree (touchgrasp:link,
+                             touchgrasp:joint, and for the 16 code parts touchgrasp:part with a
+                             LabelsAPI ``part`` label); each has
                              xformOp:translate + xformOp:orient, time-sampled per variant
                              (approach → close, see touchgrasp.usd.keyframes), and its
                              geometry as children named ``geom_<k>`` (Capsule/Sphere/Cube/Mesh)
@@ -166,7 +168,7 @@ def build_stage(
     ``link_poses_at(q [N,J], R [N,3,3], T [N,3]) -> [N,L,4,4]`` poses the hand's links (in
     ``tree.links`` order) in the object frame; the exporter calls it once per keyframe.
     """
-    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdSemantics, Vt
 
     from touchgrasp.dataset import store
 
@@ -210,6 +212,10 @@ def build_stage(
         x.GetPrim().CreateAttribute("touchgrasp:link", Sdf.ValueTypeNames.String, custom=True).Set(link.name)
         if link.joint:
             x.GetPrim().CreateAttribute("touchgrasp:joint", Sdf.ValueTypeNames.String, custom=True).Set(link.joint)
+        if link.part:
+            # The hand part of the code (index_distal, palm, ...), as USD-aware tools read labels.
+            x.GetPrim().CreateAttribute("touchgrasp:part", Sdf.ValueTypeNames.String, custom=True).Set(link.part)
+            UsdSemantics.LabelsAPI.Apply(x.GetPrim(), "part").CreateLabelsAttr().Set(Vt.TokenArray([link.part]))
         t_op = x.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble)
         o_op = x.AddOrientOp(UsdGeom.XformOp.PrecisionDouble)
         ops.append((t_op.GetAttr().GetName(), o_op.GetAttr().GetName()))

@@ -40,15 +40,15 @@
       <inertia ixx="0.0003581" ixy="0" ixz="0" iyy="0.0005287" iyz="0" izz="0.000191" />
     </inertial>
     <collision>
-      <origin xyz="0.01 0 0.05" rpy="0 0 0" />
+      <origin xyz="0.01 0 0.0535" rpy="0 0 0" />
       <geometry>
-        <box size="0.064 0.022 0.08" />
+        <box size="0.064 0.022 0.087" />
       </geometry>
     </collision>
     <collision>
-      <origin xyz="0.0025 -0.002 -0.002" rpy="0 0 0" />
+      <origin xyz="0.001 -0.0035 0.0025" rpy="0 0 0" />
       <geometry>
-        <box size="0.079 0.04 0.026" />
+        <box size="0.082 0.039 0.035" />
       </geometry>
     </collision>
     <collision>
@@ -86,9 +86,9 @@
       <inertia ixx="1.45e-05" ixy="0" ixz="0" iyy="1.638e-05" iyz="0" izz="4.272e-06" />
     </inertial>
     <collision>
-      <origin xyz="0.03070954957 0 0.02028367978" rpy="0 0.9599 0" />
+      <origin xyz="0.02907128115 0 0.01913647597" rpy="0 0.9599 0" />
       <geometry>
-        <box size="0.02 0.022 0.065" />
+        <box size="0.02 0.022 0.069" />
       </geometry>
     </collision>
   </link>

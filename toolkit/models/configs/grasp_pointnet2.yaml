@@ -9,7 +9,7 @@ model:
 data:
   num_points: 2048
   observation: mixed
-  partial_views: 8
+  partial_views: 6
   samples_per_epoch: 2048
   workers: 4
 train:

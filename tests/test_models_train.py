@@ -157,3 +157,40 @@ def test_time_budget_cuts_planned_epochs_and_resume_keeps_them(tmp_path, objects
     assert ck["planned_epochs"] == 1 and len(r.history) == 1
     again = train(cfg, tmp_path / "t", annotations=objects, quiet=True, device="cpu", resume=True)
     assert len(again.history) == 1
+
+
+def test_stage1_regression_is_distance_to_nearest_stable_grasp(tmp_path, objects, setup):
+    from touchgrasp.grasps import GraspSet
+    from touchgrasp.hand.description import JOINT_NAMES
+    from touchgrasp.models.losses import GraspObjective, to_mesh_frame
+    from touchgrasp.models.rotation import rotation_about_z
+
+    cfg, ds, meta, _, batch = setup
+    rng = np.random.default_rng(0)
+    stable = {}
+    for a in objects:
+        S = 3
+        q = rng.uniform(0, 0.5, (S, 24)).astype(np.float32)
+        R = rotation_about_z(torch.tensor(rng.uniform(0, 6, S))).numpy()
+        T = rng.normal(scale=0.05, size=(S, 3))
+        GraspSet(a.name, "hold", 0, list(JOINT_NAMES), q, R, T).save(tmp_path / f"{a.name}.npz")
+        stable[a.name] = (q[:, 2:], R, T)
+    obj = GraspObjective(ds, cfg["loss"], "cpu", stable_grasps=str(tmp_path))
+    obj.stage = 1
+    torch.manual_seed(0)
+    model = build_model(cfg, meta)
+    with torch.no_grad():
+        out = obj.predict(model, batch)
+        terms = obj(out, batch)
+        Rm, Tm = to_mesh_frame(out["R"], out["T"], batch["rotation_z"], batch["centre"])
+    for b in range(batch["points"].shape[0]):
+        qs, Rs, Ts = stable[ds.banks[int(batch["object_index"][b])].name]
+        for k in range(out["q"].shape[1]):
+            d = [np.mean((out["q"][b, k].numpy() - qs[s]) ** 2) + 10 * np.linalg.norm(Tm[b, k].numpy() - Ts[s])
+                 + np.sum((Rm[b, k].numpy() - Rs[s]) ** 2) for s in range(len(qs))]
+            assert float(terms["regression"][b, k]) == pytest.approx(min(d), rel=1e-4)
+    # a stage-1 run logs the term, stage 2 drops it
+    cfg1 = tiny_cfg(epochs=2, stage1_epochs=1, stable_grasps=str(tmp_path))
+    r = train(cfg1, tmp_path / "run", annotations=objects, quiet=True, device="cpu")
+    assert r.history[0]["stage"] == 1 and "loss/regression" in r.history[0]
+    assert r.history[1]["stage"] == 2 and "loss/regression" not in r.history[1]

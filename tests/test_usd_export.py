@@ -396,3 +396,28 @@ def test_cli_export_usd(case, tmp_path):
     r = CliRunner().invoke(cli, short + ["--force"])
     assert r.exit_code == 2 and "1 grasps in the report" in r.output
     assert CliRunner().invoke(cli, ["export-usd", "--help"]).exit_code == 0
+
+
+def test_finger_only_set_with_squeeze(tmp_path):
+    """22 finger joints (wrist held at 0) and a squeeze key at 2.5 s, with the default hand."""
+    import torch
+
+    from touchgrasp.hand import FINGER_JOINT_NAMES, HandModel
+
+    rng = np.random.default_rng(11)
+    model = HandModel.shadow(dtype=torch.float64)
+    lo, hi = model.lower.numpy(), model.upper.numpy()
+    n = 2
+    q = rng.uniform(lo, hi, (n, 22))
+    gs = GraspSet("test_box", "press", CODE, list(FINGER_JOINT_NAMES), q, _random_rotations(n, rng),
+                  rng.normal(size=(n, 3)) * 0.05, q_squeeze=np.clip(q + 0.1, lo, hi))
+    out = export_scene(tmp_path / "s.usda", gs, _box_annotation(), fps=10.0)
+    st = Usd.Stage.Open(str(out))
+    assert st.GetTimeCodesPerSecond() == 10.0 and st.GetEndTimeCode() == 25.0
+    vset = st.GetDefaultPrim().GetVariantSets().GetVariantSet("grasp")
+    ref = reference_fk(gs.q_squeeze.astype(float), gs.R.astype(float), gs.T.astype(float), FINGER_JOINT_NAMES)
+    for i in range(n):
+        vset.SetVariantSelection(f"g{i:03d}")
+        got = _link_world(st, 25.0)
+        for name in ("thdistal", "rfdistal", "palm", "wrist"):
+            np.testing.assert_allclose(got[name], ref[name][i], atol=2e-6, err_msg=name)

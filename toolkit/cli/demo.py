@@ -181,6 +181,28 @@ def stage_review(out: Path, grasps, ann, force: bool, quiet: bool):
     return (path, contacts), f"{len(grasps)} grasps -> {path.name}"
 
 
+def grasp_table(grasps, report, best: int) -> list[str]:
+    """One line per grasp: the simulation's verdict next to the grasp file's own metrics."""
+    def fmt(v, spec=".3f"):
+        if v is None or (isinstance(v, float) and not np.isfinite(v)):
+            return "-"
+        if isinstance(v, bool):
+            return "yes" if v else "no"
+        return format(float(v), spec)
+
+    own = [k for k in ("doc_cm", "qm", "penetration_mm", "code_satisfaction", "loss_total") if k in grasps.metrics]
+    head = f"{'grasp':>5} {'success':>7} {'eps_sim':>8} {'pen_mm':>7} {'code_sat':>8}"
+    head += "".join(f" {k:>12}" for k in own)
+    lines = [head]
+    entries = report["grasps"] if report is not None else [{} for _ in range(len(grasps))]
+    for i, g in enumerate(entries):
+        row = (f"{i:>5} {fmt(g.get('success')) if 'success' in g else '-':>7} {fmt(g.get('epsilon_sim')):>8} "
+               f"{fmt(g.get('penetration_mm'), '.1f'):>7} {fmt(g.get('code_satisfaction'), '.2f'):>8}")
+        row += "".join(f" {fmt(grasps.metrics[k][i]):>12}" for k in own)
+        lines.append(row + ("   <- picture" if i == best else ""))
+    return lines
+
+
 def best_index(grasps, report) -> int:
     """The first (best-ranked) grasp that succeeded in simulation, else the first."""
     if report is not None:
@@ -266,6 +288,10 @@ def command(out_dir, object_name, task, num, planner, steps, seed, force, quiet)
     stages.run("picture", stage_picture, out, ann, task, grasps, best,
                None if contacts is None else contacts[best], force)
 
+    if grasps is not None:
+        click.echo("")
+        for line in grasp_table(grasps, report, best):
+            click.echo(line)
     click.echo("")
     click.echo(f"{'stage':<10} {'seconds':>8}  result")
     for name, note, secs in stages.rows:

@@ -49,8 +49,12 @@ class SynthesisConfig:
     noise_q: float = 0.01  # Langevin noise at step 0, annealed to 0 at ``anneal_end``
     noise_T: float = 0.0005
     anneal_end: float = 0.6
-    restarts: tuple[float, ...] = (0.25, 0.5)  # fractions of the run
+    # Restarts of the worst ``restart_fraction`` at these fractions of the run: the first from
+    # fresh starts (exploration), the later ones from jittered copies of the best (exploitation).
+    restarts: tuple[float, ...] = (0.2, 0.4, 0.6)
     restart_fraction: float = 0.25
+    clone_jitter_q: float = 0.05
+    clone_jitter_T: float = 0.003
     # Starts are drawn this many times over and the lowest-loss ones kept: one forward pass
     # each, far cheaper than optimising a start that began inside the object or facing away.
     oversample: int = 1
@@ -344,11 +348,21 @@ def optimise(problem: _Problem, n: int, seed: int, progress: bool = False) -> Sy
                 T.add_(torch.randn(T.shape, generator=gen, dtype=dt).to(dev) * cfg.noise_T * scale)
             q_red.copy_(torch.maximum(torch.minimum(q_red, hi_red), lo_red))
             if step in restart_steps:
-                worst = torch.argsort(total.detach(), descending=True)[: int(cfg.restart_fraction * n)]
-                if len(worst):
-                    wi = worst.cpu().numpy()
-                    q1, R1, T1, c1 = sample_starts(problem, len(wi), rng, choice)
-                    nq, nr, nt = tensors(q1, R1, T1)
+                k = int(cfg.restart_fraction * n)
+                order = torch.argsort(total.detach(), descending=True)
+                worst = order[:k]
+                if k:
+                    if step == min(restart_steps):
+                        q1, R1, T1, c1 = sample_starts(problem, k, rng, choice)
+                        nq, nr, nt = tensors(q1, R1, T1)
+                    else:
+                        best = order.flip(0)[:k]
+                        nq = q_red[best] + torch.as_tensor(
+                            rng.normal(scale=cfg.clone_jitter_q, size=(k, q_red.shape[1])), dtype=dt, device=dev)
+                        nr = r6[best].clone()
+                        nt = T[best] + torch.as_tensor(
+                            rng.normal(scale=cfg.clone_jitter_T, size=(k, 3)), dtype=dt, device=dev)
+                        c1 = None if contact_idx is None else contact_idx[best].cpu().numpy()
                     q_red[worst], r6[worst], T[worst] = nq, nr, nt
                     for p in (q_red, r6, T):
                         st = opt.state.get(p, {})

@@ -107,6 +107,19 @@ def _primitive_shape(prim) -> Shape:
     raise TouchgraspError(f"unknown collision primitive {prim.kind!r} in the hand description")
 
 
+def _link_primitive_shape(prim) -> Shape:
+    """A ``touchgrasp.hand.geometry.LinkPrimitive`` (kind, size, 4x4 transform) as a Shape."""
+    pose = np.asarray(prim.transform, dtype=np.float64)
+    size = [float(v) for v in prim.size]
+    if prim.kind == "box":
+        return Shape("box", pose, half_extents=tuple(0.5 * v for v in size))
+    if prim.kind == "sphere":
+        return Shape("sphere", pose, radius=size[0])
+    if prim.kind in ("capsule", "cylinder"):
+        return Shape(prim.kind, pose, radius=size[0], length=size[1])
+    raise TouchgraspError(f"unknown collision primitive {prim.kind!r} on link {prim.link!r}")
+
+
 def tree_from_description(desc, joint_names=None) -> HandTree:
     """The tree of a ``touchgrasp.hand.description.HandDescription`` (primitive geometry)."""
     child_joint = {j.child: j for j in desc.joints}
@@ -191,11 +204,19 @@ def replace_with_urdf_meshes(tree: HandTree, urdf: str | os.PathLike) -> HandTre
 
 
 def hand_tree(hand=None, meshes: str | os.PathLike | None = None) -> HandTree:
-    """The tree of a HandModel (its description and joint order); ``meshes``: a URDF or its folder."""
+    """The tree of a HandModel: kinematics from its description, geometry from its
+    ``collision_geometry()`` (the shipped primitives, also for a model read from a URDF);
+    ``meshes``: a URDF (or its folder) whose visual meshes replace them."""
     from touchgrasp.hand.description import SHADOW_HAND
 
     desc = getattr(hand, "description", None) or SHADOW_HAND
     tree = tree_from_description(desc)
+    if hand is not None and hasattr(hand, "collision_geometry"):
+        by_link: dict[str, list[Shape]] = {}
+        for prim in hand.collision_geometry():
+            by_link.setdefault(prim.link, []).append(_link_primitive_shape(prim))
+        for link in tree.links:
+            link.shapes = by_link.get(link.name, [])
     if meshes is not None:
         tree = replace_with_urdf_meshes(tree, meshes)
     return tree

@@ -105,6 +105,10 @@ def run(device: str, batch_sizes, dtype, repeats_time):
 
         if dev.type == "cuda":
             torch.cuda.reset_peak_memory_stats(dev)
+        with torch.no_grad():  # both sides must agree before their times mean anything
+            rot, pos = pkh.forward(q, R6, T)
+            gap = (model.forward(q, R6, T).surface_points - model._surface.points(rot, pos)).abs().max().item()
+        print(f"  B={B:6d} max |touchgrasp - pytorch-kinematics| over surface points: {gap:.2e} m", flush=True)
         for points in (False, True):
             for backward in (False, True):
                 a, b = time_pair(ours(points, backward), theirs(points, backward), dev, repeats_time)

@@ -96,6 +96,7 @@ def test_review_carries_the_report(demo):
                 if name.startswith("Scalars:"):
                     for k, v in zip(idx, rb.column(name).to_pylist()):
                         rows.setdefault(chunk.entity_path, {})[k] = v[0]
+    assert "/analytic_contacts" in {c.entity_path for c in rc.RrdReader(out / "review.rrd").stream()}
     got = rows["/metrics/sim/success"]
     assert [got[i] for i in (0, 1)] == [float(g["success"]) for g in report["grasps"]]
     z = np.load(out / "grasps.npz", allow_pickle=False)

@@ -298,3 +298,15 @@ def test_coupling_matches_mjcf_tendons(shared_assets):
         joints = frozenset(j.get("joint").removeprefix("rh_") for j in fixed.findall("joint"))
         pairs.add(joints)
     assert pairs == {frozenset(p) for p in COUPLED_JOINTS}
+
+
+def test_gpu_matrix_product_path(monkeypatch, model64):
+    """The broadcast 3x3 product used on GPUs gives the same poses and exact gradients."""
+    from touchgrasp.hand import model as model_module
+
+    q = model64.random_q(3, seed=14).clone().requires_grad_(True)
+    R6 = torch.randn(3, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(4)).requires_grad_(True)
+    expect = model64.forward(q, R6).link_poses.detach()
+    monkeypatch.setattr(model_module, "_mm", lambda a, b: (a[..., :, :, None] * b[..., None, :, :]).sum(-2))
+    assert torch.allclose(model64.forward(q, R6).link_poses, expect, atol=1e-12)
+    assert torch.autograd.gradcheck(lambda q, R6: model64.forward(q, R6).keypoints, (q, R6), eps=1e-6, atol=1e-6)

@@ -94,8 +94,12 @@ def test_doc_and_penetration_against_trimesh(objects):
 def test_eval_report_markdown_and_json(run, objects, tmp_path):
     from touchgrasp.models.evaluate import evaluate_grasp, write_reports
 
-    rep = evaluate_grasp(run, "all", annotations=objects, quiet=True)
+    rep = evaluate_grasp(run, "all", annotations=objects, quiet=True, grasps_out=tmp_path / "gs")
     m = rep["metrics"]
+    files = sorted((tmp_path / "gs").glob("*.npz"))
+    assert [f.name for f in files] == sorted(f"{a.name}__hold.npz" for a in objects)
+    with np.load(files[0], allow_pickle=False) as z:
+        assert z["q"].shape == (3, 22) and z["metric/doc_cm"].shape == (3,)
     assert m["grasps"] == len(objects) * 3
     assert 0 <= m["qm_pos"] <= 1 and m["mean_doc_cm"] > 0 and 0 <= m["code_satisfaction"] <= 1
     md, js = write_reports([rep], tmp_path / "report")
@@ -212,3 +216,49 @@ def test_cloud_bundle_roundtrip(tmp_path, objects):
         assert tri.shape == (len(pts), 3, 3)
     ds = CloudDataset(anns, num_points=64, observation="partial", partial_views=2, views=views)
     assert ds[0]["points"].shape == (64, 3)
+
+
+def test_refinement_lowers_the_loss_it_optimises(run, objects):
+    from touchgrasp.models.data import CloudDataset, collate
+    from touchgrasp.models.losses import GraspObjective
+    from touchgrasp.models.refine import refine_grasps
+    from touchgrasp.models.train import load_checkpoint, model_from_checkpoint
+
+    model, ck = model_from_checkpoint(run)
+    ds = CloudDataset(objects, num_points=128, seed=0, area_vocab=ck["meta"]["area_vocab"])
+    obj = GraspObjective(ds, ck["config"]["loss"], "cpu")
+    batch = collate([ds[i] for i in range(len(ds))])
+    with torch.no_grad():
+        out = model(batch["points"], batch["normals"], batch["touch"])
+        before = obj(out, batch)["total"]
+    ref = refine_grasps(obj, batch, out, steps=15)
+    with torch.no_grad():
+        after = obj(ref, batch)["total"]
+    assert float(after.mean()) < float(before.mean())
+    lo, hi = torch.tensor(ck["meta"]["q_lower"]), torch.tensor(ck["meta"]["q_upper"])
+    assert torch.all(ref["q"] >= lo - 1e-6) and torch.all(ref["q"] <= hi + 1e-6)
+
+
+def test_train_cli_on_a_folder_then_resume(tmp_path, objects):
+    from touchgrasp.dataset import save
+
+    folder = tmp_path / "objs"
+    for a in objects:
+        save(a, folder / f"{a.name}.usda")
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(
+        "name: tiny\nmodel: {backbone_args: {widths: [8, 16], first_dl: 0.015, max_neighbors: 8}, hypotheses: 2, hidden: 16}\n"
+        "data: {num_points: 96, samples_per_epoch: 2}\ntrain: {epochs: 2, batch_size: 2, warmup_epochs: 0}\n"
+    )
+    out = tmp_path / "run"
+    args = ["train", "--config", str(cfg), "--data", str(folder), "--out", str(out), "--device", "cpu", "--quiet"]
+    r = CliRunner().invoke(cli, args + ["--epochs", "1"])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(cli, args + ["--epochs", "1"])
+    assert r.exit_code == 2 and "--resume" in r.output
+    # the run was made with epochs=1: resuming with another config is refused, with the same one is a no-op
+    r = CliRunner().invoke(cli, args + ["--resume"])
+    assert r.exit_code == 2 and "another config" in r.output
+    r = CliRunner().invoke(cli, args + ["--epochs", "1", "--resume"])
+    assert r.exit_code == 0, r.output
+    assert len((out / "metrics.csv").read_text().splitlines()) == 2

@@ -46,9 +46,10 @@ def test_six_contacts_on_unit_sphere_converge_to_analytic_value():
     target = 0.5 * np.sqrt(2.0 / 3.0)  # μ·√(2/3)
     values = {e: epsilon(AXES, -AXES, mu=0.5, num_edges=e) for e in (4, 8, 16, 32)}
     # Linearised cones are inscribed in the true cones: ε can only grow with the edge count
-    # (16 and 32 edges contain the 8 and 16 edge cones) and never pass the limit.
-    assert values[8] <= values[16] + 1e-12 <= values[32] + 2e-12
-    assert all(v <= target + 1e-9 for v in values.values())
+    # (16 and 32 edges contain the 8 and 16 edge cones) and never pass the limit; large
+    # wrench sets are joggled by qhull, which moves ε by ~1e-8.
+    assert values[8] <= values[16] + 1e-7 <= values[32] + 2e-7
+    assert all(v <= target + 1e-7 for v in values.values())
     assert values[4] < values[8]
     assert values[32] == pytest.approx(target, rel=0.01)
 

@@ -212,3 +212,56 @@ def test_cli_review(review, tmp_path):
     r = CliRunner().invoke(cli, ["review", str(tmp_path / "g.npz"), "--objects", str(tmp_path / "objs")])
     assert r.exit_code == 2 and "--spawn" in r.output
     assert CliRunner().invoke(cli, ["review", "--help"]).exit_code == 0
+
+
+def test_official_meshes_in_review(review, tmp_path, shadow_urdf_reference):
+    import trimesh
+
+    from touchgrasp.hand.urdf import read_urdf
+
+    gs, ann, model = review["gs"], review["ann"], review["model"]
+    posed = pose_hand(gs.subset([0]), model, meshes=shadow_urdf_reference)
+    _, visuals = read_urdf(shadow_urdf_reference)
+    vis = [v for v in visuals if v["link"] == "thdistal"]
+    expected = sum(len(trimesh.load(v["filename"], force="mesh", process=False).faces) for v in vis)
+    assert len(posed.link_meshes["thdistal"][1]) == expected
+    out = write_review(tmp_path / "m.rrd", gs.subset([0]), ann, hand=posed)
+    (_, row), = [r for r in _read(out)["/hand/links/thdistal"] if r[0] is None]
+    assert len(row["Mesh3D:triangle_indices"]) == expected
+
+
+def test_grasp_without_contacts_clears_the_previous(review, tmp_path):
+    gs, ann, contacts = review["gs"], review["ann"], review["contacts"]
+    empty = Contacts(np.zeros((0, 3)), np.zeros((0, 3)))
+    out = write_review(tmp_path / "c.rrd", gs, ann, contacts=[contacts[0], empty, None], friction_cones=True)
+    data = _read(out)
+    assert [i for i, _ in data["/contacts/points"]] == [0]
+    clears = data["/contacts"]
+    assert [i for i, _ in clears] == [1, 2]
+    assert all(row["Clear:is_recursive"] == [True] for _, row in clears)
+
+
+def test_analytic_contacts_lie_on_the_surface(review, tmp_path):
+    import trimesh
+
+    from touchgrasp.viewers.review import analytic_contacts
+
+    gs, ann, model = review["gs"], review["ann"], review["model"]
+    # Move every hand so that its palm keypoint sits 2 mm off the box's +y face (y = 0.02).
+    st = model.forward(torch.as_tensor(gs.q[:1], dtype=torch.float64), torch.as_tensor(gs.R[:1], dtype=torch.float64),
+                       torch.as_tensor(gs.T[:1], dtype=torch.float64))
+    palm_kp = st.keypoints[0, PARTS.index("palm")].numpy()
+    T = gs.T.astype(np.float64).copy()
+    T[:, 1] += (0.02 + 0.002) - palm_kp[1]
+    moved = GraspSet(gs.object, gs.task, gs.code, gs.joint_names, gs.q, gs.R, T)
+    found = analytic_contacts(moved, ann, model)
+    assert len(found) == 3 and len(found[0].points) > 0
+    mesh = trimesh.Trimesh(ann.vertices, ann.faces, process=False)
+    _, dist, _ = trimesh.proximity.closest_point(mesh, found[0].points)
+    assert dist.max() < 1e-4
+    out = write_review(tmp_path / "a.rrd", moved, ann, hand=pose_hand(moved, model), analytic=found)
+    (i, row), *_ = _read(out)["/analytic_contacts"]
+    assert i == 0
+    np.testing.assert_allclose(np.array(row["Points3D:positions"]), found[0].points, atol=1e-6)
+    assert row["Points3D:class_ids"] == [int(p) for p in found[0].parts]
+    assert PARTS.index("palm") in row["Points3D:class_ids"]

@@ -421,3 +421,45 @@ def test_finger_only_set_with_squeeze(tmp_path):
         got = _link_world(st, 25.0)
         for name in ("thdistal", "rfdistal", "palm", "wrist"):
             np.testing.assert_allclose(got[name], ref[name][i], atol=2e-6, err_msg=name)
+
+
+def test_read_report_fields(case, tmp_path):
+    import json
+
+    from touchgrasp.usd.inputs import read_report
+
+    gs = case[0]
+    entries = [
+        {"index": 0, "success": True, "epsilon_sim": 0.02, "wrong_contact_parts": ["palm", "index_distal"],
+         "contacts": [{"point": [0, 0, 0.08], "normal": [0, 0, -1], "link": "ffdistal"}]},
+        {"index": 1, "success": False, "error": "PhysX failed on this grasp"},
+        {"index": 2, "success": False, "epsilon_sim": -1.0, "wrong_contact_parts": [],
+         "contacts": {"points": [[0, 0.025, 0], [0, -0.025, 0]], "normals": [[0, -1, 0], [0, 1, 0]]}},
+    ]
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps({"schema": "x", "grasps": entries}))
+    contacts, metrics, notes = read_report(path, gs)
+    assert contacts[1] is None and contacts[0].links == ["ffdistal"] and contacts[2].links is None
+    np.testing.assert_allclose(contacts[2].normals, [[0, -1, 0], [0, 1, 0]])
+    np.testing.assert_array_equal(metrics["sim/success"], [1.0, 0.0, 0.0])
+    assert metrics["sim/epsilon_sim"][0] == 0.02 and np.isnan(metrics["sim/epsilon_sim"][1])
+    np.testing.assert_array_equal(metrics["sim/num_wrong_contact_parts"][[0, 2]], [2.0, 0.0])
+    assert "sim/index" not in metrics
+    assert notes[0]["wrong_contact_parts"] == "palm, index_distal" and "PhysX" in notes[1]["error"]
+    for bad, msg in (("not json", "not a JSON report"), (json.dumps({"grasps": 3}), "'grasps' list"),
+                     (json.dumps({"grasps": [{"contacts": [{"point": [0, 0]}]}] * 3}), "malformed contacts")):
+        path.write_text(bad)
+        with pytest.raises(TouchgraspError, match=msg):
+            read_report(path, gs)
+
+
+def test_report_without_contact_positions(case, tmp_path):
+    import json
+
+    from touchgrasp.usd.inputs import read_report
+
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps({"grasps": [{"index": i, "success": False, "num_contacts": 3} for i in range(3)]}))
+    contacts, metrics, _ = read_report(path, case[0])
+    assert contacts is None
+    np.testing.assert_array_equal(metrics["sim/num_contacts"], [3.0, 3.0, 3.0])

@@ -26,6 +26,17 @@ def _face_normals(tri: np.ndarray) -> np.ndarray:
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
+def profile_views(palm_pose: np.ndarray, elevation: float = 20.0) -> tuple[tuple[float, float], ...]:
+    """Two views from either side of the palm's plane, so the fingers wrapping the object show
+    in profile rather than hidden behind the back of the hand (palmar side = the palm's -y)."""
+    n = -np.asarray(palm_pose, dtype=np.float64)[:3, 1]
+    side = np.cross(n, [0.0, 0.0, 1.0])
+    if np.linalg.norm(side[:2]) < 1e-6:  # palm facing straight up or down: any side will do
+        side = np.array([1.0, 0.0, 0.0])
+    az = float(np.degrees(np.arctan2(side[1], side[0])))
+    return ((elevation, az), (elevation, az + 180.0))
+
+
 def render_grasp(
     path: str | os.PathLike,
     annotation,
@@ -35,10 +46,11 @@ def render_grasp(
     title: str = "",
     *,
     size_px: tuple[int, int] = (1200, 600),
+    views: tuple[tuple[float, float], ...] = ((20, -60), (15, 30)),
     overwrite: bool = False,
 ) -> Path:
     """Write a PNG of ``annotation`` (areas of ``task`` coloured) and the posed ``hand_mesh``
-    ((V, F) in the object frame)."""
+    ((V, F) in the object frame), one panel per ``(elevation, azimuth)`` view in degrees."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -66,8 +78,8 @@ def render_grasp(
     fig = Figure(figsize=(size_px[0] / dpi, size_px[1] / dpi), dpi=dpi)
     FigureCanvasAgg(fig)
     normals = _face_normals(tri)
-    for k, (elev, azim) in enumerate(((20, -60), (15, 30))):
-        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+    for k, (elev, azim) in enumerate(views):
+        ax = fig.add_subplot(1, len(views), k + 1, projection="3d")
         view = np.array([np.cos(np.radians(elev)) * np.cos(np.radians(azim)),
                          np.cos(np.radians(elev)) * np.sin(np.radians(azim)), np.sin(np.radians(elev))])
         coll = Poly3DCollection(tri, facecolors=_shade(rgb, normals, view), edgecolors="none", linewidths=0)

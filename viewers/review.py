@@ -11,6 +11,9 @@ Entity layout of a review recording (``touchgrasp review`` writes it; tests read
     /contacts/points          Points3D per grasp (from the simulation report)
     /contacts/normals         Arrows3D per grasp
     /contacts/cones           LineStrips3D per grasp, only with ``friction_cones=True``
+    /analytic_contacts        Points3D per grasp, when given ``analytic`` contacts: the quality
+                              check's contacts (hand geometry within 5 mm of the surface,
+                              touchgrasp.quality.contacts), class id = the touching part
     /metrics/<name>           Scalars per grasp (``sim/<key>`` of a report under /metrics/sim/)
     /summary                  TextDocument per grasp: the code in words, pass/fail per criterion
 
@@ -26,7 +29,7 @@ from typing import Sequence
 
 import numpy as np
 
-from touchgrasp.codes import PARTS, SemanticCode
+from touchgrasp.codes import PARTS
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.grasps import GraspSet
 from touchgrasp.io import check_writable
@@ -110,23 +113,38 @@ def judge(metrics: dict[str, float], criteria: Sequence[Criterion] = CRITERIA) -
             for c in criteria if c.metric in metrics]
 
 
-def nearest_area_points(annotation, task: str | None, keypoints: np.ndarray) -> list[tuple[int, str, np.ndarray, float]]:
-    """For one grasp: (part index, area name, nearest point of the area, distance) per
-    code-assigned part of every functional area of the task (the seed's DoC pairs)."""
-    import trimesh
+class AreaDistances:
+    """Nearest points of a task's functional areas to the parts their codes assign.
 
-    out = []
-    for area in annotation.task(task).areas:
-        if area.code.is_empty:
-            continue
-        parts = [PARTS.index(p) for p in area.code.parts]
-        if not parts:
-            continue
-        sub = trimesh.Trimesh(annotation.vertices, annotation.faces[area.faces], process=False)
-        pts, dist, _ = trimesh.proximity.closest_point(sub, keypoints[parts])
-        for k, p, d in zip(parts, pts, dist):
-            out.append((k, area.name, np.asarray(p, dtype=np.float64), float(d)))
-    return out
+    One submesh per area is built once (its spatial index is cached on it), so a review of many
+    grasps queries without rebuilding.
+    """
+
+    def __init__(self, annotation, task: str | None) -> None:
+        import trimesh
+
+        self.areas = []
+        for area in annotation.task(task).areas:
+            parts = [PARTS.index(p) for p in area.code.parts]
+            if parts:
+                sub = trimesh.Trimesh(annotation.vertices, annotation.faces[area.faces], process=False)
+                self.areas.append((area.name, parts, sub))
+
+    def __call__(self, keypoints: np.ndarray) -> list[tuple[int, str, np.ndarray, float]]:
+        """(part index, area name, nearest point of the area, distance) per code-assigned part
+        of every functional area (the seed's DoC pairs), for one grasp's [16,3] keypoints."""
+        import trimesh
+
+        out = []
+        for name, parts, sub in self.areas:
+            pts, dist, _ = trimesh.proximity.closest_point(sub, keypoints[parts])
+            out += [(k, name, np.asarray(p, dtype=np.float64), float(d)) for k, p, d in zip(parts, pts, dist)]
+        return out
+
+
+def nearest_area_points(annotation, task: str | None, keypoints: np.ndarray) -> list[tuple[int, str, np.ndarray, float]]:
+    """:class:`AreaDistances` for one grasp."""
+    return AreaDistances(annotation, task)(keypoints)
 
 
 def summary_markdown(grasps: GraspSet, index: int, metrics: dict[str, float],
@@ -184,9 +202,10 @@ def friction_cone_lines(point: np.ndarray, normal: np.ndarray, mu: float, length
     return strips
 
 
-def pose_hand(grasps: GraspSet, hand=None) -> PosedHand:
+def pose_hand(grasps: GraspSet, hand=None, meshes=None) -> PosedHand:
     """The hand of every grasp posed by ``HandModel.forward`` (default: the shipped Shadow Hand
-    with the joints the set has), with its collision geometry as link-frame meshes."""
+    with the joints the set has), with its collision geometry as link-frame meshes, or the
+    visual meshes of the Shadow Hand URDF ``meshes`` (a file or its folder)."""
     import torch
 
     from touchgrasp.usd.hand_tree import default_hand
@@ -197,14 +216,48 @@ def pose_hand(grasps: GraspSet, hand=None) -> PosedHand:
     if absent:
         raise TouchgraspError(f"grasp set of {grasps.object!r} has no values for joints {absent}")
     q = grasps.q[:, [names.index(j) for j in model.joint_names]]
-    dtype = getattr(model, "dtype", torch.float64)
+    kw = {"dtype": getattr(model, "dtype", torch.float64), "device": getattr(model, "device", "cpu")}
     with torch.no_grad():
-        st = model.forward(torch.as_tensor(q, dtype=dtype), torch.as_tensor(grasps.R, dtype=dtype),
-                           torch.as_tensor(grasps.T, dtype=dtype))
+        st = model.forward(torch.as_tensor(q, **kw), torch.as_tensor(grasps.R, **kw),
+                           torch.as_tensor(grasps.T, **kw))
         poses = st.link_poses.double().cpu().numpy()
         keypoints = st.keypoints.double().cpu().numpy()
-    meshes = {k: (np.asarray(m.vertices), np.asarray(m.faces)) for k, m in model.link_meshes().items()}
-    return PosedHand(list(model.link_names), poses, keypoints, meshes)
+    if meshes is None:
+        link_meshes = {k: (np.asarray(m.vertices), np.asarray(m.faces)) for k, m in model.link_meshes().items()}
+    else:
+        from touchgrasp.usd.hand_tree import hand_tree
+
+        link_meshes = {}
+        for link in hand_tree(model, meshes=meshes).links:
+            Vs, Fs, off = [], [], 0
+            for shape in link.shapes:
+                if shape.kind != "mesh":
+                    continue
+                M = shape.pose
+                Vs.append(shape.vertices @ M[:3, :3].T + M[:3, 3])
+                Fs.append(shape.faces + off)
+                off += len(shape.vertices)
+            if Vs:
+                link_meshes[link.name] = (np.concatenate(Vs), np.concatenate(Fs))
+        for k, m in model.link_meshes().items():  # links the URDF draws nothing for
+            link_meshes.setdefault(k, (np.asarray(m.vertices), np.asarray(m.faces)))
+    return PosedHand(list(model.link_names), poses, keypoints, link_meshes)
+
+
+def analytic_contacts(grasps: GraspSet, annotation, hand=None) -> list:
+    """The evaluation protocol's contacts of every grasp (touchgrasp.quality.contacts:
+    hand geometry within 5 mm of the surface): points on the object, inward normals, parts."""
+    import torch
+
+    from touchgrasp.quality.contacts import hand_contacts, object_sdf
+    from touchgrasp.usd.hand_tree import default_hand
+
+    model = hand if hand is not None else default_hand(grasps.joint_names)
+    names = list(grasps.joint_names)
+    q = grasps.q[:, [names.index(j) for j in model.joint_names]]
+    sdf = object_sdf(annotation.vertices, annotation.faces, device=str(getattr(model, "device", "cpu")))
+    with torch.no_grad():
+        return hand_contacts(model, q, grasps.R, grasps.T, sdf)
 
 
 # ------------------------------------------------------------------------------------ writer
@@ -219,9 +272,13 @@ def log_review(
     notes: Sequence[dict[str, str]] | None = None,
     friction_cones: bool = False,
     mu: float = 0.5,
+    analytic: Sequence | None = None,
     progress: bool = False,
 ) -> None:
-    """Log a grasp-set review into an open ``rerun.RecordingStream`` (see the module docstring)."""
+    """Log a grasp-set review into an open ``rerun.RecordingStream`` (see the module docstring).
+
+    ``analytic``: per grasp the quality check's contacts (:func:`analytic_contacts`), drawn
+    under /analytic_contacts."""
     import rerun as rr
     import rerun.blueprint as rrb
 
@@ -272,6 +329,7 @@ def log_review(
                         static=True)
 
     # per grasp ----------------------------------------------------------------------------
+    distances = AreaDistances(annotation, task.name) if hand is not None else None
     iterator = range(n)
     if progress:
         from tqdm import tqdm
@@ -290,7 +348,7 @@ def log_review(
             kp = np.asarray(hand.keypoints[i], dtype=np.float64)
             rec.log("hand/keypoints", rr.Points3D(kp.astype(np.float32), class_ids=np.arange(len(PARTS)),
                                                   radii=0.004))
-            pairs = nearest_area_points(annotation, task.name, kp)
+            pairs = distances(kp)
             if pairs:
                 rec.log("distances", rr.LineStrips3D(
                     [np.stack([kp[k], p]).astype(np.float32) for k, _, p, _ in pairs],
@@ -308,8 +366,15 @@ def log_review(
                 rec.log("contacts/cones", rr.LineStrips3D([s.astype(np.float32) for s in strips],
                                                           colors=[255, 140, 0]))
         elif contacts is not None:
-            rec.log("contacts/points", rr.Clear(recursive=False))
-            rec.log("contacts/normals", rr.Clear(recursive=False))
+            # A grasp without contacts must not show the previous grasp's.
+            rec.log("contacts", rr.Clear(recursive=True))
+        if analytic is not None:
+            a = analytic[i]
+            if len(a.points):
+                rec.log("analytic_contacts", rr.Points3D(np.asarray(a.points, np.float32), radii=0.0025,
+                                                         class_ids=np.asarray(a.parts, np.uint16)))
+            else:
+                rec.log("analytic_contacts", rr.Clear(recursive=False))
         values = {k: float(v[i]) for k, v in all_metrics.items()}
         for k, v in values.items():
             rec.log("metrics/" + "/".join(rr.escape_entity_path_part(p) for p in k.split("/")),
@@ -321,7 +386,8 @@ def log_review(
     rec.send_blueprint(rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(name="grasp", origin="/",
-                              contents=["/object/**", "/hand/**", "/distances", "/contacts/**"]),
+                              contents=["/object/**", "/hand/**", "/distances", "/contacts/**",
+                                        "/analytic_contacts"]),
             rrb.Vertical(
                 rrb.TextDocumentView(name="summary", origin="/summary"),
                 rrb.TimeSeriesView(name="metrics", origin="/metrics"),

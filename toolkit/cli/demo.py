@@ -2,21 +2,23 @@
 
 Stages (each a call into the library; the output folder gets one file per stage):
 
-1. object    the bundled annotation of ``--object`` (or a procedural one of that category),
-             validated; OUT/object.usda
-2. grasps    the shipped network when its weights are present, else the optimiser;
-             OUT/grasps.npz
+1. object    the bundled annotation of ``--object`` (a name, or a category: its first bundled
+             object, else a procedural one), validated; OUT/object.usda
+2. grasps    the shipped network when its weights are present, else the optimiser
+             (``--planner`` chooses); OUT/grasps.npz
 3. evaluate  SAPIEN execution under the protocol of docs/evaluation.md; OUT/report.json
 4. export    OUT/scene.usda (every grasp a variant, approach → close)
 5. review    OUT/review.rrd (rerun)
 6. picture   OUT/best_grasp.png (matplotlib, offscreen)
 
-then a summary table. Defaults: the bundled electric drill ``electric_drill_000``, task ``use`` (index finger on the trigger,
-the other fingers and the palm around the handle), 8 grasps, seed 0.
+then two tables: one line per grasp (the simulation's verdict beside the grasp file's own
+metrics) and one per stage (seconds, result). Defaults: the bundled electric drill
+``electric_drill_000``, task ``use`` (index finger on the trigger, the other fingers and the
+palm around the handle), 8 grasps, seed 0. The stages are plain functions of this module,
+each a few calls into the library, so a script can run any of them on its own.
 """
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -116,7 +118,8 @@ def stage_grasps(out: Path, ann, task: str, num: int, seed: int, steps: int | No
 
         grasps = planners.make("network").plan(planners.Observation(annotation=ann, task=task), num=num, seed=seed)
     else:
-        from touchgrasp.synthesis.optimiser import synthesize
+        # Called directly rather than through the "optimise" planner: the demo shows its progress.
+        from touchgrasp.synthesis import synthesize
 
         grasps = synthesize(ann, task, num=num, seed=seed, steps=steps, progress=not quiet)
     grasps.annotation = "object.usda"
@@ -136,7 +139,7 @@ def _network_available() -> bool:
 
 
 def _planner_available() -> bool:
-    return _network_available() or _has("touchgrasp.synthesis.optimiser")
+    return _network_available() or _has("touchgrasp.synthesis")
 
 
 def stage_evaluate(out: Path, object_path: Path, grasps, seed: int, force: bool, quiet: bool):
@@ -172,12 +175,14 @@ def stage_export(out: Path, grasps, ann, force: bool, quiet: bool):
 def stage_review(out: Path, grasps, ann, force: bool, quiet: bool):
     from touchgrasp.usd.inputs import read_report
     from touchgrasp.viewers import pose_hand, write_review
+    from touchgrasp.viewers.review import analytic_contacts
 
     contacts = metrics = notes = None
     if (out / "report.json").is_file():
         contacts, metrics, notes = read_report(out / "report.json", grasps)
     path = write_review(out / "review.rrd", grasps, ann, hand=pose_hand(grasps), contacts=contacts,
-                        metrics=metrics, notes=notes, overwrite=force, progress=not quiet)
+                        metrics=metrics, notes=notes, analytic=analytic_contacts(grasps, ann),
+                        overwrite=force, progress=not quiet)
     return (path, contacts), f"{len(grasps)} grasps -> {path.name}"
 
 
@@ -213,9 +218,10 @@ def best_index(grasps, report) -> int:
 
 
 def stage_picture(out: Path, ann, task: str, grasps, index: int, contacts, force: bool):
-    from touchgrasp.viewers.picture import render_grasp
+    from touchgrasp.viewers.picture import profile_views, render_grasp
 
     hand_mesh = None
+    views = ((20, -60), (15, 30))
     title = f"{ann.name} / {task}"
     if grasps is not None:
         from touchgrasp.viewers.review import pose_hand
@@ -232,9 +238,10 @@ def stage_picture(out: Path, ann, task: str, grasps, index: int, contacts, force
             Fs.append(F + off)
             off += len(V)
         hand_mesh = (np.concatenate(Vs), np.concatenate(Fs))
+        views = profile_views(posed.link_poses[0, posed.link_names.index("palm")])
         title += f" — grasp {index}: {grasps.code}"
     path = render_grasp(out / "best_grasp.png", ann, task, hand_mesh,
-                        None if contacts is None else contacts.points, title, overwrite=force)
+                        None if contacts is None else contacts.points, title, views=views, overwrite=force)
     return path, str(path.name)
 
 
@@ -242,10 +249,10 @@ def stage_picture(out: Path, ann, task: str, grasps, index: int, contacts, force
 @click.command("demo")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @click.option("--object", "object_name", default=DEFAULT_OBJECT, show_default=True,
-              help="A bundled object's name, or a category (a procedural object is generated).")
+              help="A bundled object's name, or a category (its first bundled object, else a procedural one).")
 @click.option("--task", default=DEFAULT_TASK, show_default=True, help="Task of the object (its code drives the grasps).")
 @click.option("--num", default=DEFAULT_NUM, show_default=True, type=click.IntRange(1, 256), help="Grasps to make.")
-@click.option("--planner", type=click.Choice(["auto", "network", "optimiser"]), default="auto", show_default=True,
+@click.option("--planner", type=click.Choice(["auto", "network", "optimise"]), default="auto", show_default=True,
               help="auto: the shipped network when its weights are present, else the optimiser.")
 @click.option("--steps", type=click.IntRange(1, None), default=None,
               help="Optimiser steps (default: the optimiser's own; fewer is faster and rougher).")

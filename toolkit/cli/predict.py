@@ -14,16 +14,17 @@ from touchgrasp.cli._common import force_option, seed_option
 @click.option("--checkpoint", type=click.Path(exists=True), default=None, help="Grasp network (default: the shipped weights).")
 @click.option("--seg", "seg", type=click.Path(exists=True), default=None, help="Segmentation network: predict the codes from the bare cloud instead of reading the annotation's.")
 @click.option("--observation", type=click.Choice(["full", "partial"]), default="full", show_default=True)
+@click.option("--refine", type=int, default=0, show_default=True, help="Refine the network's grasps for N steps on the semantic losses.")
 @click.option("--device", default="auto", show_default=True)
 @seed_option
 @force_option
-def command(object_path, task, num, out, checkpoint, seg, observation, device, seed, force):
+def command(object_path, task, num, out, checkpoint, seg, observation, refine, device, seed, force):
     """Predict N grasps for OBJECT.usda and TASK; write them as a grasp set."""
     from touchgrasp.dataset import load
     from touchgrasp.models.predict import predict_grasps
 
     ann = load(object_path)
     gs = predict_grasps(ann, task, num, checkpoint=checkpoint, seg_checkpoint=seg, observation=observation,
-                        device=device, seed=seed, annotation_path=str(object_path))
+                        device=device, seed=seed, annotation_path=str(object_path), refine_steps=refine)
     gs.save(out, overwrite=force)
     click.echo(f"{out}: {len(gs)} grasps of {gs.object} / {gs.task} ({gs.method})")

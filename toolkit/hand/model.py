@@ -157,7 +157,8 @@ class _LinkPoints:
                 base = len(chunk_link) - 1
                 valid.extend(base * chunk + np.arange(len(part)))
         self.chunk_link = torch.as_tensor(np.asarray(chunk_link, dtype=np.int64))
-        self.pts = torch.as_tensor(np.asarray(chunk_pts).reshape(-1, chunk, 3).transpose(0, 2, 1).copy())
+        pts_h = np.concatenate((np.asarray(chunk_pts).reshape(-1, chunk, 3), np.ones((len(chunk_link), chunk, 1))), 2)
+        self.pts = torch.as_tensor(pts_h.transpose(0, 2, 1).copy())  # [C, 4, P] homogeneous
         self.nrm = (
             torch.as_tensor(np.asarray(chunk_nrm).reshape(-1, chunk, 3).transpose(0, 2, 1).copy())
             if nrm is not None
@@ -176,29 +177,26 @@ class _LinkPoints:
         new.valid = None if self.valid is None else self.valid.to(device)
         return new
 
-    def _apply(self, rot: torch.Tensor, local: torch.Tensor, pos: torch.Tensor | None) -> torch.Tensor:
-        # One GEMM per chunk with the batch folded into its rows: [C, B*3, 3] @ [C, 3, P]
-        # (+ the translation as a broadcast addend). The chunk-major result is then copied
-        # once into [B, N, 3]; no per-point rotation gather, no expanded copy of the points.
-        B = rot.shape[0]
+    def _apply(self, m: torch.Tensor, local: torch.Tensor) -> torch.Tensor:
+        # One GEMM per chunk with the batch folded into its rows: [C, B*3, k] @ [C, k, P], k = 4
+        # for points ([R | t] times homogeneous points, so the translation costs no extra pass)
+        # and 3 for normals. The chunk-major result is then copied once into [B, N, 3]; no
+        # per-point rotation gather, no expanded copy of the points.
+        B, k = m.shape[0], m.shape[-1]
         C, _, P = local.shape
-        # gathering along the leading dim of the link-major view yields [C, B, ...] contiguous
-        r = rot.transpose(0, 1).index_select(0, self.chunk_link).reshape(C, B * 3, 3)
-        if pos is None:
-            out = torch.bmm(r, local)
-        else:
-            t = pos.transpose(0, 1).index_select(0, self.chunk_link).reshape(C, B * 3, 1)
-            out = torch.baddbmm(t, r, local)
-        out = out.view(C, B, 3, P).permute(1, 0, 3, 2).reshape(B, C * P, 3)
+        # gathering along the leading dim of the link-major view yields [C, B, 3, k] contiguous
+        r = m.transpose(0, 1).index_select(0, self.chunk_link).reshape(C, B * 3, k)
+        out = torch.bmm(r, local).view(C, B, 3, P).permute(1, 0, 3, 2).reshape(B, C * P, 3)
         if self.valid is not None:
             out = out.index_select(1, self.valid)
         return out
 
     def points(self, rot, pos):
-        return self._apply(rot, self.pts, pos)
+        """[B, N, 3] from link rotations [B, L, 3, 3] and positions [B, L, 3]."""
+        return self._apply(torch.cat((rot, pos[..., None]), dim=-1), self.pts)
 
     def normals(self, rot):
-        return self._apply(rot, self.nrm, None)
+        return self._apply(rot, self.nrm)
 
 
 class HandState:
@@ -488,6 +486,17 @@ class HandModel:
         ]
         root = np.linalg.inv(ch.base_at_zero)
         self._root_R, self._root_t = t(root[:3, :3]), t(root[:3, 3])
+        # Leading tree levels without finger joints (forearm, wrist, palm): with the wrist at 0
+        # their poses are constants in the base frame, so a 22-joint call starts below them.
+        n_pre = 1
+        while n_pre < len(ch.levels) and all(
+            JOINT_NAMES[k] in JOINT_NAMES[:2] for k in ch.joint[slice(*ch.levels[n_pre])] if k >= 0
+        ):
+            n_pre += 1
+        self._n_prefix_levels = n_pre
+        self._prefix_end = ch.levels[n_pre - 1][1]
+        zero_rot, zero_pos = self._forward_np_zero()
+        self._prefix_R, self._prefix_t = t(zero_rot[: self._prefix_end]), t(zero_pos[: self._prefix_end])
         self._full_lower, self._full_upper = t(ch.lower), t(ch.upper)
         cols = list(range(24)) if self.wrist else list(range(2, 24))
         self._cols = torch.as_tensor(cols, device=dev)
@@ -640,10 +649,11 @@ class HandModel:
             T = T.expand(B, 3)
         if T.shape[-1] != 3:
             raise HandModelError(f"T is [B, 3], found {tuple(T.shape)}")
+        wrist_zero = q.shape[-1] == 22
         if torch.is_grad_enabled() and (q_full.requires_grad or R.requires_grad or T.requires_grad):
-            rot, pos = _TreeFK.apply(q_full, R, T, self)
+            rot, pos = _TreeFK.apply(q_full, R, T, self, wrist_zero)
         else:
-            rot, pos = _tree_fk(self, q_full, R, T)[:2]
+            rot, pos = _tree_fk(self, q_full, R, T, wrist_zero)[:2]
         return HandState(self, q_full, rot, pos)
 
     __call__ = forward
@@ -689,10 +699,11 @@ class HandModel:
         )
 
 
-def _tree_fk(model: HandModel, q_full, R, T):
+def _tree_fk(model: HandModel, q_full, R, T, wrist_zero: bool = False):
     """Link rotations [B, L, 3, 3] and positions [B, L, 3], level by level; also what the
     backward pass needs: the joint angle of every non-root link [B, L-1] and the local joint
-    rotations [B, L-1, 3, 3]."""
+    rotations [B, L-1, 3, 3]. ``wrist_zero``: the wrist joints are 0, so the leading levels
+    are constants in the base frame."""
     B, L = q_full.shape[0], model.num_links
     # fixed joints read a constant zero column appended to q
     ang = torch.cat((q_full, q_full.new_zeros(B, 1)), dim=-1).index_select(1, model._joint_col)
@@ -700,14 +711,24 @@ def _tree_fk(model: HandModel, q_full, R, T):
     local = model._A + s * model._Bm + c1 * model._Cm
     rot = ang.new_empty(B, L, 3, 3)
     pos = ang.new_empty(B, L, 3)
-    # the root link's pose: (R, T) is the base (palm) at zero wrist
+    for s1, e1, _, par in _levels_below(model, wrist_zero, rot, pos, R, T):
+        pR = rot.index_select(1, par)
+        rot[:, s1:e1] = _mm(pR, local[:, s1 - 1 : e1 - 1])
+        pos[:, s1:e1] = (pR * model._origin_t[s1 - 1 : e1 - 1, None, :]).sum(-1) + pos.index_select(1, par)
+    return rot, pos, ang, local
+
+
+def _levels_below(model: HandModel, wrist_zero: bool, rot, pos, R, T):
+    """Fill the poses of the leading levels from (R, T) (the base at zero wrist); return the
+    levels still to compute."""
+    if wrist_zero:
+        n = model._prefix_end
+        rot[:, :n] = torch.matmul(R[:, None], model._prefix_R)
+        pos[:, :n] = torch.matmul(R[:, None], model._prefix_t[..., None])[..., 0] + T[:, None]
+        return model._levels[model._n_prefix_levels - 1 :]
     rot[:, 0] = torch.matmul(R, model._root_R)
     pos[:, 0] = torch.matmul(R, model._root_t) + T
-    for s1, e1, _, par in model._levels:
-        pR = rot.index_select(1, par)
-        rot[:, s1:e1] = torch.matmul(pR, local[:, s1 - 1 : e1 - 1])
-        pos[:, s1:e1] = torch.matmul(pR, model._origin_t[s1 - 1 : e1 - 1, :, None])[..., 0] + pos.index_select(1, par)
-    return rot, pos, ang, local
+    return model._levels
 
 
 class _TreeFK(torch.autograd.Function):
@@ -716,10 +737,10 @@ class _TreeFK(torch.autograd.Function):
     forward (which matters for small batches and for GPU launch counts). First order only."""
 
     @staticmethod
-    def forward(ctx, q_full, R, T, model):
+    def forward(ctx, q_full, R, T, model, wrist_zero):
         with torch.no_grad():
-            rot, pos, ang, local = _tree_fk(model, q_full, R, T)
-        ctx.model = model
+            rot, pos, ang, local = _tree_fk(model, q_full, R, T, wrist_zero)
+        ctx.model, ctx.wrist_zero = model, wrist_zero
         ctx.save_for_backward(ang, rot, local)
         return rot, pos
 
@@ -730,13 +751,14 @@ class _TreeFK(torch.autograd.Function):
         model = ctx.model
         g_rot = torch.zeros_like(rot) if g_rot is None else g_rot.clone()
         g_pos = torch.zeros_like(rot[..., 0]) if g_pos is None else g_pos.clone()
-        g_local = torch.empty_like(local)
-        for s1, e1, _, par in reversed(model._levels):
+        g_local = torch.zeros_like(local)
+        levels = model._levels[model._n_prefix_levels - 1 :] if ctx.wrist_zero else model._levels
+        for s1, e1, _, par in reversed(levels):
             gR, gt = g_rot[:, s1:e1], g_pos[:, s1:e1].clone()  # gt is added into g_pos below
             pR = rot.index_select(1, par)
-            g_local[:, s1 - 1 : e1 - 1] = torch.matmul(pR.transpose(-1, -2), gR)
+            g_local[:, s1 - 1 : e1 - 1] = _mm(pR.transpose(-1, -2), gR)
             o = model._origin_t[s1 - 1 : e1 - 1]
-            g_parent = torch.matmul(gR, local[:, s1 - 1 : e1 - 1].transpose(-1, -2)) + gt[..., :, None] * o[:, None, :]
+            g_parent = _mm(gR, local[:, s1 - 1 : e1 - 1].transpose(-1, -2)) + gt[..., :, None] * o[:, None, :]
             g_rot.index_add_(1, par, g_parent)
             g_pos.index_add_(1, par, gt)
         g_q = g_R = g_T = None
@@ -746,13 +768,27 @@ class _TreeFK(torch.autograd.Function):
             g_ang = (g_local * (c * model._Bm + s * model._Cm)).sum((-1, -2))
             B = ang.shape[0]
             g_q = ang.new_zeros(B, 25).index_add_(1, model._joint_col, g_ang)[:, :24]
-        g_root_R, g_root_t = g_rot[:, 0], g_pos[:, 0]
-        if ctx.needs_input_grad[1]:
+        if ctx.wrist_zero:
+            n = model._prefix_end
+            # rot_k = R P_k, pos_k = R p_k + T for the leading links k
+            g_R = (torch.matmul(g_rot[:, :n], model._prefix_R.transpose(-1, -2))
+                   + g_pos[:, :n, :, None] * model._prefix_t[None, :, None, :]).sum(1)  # fmt: skip
+            g_T = g_pos[:, :n].sum(1)
+        else:
             # root_R = R A0, root_t = R t0 + T
-            g_R = torch.matmul(g_root_R, model._root_R.T) + g_root_t[:, :, None] * model._root_t[None, None, :]
-        if ctx.needs_input_grad[2]:
-            g_T = g_root_t
-        return g_q, g_R, g_T, None
+            g_R = torch.matmul(g_rot[:, 0], model._root_R.T) + g_pos[:, 0, :, None] * model._root_t[None, None, :]
+            g_T = g_pos[:, 0]
+        return g_q, (g_R if ctx.needs_input_grad[1] else None), (g_T if ctx.needs_input_grad[2] else None), None, None
+
+
+def _mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """a @ b for stacks of 3x3 matrices. On the GPU as one broadcast multiply and one sum:
+    batched GEMM kernels handle hundreds of thousands of 3x3 products poorly there (likely
+    most of the FK time measured at B = 65,536 on an H100). On the CPU the batched GEMM is
+    2-3x faster."""
+    if a.device.type == "cpu":
+        return torch.matmul(a, b)
+    return (a[..., :, :, None] * b[..., None, :, :]).sum(-2)
 
 
 def _apportion(total: int, weights: np.ndarray) -> np.ndarray:

@@ -12,8 +12,10 @@ Modules: backbones (KPConv with rigid kernel points and PointNet++ in plain torc
 (points + normals + 16 touch bits -> K x (22 joints, 6D rotation, translation)), seg_net (area
 class + 20-bit code per point), rotation (6D), data (full and rendered single-view clouds with
 codes), losses (semantic losses through touchgrasp.hand and touchgrasp.kernels), train (loop,
-checkpoints, resume, DDP), evaluate, predict (the ``network`` planner), weights (safetensors),
-config (YAML configs, bundled in configs/). docs/models.md has the details and the figures.
+checkpoints, resume, DDP), evaluate, refine (test-time refinement on the losses), predict (the
+``network`` planner), weights (safetensors), config (YAML configs, bundled in configs/). Cloud
+bundles (data.export_bundle / ``python -m touchgrasp.models.data``) carry meshes, areas and
+rendered views to machines without USD or open3d. docs/models.md has the details and the figures.
 """
 from __future__ import annotations
 

@@ -56,12 +56,19 @@ def _eval_dataset(ck: dict, split: str, observation: str | None, seed: int, anno
     return ds, cfg
 
 
-@torch.no_grad()
-def predict_batch(model, batch: dict, touch: torch.Tensor | None = None):
-    """K grasps per item in the annotation's mesh frame: q [B,K,22], R [B,K,3,3], T [B,K,3]."""
+def predict_batch(model, batch: dict, touch: torch.Tensor | None = None, refine=None):
+    """K grasps per item in the annotation's mesh frame: q [B,K,22], R [B,K,3,3], T [B,K,3].
+
+    ``refine`` = (objective, steps): refine the network's grasps on the semantic losses first.
+    """
     from touchgrasp.models.losses import to_mesh_frame
 
-    out = model(batch["points"], batch["normals"], batch["touch"] if touch is None else touch)
+    with torch.no_grad():
+        out = model(batch["points"], batch["normals"], batch["touch"] if touch is None else touch)
+    if refine is not None and refine[1] > 0:
+        from touchgrasp.models.refine import refine_grasps
+
+        out = refine_grasps(refine[0], batch, out, steps=refine[1])
     R, T = to_mesh_frame(out["R"].float(), out["T"].float(), batch["rotation_z"], batch["centre"])
     return out["q"].float(), R, T
 
@@ -165,8 +172,13 @@ def evaluate_grasp(
     max_objects: int = 0,
     batch_size: int = 16,
     quiet: bool = False,
+    refine_steps: int = 0,
+    grasps_out=None,
 ) -> dict:
-    """Table-1 metrics of a grasp checkpoint on a split (optionally with predicted codes)."""
+    """Table-1 metrics of a grasp checkpoint on a split (optionally with predicted codes, and
+    with ``refine_steps`` of test-time refinement on the losses). ``grasps_out``: a folder that
+    receives one grasp set per item, ``<object>__<task>.npz``, for the simulation toolkit
+    (``touchgrasp evaluate``) to measure SAPIEN success on."""
     from tqdm import tqdm
 
     from touchgrasp.models.train import model_from_checkpoint, pick_device
@@ -180,6 +192,11 @@ def evaluate_grasp(
         seg, _ = model_from_checkpoint(seg_checkpoint)
         seg.to(dev)
     scorer = GraspScorer(ds, dev)
+    refine = None
+    if refine_steps > 0:
+        from touchgrasp.models.losses import GraspObjective
+
+        refine = (GraspObjective(ds, ck["config"]["loss"], dev), int(refine_steps))
     per: dict[str, list] = {}
     div: list[dict] = []
     item = 0
@@ -188,21 +205,40 @@ def evaluate_grasp(
         touch = None
         if seg is not None:
             touch = predicted_touch(seg, batch)
-        q, R, T = predict_batch(model, batch, touch)
+        q, R, T = predict_batch(model, batch, touch, refine)
         for b in range(q.shape[0]):
             ii = int(batch["item_index"][b])
             m = scorer.score(ii, q[b], R[b], T[b])
             for k, v in m.items():
                 per.setdefault(k, []).append(v)
+            if grasps_out is not None:
+                _write_item_grasps(grasps_out, ds, ii, q[b], R[b], T[b], m, "network" + ("+seg" if seg is not None else "")
+                                   + (f"+refine{refine_steps}" if refine_steps else ""), seed)
             div.append(diversity(q[b].cpu(), R[b].cpu(), T[b].cpu()))
             item += 1
     summary = summarise(per)
     summary.update({f"diversity_{k}": float(np.mean([d[k] for d in div])) for k in div[0]})
     return {
         "checkpoint": str(checkpoint), "split": split, "observation": cfg["data"]["observation"],
-        "codes": "predicted" if seg is not None else "ground truth", "items": item,
+        "codes": ("predicted" if seg is not None else "ground truth") + (f" +refine {refine_steps}" if refine_steps else ""),
+        "items": item,
         "hypotheses": int(q.shape[1]), "config": ck["config"]["name"], "metrics": summary,
     }
+
+
+def _write_item_grasps(folder, ds, item: int, q, R, T, metrics: dict, method: str, seed: int) -> None:
+    from touchgrasp.grasps import GraspSet
+    from touchgrasp.hand.description import FINGER_JOINT_NAMES
+
+    bi, task = ds.items[item]
+    ann = ds.banks[bi].annotation
+    codes = ann.tasks[task].codes
+    gs = GraspSet(
+        object=ann.name, task=task, code=max(codes, key=lambda c: bin(int(c)).count("1")),
+        joint_names=list(FINGER_JOINT_NAMES), q=q.cpu().numpy(), R=R.cpu().numpy(), T=T.cpu().numpy(),
+        method=method, seed=seed, metrics={k: np.asarray(v, dtype=np.float64) for k, v in metrics.items()},
+    )
+    gs.save(Path(folder) / f"{ann.name}__{task}.npz", overwrite=True)
 
 
 @torch.no_grad()
@@ -319,6 +355,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--observations", default="full,partial")
     ap.add_argument("--device", default="auto")
     ap.add_argument("--max-objects", type=int, default=0)
+    ap.add_argument("--refine", type=int, default=0, help="also report the grasps after N refinement steps")
+    ap.add_argument("--grasps-out", default=None, help="write the test-split grasps (full clouds, ground-truth codes) as grasp sets here")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("-o", "--out", required=True)
     ap.add_argument("--force", action="store_true")
@@ -328,9 +366,14 @@ def main(argv: list[str] | None = None) -> None:
     try:
         for split in splits:
             for o in obs:
+                gout = a.grasps_out if (a.grasps_out and split == splits[-1] and o == obs[0]) else None
                 reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
-                                              max_objects=a.max_objects, quiet=True))
+                                              max_objects=a.max_objects, quiet=True, grasps_out=gout))
                 print(report_markdown(reports[-1:]), flush=True)
+                if a.refine:
+                    reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
+                                                  max_objects=a.max_objects, quiet=True, refine_steps=a.refine))
+                    print(report_markdown(reports[-1:]), flush=True)
         if a.seg:
             for o in obs:
                 reports.append(evaluate_seg(a.seg, splits[-1], observation=o, device=a.device, seed=a.seed,

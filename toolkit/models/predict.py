@@ -2,8 +2,9 @@
 
 The object's cloud (full, or a rendered single view) is fed with its task's codes (or with the
 codes a segmentation network predicts from the bare cloud) under several rotations about
-gravity; each pass gives the network's K hypotheses, mapped back to the object frame. The grasps
-are ranked by the semantic loss on the annotation (attraction, repulsion, self-collision,
+gravity; each pass gives the network's K hypotheses, mapped back to the object frame (with
+``refine_steps``, refined on the losses first: touchgrasp.models.refine). The grasps are ranked
+by the semantic loss on the annotation (attraction, repulsion, self-collision,
 penetration), best first; that loss and its terms are stored as metrics.
 """
 from __future__ import annotations
@@ -38,6 +39,7 @@ def predict_grasps(
     seed: int = 0,
     annotation_path: str = "",
     rank: bool = True,
+    refine_steps: int = 0,
 ) -> GraspSet:
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
@@ -71,12 +73,12 @@ def predict_grasps(
         items.append(ds[0])
     batch = {k: v.to(dev) for k, v in collate(items).items()}
     touch = predicted_touch(seg, batch) if seg is not None else None
-    q, R, T = predict_batch(model, batch, touch)
+    objective = GraspObjective(ds, ck["config"]["loss"], dev) if (rank or refine_steps) else None
+    q, R, T = predict_batch(model, batch, touch, (objective, int(refine_steps)) if refine_steps else None)
     q, R, T = q.reshape(-1, q.shape[-1]), R.reshape(-1, 3, 3), T.reshape(-1, 3)
     metrics: dict[str, np.ndarray] = {}
     order = np.arange(q.shape[0])
     if rank:
-        objective = GraspObjective(ds, ck["config"]["loss"], dev)
         b = {k: v[:1].expand(q.shape[0], *v.shape[1:]) for k, v in batch.items()}
         # grasps are already in the mesh frame: score them there (identity rotation, no centre)
         b["rotation_z"] = torch.eye(3, device=dev).expand(q.shape[0], 3, 3)
@@ -90,7 +92,8 @@ def predict_grasps(
         object=ann.name, task=t.name, code=max(t.codes, key=lambda c: bin(int(c)).count("1")),
         joint_names=list(FINGER_JOINT_NAMES), q=q.cpu().numpy()[order], R=R.cpu().numpy()[order],
         T=T.cpu().numpy()[order], annotation=annotation_path,
-        method="network" + ("+seg" if seg is not None else ""), seed=seed,
+        method="network" + ("+seg" if seg is not None else "") + (f"+refine{int(refine_steps)}" if refine_steps else ""),
+        seed=seed,
         metrics={k: v[order] for k, v in metrics.items()},
     )
 

@@ -30,7 +30,7 @@ from touchgrasp.errors import TouchgraspError
 WRENCH_DIM = 6
 # The exact L∞ hull grows roughly like (E+1)^K before pruning: beyond this it takes minutes.
 MAX_LINF_POINTS = 4000
-_JOGGLE_ABOVE = 256
+_JOGGLE_ABOVE = 64
 # Relative tolerances: a facet offset or an LP margin below these counts as "on the boundary".
 _STRICT_TOL = 1e-9
 _RANK_TOL = 1e-9
@@ -134,8 +134,9 @@ def _hull(points: np.ndarray):
     from scipy.spatial import ConvexHull, QhullError
 
     if len(points) > _JOGGLE_ABOVE:
-        # Dense cones put many wrenches on shared facets; qhull's exact merging then dominates
-        # (30 s for 6 contacts x 64 edges against 6 s joggled) while joggling moves ε by ~1e-9.
+        # Many wrenches put many on shared facets; qhull's exact merging then dominates (30 s
+        # for 6 contacts x 64 edges against 6 s joggled; 2x on hand grasps) while joggling
+        # moves ε by ~1e-8 relative.
         return ConvexHull(points, qhull_options="QJ")
     try:
         return ConvexHull(points)

@@ -5,7 +5,8 @@ Per grasp (``METRICS``, the keys of ``GraspSet.metrics`` and of a ``GraspReport`
 - ``doc_cm``: Mean DoC, mean over the parts the task's codes assign of the distance from the
   part's keypoint to the nearest area that assigns it (the seed's Table 1), centimetres.
 - ``qm``: Ferrari–Canny ε (L1, μ = 0.5, 8 edges, torque / object radius) of the contacts within
-  5 mm (``touchgrasp.quality.contacts``); −1 without force closure.
+  5 mm (``touchgrasp.quality.contacts``, the nearest candidate of each part); −1 without force
+  closure.
 - ``penetration_mm``: deepest hand surface sample inside the object.
 - ``self_penetration_mm``: deepest overlap of the hand's self-collision sphere pairs.
 - ``joint_violation_rad``: sum over joints of the distance outside the joint limits.
@@ -110,12 +111,17 @@ def grasp_metrics(
     device="cpu",
     chunk: int = 1024,
     sdf=None,
+    contacts_per_part: int = 1,
+    qm_for=None,
 ) -> dict[str, np.ndarray]:
     """Per-grasp metrics (``METRICS``) of B grasps on an ``ObjectAnnotation``'s task.
 
     ``task=None`` (or an object without tasks) evaluates only the code-free metrics; code
     metrics are then NaN. The hand model defaults to ``HandModel.shadow`` with as many joints
-    as ``q`` has columns.
+    as ``q`` has columns. ``contacts_per_part``: contacts kept per part for ``qm`` (the nearest;
+    the protocol's default 1 keeps the 6-D hull small: ~0.1 s per grasp). ``qm_for``: optional
+    [N] bool, the grasps whose ``qm`` to compute (the others get NaN), e.g. only those that
+    pass the cheaper checks.
     """
     from touchgrasp.hand import HandModel
 
@@ -143,9 +149,12 @@ def grasp_metrics(
             out["self_penetration_mm"][sl] = overlap.max(dim=1).values.cpu().numpy() * 1000.0 if len(pairs) else 0.0
             qs = q[sl].numpy()
             out["joint_violation_rad"][sl] = (np.maximum(lo - qs, 0) + np.maximum(qs - hi, 0)).sum(axis=1)
-            contacts = hand_contacts(model, None, None, None, sdf, threshold=threshold, state=st)
+            contacts = hand_contacts(model, None, None, None, sdf, threshold=threshold, state=st,
+                                     max_per_part=contacts_per_part)  # fmt: skip
             for k, ct in enumerate(contacts):
                 out["num_contacts"][s + k] = len(ct)
+                if qm_for is not None and not qm_for[s + k]:
+                    continue
                 out["qm"][s + k] = epsilon(ct.points, ct.normals, mu=mu, num_edges=num_edges,
                                            torque_scale=radius, center=center)  # fmt: skip
             if geom is not None:

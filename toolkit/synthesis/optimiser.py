@@ -66,6 +66,9 @@ class SynthesisConfig:
     # at 2 cm off the surface never produce, and the query gets ~5x cheaper than unbounded.
     penetration_max_dist: float = 0.04
     w_attraction: float = 10.0
+    # Per-part attraction multipliers (PARTS order): the palm and the thumb sit against the
+    # stiffest constraints (the flat palm box, the thumb's reach) and lose to penetration first.
+    part_weights: tuple[float, ...] = (2.0, 2.0, 2.0) + (1.0,) * 12 + (3.0,)
     w_repulsion: float = 0.02
     # Repulsion acts below this distance (the kernels' β): the metric's 5 mm, so neighbouring
     # phalanges of a part that must touch are not pushed off the area with it.
@@ -264,7 +267,7 @@ def _losses(problem: _Problem, q_red, r6, T, contact_idx=None, progress: float =
     model, cfg = problem.model, problem.cfg
     q = model.expand_coupled(q_red)
     st = model.forward(q, r6, T)
-    lc = LossConfig(lambda_attraction=cfg.w_attraction, lambda_repulsion=cfg.w_repulsion,
+    lc = LossConfig(alpha=list(cfg.part_weights), lambda_attraction=cfg.w_attraction, lambda_repulsion=cfg.w_repulsion,
                     lambda_angle=cfg.w_limits, lambda_self=cfg.w_self,
                     lambda_penetration=cfg.w_penetration * _ramp(cfg, progress), lambda_contact=0.0,
                     penetration_max_dist=cfg.penetration_max_dist, beta=cfg.repulsion_beta)  # fmt: skip

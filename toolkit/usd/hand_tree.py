@@ -240,13 +240,13 @@ def link_poses_function(hand, tree: HandTree, joint_names):
             f"it has {len(joint_names)} joints: {', '.join(joint_names)}"
         )
     cols = [list(joint_names).index(j) for j in model_joints]
-    dtype = getattr(hand, "dtype", torch.float64)
+    kw = {"dtype": getattr(hand, "dtype", torch.float64), "device": getattr(hand, "device", "cpu")}
 
     def poses(q, R, T):
         q = np.asarray(q, dtype=np.float64)[:, cols]
         with torch.no_grad():
-            out = hand.forward(torch.as_tensor(q, dtype=dtype), torch.as_tensor(np.asarray(R), dtype=dtype),
-                               torch.as_tensor(np.asarray(T), dtype=dtype))
+            out = hand.forward(torch.as_tensor(q, **kw), torch.as_tensor(np.asarray(R), **kw),
+                               torch.as_tensor(np.asarray(T), **kw))
         return out.link_poses.detach().cpu().numpy().astype(np.float64)[:, order]
 
     return poses

@@ -91,8 +91,8 @@ SIM_PREFIX = "sim/"
 
 
 def read_report(path: str | os.PathLike, grasps: GraspSet, prefix: str = SIM_PREFIX):
-    """(contacts per grasp, metrics name -> [N], notes per grasp: name -> text) from an
-    evaluation report for ``grasps``. Metric names get ``prefix`` (``sim/success``,
+    """(contacts per grasp or None, metrics name -> [N], notes per grasp: name -> text) from an
+    evaluation report for ``grasps``; contacts is None when no record carries any. Metric names get ``prefix`` (``sim/success``,
     ``sim/penetration_mm``): the simulation's figures never mix with the grasp file's own
     metrics of the same name (``penetration_mm`` of the analytic check)."""
     path = Path(path)
@@ -110,6 +110,8 @@ def read_report(path: str | os.PathLike, grasps: GraspSet, prefix: str = SIM_PRE
         raise TouchgraspError(f"{path}: {len(entries)} grasps in the report, {n} in the grasp set "
                               f"of {grasps.object!r}; was it evaluated from this file?")
     contacts = [_contacts_of(e, f"{path}: grasp {i}") for i, e in enumerate(entries)]
+    if all(c is None for c in contacts):
+        contacts = None  # a report without contact positions: nothing to draw, not "no contacts"
     flat: list[dict[str, float]] = []
     notes: list[dict[str, str]] = []
     for e in entries:

@@ -40,7 +40,7 @@ import numpy as np
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.grasps import GraspSet
 from touchgrasp.io import atomic_path
-from touchgrasp.usd.hand_tree import HandTree, LinkSpec, Shape
+from touchgrasp.usd.hand_tree import HandTree, Shape
 from touchgrasp.usd.keyframes import grasp_keyframes, pose_at
 
 WORLD = "/World"
@@ -232,9 +232,10 @@ def build_stage(
     stage.SetEndTimeCode(frames[-1])
     # [K,N,L,4,4] local transforms at every keyframe, computed once for all grasps.
     local = np.stack([local_transforms(tree, link_poses_at(k.q, k.R, k.T)) for k in keys])
-    # The root link (the forearm) is placed through the palm, so its motion is not linear in
-    # the joints: it gets a sample at every frame, the other links only at the keys (their
-    # rotations about one axis interpolate exactly).
+    # The root link (the forearm) is placed through the base link (the palm); where that
+    # placement depends on the joints its motion is not linear in them, so it gets a sample at
+    # every frame. The other links get samples at the keys only: their turns about one axis
+    # interpolate exactly.
     root_frames = sorted(set(np.arange(0, int(np.floor(frames[-1])) + 1).tolist()) | set(frames))
     roots = [j for j, l in enumerate(tree.links) if l.parent < 0]
     root_local = np.stack([

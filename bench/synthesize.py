@@ -1,0 +1,86 @@
+"""Valid grasps per second of the batched optimiser for growing batch sizes.
+
+A grasp is valid when its penetration is at most 1 mm, every code bit is satisfied (code
+satisfaction 100%) and it is in force closure (QM > 0) — docs/evaluation.md. The table gives,
+per batch size, the synthesis time (optimisation, pre-grasp and squeeze), the evaluation time
+(metrics; QM by qhull on the CPU, only for grasps that pass the other checks), valid grasps per second of synthesis and end to end, the
+ratio of the synthesis rate to the smallest batch's (the baseline measured in the same run) and,
+on CUDA, the peak GPU memory of the synthesis.
+
+    .venv/bin/python bench/synthesize.py --device cpu --batches 64 --steps 200
+    .venv/bin/python bench/synthesize.py --device cuda --batches 64,256,1024,4096,8192
+"""
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+
+import numpy as np
+import torch
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    ap.add_argument("--batches", default="64,256,1024,4096,8192", help="comma-separated batch sizes")
+    ap.add_argument("--object", default="bottle", help="procedural category (touchgrasp objects list)")
+    ap.add_argument("--task", default=None, help="task (default: the object's first)")
+    ap.add_argument("--mode", default="functional", choices=["functional", "stable"])
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+
+    from touchgrasp import objects
+    from touchgrasp.hand import HandModel
+    from touchgrasp.quality import grasp_metrics, valid_mask
+    from touchgrasp.synthesis import SynthesisConfig, synthesize
+
+    ann = objects.generate(args.object, seed=0)
+    task = ann.task(args.task).name if args.mode == "functional" else None
+    cfg = SynthesisConfig(steps=args.steps)
+    model = HandModel.shadow(device=args.device, num_surface_points=cfg.num_surface_points)
+    eval_model = HandModel.shadow(device=args.device)
+    if args.device == "cuda":
+        card = torch.cuda.get_device_name()
+    else:
+        card = f"{platform.machine()} CPU, {torch.get_num_threads()} threads"
+    print(f"object {ann.name} task {task} mode {args.mode} steps {args.steps} on {card}")
+    # warm-up: kernels compile, BVHs build
+    synthesize(ann, task, num=8, seed=args.seed, mode=args.mode, config=SynthesisConfig(steps=2),
+               model=model, with_metrics=False)  # fmt: skip
+    rows = []
+    for b in [int(x) for x in args.batches.split(",")]:
+        if args.device == "cuda":
+            torch.cuda.synchronize()
+            torch.cuda.reset_peak_memory_stats()
+        t0 = time.perf_counter()
+        gs = synthesize(ann, task, num=b, seed=args.seed, mode=args.mode, config=cfg, model=model,
+                        with_metrics=False)  # fmt: skip
+        if args.device == "cuda":
+            torch.cuda.synchronize()
+        t_syn = time.perf_counter() - t0
+        peak = torch.cuda.max_memory_allocated() / 2**30 if args.device == "cuda" else float("nan")
+        t0 = time.perf_counter()
+        # QM (qhull per grasp, the costly check) only for grasps that pass the cheap ones
+        m = grasp_metrics(gs.q, gs.R, gs.T, ann, task, model=eval_model, qm_for=np.zeros(b, bool))
+        m["qm"] = np.full(b, -1.0)
+        pre = valid_mask(m, require_force_closure=False)
+        if pre.any():
+            m["qm"][pre] = grasp_metrics(gs.q[pre], gs.R[pre], gs.T[pre], ann, task, model=eval_model)["qm"]
+        t_eval = time.perf_counter() - t0
+        valid = int(valid_mask(m).sum())
+        rows.append((b, t_syn, t_eval, valid, valid / t_syn, valid / (t_syn + t_eval), peak))
+    base = rows[0][4] if rows[0][4] > 0 else float("nan")
+    head = f"{'batch':>6} {'synth s':>8} {'eval s':>8} {'valid':>6} {'valid/s':>8} {'e2e/s':>7} {'x base':>7} {'peak GiB':>9}"
+    print(head)
+    for b, ts, te, v, rate, e2e, peak in rows:
+        ratio = rate / base if base == base and base > 0 else float("nan")
+        print(f"{b:6d} {ts:8.2f} {te:8.2f} {v:6d} {rate:8.2f} {e2e:7.2f} {ratio:7.2f} {peak:9.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,166 @@
+"""Grasp metrics and GraspReport against references computed here with trimesh, sklearn, json/csv."""
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from touchgrasp.codes import PARTS, SemanticCode
+from touchgrasp.dataset.annotation import Area, ObjectAnnotation
+from touchgrasp.errors import TouchgraspError
+from touchgrasp.hand import HandModel
+from touchgrasp.quality import GraspReport, diversity, grasp_metrics, hand_contacts, object_sdf, valid_mask
+
+THUMB_INDEX = SemanticCode.from_parts(["thumb_distal", "index_distal"], ["press"])
+
+
+@pytest.fixture(scope="module")
+def model():
+    return HandModel.shadow()
+
+
+@pytest.fixture(scope="module")
+def box_object():
+    """A 6 x 4 x 3 cm box; its +z faces form the 'top' area (thumb and index distal)."""
+    m = trimesh.creation.box(extents=(0.06, 0.04, 0.03))
+    top = np.flatnonzero(m.face_normals[:, 2] > 0.9)
+    rest = np.setdiff1d(np.arange(len(m.faces)), top)
+    ann = ObjectAnnotation("box", "bottle", m.vertices, m.faces)
+    ann.add_task("press", [Area("top", THUMB_INDEX, top), Area("rest", 0, rest)])
+    return ann, m, top
+
+
+@pytest.fixture(scope="module")
+def poses(model, box_object):
+    """Hands placed with the thumb keypoint at several heights over the top face."""
+    _, _, _ = box_object
+    q = model.named_pose("pinch").expand(6, -1).clone()
+    st0 = model.forward(q[:1])
+    kp = st0.keypoints[0, 0].double()
+    R = torch.tensor([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]], dtype=torch.float64)  # palm facing -z
+    heights = torch.tensor([0.001, 0.003, 0.006, 0.01, 0.02, -0.004], dtype=torch.float64)
+    T = torch.stack([torch.tensor([0.0, 0.0, 0.015 + h]) - R @ kp for h in heights])
+    return q.numpy().astype(np.float64), R.expand(6, 3, 3).numpy(), T.numpy()
+
+
+def _closest_distance(mesh, points):
+    return trimesh.proximity.closest_point(mesh, points)[1]
+
+
+def test_code_metrics_match_trimesh_reference(model, box_object, poses):
+    ann, mesh, top = box_object
+    q, R, T = poses
+    m = grasp_metrics(q, R, T, ann, "press", model=model)
+    st = model.forward(torch.tensor(q, dtype=torch.float32), torch.tensor(R, dtype=torch.float32),
+                       torch.tensor(T, dtype=torch.float32))
+    top_mesh = trimesh.Trimesh(mesh.vertices, mesh.faces[top], process=False)
+    kp = st.keypoints.double().numpy()
+    cand = st.contact_points.double().numpy()
+    cpart = model.contact_part.numpy()
+    for b in range(len(q)):
+        kd = _closest_distance(top_mesh, kp[b])
+        cd = _closest_distance(top_mesh, cand[b])
+        # Mean DoC over the code's two parts, in cm
+        assert m["doc_cm"][b] == pytest.approx(100 * (kd[0] + kd[3]) / 2, abs=2e-3)
+        part_d = [min(kd[j], cd[cpart == j].min()) for j in range(16)]
+        sat = np.mean([part_d[0] <= 0.005, part_d[3] <= 0.005])
+        wrong = sum(part_d[j] <= 0.005 for j in range(16) if j not in (0, 3))
+        assert m["code_satisfaction"][b] == sat
+        assert m["wrong_contact"][b] == wrong
+    # the thumb reaches the area at 1 mm, not at 2 cm
+    assert m["code_satisfaction"][0] >= 0.5 and m["code_satisfaction"][4] < m["code_satisfaction"][0] + 1e-9
+
+
+def test_penetration_and_limits_match_references(model, box_object, poses):
+    ann, mesh, _ = box_object
+    q, R, T = poses
+    q = q.copy()
+    lo, hi = (x.numpy() for x in model.limits(22))
+    q[1, 0] = hi[0] + 0.25  # one joint 0.25 rad past its upper limit
+    m = grasp_metrics(q, R, T, ann, "press", model=model)
+    assert m["joint_violation_rad"][1] == pytest.approx(0.25, abs=1e-6)
+    assert m["joint_violation_rad"][0] == 0
+    qc = np.clip(q, lo, hi)
+    st = model.forward(torch.tensor(q, dtype=torch.float32), torch.tensor(R, dtype=torch.float32),
+                       torch.tensor(T, dtype=torch.float32))
+    sp = st.surface_points.double().numpy()
+    for b in (0, 5):  # touching, and pushed 4 mm into the box
+        depth = np.maximum(trimesh.proximity.signed_distance(mesh, sp[b]), 0).max()  # positive inside
+        assert m["penetration_mm"][b] == pytest.approx(1000 * depth, abs=0.05)
+    assert m["penetration_mm"][5] > 3.0
+    assert np.all(np.isfinite(m["qm"])) and np.all((m["qm"] == -1) | (m["qm"] > 0))
+    del qc
+
+
+def test_contacts_are_candidates_within_5mm(model, box_object, poses):
+    ann, mesh, _ = box_object
+    q, R, T = poses
+    sdf = object_sdf(ann.vertices, ann.faces)
+    cts = hand_contacts(model, q, R, T, sdf, max_per_part=None)
+    st = model.forward(torch.tensor(q, dtype=torch.float32), torch.tensor(R, dtype=torch.float32),
+                       torch.tensor(T, dtype=torch.float32))
+    pts = torch.cat([st.contact_points, st.keypoints], 1).double().numpy()
+    for b, ct in enumerate(cts):
+        closest, dist, tri = trimesh.proximity.closest_point(mesh, pts[b])
+        inside = mesh.contains(pts[b])
+        near = (dist <= 0.005 - 1e-5) | inside
+        assert len(ct) >= near.sum()
+        assert len(ct) <= ((dist <= 0.005 + 1e-5) | inside).sum()
+        if len(ct):
+            # contacts lie on the surface and their normals point into the box
+            assert np.all(_closest_distance(mesh, ct.points) < 1e-5)
+            c = ct.points - ct.normals * 1e-3  # a step against the inward normal leaves the box
+            assert not mesh.contains(c).any()
+            assert np.allclose(np.linalg.norm(ct.normals, axis=1), 1)
+
+
+def test_diversity_matches_sklearn_pca():
+    from sklearn.decomposition import PCA
+
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(50, 22)) @ rng.normal(size=(22, 22))
+    d = diversity(q)
+    ref = np.cumsum(PCA().fit(q).explained_variance_ratio_)
+    assert d["diversity_pc1"] == pytest.approx(ref[0])
+    assert d["diversity_pc3"] == pytest.approx(ref[2])
+    assert np.isnan(diversity(q[:1])["diversity_pc1"])
+
+
+def test_valid_mask():
+    per = {"penetration_mm": np.array([0.5, 2.0, 0.1, 0.1]), "code_satisfaction": np.array([1, 1, 0.9, np.nan]),
+           "qm": np.array([0.1, 0.1, 0.1, 0.2])}
+    assert valid_mask(per).tolist() == [True, False, False, True]
+
+
+def test_report_json_csv_roundtrip_and_compare(tmp_path):
+    per = {"qm": np.array([0.1, -1.0, 0.3]), "penetration_mm": np.array([0.2, 3.0, np.nan])}
+    rep = GraspReport.from_metrics(per, q=np.eye(3), object="box", task="press")
+    assert rep.summary["qm_positive_rate"] == pytest.approx(2 / 3)
+    assert rep.summary["mean_penetration_mm"] == pytest.approx(1.6)
+    j = rep.to_json(tmp_path / "r.json")
+    doc = json.loads(j.read_text())
+    assert doc["per_grasp"]["qm"] == [0.1, -1.0, 0.3] and doc["per_grasp"]["penetration_mm"][2] is None
+    assert doc["meta"] == {"object": "box", "task": "press"}
+    back = GraspReport.from_json(j)
+    assert np.isnan(back.per_grasp["penetration_mm"][2]) and back.summary == pytest.approx(rep.summary, nan_ok=True)
+    c = rep.to_csv(tmp_path / "r.csv")
+    rows = list(csv.reader(c.open()))
+    assert rows[0] == ["grasp", "qm", "penetration_mm"] and float(rows[2][1]) == -1.0 and len(rows) == 4
+    with pytest.raises(TouchgraspError):
+        rep.to_json(tmp_path / "r.json")
+    rep.to_json(tmp_path / "r.json", overwrite=True)
+    other = GraspReport.from_metrics({"qm": np.array([0.5, 0.5, 0.5]), "penetration_mm": np.zeros(3)})
+    diff = rep.differences(other)
+    assert diff["qm_positive_rate"] == pytest.approx(1 / 3)
+    text = rep.compare(other, names=("run1", "run2"))
+    assert "qm_positive_rate" in text and "run2" in text
+    assert "mean_qm" in str(rep)
+
+
+def test_parts_order_is_the_code_order():
+    # the metrics index parts by touch bit; the hand's keypoints follow the same order
+    assert THUMB_INDEX.touch_bits.nonzero()[0].tolist() == [PARTS.index("thumb_distal"), PARTS.index("index_distal")]

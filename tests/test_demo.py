@@ -69,6 +69,8 @@ def test_scene_follows_the_grasps(demo):
     vset = st.GetDefaultPrim().GetVariantSets().GetVariantSet("grasp")
     assert vset.GetVariantNames() == ["g000", "g001"]
     assert st.GetPrimAtPath("/World/Hand").HasAPI(UsdPhysics.ArticulationRootAPI)
+    source = st.GetPrimAtPath("/World/Contacts").GetAttribute("touchgrasp:contactSource").Get()
+    assert source in ("simulation", "analytic")
     model = HandModel.shadow(dtype=torch.float64)
     assert list(z["joint_names"]) == model.joint_names
     poses = model.forward(torch.as_tensor(z["q"], dtype=torch.float64), torch.as_tensor(z["R"], dtype=torch.float64),

@@ -202,13 +202,15 @@ def test_cli_review(review, tmp_path):
     (tmp_path / "report.json").write_text(json.dumps(report))
     out = tmp_path / "review.rrd"
     r = CliRunner().invoke(cli, ["review", str(tmp_path / "g.npz"), "--objects", str(tmp_path / "objs"),
-                                 "--report", str(tmp_path / "report.json"), "-o", str(out), "--quiet"])
+                                 "--report", str(tmp_path / "report.json"), "-o", str(out), "--quiet",
+                                 "--analytic-contacts"])
     assert r.exit_code == 0, r.output
     data = _read(out)
     assert [row["Scalars:scalars"][0] for _, row in data["/metrics/sim/success"]] == [1.0, 0.0, 1.0]
     texts = [row["TextDocument:text"][0] for _, row in data["/summary"]]
     assert "simulation: held" in texts[1] and "FAIL" in texts[1]
     assert len(data["/contacts/points"]) == 3
+    assert [i for i, _ in data["/analytic_contacts"]] == [0, 1, 2]
     r = CliRunner().invoke(cli, ["review", str(tmp_path / "g.npz"), "--objects", str(tmp_path / "objs")])
     assert r.exit_code == 2 and "--spawn" in r.output
     assert CliRunner().invoke(cli, ["review", "--help"]).exit_code == 0

@@ -396,6 +396,13 @@ def test_cli_export_usd(case, tmp_path):
     r = CliRunner().invoke(cli, short + ["--force"])
     assert r.exit_code == 2 and "1 grasps in the report" in r.output
     assert CliRunner().invoke(cli, ["export-usd", "--help"]).exit_code == 0
+    # without a report: the quality check's contacts, marked as such
+    out2 = tmp_path / "analytic.usdc"
+    r = CliRunner().invoke(cli, ["export-usd", str(tmp_path / "g.npz"), "--objects", str(tmp_path / "objects"),
+                                 "-o", str(out2), "--analytic-contacts", "-q"])
+    assert r.exit_code == 0, r.output
+    st = Usd.Stage.Open(str(out2))
+    assert st.GetPrimAtPath("/World/Contacts").GetAttribute("touchgrasp:contactSource").Get() == "analytic"
 
 
 def test_finger_only_set_with_squeeze(tmp_path):

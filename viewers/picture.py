@@ -1,7 +1,7 @@
 """A still picture of a grasp (PNG), rendered offscreen with matplotlib's Agg backend.
 
 The object's faces carry their area colours (the store's palette), the hand is drawn in a skin
-tone from its collision geometry, contacts as red dots; two views (front and side) side by side.
+tone from its collision geometry, contacts as red dots drawn over both; two views side by side.
 No display and no GPU are needed, so the demo can draw it on any machine.
 """
 from __future__ import annotations
@@ -85,8 +85,12 @@ def render_grasp(
         coll = Poly3DCollection(tri, facecolors=_shade(rgb, normals, view), edgecolors="none", linewidths=0)
         ax.add_collection3d(coll)
         if contacts is not None and len(contacts):
+            # Drawn over the meshes on purpose: contacts sit between hand and object, hidden otherwise.
+            ax.computed_zorder = False
+            coll.set_zorder(1)
             c = np.asarray(contacts).reshape(-1, 3)
-            ax.scatter(c[:, 0], c[:, 1], c[:, 2], c="red", s=18, depthshade=False)
+            ax.scatter(c[:, 0], c[:, 1], c[:, 2], c="red", s=14, depthshade=False, zorder=5,
+                       edgecolors="white", linewidths=0.5)
         ax.set_xlim(centre[0] - half, centre[0] + half)
         ax.set_ylim(centre[1] - half, centre[1] + half)
         ax.set_zlim(centre[2] - half, centre[2] + half)

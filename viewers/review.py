@@ -142,7 +142,8 @@ class AreaDistances:
         return out
 
 
-def nearest_area_points(annotation, task: str | None, keypoints: np.ndarray) -> list[tuple[int, str, np.ndarray, float]]:
+def nearest_area_points(annotation, task: str | None,
+                        keypoints: np.ndarray) -> list[tuple[int, str, np.ndarray, float]]:
     """:class:`AreaDistances` for one grasp."""
     return AreaDistances(annotation, task)(keypoints)
 

@@ -89,7 +89,8 @@ def stage_object(out: Path, name: str, task: str | None, seed: int, force: bool)
         raise AnnotationError(f"object {ann.name!r}: " + "; ".join(problems))
     t = ann.task(task)
     path = save(ann, out / "object.usda", overwrite=force)
-    return (ann, t.name, path), f"{ann.name} from {source}: {ann.num_faces} faces, task {t.name!r}, {len(t.areas)} areas"
+    note = f"{ann.name} from {source}: {ann.num_faces} faces, task {t.name!r}, {len(t.areas)} areas"
+    return (ann, t.name, path), note
 
 
 def area_table(ann, task: str) -> list[str]:
@@ -159,7 +160,8 @@ def stage_evaluate(out: Path, object_path: Path, grasps, seed: int, force: bool,
 
 def stage_export(out: Path, grasps, ann, force: bool, quiet: bool):
     from touchgrasp.usd import export_scene
-    from touchgrasp.usd.inputs import read_report
+    from touchgrasp.usd.inputs import as_grasp_contacts, read_report
+    from touchgrasp.viewers.review import analytic_contacts
 
     contacts = None
     gs = grasps
@@ -167,7 +169,10 @@ def stage_export(out: Path, grasps, ann, force: bool, quiet: bool):
         contacts, metrics, _ = read_report(out / "report.json", grasps)
         gs = grasps.subset(np.arange(len(grasps)))
         gs.metrics.update(metrics)
-    path = export_scene(out / "scene.usda", gs, ann, contacts=contacts, physics=True,
+    source = "simulation"
+    if contacts is None:
+        contacts, source = as_grasp_contacts(analytic_contacts(grasps, ann)), "analytic"
+    path = export_scene(out / "scene.usda", gs, ann, contacts=contacts, contact_source=source, physics=True,
                         overwrite=force, progress=not quiet)
     return path, f"{len(grasps)} variants, physics -> {path.name}"
 
@@ -180,10 +185,11 @@ def stage_review(out: Path, grasps, ann, force: bool, quiet: bool):
     contacts = metrics = notes = None
     if (out / "report.json").is_file():
         contacts, metrics, notes = read_report(out / "report.json", grasps)
+    analytic = analytic_contacts(grasps, ann)
     path = write_review(out / "review.rrd", grasps, ann, hand=pose_hand(grasps), contacts=contacts,
-                        metrics=metrics, notes=notes, analytic=analytic_contacts(grasps, ann),
-                        overwrite=force, progress=not quiet)
-    return (path, contacts), f"{len(grasps)} grasps -> {path.name}"
+                        metrics=metrics, notes=notes, analytic=analytic, overwrite=force, progress=not quiet)
+    # The picture marks the simulated contacts, or the quality check's when the report has none.
+    return (path, contacts if contacts is not None else analytic), f"{len(grasps)} grasps -> {path.name}"
 
 
 def grasp_table(grasps, report, best: int) -> list[str]:
@@ -250,7 +256,8 @@ def stage_picture(out: Path, ann, task: str, grasps, index: int, contacts, force
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @click.option("--object", "object_name", default=DEFAULT_OBJECT, show_default=True,
               help="A bundled object's name, or a category (its first bundled object, else a procedural one).")
-@click.option("--task", default=DEFAULT_TASK, show_default=True, help="Task of the object (its code drives the grasps).")
+@click.option("--task", default=DEFAULT_TASK, show_default=True,
+              help="Task of the object (its code drives the grasps).")
 @click.option("--num", default=DEFAULT_NUM, show_default=True, type=click.IntRange(1, 256), help="Grasps to make.")
 @click.option("--planner", type=click.Choice(["auto", "network", "optimise"]), default="auto", show_default=True,
               help="auto: the shipped network when its weights are present, else the optimiser.")

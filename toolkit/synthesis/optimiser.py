@@ -66,9 +66,10 @@ class SynthesisConfig:
     # at 2 cm off the surface never produce, and the query gets ~5x cheaper than unbounded.
     penetration_max_dist: float = 0.04
     w_attraction: float = 10.0
-    # Per-part attraction multipliers (PARTS order): the palm and the thumb sit against the
-    # stiffest constraints (the flat palm box, the thumb's reach) and lose to penetration first.
-    part_weights: tuple[float, ...] = (2.0, 2.0, 2.0) + (1.0,) * 12 + (3.0,)
+    # Per-part attraction multipliers (PARTS order). Raising the palm's and the thumb's (which
+    # lose to penetration first on the drill) trades them against the other fingers: uniform
+    # gave the best overall rates on the bottle, drill and stapler.
+    part_weights: tuple[float, ...] = (1.0,) * 16
     w_repulsion: float = 0.02
     # Repulsion acts below this distance (the kernels' β): the metric's 5 mm, so neighbouring
     # phalanges of a part that must touch are not pushed off the area with it.
@@ -79,6 +80,11 @@ class SynthesisConfig:
     # out while attraction holds the parts on their areas.
     penetration_start: float = 0.01
     ramp_end: float = 0.6
+    # Optionally the penetration weight grows further in the last steps, to ``polish_factor``
+    # times its weight; off by default: it pushed parts off their areas more than it removed
+    # penetration (bottle: 97% -> 47% of grasps satisfying 90% of the code).
+    polish_start: float = 0.85
+    polish_factor: float = 1.0
     w_self: float = 10.0
     w_limits: float = 10.0
     w_fc: float = 1.0  # stable mode
@@ -234,7 +240,10 @@ def init_poses(problem: _Problem, n: int, rng: np.random.Generator):
 
 def _ramp(cfg: SynthesisConfig, progress: float) -> float:
     t = min(1.0, progress / cfg.ramp_end) if cfg.ramp_end > 0 else 1.0
-    return cfg.penetration_start + (1.0 - cfg.penetration_start) * t
+    w = cfg.penetration_start + (1.0 - cfg.penetration_start) * t
+    if progress > cfg.polish_start < 1.0:
+        w *= 1.0 + (cfg.polish_factor - 1.0) * (progress - cfg.polish_start) / (1.0 - cfg.polish_start)
+    return w
 
 
 def sample_starts(problem: _Problem, n: int, rng: np.random.Generator, contact_choice=None):

@@ -92,9 +92,11 @@ SIM_PREFIX = "sim/"
 
 def read_report(path: str | os.PathLike, grasps: GraspSet, prefix: str = SIM_PREFIX):
     """(contacts per grasp or None, metrics name -> [N], notes per grasp: name -> text) from an
-    evaluation report for ``grasps``; contacts is None when no record carries any. Metric names get ``prefix`` (``sim/success``,
-    ``sim/penetration_mm``): the simulation's figures never mix with the grasp file's own
-    metrics of the same name (``penetration_mm`` of the analytic check)."""
+    evaluation report for ``grasps``; contacts is None when no record carries any.
+
+    Metric names get ``prefix`` (``sim/success``, ``sim/penetration_mm``): the simulation's
+    figures never mix with the grasp file's own metrics of the same name (``penetration_mm`` of
+    the analytic check)."""
     path = Path(path)
     if not path.is_file():
         raise TouchgraspError(f"{path}: no such report")
@@ -135,3 +137,12 @@ def read_report(path: str | os.PathLike, grasps: GraspSet, prefix: str = SIM_PRE
     # A value a grasp lacks (an errored grasp, a null) is NaN: judged as failing, not as 0.
     metrics = {prefix + k: np.array([v.get(k, np.nan) for v in flat], dtype=np.float64) for k in names}
     return contacts, metrics, notes
+
+
+def as_grasp_contacts(found) -> list[GraspContacts]:
+    """touchgrasp.quality.contacts.Contacts (per grasp) as the exporter's GraspContacts, each
+    contact named by its hand part."""
+    from touchgrasp.codes import PARTS
+
+    return [GraspContacts(np.asarray(c.points), np.asarray(c.normals), [PARTS[int(p)] for p in c.parts])
+            for c in found]

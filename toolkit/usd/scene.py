@@ -17,7 +17,8 @@ Stage layout (metersPerUnit 1, upAxis Z, ``timeCodesPerSecond`` = ``fps``)::
                              (approach → close, see touchgrasp.usd.keyframes), and its
                              geometry as children named ``geom_<k>`` (Capsule/Sphere/Cube/Mesh)
     /World/Contacts          Points with normals (into the object) and touchgrasp:links,
-                             per variant, when contacts are known
+                             per variant, when contacts are known; touchgrasp:contactSource
+                             says whose (``simulation`` or ``analytic``)
     /World/Hand/Joints/<j>   with ``physics=True``: RevoluteJoint (limits, angular drive whose
                              target is the grasp's q, per variant) or FixedJoint per link;
                              RigidBodyAPI/MassAPI on links, CollisionAPI on their geometry,
@@ -157,6 +158,7 @@ def build_stage(
     link_poses_at,
     *,
     contacts: Sequence[GraspContacts | None] | None = None,
+    contact_source: str = "simulation",
     physics: bool = False,
     fps: float = 24.0,
     object_mass_kg: float | None = None,
@@ -222,7 +224,9 @@ def build_stage(
         for k, shape in enumerate(link.shapes):
             _define_shape(stage, f"{path}/geom_{k}", shape)
     if contacts is not None:
-        UsdGeom.Points.Define(stage, CONTACTS)
+        cp = UsdGeom.Points.Define(stage, CONTACTS).GetPrim()
+        # "simulation" (a report's contacts at rest) or "analytic" (touchgrasp.quality.contacts)
+        cp.CreateAttribute("touchgrasp:contactSource", Sdf.ValueTypeNames.String, custom=True).Set(contact_source)
 
     keys = grasp_keyframes(grasps, annotation.vertices.mean(axis=0), lower=lower, upper=upper)
     frames = [k.time_s * fps for k in keys]

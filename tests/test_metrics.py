@@ -35,9 +35,8 @@ def box_object():
 
 
 @pytest.fixture(scope="module")
-def poses(model, box_object):
+def poses(model):
     """Hands placed with the thumb keypoint at several heights over the top face."""
-    _, _, _ = box_object
     q = model.named_pose("pinch").expand(6, -1).clone()
     st0 = model.forward(q[:1])
     kp = st0.keypoints[0, 0].double()
@@ -84,7 +83,6 @@ def test_penetration_and_limits_match_references(model, box_object, poses):
     m = grasp_metrics(q, R, T, ann, "press", model=model)
     assert m["joint_violation_rad"][1] == pytest.approx(0.25, abs=1e-6)
     assert m["joint_violation_rad"][0] == 0
-    qc = np.clip(q, lo, hi)
     st = model.forward(torch.tensor(q, dtype=torch.float32), torch.tensor(R, dtype=torch.float32),
                        torch.tensor(T, dtype=torch.float32))
     sp = st.surface_points.double().numpy()
@@ -93,7 +91,6 @@ def test_penetration_and_limits_match_references(model, box_object, poses):
         assert m["penetration_mm"][b] == pytest.approx(1000 * depth, abs=0.05)
     assert m["penetration_mm"][5] > 3.0
     assert np.all(np.isfinite(m["qm"])) and np.all((m["qm"] == -1) | (m["qm"] > 0))
-    del qc
 
 
 def test_contacts_are_candidates_within_5mm(model, box_object, poses):

@@ -235,6 +235,11 @@ def test_rest_exit_keeps_outcomes_and_stops_early(bottle, good):
     names, q, R, T = hand_made_grasp()
     code = bottle.annotation.task("hold").area("body").code
     r = execute_grasp(s, names, q, R, T, code=code, task="hold")
+    # rest_exit is the default: the reference runs every direction for the full 2 s.
+    full_scene = SimScene(SimConfig(rest_exit=False))
+    full_scene.set_object(bottle)
+    good = execute_grasp(full_scene, names, q, R, T, code=code, task="hold")
+    assert all("rest_exit_s" not in d for d in good["directions"].values())
     assert r["success"] == good["success"]
     for name, d in r["directions"].items():
         full = good["directions"][name]
@@ -294,3 +299,31 @@ def test_open_hand_cannot_hold_a_pull_away_from_the_palm(scene):
     np.testing.assert_allclose(away, [1.0, 0.0, 0.0], atol=1e-12)
     r = execute_grasp(scene, names, np.zeros_like(q), R, T, directions=["+x"])
     assert not r["directions"]["+x"]["success"] and not r["success"]
+
+
+def test_rest_exit_agrees_with_the_full_run_on_slipping_and_perturbed_grasps(bottle):
+    """Low friction and perturbed joints give held, slipping and lost directions: the early
+    stop changes no outcome, and what the full run adds after it stays within the creep the
+    criterion allows for (rest_speed over the time left)."""
+    from touchgrasp.sim import SimConfig, SimScene, execute_grasp
+
+    names, q, R, T = hand_made_grasp()
+    rng = np.random.default_rng(5)
+    # the wrap, two perturbed copies, and the open hand (loses +x)
+    qs = [q] + [q + rng.normal(0, 0.05, len(q)) * (q != 0) for _ in range(2)] + [np.zeros_like(q)]
+    runs = {}
+    for early in (False, True):
+        s = SimScene(SimConfig(static_friction=0.3, dynamic_friction=0.3, rest_exit=early))
+        s.set_object(bottle)
+        runs[early] = [execute_grasp(s, names, qq, R, T, directions=["+x", "-y", "+z"]) for qq in qs]
+    cfg = SimConfig()
+    outcomes = set()
+    for full, stopped in zip(runs[False], runs[True]):
+        for name, d in full["directions"].items():
+            e = stopped["directions"][name]
+            assert d["success"] == e["success"]
+            outcomes.add(d["success"])
+            if "rest_exit_s" in e:
+                left = cfg.force_time - e["rest_exit_s"]
+                assert d["drift_m"] - e["drift_m"] <= cfg.rest_speed * left + 1e-6
+    assert outcomes == {True, False}

@@ -158,3 +158,33 @@ def test_cli_evaluate(ann, tmp_path):
     assert again.exit_code == 2 and "exists" in again.output
     missing = CliRunner().invoke(cli, args[:3] + [str(tmp_path)] + args[4:] + ["--force"])
     assert missing.exit_code == 2 and ann.name in missing.output and "not found" in missing.output
+
+
+def test_cli_full_duration_runs_every_direction_for_2s(ann, tmp_path):
+    """--full-duration switches the early stop off: no direction records rest_exit_s and the
+    report's protocol says so; by default the held directions stop early, same outcomes."""
+    from click.testing import CliRunner
+
+    from touchgrasp.cli import cli
+    from touchgrasp.dataset import store
+
+    objects_dir = tmp_path / "objects"
+    objects_dir.mkdir()
+    store.save(ann, objects_dir / f"{ann.name}.usda")
+    grasps = tmp_path / "g.npz"
+    grasp_set(ann).subset([0]).save(grasps)
+    reports = {}
+    for flag in ("--full-duration", "--rest-exit"):
+        out = tmp_path / f"report{flag}.json"
+        res = CliRunner().invoke(cli, ["evaluate", str(grasps), "--objects", str(objects_dir), "-o", str(out),
+                                       "--workers", "0", "--quiet", flag])
+        assert res.exit_code == 0, res.output
+        reports[flag] = json.loads(out.read_text())
+    full, early = reports["--full-duration"], reports["--rest-exit"]
+    assert full["protocol"]["rest_exit"] is False and early["protocol"]["rest_exit"] is True
+    assert all("rest_exit_s" not in d for d in full["grasps"][0]["directions"].values())
+    assert all(0.25 <= d["rest_exit_s"] < 2.0 for d in early["grasps"][0]["directions"].values())
+    assert full["grasps"][0]["success"] and early["grasps"][0]["success"]
+    for name, d in full["grasps"][0]["directions"].items():
+        assert d["held_s"] == pytest.approx(2.0) and early["grasps"][0]["directions"][name]["held_s"] == pytest.approx(2.0)
+        assert early["grasps"][0]["directions"][name]["drift_m"] <= d["drift_m"] + 1e-9

@@ -21,8 +21,10 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
               help="Worker processes, one scene each (default: CPU count; 0 runs in this process).")
 @click.option("--hand-urdf", type=click.Path(dir_okay=False, path_type=Path),
               help="Shadow Hand URDF (default: the shipped one).")
-@click.option("--rest-exit", is_flag=True,
-              help="Stop a held direction once the object is at rest under the load (faster; see docs/evaluation.md).")
+@click.option("--rest-exit/--full-duration", "rest_exit", default=True, show_default=True,
+              help="Stop a held direction once the object is at rest under the load and cannot leave "
+                   "the bounds before the end (the default), or run every direction for the full 2 s "
+                   "(see docs/evaluation.md).")
 @seed_option
 @force_option
 @quiet_option

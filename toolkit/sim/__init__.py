@@ -6,9 +6,11 @@
     write_report(report, "report.json")               # and report.csv
 
 Modules: ``scene`` (SimConfig, the hand, the SAPIEN scene), ``object`` (CoACD, mass, loading),
-``protocol`` (one grasp: placement, close + squeeze, six external forces), ``contacts``
+``closing`` (default pre-grasp and squeeze from the hand's kinematics), ``protocol`` (one
+grasp: placement, close + squeeze, six external forces), ``contacts``
 (simulated contacts by part, ε, code satisfaction, penetration), ``batch`` (the crash-tolerant
-process pool, the report and its JSON/CSV files). SAPIEN is imported only when a scene is built.
+process pool, the report and its JSON/CSV files), ``worker`` (the pool's worker process).
+SAPIEN is imported only when a scene is built.
 """
 from __future__ import annotations
 

@@ -16,13 +16,16 @@ and ``seed`` give the same report, byte for byte, with any number of workers.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import math
 import os
 import signal
+import sys
 import time
+import types
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -38,71 +41,59 @@ REPORT_SCHEMA = "touchgrasp.sim.report/1"
 DEFAULT_GRASP_TIMEOUT = 300.0  # s: a grasp that takes longer than this is recorded as an error
 
 
-# --- worker ----------------------------------------------------------------------------------
+# --- the pool --------------------------------------------------------------------------------
 
-def _grasp_task(grasps: GraspSet, i: int) -> dict:
+def _grasp_task(grasps: GraspSet, i: int, closing: np.ndarray | None) -> dict:
     return {
         "index": int(i),
         "q": grasps.q[i], "R": grasps.R[i], "T": grasps.T[i],
         "q_pregrasp": None if grasps.q_pregrasp is None else grasps.q_pregrasp[i],
         "q_squeeze": None if grasps.q_squeeze is None else grasps.q_squeeze[i],
+        "closing": None if closing is None else closing[i],
     }
 
 
-class _Runner:
-    """What a worker holds: one scene with the object built once."""
+def _closing(grasps: GraspSet, index_list: list[int]) -> np.ndarray | None:
+    """Default pre-grasp/squeeze directions of every grasp, computed here in one batch so that
+    the workers never load the hand model (and torch); None when the set brings its own."""
+    if grasps.q_pregrasp is not None and grasps.q_squeeze is not None:
+        return None
+    from touchgrasp.sim.protocol import default_closing
 
-    def __init__(self, config: SimConfig, hand_urdf, part_of_link, sim_object, joint_names, code, task,
-                 directions):
-        from touchgrasp.sim.scene import SimScene
-
-        self.sim = SimScene(config, hand_urdf, part_of_link)
-        self.sim.set_object(sim_object)
-        self.joint_names, self.code, self.task, self.directions = joint_names, code, task, directions
-
-    def run(self, t: dict) -> dict:
-        from touchgrasp.sim.protocol import execute_grasp
-
-        try:
-            out = execute_grasp(
-                self.sim, self.joint_names, t["q"], t["R"], t["T"], t["q_pregrasp"], t["q_squeeze"],
-                code=self.code, task=self.task, directions=self.directions,
-            )
-            out["error"] = None
-        except SimulationError as e:
-            out = {"success": False, "error": str(e)}
-        except Exception as e:  # a bug or a PhysX failure on this grasp: record, go on
-            out = {"success": False, "error": f"{type(e).__name__}: {e}"}
-        return {"index": t["index"], **out}
+    out = np.zeros_like(np.asarray(grasps.q, dtype=np.float64))
+    if index_list:
+        out[index_list] = default_closing(list(grasps.joint_names), np.asarray(grasps.q, np.float64)[index_list])
+    return out
 
 
-def _worker_main(conn, init: dict, crash_indices: frozenset) -> None:
-    """Worker process: build the scene, then answer one task at a time until told to stop."""
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+@contextlib.contextmanager
+def _bare_main():
+    """Start a spawned process without re-running the parent's ``__main__`` in it.
+
+    ``spawn`` imports the parent's main script in every child (for the ``touchgrasp`` command,
+    the whole CLI; under pytest, pytest). The worker's target and arguments live in library
+    modules, so the child needs none of it: while the process starts, ``__main__`` is a bare
+    module, as under ``python -c``. (So objects of classes defined in a ``__main__`` script
+    cannot be sent to workers; the library's own types are all that travel.)
+    """
+    main = sys.modules.get("__main__")
+    sys.modules["__main__"] = types.ModuleType("__main__")
     try:
-        runner = _Runner(**init)
-    except Exception as e:  # the scene cannot be built: every grasp would fail the same way
-        conn.send(("init_error", f"{type(e).__name__}: {e}"))
-        return
-    conn.send(("ready", None))
-    while True:
-        try:
-            task = conn.recv()
-        except EOFError:
-            return
-        if task is None:
-            return
-        if task["index"] in crash_indices:  # fault injection for the tests of the pool
-            os.kill(os.getpid(), signal.SIGSEGV)
-        conn.send(("result", runner.run(task)))
+        yield
+    finally:
+        if main is not None:
+            sys.modules["__main__"] = main
 
 
 class _Worker:
     def __init__(self, ctx, init: dict, crash_indices: frozenset) -> None:
         parent, child = ctx.Pipe(duplex=True)
         self.conn = parent
-        self.proc = ctx.Process(target=_worker_main, args=(child, init, crash_indices), daemon=True)
-        self.proc.start()
+        from touchgrasp.sim.worker import worker_main
+
+        self.proc = ctx.Process(target=worker_main, args=(child, init, crash_indices), daemon=True)
+        with _bare_main():
+            self.proc.start()
         child.close()
         self.task: dict | None = None
         self.started = 0.0
@@ -232,7 +223,8 @@ def evaluate_grasps(
         moves_wrist = bool(wrist) and bool(np.any(np.abs(grasps.q[:, wrist]) > 1e-6))
         hand_urdf = default_hand_urdf(wrist=moves_wrist)
     index_list = list(range(len(grasps))) if indices is None else [int(i) for i in indices]
-    tasks = [_grasp_task(grasps, i) for i in index_list]
+    closing = _closing(grasps, index_list)
+    tasks = [_grasp_task(grasps, i, closing) for i in index_list]
     from touchgrasp.sim.scene import link_parts, urdf_link_names
 
     init = {
@@ -255,7 +247,9 @@ def evaluate_grasps(
 
     try:
         if workers <= 0:
-            runner = _Runner(**init)
+            from touchgrasp.sim.worker import Runner
+
+            runner = Runner(**init)
             for t in tasks:
                 on_result(runner.run(t))
         else:

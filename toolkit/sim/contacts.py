@@ -11,7 +11,10 @@ object (the direction the hand pushes), as touchgrasp.quality expects.
 """
 from __future__ import annotations
 
+import importlib.util
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -97,9 +100,34 @@ def simulated_epsilon(contacts: SimContacts, center: np.ndarray, radius: float, 
     if len(contacts) < 2:
         return -1.0
     p, n = _merge_close(contacts.points, contacts.normals, MERGE_DISTANCE)
-    from touchgrasp.quality.epsilon import epsilon
+    return float(epsilon_module().epsilon(p, n, mu=mu, num_edges=8, torque_scale=radius, center=center))
 
-    return float(epsilon(p, n, mu=mu, num_edges=8, torque_scale=radius, center=center))
+
+def epsilon_module():
+    """touchgrasp.quality.epsilon, without running touchgrasp.quality's ``__init__``.
+
+    The quality package's ``__init__`` imports its metrics, which import torch (seconds per
+    worker process); ``epsilon.py`` itself needs only numpy and scipy. Where the package is
+    already loaded (the parent process, tests) its module is used; elsewhere the same file is
+    loaded on its own under a private name.
+    """
+    loaded = sys.modules.get("touchgrasp.quality.epsilon")
+    if loaded is not None:
+        return loaded
+    name = "touchgrasp.sim._quality_epsilon"
+    module = sys.modules.get(name)
+    if module is None:
+        package = importlib.util.find_spec("touchgrasp.quality")  # imports only `touchgrasp`
+        path = Path(list(package.submodule_search_locations)[0]) / "epsilon.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        try:
+            spec.loader.exec_module(module)
+        except BaseException:
+            del sys.modules[name]
+            raise
+    return module
 
 
 MERGE_DISTANCE = 0.008  # m: ε moves by ~3% against all points (bench), the hull time by 4x

@@ -115,7 +115,12 @@ class SimObject:
 
     @property
     def hull_volume(self) -> float:
-        return float(sum(_hull_volume(h) for h in self.hulls))
+        # Every grasp rebuilds the body (SimScene.reset): the hulls' volume is computed once.
+        cached = self.__dict__.get("_hull_volume")
+        if cached is None:
+            cached = float(sum(_hull_volume(h) for h in self.hulls))
+            self.__dict__["_hull_volume"] = cached
+        return cached
 
     def build(self, scene, material, config: SimConfig):
         """Add the object as a dynamic body at the world origin; returns its PhysX component."""

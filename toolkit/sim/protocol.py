@@ -13,17 +13,21 @@
    the settled state and a force of ``force_per_kg`` x mass (N) pulls the object's centre of
    mass for ``force_time``. The direction holds when the object stays within ``max_drift`` and
    ``max_rotation_deg`` of its grasped pose for the whole time (a direction stops early once
-   it is lost). With ``rest_exit`` (off by default) a direction also stops early once the
-   object has been at rest under the load for ``rest_window`` (slower than ``rest_speed`` /
-   ``rest_angular_speed``) and could not leave the bounds by the end even creeping on at
-   that rate; its result records ``rest_exit_s``.
+   it is lost). With ``rest_exit`` (the default) a held direction also stops early once the
+   object has been at rest under the load over the last ``rest_window`` (moved slower than
+   ``rest_speed`` / ``rest_angular_speed`` across it; tested after every step) and could not
+   leave the bounds by the end even creeping on at that rate; its result records
+   ``rest_exit_s``. Sound because a body held by static friction under a constant load stays
+   put: on 148 varied grasps (888 directions, friction 0.3-0.5) every outcome matched the
+   full 2 s, and the drift after the stop stayed below 0.6 mm (docs/evaluation.md).
 4. Success: all six directions hold and the placement penetration is at most
    ``max_penetration_mm``.
 
-Defaults when a grasp set has no ``q_pregrasp`` / ``q_squeeze``: the closing joints
-(touchgrasp.sim.scene.CLOSING_JOINTS) opened by ``pregrasp_open`` rad (clamped to the joint
-limits) and closed by ``squeeze`` rad past ``q`` (the drive pushes against the object; the
-joint limit still holds).
+Defaults when a grasp set has no ``q_pregrasp`` / ``q_squeeze``: each finger moved along its
+closing direction at ``q`` (touchgrasp.sim.closing: the joint motion that moves the finger's
+part keypoints fastest along their palmar normals, scaled so the finger's most-moving joint
+moves by 1 rad per unit), back by ``pregrasp_open`` (clamped to the joint limits) and on by
+``squeeze`` past ``q`` (the drive pushes against the object; the joint limit still holds).
 """
 from __future__ import annotations
 
@@ -58,21 +62,44 @@ def _r6(x: float) -> float:
     return float(round(float(x), 6)) if math.isfinite(float(x)) else None
 
 
-def joint_targets(sim: SimScene, joint_names, q, q_pregrasp=None, q_squeeze=None):
-    """(pre-grasp, grasp, squeeze) joint vectors in the simulated joint order."""
+def joint_targets(sim: SimScene, joint_names, q, q_pregrasp=None, q_squeeze=None, closing=None):
+    """(pre-grasp, grasp, squeeze) joint vectors in the simulated joint order.
+
+    ``closing``: the closing direction of the defaults, in the columns of ``joint_names``
+    (touchgrasp.sim.closing.closing_directions of ``q``, computed here when not given).
+    """
     hand, cfg = sim.hand, sim.config
     index = hand.index_of(list(joint_names))
     grasp = np.clip(hand.full_q(q, index), hand.lower, hand.upper)
+    if q_pregrasp is None or q_squeeze is None:
+        if closing is None:
+            closing = default_closing(joint_names, q)
+        direction = hand.full_q(closing, index)
     if q_pregrasp is not None:
         pre = hand.full_q(q_pregrasp, index)
     else:
-        pre = grasp - cfg.pregrasp_open * hand.closing
+        pre = grasp - cfg.pregrasp_open * direction
     pre = np.clip(pre, hand.lower, hand.upper)
     if q_squeeze is not None:
         squeeze = hand.full_q(q_squeeze, index)
     else:
-        squeeze = grasp + cfg.squeeze * hand.closing
+        squeeze = grasp + cfg.squeeze * direction
     return pre, grasp, squeeze
+
+
+def default_closing(joint_names, q) -> np.ndarray:
+    """The closing direction of one grasp (touchgrasp.sim.closing), in ``joint_names`` columns.
+
+    Without the hand package (and torch), every closing joint (scene.CLOSING_JOINTS) moves by
+    the same amount, as a rough stand-in.
+    """
+    try:
+        from touchgrasp.sim.closing import closing_directions
+    except ImportError:  # pragma: no cover - the hand package is part of the distribution
+        from touchgrasp.sim.scene import CLOSING_JOINTS, _closing_name
+
+        return np.array([1.0 if _closing_name(n) in CLOSING_JOINTS else 0.0 for n in joint_names])
+    return closing_directions(list(joint_names), np.asarray(q, dtype=np.float64))
 
 
 def _reset_object(sim: SimScene) -> None:
@@ -87,11 +114,13 @@ def _reset_object(sim: SimScene) -> None:
 def execute_grasp(
     sim: SimScene, joint_names, q, R, T, q_pregrasp=None, q_squeeze=None,
     code: SemanticCode | int = 0, task: str | None = None, directions=None,
-    timings: dict | None = None,
+    timings: dict | None = None, closing=None,
 ) -> dict:
     """Run the protocol for one grasp in ``sim`` (which holds the object); a JSON-ready dict.
 
     ``directions``: the subset of DIRECTIONS to test (all six by default; tests use fewer).
+    ``closing``: the default pre-grasp/squeeze direction in ``joint_names`` columns (see
+    :func:`joint_targets`; the batch computes it for all grasps at once, in the parent).
     ``timings``: a dict that receives the seconds spent per phase (``reset``, ``close``,
     ``forces``, ``contacts``), summed over calls; for benchmarks, never part of the result.
     """
@@ -105,7 +134,7 @@ def execute_grasp(
     # the grasps run before it.
     sim.reset()
     hand, body, obj = sim.hand, sim.body, sim.object
-    pre, grasp, squeeze = joint_targets(sim, joint_names, q, q_pregrasp, q_squeeze)
+    pre, grasp, squeeze = joint_targets(sim, joint_names, q, q_pregrasp, q_squeeze, closing)
     clock.lap("reset")
 
     # 1. placement: the object locked in place for one step with the fingers at q.
@@ -157,6 +186,8 @@ def execute_grasp(
     force_mag = float(cfg.force_per_kg) * float(obj.mass)
     n_force = _steps(cfg.force_time, dt)
     zero = np.zeros(3, dtype=np.float32)
+    n_window = _steps(cfg.rest_window, dt)
+    window = n_window * dt
     per_direction = {}
     for name in (directions or DIRECTIONS):
         # Each direction starts again from the settled state (poses and velocities).
@@ -165,7 +196,10 @@ def execute_grasp(
         force = (force_mag * np.asarray(DIRECTIONS[name])).astype(np.float32)
         max_drift, max_rot, held_steps = 0.0, 0.0, 0
         rest_exit = None
-        anchor_k, anchor_p, anchor_q = 0, p0, q0
+        # Poses since the start of the direction: the rest test looks back one window.
+        hist_p = np.empty((n_force + 1, 3))
+        hist_q = np.empty((n_force + 1, 4))
+        hist_p[0], hist_q[0] = p0, q0
         for k in range(n_force):
             body.add_force_torque(force, zero)
             sim.step()
@@ -177,20 +211,20 @@ def execute_grasp(
             if drift > cfg.max_drift or rot > cfg.max_rotation_deg:
                 break
             held_steps = k + 1
-            if cfg.rest_exit and (held_steps - anchor_k) * dt >= cfg.rest_window:
-                span = (held_steps - anchor_k) * dt
-                v = float(np.linalg.norm(p - anchor_p)) / span
-                w = _rotation_deg(anchor_q, qq) / span
+            hist_p[held_steps], hist_q[held_steps] = p, qq
+            if cfg.rest_exit and held_steps >= n_window:
+                back = held_steps - n_window
+                v = float(np.linalg.norm(p - hist_p[back])) / window
+                w = _rotation_deg(hist_q[back], qq) / window
                 left = (n_force - held_steps) * dt
-                # At rest under the load, and even creeping on at the allowed rate the object
-                # could not leave the bounds before the end: the direction holds.
+                # At rest under the load over the last window, and even creeping on at the
+                # allowed rate the object could not leave the bounds before the end: it holds.
                 if (v < cfg.rest_speed and w < math.degrees(cfg.rest_angular_speed)
                         and max_drift + cfg.rest_speed * left < cfg.max_drift
                         and max_rot + math.degrees(cfg.rest_angular_speed) * left < cfg.max_rotation_deg):
                     rest_exit = held_steps * dt
                     held_steps = n_force
                     break
-                anchor_k, anchor_p, anchor_q = held_steps, p, qq
         ok = held_steps == n_force
         per_direction[name] = {
             "success": bool(ok), "drift_m": _r6(max_drift), "rotation_deg": _r6(max_rot),
@@ -243,8 +277,8 @@ class _Clock:
 def _object_center_radius(obj) -> tuple[np.ndarray, float]:
     cached = getattr(obj, "_center_radius", None)
     if cached is None:
-        from touchgrasp.quality.epsilon import object_center_and_radius
+        from touchgrasp.sim.contacts import epsilon_module
 
-        cached = object_center_and_radius(obj.vertices, obj.faces)
+        cached = epsilon_module().object_center_and_radius(obj.vertices, obj.faces)
         obj._center_radius = cached
     return cached

@@ -61,8 +61,8 @@ class SimConfig:
     coacd_resolution: int = 2000
     coacd_mcts_iterations: int = 150
     # protocol (touchgrasp.sim.protocol)
-    pregrasp_open: float = 0.2  # rad: closing joints opened by this much when q_pregrasp is absent
-    squeeze: float = 0.15  # rad: closing joints closed past q when q_squeeze is absent
+    pregrasp_open: float = 0.2  # rad on a finger's most-moving joint along its closing direction
+    squeeze: float = 0.15  # rad past q, likewise (no q_squeeze); see touchgrasp.sim.closing
     close_time: float = 0.3  # s: targets q_pregrasp -> q
     squeeze_time: float = 0.2  # s: targets q -> q_squeeze
     settle_max_time: float = 0.5  # s: wait at most this long for the object to come to rest
@@ -72,7 +72,7 @@ class SimConfig:
     force_time: float = 2.0  # s per direction
     max_drift: float = 0.02  # m: success when the object stays within this ...
     max_rotation_deg: float = 15.0  # ... and this of its grasped pose in every direction
-    rest_exit: bool = False  # stop a held direction early once the object is at rest (see protocol)
+    rest_exit: bool = True  # stop a held direction once at rest and unable to leave (see protocol)
     rest_window: float = 0.25  # s
     rest_speed: float = 0.001  # m/s
     rest_angular_speed: float = 0.01  # rad/s
@@ -236,9 +236,9 @@ def physics_only_urdf(urdf: str | os.PathLike) -> Path:
 PALM_LINK = "palm"  # the link whose pose a grasp's (R, T) gives (touchgrasp.hand BASE_LINK)
 
 
-# Joints that close the hand when they increase, and by how much relative to each other. The
-# default pre-grasp opens them and the default squeeze closes them further. Abduction (J4,
-# THJ5, THJ3, LFJ5) and the wrist are left alone: moving them does not tighten a grasp.
+# Joints that close the hand when they increase. The default pre-grasp and squeeze follow the
+# closing directions of touchgrasp.sim.closing (from the hand's kinematics); this list is
+# their stand-in only where the hand package cannot be imported.
 CLOSING_JOINTS = tuple(
     f"{f}J{k}" for f in ("FF", "MF", "RF", "LF") for k in (3, 2, 1)
 ) + ("THJ4", "THJ2", "THJ1")

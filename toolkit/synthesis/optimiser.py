@@ -12,8 +12,9 @@ the 6D rotation and the palm position. Initialisation (``init_poses``): a point 
 area (the one holding the palm bit, else the one with the most bits), the hand's anchor part
 (palm, else the code's first part) placed a few cm off it along the outward normal, facing it,
 fingers across the area's long axis, in a canonical shape for the code, with seeded jitter.
-Schedule: Adam with Langevin noise that anneals to zero, and restarts of the worst grasps
-(fresh starts) at fixed fractions of the run.
+Schedule: Adam with Langevin noise that anneals to zero, a penetration weight that ramps up,
+and restarts of the worst grasps at fixed fractions of the run (first from fresh starts, then
+from jittered copies of the best). docs/synthesis.md describes the choices and their rates.
 """
 from __future__ import annotations
 
@@ -39,10 +40,10 @@ class SynthesisConfig:
     """Knobs of the optimiser (defaults tuned on the procedural bottle, drill and stapler)."""
 
     steps: int = 200
-    lr_q: float = 0.03  # radians per step (Adam)
+    lr_q: float = 0.05  # radians per step (Adam)
     lr_rot: float = 0.02
     lr_T: float = 0.002  # metres per step
-    init_distance: float = 0.02  # anchor keypoint this far off the surface at the start
+    init_distance: float = 0.015  # anchor keypoint this far off the surface at the start
     jitter_q: float = 0.1
     jitter_roll: float = math.radians(35)
     jitter_tilt: float = math.radians(12)
@@ -52,7 +53,7 @@ class SynthesisConfig:
     # Restarts of the worst ``restart_fraction`` at these fractions of the run: the first from
     # fresh starts (exploration), the later ones from jittered copies of the best (exploitation).
     restarts: tuple[float, ...] = (0.2, 0.4, 0.6)
-    restart_fraction: float = 0.25
+    restart_fraction: float = 0.5
     clone_jitter_q: float = 0.05
     clone_jitter_T: float = 0.003
     # Starts are drawn this many times over and the lowest-loss ones kept: one forward pass
@@ -198,7 +199,7 @@ def init_poses(problem: _Problem, n: int, rng: np.random.Generator):
     q = np.tile(q0, (n, 1)) + rng.normal(scale=cfg.jitter_q, size=(n, q0.size))
     lo, hi = (x.double().cpu().numpy() for x in (problem.lo, problem.hi))
     q = np.clip(q, lo, hi)
-    q_red = model.reduce_coupled(torch.as_tensor(q)).numpy()
+    q_red = model.reduce_coupled(torch.as_tensor(q)).cpu().numpy()
     q_full = model.expand_coupled(torch.as_tensor(q_red)).to(model.dtype).to(model.device)
     with torch.no_grad():
         st = model.forward(q_full)  # palm frame
@@ -232,7 +233,7 @@ def init_poses(problem: _Problem, n: int, rng: np.random.Generator):
     cosang = np.einsum("bi,bi->b", f_proj, target)
     sinang = np.einsum("bi,bi->b", np.cross(f_proj, target), nrm_t)
     roll = np.arctan2(sinang, cosang) + rng.normal(scale=cfg.jitter_roll, size=n)
-    R = _axis_angle(-nrm_t if False else nrm_t, roll) @ R
+    R = _axis_angle(nrm_t, roll) @ R
     kp_world = np.einsum("bij,bj->bi", R, kp)
     T = p + cfg.init_distance * nrm_t - kp_world
     return q_red, R, T
@@ -301,6 +302,19 @@ def _losses(problem: _Problem, q_red, r6, T, contact_idx=None, progress: float =
     return total, terms
 
 
+def _restart_score(problem: _Problem, q_red, r6, T, total) -> torch.Tensor:
+    """Badness for choosing restarts: parts off their areas (> 5 mm) first, then the loss.
+
+    The loss alone would rank a grasp that holds its code but still penetrates a little below one
+    that floats away from the object (the penetration weight is full by then)."""
+    if problem.areas is None:
+        return total
+    st = problem.model.forward(problem.model.expand_coupled(q_red), r6, T)
+    d = problem.areas.query(st.keypoints)
+    missed = (d.attraction_valid & (d.attraction > 0.005)).sum(-1).to(total.dtype)
+    return missed * 1e3 + total
+
+
 def _stable_contact_choice(model, n: int, k: int, rng: np.random.Generator) -> np.ndarray:
     """[n,k] contact-candidate indices: the thumb's distal pad plus k-1 other parts' candidates."""
     part = model.contact_part.cpu().numpy()
@@ -361,7 +375,7 @@ def optimise(problem: _Problem, n: int, seed: int, progress: bool = False) -> Sy
             q_red.copy_(torch.maximum(torch.minimum(q_red, hi_red), lo_red))
             if step in restart_steps:
                 k = int(cfg.restart_fraction * n)
-                order = torch.argsort(total.detach(), descending=True)
+                order = torch.argsort(_restart_score(problem, q_red, r6, T, total.detach()), descending=True)
                 worst = order[:k]
                 if k:
                     if step == min(restart_steps):
@@ -386,7 +400,7 @@ def optimise(problem: _Problem, n: int, seed: int, progress: bool = False) -> Sy
         if bar is not None:
             bar.update(1)
             if step % 20 == 0:
-                bar.set_postfix(loss=f"{float(total.mean()):.4f}")
+                bar.set_postfix(loss=f"{float(total.detach().mean()):.4f}")
     if bar is not None:
         bar.close()
     with torch.no_grad():

@@ -1,0 +1,82 @@
+"""The default closing motion of the fingers, from the hand's kinematics.
+
+Owns :func:`closing_directions`: for a grasp without its own ``q_pregrasp`` / ``q_squeeze``,
+the joint-space direction in which each finger closes. The protocol opens the fingers along
+it for the pre-grasp and pushes them on along it for the squeeze (touchgrasp.sim.protocol).
+
+Derivation: each part of a finger has a palmar keypoint ``p_k(q)`` and outward palmar normal
+``n_k`` (touchgrasp.hand.HandModel); the parts press on an object along their normals. The
+direction that moves a finger's three keypoints fastest along their normals is the gradient
+of ``sum_k n_k . p_k(q)`` over the finger's joints (``sum_k J_k^T n_k``, normals held fixed).
+Each finger's direction is scaled so that its largest joint component is 1: "open by 0.2 rad"
+moves the finger's most-moving joint by 0.2 rad. The direction depends on ``q`` (a bent finger
+closes differently from a straight one) and not on the palm's pose; the wrist never moves.
+"""
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from touchgrasp.codes import PARTS
+
+FINGERS = ("thumb", "index", "middle", "ring", "little")
+_FINGER_PREFIX = {"thumb": "TH", "index": "FF", "middle": "MF", "ring": "RF", "little": "LF"}
+
+
+def _plain(name: str) -> str:
+    n = name.upper()
+    for prefix in ("RH_", "LH_"):
+        if n.startswith(prefix):
+            n = n[len(prefix):]
+    return n
+
+
+@functools.lru_cache(maxsize=1)
+def _model():
+    import torch
+
+    from touchgrasp.hand import HandModel
+
+    return HandModel.shadow(dtype=torch.float64)
+
+
+def closing_directions(joint_names, q) -> np.ndarray:
+    """[N, J] unit-max closing direction per finger for joint vectors ``q`` [N, J] (or [J]).
+
+    Columns follow ``joint_names`` (with or without an ``rh_`` prefix); wrist joints and names
+    the hand model does not know get 0.
+    """
+    import torch
+
+    from touchgrasp.hand import FINGER_JOINT_NAMES
+
+    q = np.asarray(q, dtype=np.float64)
+    single = q.ndim == 1
+    Q = q.reshape(1, -1) if single else q
+    names = [_plain(n) for n in joint_names]
+    if Q.shape[1] != len(names):
+        raise ValueError(f"q has {Q.shape[1]} columns for {len(names)} joint names")
+    model_col = {n: i for i, n in enumerate(FINGER_JOINT_NAMES)}
+    cols = [(j, model_col[n]) for j, n in enumerate(names) if n in model_col]
+    q22 = np.zeros((len(Q), len(FINGER_JOINT_NAMES)))
+    for j, m in cols:
+        q22[:, m] = Q[:, j]
+    model = _model()
+    qt = torch.tensor(q22, dtype=torch.float64, requires_grad=True)
+    finger_parts = [PARTS.index(p) for p in PARTS if p.split("_")[0] in FINGERS]
+    with torch.enable_grad():
+        state = model.forward(qt)
+        along = (state.keypoints * state.keypoint_normals.detach()).sum(-1)[:, finger_parts].sum()
+        (grad,) = torch.autograd.grad(along, qt)
+    g = grad.numpy()
+    out22 = np.zeros_like(g)
+    for finger, prefix in _FINGER_PREFIX.items():
+        idx = [m for m, n in enumerate(FINGER_JOINT_NAMES) if n.startswith(prefix)]
+        block = g[:, idx]
+        scale = np.abs(block).max(axis=1, keepdims=True)
+        out22[:, idx] = np.divide(block, scale, out=np.zeros_like(block), where=scale > 1e-12)
+    out = np.zeros_like(Q)
+    for j, m in cols:
+        out[:, j] = out22[:, m]
+    return out[0] if single else out

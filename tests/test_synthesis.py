@@ -1,5 +1,5 @@
-"""Grasp synthesis: the grasp-set contract, seeds, pre-grasp/squeeze, the CLI, and (slow) the
-issue's success rates on procedural objects, checked with metrics recomputed independently."""
+"""Grasp synthesis: the grasp-set contract, seeds, pre-grasp/squeeze and the CLI (the issue's
+success rates are in test_synthesis_targets.py and test_synthesis_stable.py)."""
 from __future__ import annotations
 
 import numpy as np
@@ -13,8 +13,7 @@ from touchgrasp.cli import cli
 from touchgrasp.dataset import save
 from touchgrasp.grasps import GraspSet
 from touchgrasp.hand import HandModel
-from touchgrasp.quality import epsilon, object_center_and_radius
-from touchgrasp.synthesis import SynthesisConfig, SynthesisError, synthesize
+from touchgrasp.synthesis import SynthesisError, synthesize
 
 
 @pytest.fixture(scope="module")
@@ -100,43 +99,3 @@ def test_cli_writes_a_loadable_set_and_refuses_to_overwrite(stapler, tmp_path):
     r = CliRunner().invoke(cli, ["synthesize", str(usd), "--task", "nope", "-o", str(tmp_path / "x.npz")])
     assert r.exit_code == 2 and "nope" in r.output
     assert CliRunner().invoke(cli, ["synthesize", "--help"]).exit_code == 0
-
-
-# --- the issue's targets (64 grasps, short CPU runs) -------------------------------------------
-
-
-def _independent_qm(gs, ann):
-    """QM from the saved grasps with contacts found by trimesh (not the toolkit's SDF)."""
-    model = HandModel.shadow()
-    mesh = trimesh.Trimesh(ann.vertices, ann.faces, process=False)
-    c, r = object_center_and_radius(ann.vertices, ann.faces)
-    st = model.forward(torch.tensor(gs.q), torch.tensor(gs.R), torch.tensor(gs.T))
-    pts = st.contact_points.double().numpy()
-    out = []
-    for b in range(len(gs)):
-        closest, dist, tri = trimesh.proximity.closest_point(mesh, pts[b])
-        inside = mesh.contains(pts[b])
-        near = (dist <= 0.005) | inside
-        out.append(epsilon(closest[near], -mesh.face_normals[tri[near]], torque_scale=r, center=c))
-    return np.array(out)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("category,task", [("bottle", "hold"), ("stapler", "staple"), ("electric_drill", "use")])
-def test_functional_success_rate(category, task):
-    ann = objects.generate(category, seed=0)
-    gs = synthesize(ann, task, num=64, seed=0, steps=SynthesisConfig().steps)
-    ok = (gs.metrics["code_satisfaction"] >= 0.9) & (gs.metrics["penetration_mm"] <= 2.0)
-    if category == "electric_drill" and ok.mean() < 0.8:
-        pytest.xfail(f"drill: {ok.mean():.0%} of 64 grasps reach the target (issue asks 80%)")
-    assert ok.mean() >= 0.8, f"{category}: {ok.mean():.0%} of grasps satisfy >= 90% of the code"
-
-
-@pytest.mark.slow
-def test_stable_mode_gives_force_closure():
-    ann = objects.generate("bottle", seed=0)
-    gs = synthesize(ann, None, num=64, seed=0, mode="stable")
-    assert gs.method == "optimise/stable" and int(gs.code) == 0
-    qm = _independent_qm(gs, ann)
-    assert np.mean(qm > 0) >= 0.5
-    assert np.mean(gs.metrics["qm"] > 0) >= 0.5

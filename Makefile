@@ -25,7 +25,7 @@ $(STAMP): pyproject.toml constraints.txt | $(PY)
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/touchgrasp demo --out $(OUT)
+	$(VENV)/bin/touchgrasp demo --out $(OUT) --force
 
 test: $(STAMP)
 	$(PY) -m pytest -n 2 --dist loadfile $(PYTEST_ARGS)

@@ -255,6 +255,16 @@ def test_bad_shapes_raise(model64):
         model64.forward(torch.zeros(3, 21, dtype=torch.float64))
     with pytest.raises(TouchgraspError, match="6D"):
         model64.forward(torch.zeros(3, 22, dtype=torch.float64), torch.zeros(3, 5, dtype=torch.float64))
+    q, eye = torch.zeros(3, 22, dtype=torch.float64), torch.eye(3, dtype=torch.float64)
+    with pytest.raises(TouchgraspError, match="R has batch size 2, q has 3"):
+        model64.forward(q, eye.expand(2, 3, 3))
+    with pytest.raises(TouchgraspError, match="T has batch size 2, q has 3"):
+        model64.forward(q, eye.expand(3, 3, 3), torch.zeros(2, 3, dtype=torch.float64))
+    with pytest.raises(TouchgraspError, match=r"T is \[B, 3\]"):
+        model64.forward(q, eye, torch.zeros(3, 4, dtype=torch.float64))
+    # one pose broadcasts over the batch
+    one = model64.forward(q, eye[None], torch.ones(1, 3, dtype=torch.float64))
+    assert torch.equal(one.keypoints[0], one.keypoints[2])
 
 
 # -- rotation helpers against scipy ----------------------------------------------------------

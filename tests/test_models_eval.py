@@ -13,6 +13,7 @@ from click.testing import CliRunner
 from test_models_toys import toy_objects
 from test_models_train import tiny_cfg
 from touchgrasp.cli import cli
+from touchgrasp.errors import TouchgraspError
 from touchgrasp.models.config import ConfigError, load_config
 from touchgrasp.models.train import train
 
@@ -107,8 +108,14 @@ def test_eval_report_markdown_and_json(run, objects, tmp_path):
     assert data[0]["metrics"]["mean_doc_cm"] == pytest.approx(m["mean_doc_cm"])
     rows = [l for l in md.read_text().splitlines() if l.startswith("| tiny") or l.startswith("| grasp")]
     assert len(rows) == 1 and f"{m['mean_doc_cm']:.3f}" in rows[0]
-    with pytest.raises(Exception, match="exists"):
+    with pytest.raises(TouchgraspError, match="exists"):
         write_reports([rep], tmp_path / "report")
+    # existing grasp sets are kept unless overwrite is asked for, and refused before any work
+    before = files[0].read_bytes()
+    with pytest.raises(TouchgraspError, match=r"__hold\.npz: exists"):
+        evaluate_grasp(run, "all", annotations=objects, quiet=True, grasps_out=tmp_path / "gs")
+    assert files[0].read_bytes() == before
+    evaluate_grasp(run, "all", annotations=objects, quiet=True, grasps_out=tmp_path / "gs", overwrite=True)
 
 
 def test_weights_roundtrip_read_by_plain_safetensors(run, tmp_path):
@@ -262,3 +269,62 @@ def test_train_cli_on_a_folder_then_resume(tmp_path, objects):
     r = CliRunner().invoke(cli, args + ["--epochs", "1", "--resume"])
     assert r.exit_code == 0, r.output
     assert len((out / "metrics.csv").read_text().splitlines()) == 2
+
+
+def test_shipped_grasp_weights_load_into_a_working_network():
+    """The committed weights file: touchgrasp's format (read with plain safetensors), every
+    tensor of the network it describes, and a forward pass whose rotations are rotations."""
+    from safetensors import safe_open
+    from safetensors.numpy import load_file
+
+    from touchgrasp.hand.description import FINGER_JOINT_NAMES
+    from touchgrasp.models import weights
+    from touchgrasp.models.train import model_from_checkpoint
+
+    path = weights.shipped("grasp")
+    with safe_open(str(path), framework="np") as f:
+        md = f.metadata()
+    assert md["format"] == weights.FORMAT
+    assert json.loads(md["config"])["model"]["kind"] == "grasp"
+    raw = load_file(str(path))
+    model, _ = model_from_checkpoint(path)
+    state = model.state_dict()
+    assert sorted(raw) == sorted(state)
+    for k, v in raw.items():
+        np.testing.assert_array_equal(v, state[k].float().numpy(), err_msg=k)
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(1, 512, 3, generator=g) * 0.05
+    n = torch.nn.functional.normalize(torch.randn(1, 512, 3, generator=g), dim=-1)
+    t = torch.zeros(1, 512, 16)
+    t[:, :64, 3] = 1
+    with torch.no_grad():
+        out = model(x, n, t)
+    R = out["R"].reshape(-1, 3, 3).double()
+    assert out["q"].shape[-1] == len(FINGER_JOINT_NAMES) and torch.isfinite(out["q"]).all()
+    torch.testing.assert_close(R @ R.transpose(-1, -2), torch.eye(3, dtype=torch.float64).expand_as(R), atol=1e-5, rtol=0)
+    assert torch.allclose(torch.linalg.det(R), torch.ones(len(R), dtype=torch.float64), atol=1e-5)
+
+
+def test_network_planner_through_the_registry(run, objects, tmp_path):
+    """planners.make("network") gives the same ranked set as the predict CLI on the same input."""
+    from touchgrasp import planners
+    from touchgrasp.dataset import save
+    from touchgrasp.grasps import GraspSet
+    from touchgrasp.models import predict  # noqa: F401  (registers "network")
+
+    assert "network" in planners.names()
+    ann = objects[0]
+    gs = planners.make("network", checkpoint=run, device="cpu").plan(planners.Observation(annotation=ann, task="hold"), 4, seed=2)
+    assert len(gs) == 4 and gs.object == ann.name and gs.task == "hold"
+    usd = save(ann, tmp_path / f"{ann.name}.usda")
+    out = tmp_path / "cli.npz"
+    r = CliRunner().invoke(cli, ["predict", str(usd), "--task", "hold", "-n", "4", "-o", str(out),
+                                 "--checkpoint", str(run), "--device", "cpu", "--seed", "2"])
+    assert r.exit_code == 0, r.output
+    cli_gs = GraspSet.load(out)
+    np.testing.assert_allclose(gs.q, cli_gs.q, atol=1e-6)
+    np.testing.assert_allclose(gs.T, cli_gs.T, atol=1e-6)
+    with pytest.raises(TouchgraspError, match="unknown planner 'nope'"):
+        planners.make("nope")
+    with pytest.raises(TouchgraspError, match="needs an annotated object"):
+        planners.make("network", checkpoint=run).plan(planners.Observation(task="hold"), 2)

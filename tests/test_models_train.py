@@ -194,3 +194,14 @@ def test_stage1_regression_is_distance_to_nearest_stable_grasp(tmp_path, objects
     r = train(cfg1, tmp_path / "run", annotations=objects, quiet=True, device="cpu")
     assert r.history[0]["stage"] == 1 and "loss/regression" in r.history[0]
     assert r.history[1]["stage"] == 2 and "loss/regression" not in r.history[1]
+
+
+def test_an_existing_rerun_recording_is_not_overwritten_without_force(tmp_path, objects):
+    from touchgrasp.errors import TouchgraspError
+
+    rrd = tmp_path / "curves.rrd"
+    rrd.write_bytes(b"earlier recording")
+    with pytest.raises(TouchgraspError, match="curves.rrd: exists"):
+        train(tiny_cfg(epochs=1), tmp_path / "run", annotations=objects, quiet=True, rerun=str(rrd))
+    assert rrd.read_bytes() == b"earlier recording"
+    assert not (tmp_path / "run").exists()

@@ -419,6 +419,7 @@ def test_render_draws_the_areas(tmp_path):
     pytest.importorskip("matplotlib")
     from PIL import Image
 
+    from touchgrasp.errors import TouchgraspError
     from touchgrasp.objects.render import AREA_COLOURS, render_png
 
     ann = objects.generate("stapler", 0)
@@ -432,7 +433,7 @@ def test_render_draws_the_areas(tmp_path):
     scale = (px @ ref) / (ref @ ref)
     close = np.linalg.norm(px - scale[:, None] * ref, axis=1) < 0.03
     assert np.count_nonzero(close & (scale > 0.4)) > 200
-    with pytest.raises(Exception, match="exists"):
+    with pytest.raises(TouchgraspError, match="s.png: exists"):
         render_png(ann, out)
 
 

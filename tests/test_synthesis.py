@@ -11,6 +11,7 @@ from click.testing import CliRunner
 from touchgrasp import objects
 from touchgrasp.cli import cli
 from touchgrasp.dataset import save
+from touchgrasp.errors import TouchgraspError
 from touchgrasp.grasps import GraspSet
 from touchgrasp.hand import HandModel
 from touchgrasp.synthesis import SynthesisError, synthesize
@@ -79,9 +80,8 @@ def test_pregrasp_opens_and_squeeze_goes_deeper(small_run, stapler):
 def test_bad_requests_raise_touchgrasp_errors(stapler):
     with pytest.raises(SynthesisError):
         synthesize(stapler, "staple", num=2, mode="fancy")
-    with pytest.raises(Exception) as e:
+    with pytest.raises(TouchgraspError, match="stapler.*no task 'no_such_task'"):
         synthesize(stapler, "no_such_task", num=2, steps=1)
-    assert "no_such_task" in str(e.value)
 
 
 def test_cli_writes_a_loadable_set_and_refuses_to_overwrite(stapler, tmp_path):

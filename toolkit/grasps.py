@@ -36,6 +36,7 @@ from touchgrasp.io import atomic_path
 
 SCHEMA_VERSION = 1
 _METRIC_PREFIX = "metric/"
+ROTATION_TOLERANCE = 1e-3  # float32 files and 6D-to-matrix conversions stay far below it
 
 
 @dataclass
@@ -91,6 +92,13 @@ class GraspSet:
         for name in ("q", "R", "T"):
             if not np.all(np.isfinite(getattr(self, name))):
                 errs.append(f"{name} has NaN or infinite values")
+        if not errs and n > 0:
+            # a scaled or reflected R would silently skew the hand in every consumer
+            R = self.R.astype(np.float64)
+            off = np.abs(R.transpose(0, 2, 1) @ R - np.eye(3)).max(axis=(1, 2))
+            bad = np.flatnonzero((off > ROTATION_TOLERANCE) | (np.linalg.det(R) <= 0))
+            if len(bad):
+                errs.append(f"R[{int(bad[0])}] is not a rotation (R^T R != I or det <= 0; {len(bad)} such grasps)")
         return errs
 
     def subset(self, index) -> "GraspSet":

@@ -1,7 +1,8 @@
 """Where touchgrasp finds data it does not ship, and where it keeps caches.
 
-- YCB root: ``$TOUCHGRASP_YCB_ROOT``, else ``../shared/assets/ycb`` next to the current
-  checkout when it exists. Recipes name YCB meshes as ``ycb:NAME``.
+- Reference assets: ``$TOUCHGRASP_ASSETS``, else ``../shared/assets`` next to the current
+  checkout when it exists.
+- YCB root: ``$TOUCHGRASP_YCB_ROOT``, else ``ycb/`` under the reference assets. Recipes name YCB meshes as ``ycb:NAME``.
 - Shadow Hand reference assets: ``$TOUCHGRASP_SHADOW_ROOT`` (a folder holding a Shadow Hand URDF).
 - Cache: ``$TOUCHGRASP_CACHE``, else ``$XDG_CACHE_HOME/touchgrasp``, else ``~/.cache/touchgrasp``
   (never beside read-only data).

@@ -38,7 +38,7 @@ def command(checkpoint, split, observation, seg, data, max_objects, refine, gras
     if kind == "grasp":
         rep = ev.evaluate_grasp(ck_path(checkpoint), split, observation=observation, seg_checkpoint=seg, device=device,
                                 seed=seed, annotations=anns, views=views, max_objects=max_objects, quiet=quiet,
-                                refine_steps=refine, grasps_out=grasps_out)
+                                refine_steps=refine, grasps_out=grasps_out, overwrite=force)
     else:
         rep = ev.evaluate_seg(ck_path(checkpoint), split, observation=observation, device=device, seed=seed,
                               annotations=anns, views=views, max_objects=max_objects, quiet=quiet)

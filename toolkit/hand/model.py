@@ -643,12 +643,15 @@ class HandModel:
             R = torch.eye(3, dtype=self.dtype, device=self.device).expand(B, 3, 3)
         R = as_matrix(self._as_batch(R, 2 if R.shape[-1] == 3 else 1))
         T = torch.zeros(B, 3, dtype=self.dtype, device=self.device) if T is None else self._as_batch(T)
+        if T.shape[-1] != 3:
+            raise HandModelError(f"T is [B, 3], found {tuple(T.shape)}")
+        for name, x in (("R", R), ("T", T)):
+            if x.shape[0] not in (1, B):
+                raise HandModelError(f"{name} has batch size {x.shape[0]}, q has {B} (give {B} or 1 to broadcast)")
         if R.shape[0] != B:
             R = R.expand(B, 3, 3)
         if T.shape[0] != B:
             T = T.expand(B, 3)
-        if T.shape[-1] != 3:
-            raise HandModelError(f"T is [B, 3], found {tuple(T.shape)}")
         wrist_zero = q.shape[-1] == 22
         if torch.is_grad_enabled() and (q_full.requires_grad or R.requires_grad or T.requires_grad):
             rot, pos = _TreeFK.apply(q_full, R, T, self, wrist_zero)

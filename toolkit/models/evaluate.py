@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from touchgrasp.io import write_text_atomic
+from touchgrasp.io import check_writable, write_text_atomic
 from touchgrasp.models.data import collate
 
 CONTACT_MM = 5.0
@@ -174,11 +174,13 @@ def evaluate_grasp(
     quiet: bool = False,
     refine_steps: int = 0,
     grasps_out=None,
+    overwrite: bool = False,
 ) -> dict:
     """Table-1 metrics of a grasp checkpoint on a split (optionally with predicted codes, and
     with ``refine_steps`` of test-time refinement on the losses). ``grasps_out``: a folder that
     receives one grasp set per item, ``<object>__<task>.npz``, for the simulation toolkit
-    (``touchgrasp evaluate``) to measure SAPIEN success on."""
+    (``touchgrasp evaluate``) to measure SAPIEN success on; existing ones are replaced only
+    with ``overwrite``."""
     from tqdm import tqdm
 
     from touchgrasp.models.train import model_from_checkpoint, pick_device
@@ -187,6 +189,10 @@ def evaluate_grasp(
     model, ck = model_from_checkpoint(checkpoint)
     model.to(dev)
     ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views)
+    if grasps_out is not None:
+        # refuse before the work, not after the first batch
+        for bi, task in ds.items:
+            check_writable(_item_grasps_path(grasps_out, ds.banks[bi].annotation.name, task), overwrite)
     seg = None
     if seg_checkpoint is not None:
         seg, _ = model_from_checkpoint(seg_checkpoint)
@@ -212,7 +218,7 @@ def evaluate_grasp(
             for k, v in m.items():
                 per.setdefault(k, []).append(v)
             if grasps_out is not None:
-                _write_item_grasps(grasps_out, ds, ii, q[b], R[b], T[b], m, "network" + ("+seg" if seg is not None else "")
+                _write_item_grasps(grasps_out, ds, ii, q[b], R[b], T[b], m, overwrite, "network" + ("+seg" if seg is not None else "")
                                    + (f"+refine{refine_steps}" if refine_steps else ""), seed)
             div.append(diversity(q[b].cpu(), R[b].cpu(), T[b].cpu()))
             item += 1
@@ -226,7 +232,11 @@ def evaluate_grasp(
     }
 
 
-def _write_item_grasps(folder, ds, item: int, q, R, T, metrics: dict, method: str, seed: int) -> None:
+def _item_grasps_path(folder, name: str, task: str) -> Path:
+    return Path(folder) / f"{name}__{task}.npz"
+
+
+def _write_item_grasps(folder, ds, item: int, q, R, T, metrics: dict, overwrite: bool, method: str, seed: int) -> None:
     from touchgrasp.grasps import GraspSet
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
 
@@ -238,7 +248,7 @@ def _write_item_grasps(folder, ds, item: int, q, R, T, metrics: dict, method: st
         joint_names=list(FINGER_JOINT_NAMES), q=q.cpu().numpy(), R=R.cpu().numpy(), T=T.cpu().numpy(),
         method=method, seed=seed, metrics={k: np.asarray(v, dtype=np.float64) for k, v in metrics.items()},
     )
-    gs.save(Path(folder) / f"{ann.name}__{task}.npz", overwrite=True)
+    gs.save(_item_grasps_path(folder, ann.name, task), overwrite=overwrite)
 
 
 @torch.no_grad()
@@ -368,7 +378,8 @@ def main(argv: list[str] | None = None) -> None:
             for o in obs:
                 gout = a.grasps_out if (a.grasps_out and split == splits[-1] and o == obs[0]) else None
                 reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
-                                              max_objects=a.max_objects, quiet=True, grasps_out=gout))
+                                              max_objects=a.max_objects, quiet=True, grasps_out=gout,
+                                              overwrite=a.force))
                 print(report_markdown(reports[-1:]), flush=True)
                 if a.refine:
                     reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,

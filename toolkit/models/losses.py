@@ -38,11 +38,6 @@ def to_mesh_frame(R: torch.Tensor, T: torch.Tensor, rot_z: torch.Tensor, centre:
     return Rt @ R, (Rt @ T[..., None])[..., 0] + centre[:, None]
 
 
-def from_mesh_frame(R: torch.Tensor, T: torch.Tensor, rot_z: torch.Tensor, centre: torch.Tensor):
-    Rz = rot_z[:, None]
-    return Rz @ R, (Rz @ (T - centre[:, None])[..., None])[..., 0]
-
-
 class HandAdapter:
     """The hand quantities the losses need, from touchgrasp.hand.HandModel, batched [N,...]."""
 

@@ -32,7 +32,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Sampler
 
 from touchgrasp.errors import TouchgraspError
-from touchgrasp.io import atomic_path, write_text_atomic
+from touchgrasp.io import atomic_path, check_writable, write_text_atomic
 from touchgrasp.models.config import ConfigError
 
 CHECKPOINT = "checkpoint.pt"
@@ -290,6 +290,9 @@ def train(
         raise TouchgraspError(f"{ck_path}: a run exists here; pass --resume to continue it or --force to restart")
     if resume and not ck_path.exists():
         raise CheckpointError(f"{ck_path}: nothing to resume")
+    if rerun:
+        # rerun's recording sink truncates its file: an existing recording needs --force
+        check_writable(rerun, overwrite=force)
     rank, world, local_rank = dist_info()
     dev = pick_device(device, local_rank)
     if world > 1 and not torch.distributed.is_initialized():

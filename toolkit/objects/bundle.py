@@ -26,7 +26,7 @@ from typing import Callable, Iterable
 from touchgrasp.dataset.categories import SEED_CATEGORIES
 from touchgrasp.dataset.split import split as make_split
 from touchgrasp.errors import TouchgraspError
-from touchgrasp.io import write_bytes_atomic, write_text_atomic
+from touchgrasp.io import write_bytes_atomic
 from touchgrasp.objects import generate, spec
 from touchgrasp.objects.spec import GENERATOR_VERSION
 
@@ -196,8 +196,3 @@ def build(
             "pass overwrite=True (CLI: --force) to replace them"
         )
     return report
-
-
-def write_default_manifest(path: str | os.PathLike, overwrite: bool = False) -> Path:
-    write_text_atomic(path, default_manifest().to_json(), overwrite=overwrite)
-    return Path(path)

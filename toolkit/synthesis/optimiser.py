@@ -59,6 +59,9 @@ class SynthesisConfig:
     # Starts are drawn this many times over and the lowest-loss ones kept: one forward pass
     # each, far cheaper than optimising a start that began inside the object or facing away.
     oversample: int = 1
+    # Geometric oversampling for tasks with secondary areas (see ``init_poses``): no forward
+    # pass of the loss, only the start's keypoints against the areas' centroids.
+    secondary_oversample: int = 2
     num_surface_points: int = 512
     # The hand is inflated by this much for the penetration term: sparse samples otherwise let
     # the object poke through between them (the evaluation samples the hand more densely).
@@ -142,10 +145,19 @@ class _Problem:
             self.anchor_part = PALM if bits[PALM] else int(np.flatnonzero(bits)[0])
             self.anchor_faces = self.task.areas[self.anchor_area].faces
             self.shape = _shape_for(self.masks.any(axis=0))
+            # the other touched areas (a drill's trigger) and the parts they ask for: the start's
+            # roll is chosen so those parts begin next to them
+            self.secondary = []
+            for i, ar in enumerate(self.task.areas):
+                if i != self.anchor_area and self.masks[i].any():
+                    fa = self.face_area[ar.faces]
+                    cen = (sum(t[ar.faces] for t in self.face_tri) / 3 * fa[:, None]).sum(0) / max(fa.sum(), 1e-15)
+                    self.secondary.append((np.flatnonzero(self.masks[i]), cen))
         else:
             self.anchor_part = PALM
             self.anchor_faces = np.arange(len(f))
             self.shape = "power"
+            self.secondary = []
         self.axis = _long_axis(v[f[self.anchor_faces].reshape(-1)])
         lo, hi = model.limits(22)
         self.lo, self.hi = lo, hi
@@ -190,7 +202,20 @@ def _axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
 
 
 def init_poses(problem: _Problem, n: int, rng: np.random.Generator):
-    """n starting grasps (q_reduced [n,18], R [n,3,3], T [n,3]) as numpy float64."""
+    """n starting grasps (q_reduced [n,18], R [n,3,3], T [n,3]) as numpy float64.
+
+    With secondary areas (a trigger) ``secondary_oversample`` times n starts are drawn and the n
+    whose secondary parts start nearest their areas kept: a palm point on the trigger's side of
+    a handle leaves the index finger no way to reach it."""
+    k = max(1, int(problem.cfg.secondary_oversample)) if problem.secondary else 1
+    q_red, R, T, miss = _init_poses(problem, n * k, rng)
+    if k == 1:
+        return q_red, R, T
+    best = np.argsort(miss, kind="stable")[:n]
+    return q_red[best], R[best], T[best]
+
+
+def _init_poses(problem: _Problem, n: int, rng: np.random.Generator):
     model, cfg = problem.model, problem.cfg
     # start half way between the open hand and the canonical shape: fingers clear the object
     base = model.named_pose(problem.shape).double().cpu()
@@ -228,15 +253,33 @@ def init_poses(problem: _Problem, n: int, rng: np.random.Generator):
     axis = problem.axis[None]
     target = np.cross(nrm_t, axis)
     target /= np.maximum(np.linalg.norm(target, axis=1, keepdims=True), 1e-9)
-    target *= rng.choice([-1.0, 1.0], size=(n, 1))
+    sign = rng.choice([-1.0, 1.0], size=(n, 1))
     f_proj = f_world - np.einsum("bi,bi->b", f_world, nrm_t)[:, None] * nrm_t
-    cosang = np.einsum("bi,bi->b", f_proj, target)
-    sinang = np.einsum("bi,bi->b", np.cross(f_proj, target), nrm_t)
-    roll = np.arctan2(sinang, cosang) + rng.normal(scale=cfg.jitter_roll, size=n)
-    R = _axis_angle(nrm_t, roll) @ R
-    kp_world = np.einsum("bij,bj->bi", R, kp)
-    T = p + cfg.init_distance * nrm_t - kp_world
-    return q_red, R, T
+    jitter = rng.normal(scale=cfg.jitter_roll, size=n)
+
+    def place(sgn):
+        tg = target * sgn
+        cosang = np.einsum("bi,bi->b", f_proj, tg)
+        sinang = np.einsum("bi,bi->b", np.cross(f_proj, tg), nrm_t)
+        Rs = _axis_angle(nrm_t, np.arctan2(sinang, cosang) + jitter) @ R
+        return Rs, p + cfg.init_distance * nrm_t - np.einsum("bij,bj->bi", Rs, kp)
+
+    R_out, T_out = place(sign)
+    if problem.secondary:
+        # of the two wraps, the one that starts the secondary areas' parts nearer their areas
+        # (the index finger towards the trigger); a random sign puts it at the wrong end half the time
+        kps = st.keypoints.double().cpu().numpy()
+
+        def miss(Rs, Ts):
+            world = np.einsum("bij,bkj->bki", Rs, kps) + Ts[:, None]
+            return sum(np.linalg.norm(world[:, parts] - cen, axis=-1).sum(-1) for parts, cen in problem.secondary)
+
+        R_alt, T_alt = place(-sign)
+        use_alt = miss(R_alt, T_alt) < miss(R_out, T_out)
+        R_out = np.where(use_alt[:, None, None], R_alt, R_out)
+        T_out = np.where(use_alt[:, None], T_alt, T_out)
+        return q_red, R_out, T_out, miss(R_out, T_out)
+    return q_red, R_out, T_out, None
 
 
 def _ramp(cfg: SynthesisConfig, progress: float) -> float:

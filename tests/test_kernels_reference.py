@@ -105,6 +105,7 @@ def test_reference_matches_trimesh_closest_point():
     dist, closest, _, _ = unsigned_brute(torch.as_tensor(pts), mesh.vertices, mesh.faces)
     t_closest, t_dist, _ = trimesh.proximity.closest_point(mesh, pts)
     np.testing.assert_allclose(dist.numpy(), t_dist, atol=1e-9)
+    np.testing.assert_allclose(closest.numpy(), t_closest, atol=1e-7)
 
 
 def test_reference_handles_degenerate_triangles():

@@ -36,6 +36,23 @@ class Planner(Protocol):
 
 _REGISTRY: dict[str, Callable[..., Planner]] = {}
 
+# Modules that register the planners touchgrasp ships. They are imported on first lookup, so
+# `make("network")` works without the caller importing the module first, while importing
+# touchgrasp.planners stays cheap (no torch). A new planner adds its module here.
+PROVIDERS: tuple[str, ...] = ("touchgrasp.synthesis", "touchgrasp.models.predict")
+_providers_loaded = False
+
+
+def _load_providers() -> None:
+    global _providers_loaded
+    if _providers_loaded:
+        return
+    import importlib
+
+    for module in PROVIDERS:
+        importlib.import_module(module)
+    _providers_loaded = True
+
 
 def register(name: str):
     """Decorator: register a planner factory under ``name``."""
@@ -50,6 +67,7 @@ def register(name: str):
 
 
 def make(name: str, **kwargs) -> Planner:
+    _load_providers()
     try:
         factory = _REGISTRY[name]
     except KeyError:
@@ -58,4 +76,5 @@ def make(name: str, **kwargs) -> Planner:
 
 
 def names() -> list[str]:
+    _load_providers()
     return sorted(_REGISTRY)

@@ -103,6 +103,29 @@ def test_eval_report_markdown_and_json(run, objects, tmp_path):
         assert z["q"].shape == (3, 22) and z["metric/doc_cm"].shape == (3,)
     assert m["grasps"] == len(objects) * 3
     assert 0 <= m["qm_pos"] <= 1 and m["mean_doc_cm"] > 0 and 0 <= m["code_satisfaction"] <= 1
+    # the per-grasp metrics are quality.metrics' (same names, same numbers) and the summary aggregates them
+    from touchgrasp.grasps import GraspSet
+    from touchgrasp.quality.metrics import METRICS, grasp_metrics
+
+    per = {k: [] for k in METRICS}
+    for f in files:
+        gs = GraspSet.load(f)
+        ann = next(a for a in objects if a.name == gs.object)
+        ref = grasp_metrics(gs.q, gs.R, gs.T, ann, gs.task)
+        assert sorted(gs.metrics) == sorted(METRICS)
+        for k in METRICS:
+            np.testing.assert_allclose(gs.metrics[k], ref[k], rtol=1e-6, atol=1e-9, err_msg=k)
+            per[k].append(ref[k])
+    per = {k: np.concatenate(v) for k, v in per.items()}
+    qm = per["qm"]
+    assert m["mean_qm"] == pytest.approx(qm.mean(), abs=1e-12)  # −1 counted as is
+    assert m["mean_qm_clipped"] == pytest.approx(np.maximum(qm, 0).mean(), abs=1e-12)
+    assert m["qm_positive_rate"] == m["qm_pos"] == pytest.approx((qm > 0).mean())
+    assert m["mean_doc_cm"] == pytest.approx(per["doc_cm"].mean(), rel=1e-9)
+    assert m["mean_code_satisfaction"] == m["code_satisfaction"] == pytest.approx(per["code_satisfaction"].mean())
+    assert m["mean_wrong_contact"] == pytest.approx(per["wrong_contact"].mean())
+    assert m["wrong_contact_rate"] == pytest.approx((per["wrong_contact"] > 0).mean())
+    assert m["penetration_le_1mm_rate"] == pytest.approx((per["penetration_mm"] <= 1.0).mean())
     md, js = write_reports([rep], tmp_path / "report")
     data = json.loads(js.read_text())
     assert data[0]["metrics"]["mean_doc_cm"] == pytest.approx(m["mean_doc_cm"])

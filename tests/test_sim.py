@@ -327,3 +327,20 @@ def test_rest_exit_agrees_with_the_full_run_on_slipping_and_perturbed_grasps(bot
                 left = cfg.force_time - e["rest_exit_s"]
                 assert d["drift_m"] - e["drift_m"] <= cfg.rest_speed * left + 1e-6
     assert outcomes == {True, False}
+
+
+def test_report_contacts_lie_on_the_object_in_its_own_frame(bottle, good):
+    """The record's contacts are in the annotation's frame: on the mesh surface (trimesh), with
+    normals pointing into it, one link and part name per point."""
+    import trimesh
+
+    c = good["contacts"]
+    assert c["frame"] == "object"
+    P, N = np.asarray(c["points"]), np.asarray(c["normals"])
+    assert len(P) == good["num_contacts"] >= 4 and P.shape == N.shape
+    assert len(c["links"]) == len(P) == len(c["parts"])
+    mesh = trimesh.Trimesh(bottle.annotation.vertices, bottle.annotation.faces, process=False)
+    _, dist, tri = trimesh.proximity.closest_point(mesh, P)
+    # CoACD parts sit up to a few mm off the true surface
+    assert np.percentile(dist, 90) < 0.004
+    assert np.mean(np.einsum("ij,ij->i", N, mesh.face_normals[tri]) < 0) > 0.9

@@ -1,19 +1,20 @@
 """Evaluation of trained networks: the seed's Table 1 and the functional metrics, as markdown + JSON.
 
-Grasp network (per (object, task) of a split, K grasps each, all K counted):
+Grasp network (per (object, task) of a split, K grasps each, all K counted): the per-grasp
+metrics are those every stage reports, ``touchgrasp.quality.metrics.grasp_metrics`` (``METRICS``:
+``doc_cm``, ``qm``, ``penetration_mm``, ``code_satisfaction``, ``wrong_contact``, ...), and the
+aggregates are its ``summarize`` (``mean_doc_cm``, ``mean_qm`` with −1 counted as is,
+``qm_positive_rate``, ``mean_code_satisfaction``, ``wrong_contact_rate``,
+``penetration_le_1mm_rate``, ...), so a name means the same number here as in the optimiser's
+grasp sets, ``GraspReport`` and the simulation report. Figures of this report only, under names
+of their own:
 
-- Mean DoC (cm): per grasp, the mean over code-assigned parts of the distance from the part's
-  keypoint to its area (exact point-to-mesh distance, touchgrasp.kernels); then the mean;
-- QM: Ferrari-Canny ε (touchgrasp.quality, L1 wrench space, 8 friction edges, μ = 0.5, torque
-  over the object's maximum radius) of the hand contact candidates within 5 mm of the surface,
-  normals into the object; ``qm_pos`` = rate of ε > 0, ``mean_qm`` = mean ε (−1 counted as is
-  in ``mean_qm_raw``, clipped to 0 in ``mean_qm`` as GraspIt's table does);
-- code satisfaction: fraction of code bits whose part keypoint is within 5 mm of its area;
-- wrong contact: rate of grasps where a part is within 5 mm of a functional area whose code
-  excludes it;
-- penetration: deepest hand surface sample inside the object (mm), and the rate ≤ 1 mm;
-- diversity: per (object, task), mean pairwise difference of the K grasps (rotation angle in
-  degrees, translation in cm, joint RMS in radians).
+- ``mean_qm_clipped``: mean ε with −1 (no force closure) counted as 0, as GraspIt's table does;
+- ``grasps``, ``qm_pos``, ``code_satisfaction``: the earlier names of ``num_grasps``,
+  ``qm_positive_rate`` and ``mean_code_satisfaction`` (same numbers);
+- diversity: per (object, task), mean pairwise difference of the K grasps
+  (``diversity_rot_deg`` in degrees, ``diversity_trans_cm`` in cm, ``diversity_joint_rms`` in
+  radians).
 
 Segmentation network: per-point area accuracy, area mIoU over the classes present, per-bit code
 accuracy (and all-20-bits-right accuracy). End to end: the grasp network fed with the codes the
@@ -32,8 +33,6 @@ import torch
 from touchgrasp.io import check_writable, write_text_atomic
 from touchgrasp.models.data import collate
 
-CONTACT_MM = 5.0
-MU = 0.5
 
 
 def _loader(dataset, batch_size):
@@ -74,59 +73,30 @@ def predict_batch(model, batch: dict, touch: torch.Tensor | None = None, refine=
 
 
 class GraspScorer:
-    """The per-grasp metrics of the module docstring for the items of one dataset."""
+    """``quality.metrics.grasp_metrics`` of the items of one dataset (each object's distance
+    field built once)."""
 
     def __init__(self, dataset, device="cpu"):
         from touchgrasp.hand.model import HandModel
-        from touchgrasp.kernels import AreaSet, MeshSDF
-        from touchgrasp.codes import touch_bits_matrix
-        from touchgrasp.quality.epsilon import object_center_and_radius
+        from touchgrasp.quality.contacts import object_sdf
 
         self.device = torch.device(device)
         self.hand = HandModel.shadow(device=self.device)
         self.ds = dataset
-        self.areas, self.sdf, self.obj_geom = {}, {}, {}
-        for ii, (bi, task) in enumerate(dataset.items):
-            ann = dataset.banks[bi].annotation
-            t = ann.tasks[task]
-            self.areas[ii] = AreaSet(ann.vertices, ann.faces, [a.faces for a in t.areas], touch_bits_matrix(t.codes),
-                                     [not c.is_empty for c in t.codes], device=str(self.device))
+        self.sdf = {}
+        for bi, _ in dataset.items:
             if bi not in self.sdf:
-                self.sdf[bi] = MeshSDF(ann.vertices, ann.faces, device=str(self.device))
-                self.obj_geom[bi] = object_center_and_radius(ann.vertices, ann.faces)
+                ann = dataset.banks[bi].annotation
+                self.sdf[bi] = object_sdf(ann.vertices, ann.faces, device=str(self.device))
 
     def score(self, item: int, q, R, T) -> dict[str, np.ndarray]:
-        from touchgrasp.quality.epsilon import epsilon
+        """Per-grasp ``METRICS`` of item ``item``'s grasps q [K,22], R [K,3,3], T [K,3] (mesh frame)."""
+        from touchgrasp.quality.metrics import grasp_metrics
 
-        bi, _ = self.ds.items[item]
-        st = self.hand.forward(q.to(self.device), R.to(self.device), T.to(self.device))
-        d = self.areas[item].query(st.keypoints)
-        att = d.attraction.cpu().numpy()
-        att_ok = d.attraction_valid.cpu().numpy()
-        rep = d.repulsion.cpu().numpy()
-        rep_ok = d.repulsion_valid.cpu().numpy()
-        n_code = np.maximum(att_ok.sum(1), 1)
-        doc_cm = (np.where(att_ok, att, 0).sum(1) / n_code) * 100.0
-        sat = (np.where(att_ok, att <= CONTACT_MM / 1000, False).sum(1)) / n_code
-        wrong = (rep_ok & (rep <= CONTACT_MM / 1000)).any(1)
-        sdf = self.sdf[bi]
-        B, S = st.surface_points.shape[:2]
-        r = sdf.query(st.surface_points.reshape(-1, 3))
-        depth = torch.relu(-r.distance).reshape(B, S).amax(1).cpu().numpy() * 1000.0
-        cp = st.contact_points
-        C = cp.shape[1]
-        rc = sdf.query(cp.reshape(-1, 3), signed=False)
-        dist = rc.distance.reshape(B, C).cpu().numpy()
-        closest = rc.closest.reshape(B, C, 3).cpu().numpy()
-        normal = rc.normal.reshape(B, C, 3).cpu().numpy()
-        centre, radius = self.obj_geom[bi]
-        qm = np.full(B, -1.0)
-        for b in range(B):
-            sel = dist[b] <= CONTACT_MM / 1000
-            if sel.sum() >= 2:
-                qm[b] = epsilon(closest[b, sel], -normal[b, sel], mu=MU, num_edges=8, torque_scale=radius, center=centre)
-        return {"doc_cm": doc_cm, "qm": qm, "code_satisfaction": sat, "wrong_contact": wrong.astype(np.float64),
-                "penetration_mm": depth}
+        bi, task = self.ds.items[item]
+        q, R, T = (torch.as_tensor(x).detach().float().cpu().numpy() for x in (q, R, T))
+        return grasp_metrics(q, R, T, self.ds.banks[bi].annotation, task, model=self.hand,
+                             device=str(self.device), sdf=self.sdf[bi])  # fmt: skip
 
 
 def diversity(q, R, T) -> dict[str, float]:
@@ -144,19 +114,18 @@ def diversity(q, R, T) -> dict[str, float]:
 
 
 def summarise(per: dict[str, list]) -> dict[str, float]:
-    cat = {k: np.concatenate(v) for k, v in per.items()}
+    """``quality.metrics.summarize`` of the concatenated per-grasp metrics, plus this report's
+    own figures (module docstring)."""
+    from touchgrasp.quality.metrics import summarize
+
+    cat = {k: np.concatenate([np.asarray(x, dtype=np.float64) for x in v]) for k, v in per.items()}
+    out = summarize(cat)
     qm = cat["qm"]
-    return {
-        "grasps": int(len(qm)),
-        "mean_doc_cm": float(cat["doc_cm"].mean()),
-        "qm_pos": float((qm > 0).mean()),
-        "mean_qm": float(np.clip(qm, 0, None).mean()),
-        "mean_qm_raw": float(qm.mean()),
-        "code_satisfaction": float(cat["code_satisfaction"].mean()),
-        "wrong_contact": float(cat["wrong_contact"].mean()),
-        "penetration_mm": float(cat["penetration_mm"].mean()),
-        "penetration_valid": float((cat["penetration_mm"] <= 1.0).mean()),
-    }
+    out["mean_qm_clipped"] = float(np.clip(np.nan_to_num(qm, nan=-1.0), 0, None).mean()) if qm.size else float("nan")
+    out["grasps"] = int(len(qm))
+    out["qm_pos"] = out["qm_positive_rate"]
+    out["code_satisfaction"] = out["mean_code_satisfaction"]
+    return out
 
 
 def evaluate_grasp(
@@ -307,16 +276,17 @@ def report_markdown(reports: list[dict]) -> str:
     seg = [r for r in reports if "point_accuracy" in r["metrics"]]
     if grasp:
         lines += [
-            "| config | split | observation | codes | grasps | Mean DoC (cm) | QM>0 | mean QM | code sat. | wrong contact | penetration (mm) | pen. ≤ 1 mm | div. rot (°) | div. trans (cm) |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "| config | split | observation | codes | grasps | Mean DoC (cm) | QM>0 | mean QM | mean QM (≥ 0) | code sat. | wrong contact | penetration (mm) | pen. ≤ 1 mm | div. rot (°) | div. trans (cm) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in grasp:
             m = r["metrics"]
             lines.append(
                 f"| {r['config']} | {r['split']} | {r['observation']} | {r['codes']} | {m['grasps']} | "
-                f"{m['mean_doc_cm']:.3f} | {100 * m['qm_pos']:.1f}% | {m['mean_qm']:.4f} | "
-                f"{100 * m['code_satisfaction']:.1f}% | {100 * m['wrong_contact']:.1f}% | "
-                f"{m['penetration_mm']:.2f} | {100 * m['penetration_valid']:.1f}% | "
+                f"{m['mean_doc_cm']:.3f} | {100 * m['qm_positive_rate']:.1f}% | {m['mean_qm']:.4f} | "
+                f"{m['mean_qm_clipped']:.4f} | {100 * m['mean_code_satisfaction']:.1f}% | "
+                f"{100 * m['wrong_contact_rate']:.1f}% | "
+                f"{m['mean_penetration_mm']:.2f} | {100 * m['penetration_le_1mm_rate']:.1f}% | "
                 f"{m['diversity_rot_deg']:.1f} | {m['diversity_trans_cm']:.2f} |"
             )
     if seg:

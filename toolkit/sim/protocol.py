@@ -36,7 +36,7 @@ import time
 
 import numpy as np
 
-from touchgrasp.codes import SemanticCode
+from touchgrasp.codes import PARTS, SemanticCode
 from touchgrasp.sim.contacts import code_satisfaction, part_forces, read_contacts, simulated_epsilon
 from touchgrasp.sim.scene import SimScene
 
@@ -255,10 +255,32 @@ def execute_grasp(
         "penetration_ok": bool(penetration_ok),
         "penetration_rest_mm": _r6(1000.0 * rest.penetration),
         "num_contacts": int(len(rest)),
+        "contacts": _contacts_in_object_frame(rest, p0, q0),
         "contact_forces_N": part_forces(rest, dt),
         "epsilon_sim": _r6(eps),
         **sat,
         "q_rest": [_r6(x) for x in q_rest],
+    }
+
+
+def _contacts_in_object_frame(contacts, p: np.ndarray, q_wxyz: np.ndarray) -> dict:
+    """The grasped-pose contacts in the object's own frame (the annotation's), for review and
+    export: the object starts at the world origin and has moved to (p, q) when they are read."""
+    w, x, y, z = (float(v) for v in q_wxyz)
+    # rotation matrix of the unit quaternion (SAPIEN's order: w, x, y, z)
+    R = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+    pts = (np.asarray(contacts.points, np.float64) - p) @ R
+    nrm = np.asarray(contacts.normals, np.float64) @ R
+    return {
+        "frame": "object",
+        "points": [[_r6(v) for v in row] for row in pts],
+        "normals": [[_r6(v) for v in row] for row in nrm],
+        "links": list(contacts.links),
+        "parts": [PARTS[int(i)] if int(i) >= 0 else "" for i in contacts.parts],
     }
 
 

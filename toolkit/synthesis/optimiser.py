@@ -69,7 +69,7 @@ class SynthesisConfig:
     # Bound of the penetration query while optimising: deeper samples are ignored, which starts
     # at 2 cm off the surface never produce, and the query gets ~5x cheaper than unbounded.
     penetration_max_dist: float = 0.04
-    w_attraction: float = 10.0
+    w_attraction: float = 14.0
     # Per-part attraction multipliers (PARTS order). Raising the palm's and the thumb's (which
     # lose to penetration first on the drill) trades them against the other fingers: uniform
     # gave the best overall rates on the bottle, drill and stapler.

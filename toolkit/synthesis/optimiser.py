@@ -11,7 +11,8 @@ Parametrisation: the coupled joint vector (J1 = J2 for the four fingers, as on t
 the 6D rotation and the palm position. Initialisation (``init_poses``): a point of the anchor
 area (the one holding the palm bit, else the one with the most bits), the hand's anchor part
 (palm, else the code's first part) placed a few cm off it along the outward normal, facing it,
-fingers across the area's long axis, in a canonical shape for the code, with seeded jitter.
+fingers across the area's long axis, in a canonical shape for the code, with seeded jitter;
+when the task touches further areas (a trigger), the wrap that starts their parts nearest them.
 Schedule: Adam with Langevin noise that anneals to zero, a penetration weight that ramps up,
 and restarts of the worst grasps at fixed fractions of the run (first from fresh starts, then
 from jittered copies of the best). docs/synthesis.md describes the choices and their rates.
@@ -69,6 +70,8 @@ class SynthesisConfig:
     # Bound of the penetration query while optimising: deeper samples are ignored, which starts
     # at 2 cm off the surface never produce, and the query gets ~5x cheaper than unbounded.
     penetration_max_dist: float = 0.04
+    # 14 rather than 10: more grasps hold their code on all three objects, at a small cost in
+    # penetration (drill 30% -> 38%, stapler 79% -> 86% over seeds 0-2; docs/synthesis.md)
     w_attraction: float = 14.0
     # Per-part attraction multipliers (PARTS order). Raising the palm's and the thumb's (which
     # lose to penetration first on the drill) trades them against the other fingers: uniform

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from touchgrasp.cli._common import force_option, seed_option
+from touchgrasp.cli._common import force_option, quiet_option, seed_option
 
 
 @click.command("predict")
@@ -18,13 +18,18 @@ from touchgrasp.cli._common import force_option, seed_option
 @click.option("--device", default="auto", show_default=True)
 @seed_option
 @force_option
-def command(object_path, task, num, out, checkpoint, seg, observation, refine, device, seed, force):
+@quiet_option
+def command(object_path, task, num, out, checkpoint, seg, observation, refine, device, seed, force, quiet):
     """Predict N grasps for OBJECT.usda and TASK; write them as a grasp set."""
     from touchgrasp.dataset import load
+    from touchgrasp.io import check_writable
     from touchgrasp.models.predict import predict_grasps
 
+    # refuse before the network runs, not after
+    check_writable(out, overwrite=force)
     ann = load(object_path)
     gs = predict_grasps(ann, task, num, checkpoint=checkpoint, seg_checkpoint=seg, observation=observation,
                         device=device, seed=seed, annotation_path=str(object_path), refine_steps=refine)
     gs.save(out, overwrite=force)
-    click.echo(f"{out}: {len(gs)} grasps of {gs.object} / {gs.task} ({gs.method})")
+    if not quiet:
+        click.echo(f"{out}: {len(gs)} grasps of {gs.object} / {gs.task} ({gs.method})")

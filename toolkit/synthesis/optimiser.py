@@ -15,7 +15,8 @@ fingers across the area's long axis, in a canonical shape for the code, with see
 when the task touches further areas (a trigger), the wrap that starts their parts nearest them.
 Schedule: Adam with Langevin noise that anneals to zero, a penetration weight that ramps up,
 and restarts of the worst grasps at fixed fractions of the run (first from fresh starts, then
-from jittered copies of the best). docs/synthesis.md describes the choices and their rates.
+from jittered copies of the best), and a final contact-settling phase that pulls each missed part's
+nearest contact candidate onto its area with penetration at full weight. docs/synthesis.md describes the choices and their rates.
 """
 from __future__ import annotations
 
@@ -66,7 +67,10 @@ class SynthesisConfig:
     num_surface_points: int = 512
     # The hand is inflated by this much for the penetration term: sparse samples otherwise let
     # the object poke through between them (the evaluation samples the hand more densely).
-    penetration_margin: float = 0.001
+    # 2 mm with the contact settling below (1 mm before it): the settling pulls pads towards
+    # the surface, and the wider margin keeps the evaluated penetration under 2 mm (drill seed 0:
+    # 41% -> 58% of grasps on target).
+    penetration_margin: float = 0.002
     # Bound of the penetration query while optimising: deeper samples are ignored, which starts
     # at 2 cm off the surface never produce, and the query gets ~5x cheaper than unbounded.
     penetration_max_dist: float = 0.04
@@ -92,6 +96,14 @@ class SynthesisConfig:
     # penetration (bottle: 97% -> 47% of grasps satisfying 90% of the code).
     polish_start: float = 0.85
     polish_factor: float = 1.0
+    # Contact settling: from ``settle_start`` of the run on, each asked part's nearest contact
+    # candidate (or its keypoint, whichever is nearer: what code satisfaction measures) is pulled
+    # onto its area while it is more than ``settle_slack`` off, with penetration at full weight.
+    # The keypoint attraction alone leaves a part whose pad already nearly touches hovering
+    # just past 5 mm. ``w_settle = 0`` turns the phase off.
+    w_settle: float = 30.0
+    settle_start: float = 0.6
+    settle_slack: float = 0.004
     w_self: float = 10.0
     w_limits: float = 10.0
     w_fc: float = 1.0  # stable mode
@@ -164,6 +176,17 @@ class _Problem:
         self.axis = _long_axis(v[f[self.anchor_faces].reshape(-1)])
         lo, hi = model.limits(22)
         self.lo, self.hi = lo, hi
+        # [16, M] contact-candidate indices per part, padded by repeating the part's first one
+        # (a repeat changes no minimum); parts without candidates are left out of the settling
+        part = model.contact_part.cpu().numpy()
+        per = [np.flatnonzero(part == j) for j in range(len(PARTS))]
+        width = max(1, max(len(x) for x in per))
+        table = np.zeros((len(PARTS), width), dtype=np.int64)
+        for j, x in enumerate(per):
+            if len(x):
+                table[j] = np.concatenate([x, np.full(width - len(x), x[0])])
+        self.part_candidates = torch.as_tensor(table, device=dev)
+        self.part_has_candidates = torch.as_tensor([len(x) > 0 for x in per], device=dev)
 
 
 def _shape_for(parts_asked: np.ndarray) -> str:
@@ -334,6 +357,9 @@ def _losses(problem: _Problem, q_red, r6, T, contact_idx=None, progress: float =
         sphere_pairs=model.self_collision_pairs, config=lc,
     )  # fmt: skip
     total = terms["total"]
+    if problem.areas is not None and cfg.w_settle > 0 and progress >= cfg.settle_start:
+        terms["settle"] = _settle_term(problem, st)
+        total = total + cfg.w_settle * terms["settle"]
     if problem.mode == "stable":
         b = q.shape[0]
         pts = torch.gather(st.contact_points, 1, contact_idx[..., None].expand(-1, -1, 3))
@@ -346,6 +372,22 @@ def _losses(problem: _Problem, q_red, r6, T, contact_idx=None, progress: float =
         total = total + cfg.w_fc * fc + cfg.w_contact * 10.0 * terms["contact"]
     terms["total"] = total
     return total, terms
+
+
+def _settle_term(problem: _Problem, st) -> torch.Tensor:
+    """[B] sum over asked parts of how far the part (the nearer of its keypoint and its contact
+    candidates) is beyond ``settle_slack`` of its area."""
+    b = st.keypoints.shape[0]
+    table = problem.part_candidates  # [16, M]
+    m = table.shape[1]
+    pts = st.contact_points[:, table.reshape(-1)].reshape(b, table.shape[0], m, 3)
+    d = problem.areas.query(pts.permute(0, 2, 1, 3).reshape(b * m, table.shape[0], 3))
+    dc = d.attraction.reshape(b, m, -1).min(dim=1).values
+    dc = torch.where(problem.part_has_candidates, dc, torch.full_like(dc, float("inf")))
+    dk = problem.areas.query(st.keypoints)
+    part = torch.minimum(dk.attraction, dc)
+    excess = torch.relu(part - problem.cfg.settle_slack)
+    return torch.where(dk.attraction_valid, excess, torch.zeros_like(excess)).sum(-1)
 
 
 def _restart_score(problem: _Problem, q_red, r6, T, total) -> torch.Tensor:

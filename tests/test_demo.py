@@ -127,3 +127,19 @@ def test_rerun_refuses_to_overwrite(demo):
     r = CliRunner().invoke(cli, args)
     assert r.exit_code == 2 and "--force" in r.output
     assert (out / "grasps.npz").read_bytes() == before
+
+
+def test_auto_planner_skips_interim_weights():
+    """The shipped weights say in their metadata which config made them (read here with plain
+    safetensors); `--planner auto` runs the network only for a full training run."""
+    import json
+
+    from safetensors import safe_open
+
+    from touchgrasp.cli import demo
+    from touchgrasp.models import weights
+
+    with safe_open(str(weights.shipped("grasp")), "pt") as f:
+        name = json.loads(f.metadata()["config"])["name"]
+    assert demo._network_available()
+    assert demo._network_trained() == (not name.endswith("_interim"))

@@ -4,7 +4,8 @@ Stages (each a call into the library; the output folder gets one file per stage)
 
 1. object    the bundled annotation of ``--object`` (a name, or a category: its first bundled
              object, else a procedural one), validated; OUT/object.usda
-2. grasps    the shipped network when its weights are present, else the optimiser
+2. grasps    the shipped network when its weights are present and fully trained (not interim),
+             else the optimiser
              (``--planner`` chooses); OUT/grasps.npz
 3. evaluate  SAPIEN execution under the protocol of docs/evaluation.md; OUT/report.json
 4. export    OUT/scene.usda (every grasp a variant, approach → close)
@@ -108,13 +109,13 @@ def area_table(ann, task: str) -> list[str]:
 
 def stage_grasps(out: Path, ann, task: str, num: int, seed: int, steps: int | None, planner: str,
                  force: bool, quiet: bool):
-    """Grasps from the shipped network (the ``network`` planner) when its weights are present,
-    else from the optimiser (``planner`` auto), or from the one named."""
+    """Grasps from the shipped network (the ``network`` planner) when its fully trained weights
+    are present, else from the optimiser (``planner`` auto), or from the one named."""
     from touchgrasp.errors import TouchgraspError
 
     if planner == "network" and not _network_available():
         raise TouchgraspError("--planner network: no shipped grasp-network weights in this installation")
-    if planner == "network" or (planner == "auto" and _network_available()):
+    if planner == "network" or (planner == "auto" and _network_trained()):
         from touchgrasp import planners
 
         grasps = planners.make("network").plan(planners.Observation(annotation=ann, task=task), num=num, seed=seed)
@@ -137,6 +138,23 @@ def _network_available() -> bool:
     except Exception:  # no weights shipped (or the models package absent): the optimiser runs
         return False
     return True
+
+
+def _network_trained() -> bool:
+    """True when the shipped weights come from a full training run. Interim weights (a config
+    named ``*_interim``: a short CPU run that makes `predict` work but does not grasp well) are
+    not what the demo should show, so ``--planner auto`` takes the optimiser for them."""
+    if not _network_available():
+        return False
+    import json
+
+    from safetensors import safe_open
+
+    from touchgrasp.models import weights
+
+    with safe_open(str(weights.shipped("grasp")), "pt") as f:
+        config = json.loads((f.metadata() or {}).get("config", "{}"))
+    return not str(config.get("name", "")).endswith("_interim")
 
 
 def _planner_available() -> bool:
@@ -260,7 +278,7 @@ def stage_picture(out: Path, ann, task: str, grasps, index: int, contacts, force
               help="Task of the object (its code drives the grasps).")
 @click.option("--num", default=DEFAULT_NUM, show_default=True, type=click.IntRange(1, 256), help="Grasps to make.")
 @click.option("--planner", type=click.Choice(["auto", "network", "optimise"]), default="auto", show_default=True,
-              help="auto: the shipped network when its weights are present, else the optimiser.")
+              help="auto: the shipped network when its fully trained weights are present, else the optimiser.")
 @click.option("--steps", type=click.IntRange(1, None), default=None,
               help="Optimiser steps (default: the optimiser's own; fewer is faster and rougher).")
 @seed_option

@@ -13,7 +13,6 @@ byte for byte with the files here.
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from touchgrasp.errors import TouchgraspError
@@ -39,27 +38,24 @@ def split_path() -> Path:
     return _HERE / "split.json"
 
 
-def read_manifest(path: str | Path | None = None) -> dict:
-    """The manifest as a dict (see touchgrasp.objects.bundle for its schema)."""
-    path = Path(path) if path is not None else manifest_path()
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise TouchgraspError(f"{path}: no manifest (the bundled dataset is not installed)") from None
-    except json.JSONDecodeError as e:
-        raise TouchgraspError(f"{path}: manifest is not valid JSON ({e})") from None
+def read_manifest(path: str | Path | None = None):
+    """The manifest (``touchgrasp.objects.bundle.Manifest``), read and version-checked by the one
+    reader the build uses, so a stale manifest is an error here too."""
+    from touchgrasp.objects.bundle import read_manifest as _read
+
+    return _read(path if path is not None else manifest_path())
 
 
 def object_names() -> list[str]:
     """Names of the bundled objects, in manifest order."""
-    return [o["name"] for o in read_manifest()["objects"]]
+    return [e.name for e in read_manifest().entries]
 
 
 def object_paths(split: str | None = None) -> list[Path]:
     """Paths of the bundled object files (all, or those of split ``train`` / ``test``)."""
     manifest = read_manifest()
-    suffix = "." + manifest.get("format", "usdc")
-    names = [o["name"] for o in manifest["objects"]]
+    suffix = "." + manifest.format
+    names = [e.name for e in manifest.entries]
     if split is not None:
         if split not in ("train", "test"):
             raise TouchgraspError(f"split must be 'train' or 'test', not {split!r}")
@@ -80,6 +76,6 @@ def load(name: str):
     from touchgrasp.dataset import load as _load
 
     manifest = read_manifest()
-    if name not in {o["name"] for o in manifest["objects"]}:
+    if name not in {e.name for e in manifest.entries}:
         raise TouchgraspError(f"no bundled object {name!r} (see touchgrasp.annotations.object_names())")
-    return _load(objects_dir() / f"{name}.{manifest.get('format', 'usdc')}")
+    return _load(objects_dir() / f"{name}.{manifest.format}")

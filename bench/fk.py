@@ -1,14 +1,16 @@
 """Benchmark: batched hand kinematics, touchgrasp's HandModel against pytorch-kinematics.
 
-Both sides compute the same thing from (q [B,22], R 6D [B,6], T [B,3]): link transforms, then
+Three rows compute the same thing: touchgrasp's FK as one Warp kernel per pass (`fk="warp"`,
+the float32 default), as the torch level sweep (`fk="torch"`, the float64 default), and
+pytorch-kinematics. All compute from (q [B,22], R 6D [B,6], T [B,3]): link transforms, then
 16 keypoints and 1,024 surface points (the point transforms are touchgrasp's in both rows, so
 the comparison isolates the FK itself). Forward, and forward + backward to q, R, T.
 
     python bench/fk.py --device cpu  --batch-sizes 1,1024
     python bench/fk.py --device cuda                      # B = 1, 1024, 65536
 
-Prints one table: median milliseconds per call (the two sides run alternately, so load
-changes hit both alike), and pytorch-kinematics / touchgrasp.
+Prints one table: median milliseconds per call (the rows run in turn, so load
+changes hit both alike), and pytorch-kinematics over each of touchgrasp's.
 """
 from __future__ import annotations
 
@@ -28,23 +30,23 @@ def _sync(device):
         torch.cuda.synchronize(device)
 
 
-def time_pair(fa, fb, device, min_time=0.5, min_reps=5, warmup=3):
-    """Median ms of fa and of fb, run alternately so that load changes hit both alike."""
+def time_all(fns, device, min_time=0.5, min_reps=5, warmup=3):
+    """Median ms of each function, run in turn so that load changes hit all alike."""
     for _ in range(warmup):
-        fa()
-        fb()
+        for fn in fns:
+            fn()
     _sync(device)
-    ta, tb = [], []
+    times = [[] for _ in fns]
     start = time.perf_counter()
-    while len(ta) < min_reps or time.perf_counter() - start < 2 * min_time:
-        for fn, times in ((fa, ta), (fb, tb)):
+    while len(times[0]) < min_reps or time.perf_counter() - start < len(fns) * min_time:
+        for fn, ts in zip(fns, times):
             t0 = time.perf_counter()
             fn()
             _sync(device)
-            times.append(time.perf_counter() - t0)
-        if len(ta) >= 200:
+            ts.append(time.perf_counter() - t0)
+        if len(times[0]) >= 200:
             break
-    return 1e3 * statistics.median(ta), 1e3 * statistics.median(tb)
+    return [1e3 * statistics.median(ts) for ts in times]
 
 
 class PKHand:
@@ -71,7 +73,8 @@ class PKHand:
 
 def run(device: str, batch_sizes, dtype, repeats_time):
     dev = torch.device(device)
-    model = HandModel.shadow(device=dev, dtype=dtype, num_surface_points=1024)
+    model = HandModel.shadow(device=dev, dtype=dtype, num_surface_points=1024, fk="torch")
+    warp_model = HandModel.shadow(device=dev, dtype=dtype, num_surface_points=1024, fk="warp")
     pkh = PKHand(model, dev, dtype)
     rows = []
     for B in batch_sizes:
@@ -80,7 +83,7 @@ def run(device: str, batch_sizes, dtype, repeats_time):
         R6 = torch.randn(B, 6, generator=g, dtype=dtype).to(dev)
         T = (0.1 * torch.randn(B, 3, generator=g, dtype=dtype)).to(dev)
 
-        def ours(points, backward):
+        def ours(points, backward, model=model):
             def f():
                 qq, rr, tt = (x.detach().requires_grad_(backward) for x in (q, R6, T))
                 st = model.forward(qq, rr, tt)
@@ -107,14 +110,19 @@ def run(device: str, batch_sizes, dtype, repeats_time):
             torch.cuda.reset_peak_memory_stats(dev)
         with torch.no_grad():  # both sides must agree before their times mean anything
             rot, pos = pkh.forward(q, R6, T)
-            gap = (model.forward(q, R6, T).surface_points - model._surface.points(rot, pos)).abs().max().item()
-        print(f"  B={B:6d} max |touchgrasp - pytorch-kinematics| over surface points: {gap:.2e} m", flush=True)
+            ref = model.forward(q, R6, T).surface_points
+            gap = (ref - model._surface.points(rot, pos)).abs().max().item()
+            gap_w = (ref - warp_model.forward(q, R6, T).surface_points).abs().max().item()
+        print(f"  B={B:6d} max |touchgrasp - pytorch-kinematics| over surface points: {gap:.2e} m, "
+              f"|warp FK - torch FK| {gap_w:.2e} m", flush=True)
         for points in (False, True):
             for backward in (False, True):
-                a, b = time_pair(ours(points, backward), theirs(points, backward), dev, repeats_time)
+                fns = [ours(points, backward, warp_model), ours(points, backward), theirs(points, backward)]
+                w, a, b = time_all(fns, dev, repeats_time)
                 rows.append((B, "FK+16 kp+1024 surf" if points else "FK (link poses)",
-                             "fwd+bwd" if backward else "fwd", a, b))  # fmt: skip
-                print(f"  B={B:6d} {rows[-1][1]:20s} {rows[-1][2]:8s} ours {a:9.3f} ms  pk {b:9.3f} ms", flush=True)
+                             "fwd+bwd" if backward else "fwd", w, a, b))  # fmt: skip
+                print(f"  B={B:6d} {rows[-1][1]:20s} {rows[-1][2]:8s} warp {w:9.3f} ms  torch {a:9.3f} ms  "
+                      f"pk {b:9.3f} ms", flush=True)
         if dev.type == "cuda":
             print(f"  B={B:6d} peak GPU memory {torch.cuda.max_memory_allocated(dev) / 2**30:.2f} GiB", flush=True)
     return rows
@@ -140,10 +148,10 @@ def main():
     print(f"bench/fk.py  device={args.device} ({machine})  dtype={args.dtype}  torch {torch.__version__}")
     rows = run(args.device, sizes, dtype, args.min_time)
     print()
-    print(f"| B | outputs | pass | touchgrasp (ms) | pytorch-kinematics (ms) | pk / touchgrasp |")
-    print("|---:|---|---|---:|---:|---:|")
-    for B, what, mode, a, b in rows:
-        print(f"| {B:,} | {what} | {mode} | {a:.3f} | {b:.3f} | {b / a:.2f}x |")
+    print("| B | outputs | pass | warp FK (ms) | torch FK (ms) | pytorch-kinematics (ms) | pk / warp | pk / torch |")
+    print("|---:|---|---|---:|---:|---:|---:|---:|")
+    for B, what, mode, w, a, b in rows:
+        print(f"| {B:,} | {what} | {mode} | {w:.3f} | {a:.3f} | {b:.3f} | {b / w:.2f}x | {b / a:.2f}x |")
 
 
 if __name__ == "__main__":

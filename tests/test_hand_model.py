@@ -320,3 +320,59 @@ def test_gpu_matrix_product_path(monkeypatch, model64):
     monkeypatch.setattr(model_module, "_mm", lambda a, b: (a[..., :, :, None] * b[..., None, :, :]).sum(-2))
     assert torch.allclose(model64.forward(q, R6).link_poses, expect, atol=1e-12)
     assert torch.autograd.gradcheck(lambda q, R6: model64.forward(q, R6).keypoints, (q, R6), eps=1e-6, atol=1e-6)
+
+
+# -- the Warp FK kernel (the CUDA default in float32), run here on Warp's CPU backend ----------
+@pytest.mark.parametrize("wrist", [False, True])
+def test_warp_fk_matches_numpy_chain(wrist):
+    chain = NumpyChain(shadow_urdf_path(wrist=True))
+    m = HandModel.shadow(wrist=wrist, num_surface_points=64, fk="warp")
+    q = _random_q(chain, m.joint_names, 16, seed=7)
+    R = Rotation.random(16, random_state=8).as_matrix()
+    T = np.random.default_rng(9).normal(size=(16, 3)) * 0.1
+    poses = m.forward(torch.tensor(q, dtype=torch.float32), torch.tensor(R, dtype=torch.float32),
+                      torch.tensor(T, dtype=torch.float32)).link_poses.double().numpy()  # fmt: skip
+    base = chain.pose("palm", {})
+    for b in range(16):
+        qd = dict(zip(m.joint_names, q[b]))
+        world = np.eye(4)
+        world[:3, :3], world[:3, 3] = R[b], T[b]
+        for name in m.link_names:
+            expect = world @ np.linalg.inv(base) @ chain.pose(name, qd)
+            np.testing.assert_allclose(poses[b, m.link_index(name)], expect, atol=2e-6, err_msg=name)
+
+
+def test_warp_fk_gradients_match_finite_differences():
+    """The hand-written backward kernel against central differences of the float64 torch FK
+    (an independent path), for every input at once through a random linear functional."""
+    m32 = HandModel.shadow(num_surface_points=64, fk="warp")
+    m64 = HandModel.shadow(dtype=torch.float64, num_surface_points=64, fk="torch")
+    g = torch.Generator().manual_seed(11)
+    q = m64.random_q(4, seed=12)
+    R6, T = torch.randn(4, 6, dtype=torch.float64, generator=g), torch.randn(4, 3, dtype=torch.float64, generator=g) * 0.1
+    w_rot = torch.randn(4, m64.num_links, 3, 3, dtype=torch.float64, generator=g)
+    w_pos = torch.randn(4, m64.num_links, 3, dtype=torch.float64, generator=g)
+    w_kp = torch.randn(4, 16, 3, dtype=torch.float64, generator=g)
+
+    def f(model, q, R6, T):
+        st = model.forward(q, R6, T)
+        return (st.link_rot.double() * w_rot).sum() + (st.link_pos.double() * w_pos).sum() + (st.keypoints.double() * w_kp).sum()
+
+    xs = [x.float().requires_grad_(True) for x in (q, R6, T)]
+    f(m32, *xs).backward()
+    for i, x in enumerate((q, R6, T)):
+        num = torch.zeros_like(x)
+        for idx in np.ndindex(*x.shape):
+            hi, lo = [y.clone() for y in (q, R6, T)], [y.clone() for y in (q, R6, T)]
+            hi[i][idx] += 1e-6
+            lo[i][idx] -= 1e-6
+            num[idx] = (f(m64, *hi) - f(m64, *lo)) / 2e-6
+        np.testing.assert_allclose(xs[i].grad.double().numpy(), num.numpy(), rtol=1e-3, atol=2e-3)
+
+
+def test_fk_backend_choice():
+    assert HandModel.shadow(num_surface_points=64).fk == "auto"
+    assert HandModel.shadow(num_surface_points=64)._warp_fk_here()  # float32: Warp
+    assert not HandModel.shadow(dtype=torch.float64, num_surface_points=64)._warp_fk_here()
+    with pytest.raises(TouchgraspError, match="fk must be one of"):
+        HandModel.shadow(num_surface_points=64, fk="jax")

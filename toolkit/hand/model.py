@@ -44,6 +44,9 @@ class HandModelError(TouchgraspError, ValueError):
 
 
 DEFAULT_SURFACE_POINTS = 1024
+# Forward kinematics: "torch" (level-by-level sweep with a hand-written backward), "warp" (one
+# Warp kernel per pass, float32), "auto" (Warp in float32, torch in float64).
+FK_BACKENDS = ("auto", "torch", "warp")
 _POINTS_CACHE: dict = {}
 NO_SELF_COLLISION_LINKS = ("forearm", "wrist")
 """Links without self-collision spheres and without default surface samples: the fingers cannot
@@ -292,7 +295,11 @@ class HandModel:
         geometry: HandDescription | None = None,
         source: str = "hand description",
         visual_meshes: list[dict] | None = None,
+        fk: str = "auto",
     ) -> None:
+        if fk not in FK_BACKENDS:
+            raise HandModelError(f"fk must be one of {', '.join(FK_BACKENDS)}, got {fk!r}")
+        self.fk = fk
         self.description = description
         self.source = source
         self.chain = _build_chain(description, source)
@@ -653,13 +660,33 @@ class HandModel:
         if T.shape[0] != B:
             T = T.expand(B, 3)
         wrist_zero = q.shape[-1] == 22
-        if torch.is_grad_enabled() and (q_full.requires_grad or R.requires_grad or T.requires_grad):
+        if self._warp_fk_here():
+            rot, pos = self._kinematic_tree().forward(q_full, R, T)
+        elif torch.is_grad_enabled() and (q_full.requires_grad or R.requires_grad or T.requires_grad):
             rot, pos = _TreeFK.apply(q_full, R, T, self, wrist_zero)
         else:
             rot, pos = _tree_fk(self, q_full, R, T, wrist_zero)[:2]
         return HandState(self, q_full, rot, pos)
 
     __call__ = forward
+
+    def _warp_fk_here(self) -> bool:
+        # "auto": the one-launch Warp FK in float32 (the torch sweep needs several kernels per
+        # tree level and pass: 2-6x slower on the CPU in bench/fk.py, launch-bound on GPUs); the
+        # torch FK in float64 (the Warp kernel computes in float32).
+        if self.fk == "auto":
+            return self.dtype == torch.float32
+        return self.fk == "warp"
+
+    def _kinematic_tree(self):
+        tree = self.__dict__.get("_tree")
+        if tree is None:
+            from touchgrasp.kernels.fk import KinematicTree
+
+            ch = self.chain
+            tree = KinematicTree(ch.parent, ch.joint, ch.origin, ch.axis, np.linalg.inv(ch.base_at_zero))
+            self._tree = tree
+        return tree
 
     def _as_batch(self, x: torch.Tensor, event_dims: int = 1) -> torch.Tensor:
         x = torch.as_tensor(x, device=self.device)

@@ -5,7 +5,14 @@ noisy geodesic sphere (5 cm radius) of F faces.
   query       signed distance + closest point of all B*(16+S) points (MeshSDF), fwd / fwd+bwd;
               query_warp_normal / query_none: the same forward with sign="warp_normal" / "none"
   losses      semantic_losses (attraction, repulsion, angle, self-collision, penetration) for B
-              grasps, forward + backward w.r.t. keypoints, surface samples, joints and spheres
+              grasps, forward + backward w.r.t. keypoints, surface samples, joints and spheres;
+              with --hand the grasps are the real Shadow Hand (touchgrasp.hand.HandModel.shadow,
+              forward kinematics outside the timed call) posed around the mesh, else synthetic
+              samples drawn over the whole surface with 24 fake spheres and 64 pairs
+  term:*      each loss term alone, forward + backward, on the same grasps (Warp backends):
+              areas (the one area query behind attraction and repulsion), angle, self (the Warp
+              self-collision kernel; "x torch" is over the dense torch formula, term:self_torch),
+              penetration at the config's bound and at the other config's bound
   grid        SDFGrid.sample of the same points (dense grid, trilinear), fwd+bwd, with its error
 The torch reference evaluates every point against every triangle; it runs on a subset of the
 points (--ref-points / --ref-grasps) and its time is scaled linearly (it is exactly linear in the
@@ -13,6 +20,8 @@ number of points). Ratios compare Warp with the reference on the same device.
 
     python bench/kernels.py --device cpu --faces 5000 --grasps 4 --repeats 3     # small, CPU
     python bench/kernels.py --device cuda                                          # H100 run
+    python bench/kernels.py --device cuda --hand                                   # hand grasps
+    python bench/kernels.py --device cpu --faces 5000 --grasps 8 --surface 1024 --repeats 2 --hand
 """
 from __future__ import annotations
 
@@ -90,8 +99,8 @@ def geodesic_sphere(target_faces: int, radius: float = 0.05, noise: float = 0.1,
     return verts * (radius * (1 + noise * bump))[:, None], faces
 
 
-def surface_samples(v, f, count, rng, offset=0.005):
-    """Points on the surface (area-weighted) moved along the face normal by U(-offset, offset)."""
+def surface_points_normals(v, f, count, rng):
+    """Points on the surface (area-weighted) and the unit normals of their faces."""
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     n = np.cross(b - a, c - a)
     area = np.linalg.norm(n, axis=1)
@@ -99,7 +108,12 @@ def surface_samples(v, f, count, rng, offset=0.005):
     r1, r2 = rng.uniform(size=(2, count))
     s = np.sqrt(r1)
     p = (1 - s)[:, None] * a[face] + (s * (1 - r2))[:, None] * b[face] + (s * r2)[:, None] * c[face]
-    normal = n[face] / area[face, None]
+    return p, n[face] / area[face, None]
+
+
+def surface_samples(v, f, count, rng, offset=0.005):
+    """Points on the surface (area-weighted) moved along the face normal by U(-offset, offset)."""
+    p, normal = surface_points_normals(v, f, count, rng)
     return p + normal * rng.uniform(-offset, offset, size=(count, 1))
 
 
@@ -114,7 +128,10 @@ def morton_order(points):
     return np.argsort(code, kind="stable")
 
 
+LOSS_CONFIG = None  # set by --loss-config (main)
+LOSS_CONFIG_NAME = "train"
 COHERENT = False  # set by --coherent: hand-like sample order (neighbours query neighbours)
+HAND = False  # set by --hand: the losses' grasps are the real hand model posed around the mesh
 
 
 def areas_of(v, f, num_areas=4):
@@ -129,6 +146,8 @@ def areas_of(v, f, num_areas=4):
 
 
 def hand_batch(v, f, b, s, device, seed=0):
+    if HAND:
+        return hand_model_batch(v, f, b, s, device, seed)
     rng = np.random.default_rng(seed)
     kp = surface_samples(v, f, b * 16, rng, offset=0.02).reshape(b, 16, 3)
     surf = surface_samples(v, f, b * s, rng).reshape(b, s, 3)
@@ -150,6 +169,90 @@ def hand_batch(v, f, b, s, device, seed=0):
     )
     return {n: t.to(device) for n, t in x.items()}
 
+
+_HAND_MODELS: dict = {}
+
+
+def hand_model(device, num_surface):
+    """touchgrasp.hand.HandModel.shadow on `device` with `num_surface` samples (built once)."""
+    key = (str(device), num_surface)
+    if key not in _HAND_MODELS:
+        try:
+            from touchgrasp.hand.model import HandModel
+        except ImportError as e:
+            raise SystemExit(f"--hand needs the touchgrasp package (touchgrasp.hand): {e}")
+        _HAND_MODELS[key] = HandModel.shadow(device=device, num_surface_points=num_surface)
+    return _HAND_MODELS[key]
+
+
+def hand_model_batch(v, f, b, s, device, seed=0):
+    """B Shadow Hand grasps around the mesh: the hand model's own keypoints, surface samples
+    and self-collision spheres, for random in-limit joints.
+
+    Each palm is placed with its keypoint (the centre of the palmar face) U(1, 3) cm off a
+    random surface point along the outward normal, the palmar side (-y of the palm) facing the
+    object, rolled at random about the normal; q = model.random_q(B, seed) [B,22], limits
+    model.limits(22). The forward kinematics runs here, outside the timed calls: the outputs
+    come back detached (`with_grad` makes them leaves).
+    """
+    from touchgrasp.codes import PARTS
+
+    model = hand_model(device, s)
+    rng = np.random.default_rng(seed)
+    p, n = surface_points_normals(v, f, b, rng)
+    # the test shape is star-shaped about the origin: outward is away from it
+    n = np.where((np.einsum("bi,bi->b", n, p) < 0)[:, None], -n, n)
+    u = np.cross(n, rng.normal(size=(b, 3)))          # fingers' direction (palm z), random roll
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    # palm frame -> object: columns x = y × z, y = n (so the palmar -y faces -n), z = u
+    R = np.stack([np.cross(n, u), n, u], axis=-1)
+    target = p + n * rng.uniform(0.01, 0.03, size=(b, 1))
+    q = model.random_q(b, seed)
+    lower, upper = model.limits(q.shape[-1])
+    with torch.no_grad():
+        palm_kp = model.forward(q[:1]).keypoints[0, PARTS.index("palm")].double().cpu().numpy()
+        T = target - R @ palm_kp
+        st = model.forward(q, torch.as_tensor(R, dtype=model.dtype, device=model.device),
+                           torch.as_tensor(T, dtype=model.dtype, device=model.device))
+        x = dict(
+            keypoints=st.keypoints, surface_points=st.surface_points, q=q, q_lower=lower,
+            q_upper=upper, sphere_centers=st.sphere_centers, sphere_radii=model.sphere_radii,
+            sphere_pairs=model.self_collision_pairs,
+        )
+        return {k: t.detach().to(device).contiguous() for k, t in x.items()}
+
+
+def loss_config(name):
+    """LossConfig as the project's consumers build it, and a line saying so.
+
+    train: toolkit/models/losses.py GraspObjective (beta 0.01, every lambda 1, the default
+    penetration_max_dist 1.0 m); synthesis: toolkit/synthesis/optimiser.py `_losses` with the
+    SynthesisConfig defaults (penetration_max_dist 0.04 m, the optimiser's weights; the
+    penetration ramp at full weight).
+    """
+    if name == "train":
+        cfg = tk.LossConfig(beta=0.01, lambda_attraction=1.0, lambda_repulsion=1.0,
+                            lambda_angle=1.0, lambda_self=1.0, lambda_penetration=1.0)
+        return cfg, ("LossConfig as GraspObjective (training) builds it: beta=0.01, all lambda=1, "
+                     f"penetration_max_dist={cfg.penetration_max_dist} m (the default)")
+    try:
+        from touchgrasp.synthesis.optimiser import SynthesisConfig
+    except ImportError as e:
+        raise SystemExit(f"--loss-config synthesis needs the touchgrasp package: {e}")
+    sc = SynthesisConfig()
+    # the optimiser passes alpha as a list (copied to the device every call); one value here
+    alpha = sc.part_weights[0] if len(set(sc.part_weights)) == 1 else list(sc.part_weights)
+    cfg = tk.LossConfig(alpha=alpha, lambda_attraction=sc.w_attraction,
+                        lambda_repulsion=sc.w_repulsion, lambda_angle=sc.w_limits,
+                        lambda_self=sc.w_self, lambda_penetration=sc.w_penetration,
+                        lambda_contact=0.0, penetration_max_dist=sc.penetration_max_dist,
+                        beta=sc.repulsion_beta)
+    return cfg, ("LossConfig as the synthesis optimiser builds it (SynthesisConfig defaults): "
+                 f"beta={cfg.beta}, penetration_max_dist={cfg.penetration_max_dist} m")
+
+
+# the other consumer's penetration bound, timed alone in the breakdown
+OTHER_PEN_BOUND = {"train": 0.04, "synthesis": 1.0}
 
 GRAD = ("keypoints", "surface_points", "q", "sphere_centers")
 
@@ -240,7 +343,8 @@ class TorchReference:
                                      - dist).sum(-1)
         sp = x["surface_points"]
         sd = self.signed(sp.reshape(-1, 3)).reshape(sp.shape[:2])
-        l_pen = torch.relu(-sd).sum(-1)
+        # samples with no face within the bound count as not penetrating, as in the kernels
+        l_pen = torch.where(sd.abs() <= cfg.penetration_max_dist, torch.relu(-sd), 0 * sd).sum(-1)
         return (cfg.lambda_attraction * l_att + cfg.lambda_repulsion * l_rep
                 + cfg.lambda_angle * l_ang + cfg.lambda_self * l_self
                 + cfg.lambda_penetration * l_pen)
@@ -274,6 +378,39 @@ def timed(fn, device, repeats, warmup=2):
     return (time.perf_counter() - t0) / repeats
 
 
+def term_calls(x, aset, sdf, cfg):
+    """Each loss term alone, forward + backward w.r.t. its hand inputs (leaves of x)."""
+    kp, sp, q, c = (x[n] for n in GRAD)
+
+    def areas():
+        kp.grad = None
+        d = aset.query(kp)
+        (tk.attraction_loss(d, cfg.alpha)
+         + tk.repulsion_loss(d, cfg.gamma, cfg.beta, cfg.epsilon)).sum().backward()
+
+    def angle():
+        q.grad = None
+        tk.angle_loss(q, x["q_lower"], x["q_upper"]).sum().backward()
+
+    def self_collision(fn=tk.self_collision_loss):
+        c.grad = None
+        fn(c, x["sphere_radii"], x["sphere_pairs"], cfg.mu).sum().backward()
+
+    def penetration(bound):
+        def run():
+            sp.grad = None
+            sdf.penetration_depth(sp, max_dist=bound).sum().backward()
+        return run
+
+    other = OTHER_PEN_BOUND[LOSS_CONFIG_NAME]
+    return {
+        "areas": areas, "angle": angle, "self": self_collision,
+        "self_torch": lambda: self_collision(tk.losses._self_collision_torch),
+        f"pen@{cfg.penetration_max_dist:g}m": penetration(cfg.penetration_max_dist),
+        f"pen@{other:g}m": penetration(other),
+    }
+
+
 def with_grad(x):
     return {n: (t.detach().clone().requires_grad_(True) if n in GRAD else t)
             for n, t in x.items()}
@@ -283,7 +420,7 @@ def bench_mesh(faces_target, backends, args, rows):
     v, f = geodesic_sphere(faces_target, seed=faces_target)
     nf = len(f)
     areas, masks = areas_of(v, f)
-    cfg = tk.LossConfig()
+    cfg = LOSS_CONFIG
     b, s = args.grasps, args.surface
     n_points = b * (16 + s)
     rng = np.random.default_rng(0)
@@ -322,7 +459,8 @@ def bench_mesh(faces_target, backends, args, rows):
                 t_fb = timed(fwd_bwd, device, args.repeats)
                 t_loss = timed(losses, device, args.repeats)
                 scale_q = scale_l = 1.0
-                other = {}
+                other = {f"term:{name}": timed(fn, device, args.repeats)
+                         for name, fn in term_calls(x, aset, sdf, cfg).items()}
                 for sign in ("warp_normal", "none"):
                     alt = tk.MeshSDF(v, f, device=device, max_dist=args.max_dist, sign=sign)
                     other[f"query_{sign}"] = timed(lambda: alt.query(pts), device, args.repeats)
@@ -398,20 +536,33 @@ def bench_mesh(faces_target, backends, args, rows):
     for label, r in results.items():
         dev_name = label.split("-")[1]
         base = results.get(f"torch-{dev_name}")
-        for work, n in (("query_fwd", n_points), ("query_fwd_bwd", n_points),
-                        ("query_warp_normal", n_points), ("query_none", n_points), ("losses", b),
-                        ("grid", n_points)):
+        works = [("query_fwd", n_points), ("query_fwd_bwd", n_points),
+                 ("query_warp_normal", n_points), ("query_none", n_points), ("losses", b)]
+        works += [(w, b) for w in r if w.startswith("term:")] + [("grid", n_points)]
+        for work, n in works:
             t = r.get(work)
             if t is None:
                 continue
             ref_work = "query_fwd" if work.startswith("query_") and work != "query_fwd_bwd" else work
             ratio = (base[ref_work] / t if base and base.get(ref_work) and label.startswith("warp")
                      else None)
-            rows.append(dict(faces=nf, work=work, backend=label, ms=t * 1e3,
-                             rate=n / t, unit="grasps/s" if work == "losses" else "queries/s",
+            if work == "term:self":  # the kernel over the dense torch formula, same device
+                ratio = r["term:self_torch"] / t
+            rows.append(dict(faces=nf, work=work, backend=label, ms=t * 1e3, rate=n / t,
+                             unit="grasps/s" if work == "losses" or work.startswith("term:")
+                             else "queries/s",
                              ratio=ratio, extrapolated=r["extrapolated"],
                              grid_err=r["grid_err"] if work == "grid" else None,
                              check=r["check"] if work == "query_fwd" else None))
+
+
+TERM_NOTES = {
+    "term:areas": "attraction + repulsion: one area query serves both",
+    "term:angle": "joint limits (torch)",
+    "term:self": "Warp kernel; x torch = over term:self_torch",
+    "term:self_torch": "the dense torch formula ([B,P,3] gathers), for comparison",
+    "term:pen": "penetration_depth at this bound",
+}
 
 
 def main(argv=None):
@@ -439,9 +590,20 @@ def main(argv=None):
     ap.add_argument("--coherent", action="store_true",
                     help="sort the samples along a Z-order curve, as a hand model's per-link "
                          "samples are (default: random order, the worst case for a GPU)")
+    ap.add_argument("--hand", action="store_true",
+                    help="the losses' grasps are the real Shadow Hand (HandModel.shadow: 16 "
+                         "keypoints, --surface samples in the model's link-by-link order, 103 "
+                         "spheres / 3150 pairs, 22 joints in their limits), palms 1-3 cm off the "
+                         "surface facing it (default: synthetic samples, 24 spheres, 64 pairs)")
+    ap.add_argument("--loss-config", choices=["train", "synthesis"], default="train",
+                    help="LossConfig as GraspObjective (train, penetration_max_dist 1.0 m) or "
+                         "the synthesis optimiser (0.04 m) builds it")
     args = ap.parse_args(argv)
-    global COHERENT
+    global COHERENT, HAND, LOSS_CONFIG, LOSS_CONFIG_NAME
     COHERENT = args.coherent
+    HAND = args.hand
+    LOSS_CONFIG_NAME = args.loss_config
+    LOSS_CONFIG, config_line = loss_config(args.loss_config)
     if args.threads:
         torch.set_num_threads(args.threads)
     devices = ["cpu", "cuda"] if args.device == "all" else [args.device]
@@ -459,6 +621,16 @@ def main(argv=None):
     print(f"# B={args.grasps} grasps x (16 keypoints + {args.surface} surface samples), "
           f"near-surface max_dist={args.max_dist} m, grid {args.grid_res}^3, "
           f"{'coherent' if args.coherent else 'random'} sample order")
+    if args.hand:
+        m = hand_model("cpu", args.surface)
+        print(f"# losses: hand workload, HandModel.shadow: 16 keypoints, {m.num_surface_points} "
+              f"surface samples (model order), {m.num_spheres} spheres / "
+              f"{len(m.self_collision_pairs)} pairs, q [B,{m.num_joints}] random in the limits; "
+              "palm 1-3 cm off the surface along the outward normal, facing it; FK not timed")
+    else:
+        print("# losses: synthetic workload: 16 keypoints within 2 cm, samples within 5 mm of the "
+              "whole surface, 24 random spheres / 64 pairs, q [B,24]")
+    print(f"# {config_line}")
     rows = []
     for nf in [int(s) for s in args.faces.split(",") if s]:
         bench_mesh(nf, backends, args, rows)
@@ -468,6 +640,7 @@ def main(argv=None):
     for r in rows:
         ratio = f"{r['ratio']:.1f}" if r["ratio"] else "-"
         note = "reference timed on a subset, scaled" if r["extrapolated"] else ""
+        note = TERM_NOTES.get(r["work"].split("@")[0], note)
         if r["check"]:
             e, agree, cos, rel = r["check"]
             note = (f"vs reference: |d| err {e * 1e6:.2f} um, sign agrees {agree:.2%}, "
@@ -476,6 +649,19 @@ def main(argv=None):
             note = f"|grid - exact| mean {r['grid_err'][0] * 1e3:.3f} mm, max {r['grid_err'][1] * 1e3:.3f} mm"
         print(f"{r['faces']:>6} {r['work']:<18} {r['backend']:<11} {r['ms']:>10.3f} "
               f"{r['rate']:>12.3e} {r['unit']:<10} {ratio:>8}  {note}")
+    print("\n# per-term breakdown, fwd+bwd each alone (Warp backends; ms, share of all losses)")
+    for key in dict.fromkeys((r["faces"], r["backend"]) for r in rows if r["work"] == "losses"):
+        mine = {r["work"]: r["ms"] for r in rows if (r["faces"], r["backend"]) == key}
+        if not key[1].startswith("warp") or "losses" not in mine:
+            continue
+        other = f"term:pen@{OTHER_PEN_BOUND[LOSS_CONFIG_NAME]:g}m"
+        terms = sorted(((w[5:], t) for w, t in mine.items()
+                        if w.startswith("term:") and w not in ("term:self_torch", other)),
+                       key=lambda wt: -wt[1])
+        parts = ", ".join(f"{w} {t:.3f} ({t / mine['losses']:.0%})" for w, t in terms)
+        print(f"  {key[0]:>6} faces {key[1]}: all losses {mine['losses']:.3f} ms = {parts}; "
+              f"not in it: {other[5:]} (the other config's bound) {mine[other]:.3f}, "
+              f"dense torch self-collision {mine['term:self_torch']:.3f}")
     cuda_rows = [r for r in rows if r["backend"] == "warp-cuda"]
     if cuda_rows:
         print("\n# targets (Warp-CUDA)")
@@ -486,8 +672,9 @@ def main(argv=None):
         loss = [r for r in cuda_rows if r["work"] == "losses"]
         if args.grasps == 4096:
             worst = max(loss, key=lambda r: r["ms"])
-            print(f"  all losses fwd+bwd, 4096 grasps: {worst['ms']:.2f} ms worst over meshes "
-                  f"(target <= 5 ms: {'met' if worst['ms'] <= 5 else 'NOT met'})")
+            print(f"  all losses fwd+bwd, 4096 grasps ({'hand' if args.hand else 'synthetic'} "
+                  f"workload, --loss-config {args.loss_config}): {worst['ms']:.2f} ms worst over "
+                  f"meshes (target <= 5 ms: {'met' if worst['ms'] <= 5 else 'NOT met'})")
         ratios = [r["ratio"] for r in cuda_rows if r["ratio"]]
         if ratios:
             print(f"  speed-up over the torch reference on the same GPU: min {min(ratios):.0f}x "

@@ -9,6 +9,7 @@ on CUDA, the peak GPU memory of the synthesis.
 
     .venv/bin/python bench/synthesize.py --device cpu --batches 64 --steps 200
     .venv/bin/python bench/synthesize.py --device cuda --batches 64,256,1024,4096,8192
+    python bench/synthesize.py --device cuda --data runs/clouds.npz --object bottle_000   # no manifold3d
 """
 from __future__ import annotations
 
@@ -24,7 +25,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     ap.add_argument("--batches", default="64,256,1024,4096,8192", help="comma-separated batch sizes")
-    ap.add_argument("--object", default="bottle", help="procedural category (touchgrasp objects list)")
+    ap.add_argument("--object", default="bottle", help="procedural category (touchgrasp objects list), or with "
+                    "--data an object name of the bundle (e.g. bottle_000)")
+    ap.add_argument("--data", default=None, help="cloud bundle .npz (touchgrasp.models.data) to take the object "
+                    "from, for machines without the procedural generators' manifold3d")
     ap.add_argument("--task", default=None, help="task (default: the object's first)")
     ap.add_argument("--mode", default="functional", choices=["functional", "stable"])
     ap.add_argument("--steps", type=int, default=200)
@@ -34,12 +38,21 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
 
-    from touchgrasp import objects
     from touchgrasp.hand import HandModel
     from touchgrasp.quality import grasp_metrics, valid_mask
     from touchgrasp.synthesis import SynthesisConfig, synthesize
 
-    ann = objects.generate(args.object, seed=0)
+    if args.data:
+        from touchgrasp.models.data import load_bundle
+
+        anns = {a.name: a for a in load_bundle(args.data, "all")[0]}
+        if args.object not in anns:
+            raise SystemExit(f"{args.data}: no object {args.object!r}; e.g. {', '.join(sorted(anns)[:5])}")
+        ann = anns[args.object]
+    else:
+        from touchgrasp import objects
+
+        ann = objects.generate(args.object, seed=0)
     task = ann.task(args.task).name if args.mode == "functional" else None
     cfg = SynthesisConfig(steps=args.steps)
     model = HandModel.shadow(device=args.device, num_surface_points=cfg.num_surface_points)

@@ -1,8 +1,9 @@
 """Lazy, quiet Warp start-up and the bridge between torch devices/streams and Warp.
 
 Warp is imported and initialised on first use only, so `import touchgrasp.kernels` stays cheap
-and a process that never queries a mesh never compiles a kernel. Kernels live in one Warp module
-(`_wp_kernels`), compiled once per device and cached on disk by Warp itself.
+and a process that never queries a mesh never compiles a kernel. Kernels live in Warp modules
+(`_wp_kernels` for the mesh queries, `_wp_collision` for the sphere pairs, ...), each compiled
+once per device and cached on disk by Warp itself.
 """
 from __future__ import annotations
 
@@ -76,6 +77,17 @@ def wp_kernels():
         from . import _wp_kernels as mod
 
         _state["kernels"] = mod
+    return mod
+
+
+def wp_collision():
+    """The Warp module of the self-collision kernel (`_wp_collision`), imported after `warp()`."""
+    mod = _state.get("collision")
+    if mod is None:
+        warp()
+        from . import _wp_collision as mod
+
+        _state["collision"] = mod
     return mod
 
 

@@ -15,6 +15,12 @@ wp.set_module_options({"enable_backward": False})
 # in for the undefined direction (p - closest) / |p - closest|.
 ON_SURFACE = wp.constant(1.0e-7)
 
+# Radius (metres) of the first, cheap closest-point search of the penetration kernel, and the
+# direction of its inside/outside ray (off the axes, so that axis-aligned meshes do not put
+# edges and vertices in its way).
+NEAR_SEARCH = wp.constant(0.01)
+RAY_DIRECTION = wp.constant(wp.vec3(0.5773503, 0.5773313, 0.5773694))
+
 
 @wp.func
 def _write_hit(
@@ -317,21 +323,24 @@ def _write_depth(
 
 
 # The penetration loss needs only the depth below the surface (-sdf where sdf < 0) and its
-# gradient: these kernels write 16 bytes per sample instead of a full query's 48.
+# gradient: these kernels write 16 bytes per sample instead of a full query's 48. Each mesh's
+# search radius is at most a bound on its deepest interior point (BatchedMeshSDF.inner_bound),
+# so no inside point is missed while points farther outside are pruned at the BVH root.
 @wp.kernel
 def depth_sign_normal(
     meshes: wp.array(dtype=wp.uint64),
     mesh_index: wp.array(dtype=wp.int32),
     points: wp.array2d(dtype=wp.vec3),
-    max_dist: float,
+    bounds: wp.array(dtype=float),  # per mesh: search radius of the query
     epsilon: float,
     depth: wp.array2d(dtype=float),
     grad: wp.array2d(dtype=wp.vec3),
 ):
     b, s = wp.tid()
-    mesh = meshes[mesh_index[b]]
+    m = mesh_index[b]
+    mesh = meshes[m]
     p = points[b, s]
-    q = wp.mesh_query_point_sign_normal(mesh, p, max_dist, epsilon)
+    q = wp.mesh_query_point_sign_normal(mesh, p, bounds[m], epsilon)
     _write_depth(b, s, mesh, p, q.result, q.sign, q.face, q.u, q.v, depth, grad)
 
 
@@ -340,16 +349,17 @@ def depth_sign_winding(
     meshes: wp.array(dtype=wp.uint64),
     mesh_index: wp.array(dtype=wp.int32),
     points: wp.array2d(dtype=wp.vec3),
-    max_dist: float,
+    bounds: wp.array(dtype=float),  # per mesh: search radius of the query
     accuracy: float,
     threshold: float,
     depth: wp.array2d(dtype=float),
     grad: wp.array2d(dtype=wp.vec3),
 ):
     b, s = wp.tid()
-    mesh = meshes[mesh_index[b]]
+    m = mesh_index[b]
+    mesh = meshes[m]
     p = points[b, s]
-    q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist, accuracy, threshold)
+    q = wp.mesh_query_point_sign_winding_number(mesh, p, bounds[m], accuracy, threshold)
     _write_depth(b, s, mesh, p, q.result, q.sign, q.face, q.u, q.v, depth, grad)
 
 
@@ -358,7 +368,7 @@ def depth_sign_feature(
     meshes: wp.array(dtype=wp.uint64),
     mesh_index: wp.array(dtype=wp.int32),
     points: wp.array2d(dtype=wp.vec3),
-    max_dist: float,
+    bounds: wp.array(dtype=float),  # per mesh: search radius of the query
     vertex_base: wp.array(dtype=wp.int32),
     face_base: wp.array(dtype=wp.int32),
     vertex_normals: wp.array(dtype=wp.vec3),
@@ -370,10 +380,22 @@ def depth_sign_feature(
     m = mesh_index[b]
     mesh = meshes[m]
     p = points[b, s]
-    q = wp.mesh_query_point_no_sign(mesh, p, max_dist)
+    bound = bounds[m]
+    # Most hand samples are centimetres outside. A closest-point search of radius `near` is
+    # cheap; beyond it a point is either outside (depth 0) or deep inside, which one ray tells:
+    # on a closed mesh the first face hit is left (normal along the ray) only from inside.
+    # Only confirmed interior points pay for the full search up to the interior bound.
+    near = wp.min(bound, NEAR_SEARCH)
+    q = wp.mesh_query_point_no_sign(mesh, p, near)
     sign = float(1.0)
     if q.result:
         c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
         sign = _feature_sign(mesh, q.face, q.u, q.v, p - c, vertex_base[m], face_base[m],
                              vertex_normals, edge_normals)
+    elif near < bound:
+        ray = wp.mesh_query_ray(mesh, p, RAY_DIRECTION, 1.0e6)
+        if ray.result:
+            if wp.dot(wp.mesh_eval_face_normal(mesh, ray.face), RAY_DIRECTION) > 0.0:
+                q = wp.mesh_query_point_no_sign(mesh, p, bound)
+                sign = float(-1.0)
     _write_depth(b, s, mesh, p, q.result, sign, q.face, q.u, q.v, depth, grad)

@@ -1,7 +1,8 @@
 """The semantic contact losses of functional grasping (seed eqs. 2-6), per grasp.
 
-Each term is a plain torch function of the kernels' outputs, returned per grasp [B]; the mesh
-distances come from `BatchedAreaSet` / `BatchedMeshSDF` (Warp), the rest is elementwise torch.
+Each term is returned per grasp [B]. The mesh distances come from `BatchedAreaSet` /
+`BatchedMeshSDF` (Warp); the self-collision term is one Warp kernel over the sphere pairs
+(`_wp_collision`); the rest is elementwise torch on the kernels' outputs.
 `semantic_losses` evaluates all of them and the weighted total in one call.
 """
 from __future__ import annotations
@@ -10,7 +11,9 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import torch
+from torch.autograd.function import once_differentiable
 
+from . import _runtime
 from .areas import AreaDistances, BatchedAreaSet
 from .sdf import BatchedMeshSDF, MeshSDF
 
@@ -79,7 +82,59 @@ def angle_loss(q: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor) -> tor
 
 def self_collision_loss(centers: torch.Tensor, radii: torch.Tensor, pairs: torch.Tensor,
                         mu=1.0) -> torch.Tensor:
-    """Eq. 5: Σ_(i,j) μ · max(r_i + r_j − |c_i − c_j|, 0) over pairs [P,2] of spheres [B,K,3]."""
+    """Eq. 5: Σ_(i,j) μ · max(r_i + r_j − |c_i − c_j|, 0) over pairs [P,2] of spheres [B,K,3].
+
+    |c_i − c_j| = sqrt(|c_i − c_j|² + 1e-12), which keeps the gradient finite (zero) for
+    coincident centres. mu: one value, or one per pair ([P]). Differentiable w.r.t. the centres:
+    one Warp kernel (CPU or CUDA) forms the per-grasp sum and its gradient at once, in float32
+    (float64 centres come back as float64). Pair indices are checked on CPU, trusted on CUDA.
+    Radii or weights that need a gradient themselves, weights of another shape than [P], and
+    devices other than CPU/CUDA take the plain torch formula (`_self_collision_torch`).
+    """
+    if not isinstance(centers, torch.Tensor) or centers.ndim != 3 or centers.shape[-1] != 3 \
+            or not centers.is_floating_point():
+        shape = tuple(centers.shape) if isinstance(centers, torch.Tensor) else None
+        raise ValueError(f"self_collision_loss: centers must be a float [B,K,3] tensor, got {shape}")
+    pairs = torch.as_tensor(pairs, device=centers.device, dtype=torch.int64)
+    if pairs.numel() == 0:
+        return centers.new_zeros(centers.shape[0])
+    if pairs.ndim != 2 or pairs.shape[1] != 2:
+        raise ValueError(f"self_collision_loss: pairs must be [P,2], got {tuple(pairs.shape)}")
+    radii = torch.as_tensor(radii, device=centers.device)
+    mu_pair = None
+    if not isinstance(mu, (int, float)):
+        mu_pair = torch.as_tensor(mu, device=centers.device)
+    warp_path = (
+        centers.device.type in ("cpu", "cuda")
+        and not radii.requires_grad
+        and radii.shape == (centers.shape[1],)
+        and (mu_pair is None or (not mu_pair.requires_grad
+                                 and mu_pair.numel() in (1, pairs.shape[0])
+                                 and mu_pair.ndim <= 1))
+    )
+    if not warp_path:
+        return _self_collision_torch(centers, radii, pairs, mu)
+    if centers.device.type == "cpu":
+        k = centers.shape[1]
+        if int(pairs.min()) < 0 or int(pairs.max()) >= k:
+            raise ValueError(f"self_collision_loss: pair indices must lie in [0, {k}), found "
+                             f"{int(pairs.min())}..{int(pairs.max())}")
+    dtype = centers.dtype
+    c32 = centers.to(torch.float32).contiguous()
+    r32 = radii.to(torch.float32).contiguous()
+    pairs = pairs.contiguous()  # int64, as the hand model keeps them: no conversion per call
+    if mu_pair is not None:
+        # a device tensor stays there: no host copy (a one-value tensor is spread over the pairs)
+        mu_pair = mu_pair.to(torch.float32).reshape(-1).expand(pairs.shape[0]).contiguous()
+    # the gradient is written only when a backward can follow (not under no_grad)
+    want_grad = torch.is_grad_enabled() and c32.requires_grad
+    loss = _SelfCollisionFn.apply(c32, r32, pairs, mu_pair,
+                                  0.0 if mu_pair is not None else float(mu), want_grad)
+    return loss.to(dtype)
+
+
+def _self_collision_torch(centers, radii, pairs, mu=1.0) -> torch.Tensor:
+    """Eq. 5 as dense torch gathers ([B,P,3]): the fallback of `self_collision_loss`."""
     pairs = torch.as_tensor(pairs, device=centers.device, dtype=torch.int64)
     radii = torch.as_tensor(radii, dtype=centers.dtype, device=centers.device)
     if pairs.numel() == 0:
@@ -90,6 +145,49 @@ def self_collision_loss(centers: torch.Tensor, radii: torch.Tensor, pairs: torch
     delta = radii[pairs[:, 0]] + radii[pairs[:, 1]]
     w = _per_part(mu, dist)
     return (w * torch.relu(delta - dist)).sum(-1)
+
+
+# Threads per grasp of the self-collision kernel (each sums every STRIDE-th pair; see the
+# kernel's comment): a multiple of the 32-lane warp, so a warp never spans two grasps.
+_SELF_STRIDE = 64
+
+
+def _launch_self_collision(centers, radii, pairs, mu_pair, mu, with_grad):
+    device = _runtime.torch_device(centers.device)
+    b, k = centers.shape[:2]
+    loss = torch.zeros(b, dtype=torch.float32, device=device)
+    grad = torch.zeros(b, k, 3, dtype=torch.float32, device=device) if with_grad else None
+    if b == 0 or k == 0:
+        return loss, grad
+    wp = _runtime.warp()
+    a = _runtime.as_wp
+    n = pairs.shape[0]
+    stride = _SELF_STRIDE if n >= _SELF_STRIDE else n
+    _runtime.launch(
+        _runtime.wp_collision().sphere_pair_overlap, (b, stride),
+        [a(centers, wp.vec3), a(radii), a(pairs), None if mu_pair is None else a(mu_pair),
+         float(mu), int(mu_pair is not None), int(stride), int(with_grad), a(loss),
+         None if grad is None else a(grad, wp.vec3)],
+        device,
+    )
+    return loss, grad
+
+
+class _SelfCollisionFn(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, centers, radii, pairs, mu_pair, mu, want_grad):
+        # the kernel writes d loss_b / d centers_b only when a backward can follow
+        with_grad = bool(want_grad and ctx.needs_input_grad[0])
+        loss, grad = _launch_self_collision(centers, radii, pairs, mu_pair, mu, with_grad)
+        if with_grad:
+            ctx.save_for_backward(grad)
+        return loss
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad_loss):
+        (grad,) = ctx.saved_tensors
+        return grad_loss[:, None, None] * grad, None, None, None, None, None
 
 
 def penetration_loss(signed_distance: torch.Tensor, far: torch.Tensor | None = None) -> torch.Tensor:

@@ -71,6 +71,10 @@ class _DepthFn(torch.autograd.Function):
         return grad_depth.unsqueeze(-1) * direction, None, None, None
 
 
+# nodes per axis of the grid that bounds each mesh's interior depth (BatchedMeshSDF.inner_bound)
+_INNER_GRID = 24
+
+
 class BatchedMeshSDF:
     """Signed distance fields of several meshes; each query point names its mesh.
 
@@ -119,6 +123,7 @@ class BatchedMeshSDF:
         self.winding_threshold = float(winding_threshold)
         self.device = _runtime.torch_device(device)
         self._per_device: dict[torch.device, tuple] = {}
+        self._inner: dict[torch.device, torch.Tensor] = {}
         self._ensure(self.device)
 
     # geometry ------------------------------------------------------------------------------
@@ -207,7 +212,9 @@ class BatchedMeshSDF:
         """Depth below the surface, max(-sdf, 0), of points [B,S,3]; mesh_index [B] or int.
 
         The lean form of `query` for the penetration loss: [B,S] depth, differentiable, zero
-        outside and for points with no face within max_dist. Needs a signed method.
+        outside and for points with no face within max_dist. The search radius is also capped
+        at each mesh's `inner_bound`, which changes no result (no interior point is deeper)
+        and prunes the query for points far outside. Needs a signed method.
         """
         if self.sign == "none":
             raise ValueError("penetration_depth needs a signed BatchedMeshSDF (sign 'normal' or "
@@ -223,6 +230,40 @@ class BatchedMeshSDF:
         if not bound > 0:
             raise ValueError(f"max_dist must be positive, got {bound}")
         return _DepthFn.apply(p, idx, self, bound).to(dtype)
+
+    def inner_bound(self, device: "str | torch.device | None" = None) -> torch.Tensor:
+        """[M] float32: per mesh, an upper bound on the depth of its deepest interior point.
+
+        Signed distance is 1-Lipschitz, so a point inside lies at most half a cell diagonal h
+        deeper than the nearest node of a grid over the mesh's box: max over nodes of the
+        depth, plus h, bounds every interior depth. `penetration_depth` searches no farther
+        (no inside point is missed; points farther outside are pruned at once, which is most
+        of a hand's samples). Computed once per device with this field's own sign method.
+        """
+        device = _runtime.torch_device(device if device is not None else self.device)
+        cached = self._inner.get(device)
+        if cached is not None:
+            return cached
+        n = _INNER_GRID
+        pts, idx, half_diag = [], [], []
+        for m, (v, _) in enumerate(self._arrays):
+            lo, hi = v.min(0).astype(np.float64), v.max(0).astype(np.float64)
+            axes = [np.linspace(lo[k], hi[k], n) for k in range(3)]
+            grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+            pts.append(grid)
+            idx.append(np.full(len(grid), m, dtype=np.int32))
+            half_diag.append(0.5 * np.linalg.norm((hi - lo) / (n - 1)))
+        p = torch.as_tensor(np.concatenate(pts), dtype=torch.float32, device=device)
+        i = torch.as_tensor(np.concatenate(idx), device=device)
+        reach = max(float(np.linalg.norm(v.max(0) - v.min(0))) for v, _ in self._arrays) + 1e-3
+        with torch.no_grad():
+            d = self.query(p, i, max_dist=reach, signed=self.sign != "none").distance
+        deepest = torch.zeros(self.num_meshes, dtype=torch.float32, device=device)
+        deepest = deepest.scatter_reduce(0, i.long(), (-d).clamp(min=0), reduce="amax")
+        # + 1 % and 0.1 mm: float32 rounding of the grid and the query must not cut the bound
+        bound = deepest + torch.as_tensor(half_diag, dtype=torch.float32, device=device) * 1.01 + 1e-4
+        self._inner[device] = bound
+        return bound
 
     def _mesh_index(self, mesh_index, n: int, device: torch.device) -> torch.Tensor:
         if isinstance(mesh_index, (int, np.integer)):
@@ -251,7 +292,8 @@ class BatchedMeshSDF:
         wp = _runtime.warp()
         k = _runtime.wp_kernels()
         a = _runtime.as_wp
-        head = [ids, a(mesh_index, wp.int32), a(points, wp.vec3), float(max_dist)]
+        bounds = torch.clamp(self.inner_bound(device), max=float(max_dist)).contiguous()
+        head = [ids, a(mesh_index, wp.int32), a(points, wp.vec3), a(bounds)]
         tail = [a(depth), a(direction, wp.vec3)]
         if self.sign == "normal":
             _runtime.launch(k.depth_sign_feature, (b, s), head + extra + tail, device)

@@ -352,6 +352,21 @@ def test_penetration_depth_is_the_depth_inside_with_its_gradient(sign):
         BatchedMeshSDF(meshes, sign="none").penetration_depth(p, index)
 
 
+def test_inner_bound_covers_the_deepest_point_and_stays_tight():
+    """The search radius of penetration_depth: a box's deepest points (its centre plane) lie
+    half its smallest side deep; the bound must not be below that, nor much above."""
+    box = trimesh.creation.box((0.10, 0.06, 0.04))
+    thin = trimesh.creation.box((0.20, 0.01, 0.08))
+    batch = BatchedMeshSDF([(box.vertices, box.faces), (thin.vertices, thin.faces)])
+    bound = batch.inner_bound().numpy()
+    for b, (mesh, r_in) in enumerate(((box, 0.02), (thin, 0.005))):
+        cell = np.linalg.norm(mesh.extents / 23) / 2
+        assert r_in <= bound[b] <= r_in + 1.02 * cell + 1e-4
+    # the centre of each box is found at its full depth (a radius cut below it would miss it)
+    depth = batch.penetration_depth(torch.zeros(2, 1, 3), torch.tensor([0, 1]))
+    np.testing.assert_allclose(depth[:, 0].numpy(), [0.02, 0.005], atol=1e-6)
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 def test_cuda_matches_brute_force():
     v, f = noisy_sphere()

@@ -1,7 +1,10 @@
 # The grasp network meant for one GPU: KPConv, K = 8 hypotheses, N = 2,048 points, trained on
 # both observation modes (full clouds as the seed, and rendered single views as a robot sees
-# them; each item one or the other) and evaluated on each. The time budget keeps the run within
-# ~7 min of training on an H100 (the schedule is re-planned after epoch 1); < 8 GB of memory.
+# them; each item one or the other) and evaluated on each. Stage 1 pre-trains on the stable
+# grasp bank (build it first: `python -m touchgrasp.models.stable_bank runs/stable`), then the
+# seed's losses alone. The time budget keeps the run within ~5 min of training on an H100
+# (the schedule is re-planned after epoch 1); < 8 GB of memory. grasp_nopretrain.yaml is the
+# same without stage 1 (the seed's "without pre-training" row).
 name: grasp
 model:
   kind: grasp
@@ -20,4 +23,6 @@ train:
   batch_size: 32
   lr: 1.0e-3
   warmup_epochs: 1
-  time_budget_min: 7
+  time_budget_min: 5.0
+  stage1_epochs: 5
+  stable_grasps: runs/stable

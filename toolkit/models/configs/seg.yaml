@@ -1,5 +1,5 @@
 # Functional-area segmentation (area class + 20-bit code per point), category not given;
-# full and single-view clouds (mixed). ~2 min of training on an H100.
+# full and single-view clouds (mixed). ~3.5 min of training on an H100.
 name: seg
 model:
   kind: seg
@@ -17,4 +17,4 @@ train:
   epochs: 30
   batch_size: 32
   lr: 1.0e-3
-  time_budget_min: 2
+  time_budget_min: 3.5

@@ -75,7 +75,11 @@ def run(device: str, batch_sizes, dtype, repeats_time):
     dev = torch.device(device)
     model = HandModel.shadow(device=dev, dtype=dtype, num_surface_points=1024, fk="torch")
     warp_model = HandModel.shadow(device=dev, dtype=dtype, num_surface_points=1024, fk="warp")
-    pkh = PKHand(model, dev, dtype)
+    try:
+        pkh = PKHand(model, dev, dtype)
+    except ImportError:
+        pkh = None  # pytorch-kinematics not installed (e.g. a bare GPU node): its column is blank
+        print("  pytorch-kinematics is not installed: warp and torch FK only", flush=True)
     rows = []
     for B in batch_sizes:
         g = torch.Generator().manual_seed(B)
@@ -108,17 +112,21 @@ def run(device: str, batch_sizes, dtype, repeats_time):
 
         if dev.type == "cuda":
             torch.cuda.reset_peak_memory_stats(dev)
-        with torch.no_grad():  # both sides must agree before their times mean anything
-            rot, pos = pkh.forward(q, R6, T)
+        with torch.no_grad():  # all sides must agree before their times mean anything
             ref = model.forward(q, R6, T).surface_points
-            gap = (ref - model._surface.points(rot, pos)).abs().max().item()
+            gap = float("nan")
+            if pkh is not None:
+                rot, pos = pkh.forward(q, R6, T)
+                gap = (ref - model._surface.points(rot, pos)).abs().max().item()
             gap_w = (ref - warp_model.forward(q, R6, T).surface_points).abs().max().item()
         print(f"  B={B:6d} max |touchgrasp - pytorch-kinematics| over surface points: {gap:.2e} m, "
               f"|warp FK - torch FK| {gap_w:.2e} m", flush=True)
         for points in (False, True):
             for backward in (False, True):
-                fns = [ours(points, backward, warp_model), ours(points, backward), theirs(points, backward)]
-                w, a, b = time_all(fns, dev, repeats_time)
+                fns = [ours(points, backward, warp_model), ours(points, backward)]
+                if pkh is not None:
+                    fns.append(theirs(points, backward))
+                w, a, b = (time_all(fns, dev, repeats_time) + [float("nan")])[:3]
                 rows.append((B, "FK+16 kp+1024 surf" if points else "FK (link poses)",
                              "fwd+bwd" if backward else "fwd", w, a, b))  # fmt: skip
                 print(f"  B={B:6d} {rows[-1][1]:20s} {rows[-1][2]:8s} warp {w:9.3f} ms  torch {a:9.3f} ms  "

@@ -129,9 +129,9 @@ def test_rerun_refuses_to_overwrite(demo):
     assert (out / "grasps.npz").read_bytes() == before
 
 
-def test_auto_planner_skips_interim_weights():
-    """The shipped weights say in their metadata which config made them (read here with plain
-    safetensors); `--planner auto` runs the network only for a full training run."""
+def test_auto_planner_takes_the_network_only_when_it_reaches_the_seed_row():
+    """The shipped weights carry their test-split figures (read here with plain safetensors);
+    `--planner auto` runs the network only when the raw full-cloud row reaches the seed's."""
     import json
 
     from safetensors import safe_open
@@ -140,6 +140,8 @@ def test_auto_planner_skips_interim_weights():
     from touchgrasp.models import weights
 
     with safe_open(str(weights.shipped("grasp")), "pt") as f:
-        name = json.loads(f.metadata()["config"])["name"]
+        rows = json.loads(f.metadata().get("metrics", "[]") or "[]")
+    raw = [r["metrics"] for r in rows if (r.get("split"), r.get("observation"), r.get("codes")) == ("test", "full", "ground truth")]
+    good = bool(raw) and raw[0]["mean_doc_cm"] <= 1.06 and raw[0]["qm_positive_rate"] >= 0.8
     assert demo._network_available()
-    assert demo._network_trained() == (not name.endswith("_interim"))
+    assert demo._network_trained() == good

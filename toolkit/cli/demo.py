@@ -4,7 +4,7 @@ Stages (each a call into the library; the output folder gets one file per stage)
 
 1. object    the bundled annotation of ``--object`` (a name, or a category: its first bundled
              object, else a procedural one), validated; OUT/object.usda
-2. grasps    the shipped network when its weights are present and fully trained (not interim),
+2. grasps    the shipped network when its weights reach the seed's test row (their stored metrics),
              else the optimiser
              (``--planner`` chooses); OUT/grasps.npz
 3. evaluate  SAPIEN execution under the protocol of docs/evaluation.md; OUT/report.json
@@ -140,10 +140,16 @@ def _network_available() -> bool:
     return True
 
 
+# The seed's test row with pre-training (Table 1): the network must reach it, in the test-split
+# metrics stored with its weights, before the demo shows its grasps instead of the optimiser's.
+SEED_TEST_ROW = {"mean_doc_cm": 1.06, "qm_positive_rate": 0.80}
+
+
 def _network_trained() -> bool:
-    """True when the shipped weights come from a full training run. Interim weights (a config
-    named ``*_interim``: a short CPU run that makes `predict` work but does not grasp well) are
-    not what the demo should show, so ``--planner auto`` takes the optimiser for them."""
+    """True when the shipped weights' own test-split figures (raw network, full clouds,
+    ground-truth codes, stored in their metadata by `touchgrasp.models.weights --metrics`)
+    reach the seed's test row. Weights that do not (the interim CPU model; a GPU run short of
+    the targets) still serve `touchgrasp predict`, but `--planner auto` takes the optimiser."""
     if not _network_available():
         return False
     import json
@@ -153,8 +159,13 @@ def _network_trained() -> bool:
     from touchgrasp.models import weights
 
     with safe_open(str(weights.shipped("grasp")), "pt") as f:
-        config = json.loads((f.metadata() or {}).get("config", "{}"))
-    return not str(config.get("name", "")).endswith("_interim")
+        rows = json.loads((f.metadata() or {}).get("metrics", "[]") or "[]")
+    for row in rows if isinstance(rows, list) else []:
+        if (row.get("split"), row.get("observation"), row.get("codes")) == ("test", "full", "ground truth"):
+            m = row.get("metrics", {})
+            return (m.get("mean_doc_cm", float("inf")) <= SEED_TEST_ROW["mean_doc_cm"]
+                    and m.get("qm_positive_rate", 0.0) >= SEED_TEST_ROW["qm_positive_rate"])  # fmt: skip
+    return False
 
 
 def _planner_available() -> bool:
@@ -278,7 +289,7 @@ def stage_picture(out: Path, ann, task: str, grasps, index: int, contacts, force
               help="Task of the object (its code drives the grasps).")
 @click.option("--num", default=DEFAULT_NUM, show_default=True, type=click.IntRange(1, 256), help="Grasps to make.")
 @click.option("--planner", type=click.Choice(["auto", "network", "optimise"]), default="auto", show_default=True,
-              help="auto: the shipped network when its fully trained weights are present, else the optimiser.")
+              help="auto: the shipped network when its stored test metrics reach the seed's row, else the optimiser.")
 @click.option("--steps", type=click.IntRange(1, None), default=None,
               help="Optimiser steps (default: the optimiser's own; fewer is faster and rougher).")
 @seed_option

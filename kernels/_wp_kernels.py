@@ -363,12 +363,21 @@ def depth_sign_winding(
     _write_depth(b, s, mesh, p, q.result, q.sign, q.face, q.u, q.v, depth, grad)
 
 
+@wp.func
+def _in_box(p: wp.vec3, lo: wp.vec3, hi: wp.vec3, margin: float):
+    # an interior point deeper than `margin` lies in the box shrunk by it on every side
+    return (p[0] > lo[0] + margin and p[0] < hi[0] - margin and p[1] > lo[1] + margin
+            and p[1] < hi[1] - margin and p[2] > lo[2] + margin and p[2] < hi[2] - margin)
+
+
 @wp.kernel
 def depth_sign_feature(
     meshes: wp.array(dtype=wp.uint64),
     mesh_index: wp.array(dtype=wp.int32),
     points: wp.array2d(dtype=wp.vec3),
     bounds: wp.array(dtype=float),  # per mesh: search radius of the query
+    box_lo: wp.array(dtype=wp.vec3),  # per mesh: bounding box
+    box_hi: wp.array(dtype=wp.vec3),
     vertex_base: wp.array(dtype=wp.int32),
     face_base: wp.array(dtype=wp.int32),
     vertex_normals: wp.array(dtype=wp.vec3),
@@ -382,9 +391,10 @@ def depth_sign_feature(
     p = points[b, s]
     bound = bounds[m]
     # Most hand samples are centimetres outside. A closest-point search of radius `near` is
-    # cheap; beyond it a point is either outside (depth 0) or deep inside, which one ray tells:
-    # on a closed mesh the first face hit is left (normal along the ray) only from inside.
-    # Only confirmed interior points pay for the full search up to the interior bound.
+    # cheap; beyond it a point is either outside (depth 0) or deep inside. Deep inside needs
+    # the box shrunk by `near`; within it one ray tells: on a closed mesh the first face hit
+    # is left (normal along the ray) only from inside. Only confirmed interior points pay
+    # for the full search up to the interior bound.
     near = wp.min(bound, NEAR_SEARCH)
     q = wp.mesh_query_point_no_sign(mesh, p, near)
     sign = float(1.0)
@@ -392,7 +402,7 @@ def depth_sign_feature(
         c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
         sign = _feature_sign(mesh, q.face, q.u, q.v, p - c, vertex_base[m], face_base[m],
                              vertex_normals, edge_normals)
-    elif near < bound:
+    elif near < bound and _in_box(p, box_lo[m], box_hi[m], near):
         ray = wp.mesh_query_ray(mesh, p, RAY_DIRECTION, 1.0e6)
         if ray.result:
             if wp.dot(wp.mesh_eval_face_normal(mesh, ray.face), RAY_DIRECTION) > 0.0:

@@ -124,6 +124,7 @@ class BatchedMeshSDF:
         self.device = _runtime.torch_device(device)
         self._per_device: dict[torch.device, tuple] = {}
         self._inner: dict[torch.device, torch.Tensor] = {}
+        self._box: dict[torch.device, tuple[torch.Tensor, torch.Tensor]] = {}
         self._ensure(self.device)
 
     # geometry ------------------------------------------------------------------------------
@@ -231,6 +232,16 @@ class BatchedMeshSDF:
             raise ValueError(f"max_dist must be positive, got {bound}")
         return _DepthFn.apply(p, idx, self, bound).to(dtype)
 
+    def _boxes(self, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+        """[M,3] lower and upper corners of each mesh's bounding box on `device` (cached)."""
+        boxes = self._box.get(device)
+        if boxes is None:
+            lo = np.stack([v.min(0) for v, _ in self._arrays]).astype(np.float32)
+            hi = np.stack([v.max(0) for v, _ in self._arrays]).astype(np.float32)
+            boxes = (torch.as_tensor(lo, device=device), torch.as_tensor(hi, device=device))
+            self._box[device] = boxes
+        return boxes
+
     def inner_bound(self, device: "str | torch.device | None" = None) -> torch.Tensor:
         """[M] float32: per mesh, an upper bound on the depth of its deepest interior point.
 
@@ -296,7 +307,9 @@ class BatchedMeshSDF:
         head = [ids, a(mesh_index, wp.int32), a(points, wp.vec3), a(bounds)]
         tail = [a(depth), a(direction, wp.vec3)]
         if self.sign == "normal":
-            _runtime.launch(k.depth_sign_feature, (b, s), head + extra + tail, device)
+            lo, hi = self._boxes(device)
+            _runtime.launch(k.depth_sign_feature, (b, s), head + [a(lo, wp.vec3), a(hi, wp.vec3)] + extra + tail,
+                            device)
         elif self.sign == "winding":
             _runtime.launch(k.depth_sign_winding, (b, s),
                             head + [self.winding_accuracy, self.winding_threshold] + tail, device)

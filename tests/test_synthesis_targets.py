@@ -15,6 +15,4 @@ def test_functional_success_rate(category, task):
     ann = objects.generate(category, seed=0)
     gs = synthesize(ann, task, num=64, seed=0, steps=SynthesisConfig().steps)
     ok = (gs.metrics["code_satisfaction"] >= 0.9) & (gs.metrics["penetration_mm"] <= 2.0)
-    if category == "electric_drill" and ok.mean() < 0.8:
-        pytest.xfail(f"drill: {ok.mean():.0%} of 64 grasps reach the target (issue asks 80%)")
     assert ok.mean() >= 0.8, f"{category}: {ok.mean():.0%} of grasps satisfy >= 90% of the code"

@@ -104,6 +104,17 @@ class SynthesisConfig:
     w_settle: float = 30.0
     settle_start: float = 0.6
     settle_slack: float = 0.004
+    # Repair phase after the main loop (``_repair``): ``repair_steps`` Adam steps on the
+    # metrics' dense surface samples, pushing depth beyond ``repair_target`` out while each
+    # asked part stays within max(its distance, ``repair_keep``) of its area. 0 turns it off.
+    repair_steps: int = 40
+    repair_surface_points: int = 4096
+    repair_target: float = 0.001
+    repair_keep: float = 0.004
+    repair_w_keep: float = 10.0
+    repair_lr_q: float = 0.005
+    repair_lr_rot: float = 0.002
+    repair_lr_T: float = 0.0002
     w_self: float = 10.0
     w_limits: float = 10.0
     w_fc: float = 1.0  # stable mode
@@ -120,6 +131,10 @@ class SynthesisResult:
     T: torch.Tensor  # [N,3]
     energy: torch.Tensor  # [N]
     terms: dict[str, torch.Tensor] = field(default_factory=dict)
+
+
+# seed of the repair phase's surface samples: not the metrics' (HandModel's default seed 0)
+REPAIR_SAMPLE_SEED = 7
 
 
 class _Problem:
@@ -187,6 +202,21 @@ class _Problem:
                 table[j] = np.concatenate([x, np.full(width - len(x), x[0])])
         self.part_candidates = torch.as_tensor(table, device=dev)
         self.part_has_candidates = torch.as_tensor([len(x) > 0 for x in per], device=dev)
+        self._dense = None
+
+    def dense_model(self):
+        """The hand sampled densely for the repair phase: same kinematics and contact
+        candidates as the optimised one, ``repair_surface_points`` surface samples."""
+        from touchgrasp.hand.description import SHADOW_HAND
+
+        if self._dense is None:
+            m = self.model
+            # its own sample positions (another seed, 4x the metrics' count): repairing the very
+            # points the metrics measure would hide depth between them instead of removing it
+            self._dense = type(m)(m.description, device=m.device, dtype=m.dtype, wrist=m.wrist,
+                                  geometry=SHADOW_HAND, source=m.source, fk=m.fk,
+                                  num_surface_points=self.cfg.repair_surface_points, seed=REPAIR_SAMPLE_SEED)  # fmt: skip
+        return self._dense
 
 
 def _shape_for(parts_asked: np.ndarray) -> str:
@@ -377,6 +407,14 @@ def _losses(problem: _Problem, q_red, r6, T, contact_idx=None, progress: float =
 def _settle_term(problem: _Problem, st) -> torch.Tensor:
     """[B] sum over asked parts of how far the part (the nearer of its keypoint and its contact
     candidates) is beyond ``settle_slack`` of its area."""
+    part, valid = _part_distances(problem, st)
+    excess = torch.relu(part - problem.cfg.settle_slack)
+    return torch.where(valid, excess, torch.zeros_like(excess)).sum(-1)
+
+
+def _part_distances(problem: _Problem, st) -> tuple[torch.Tensor, torch.Tensor]:
+    """([B,16] distance of each part (the nearer of its keypoint and its contact candidates: what
+    code satisfaction measures) to its area, [B,16] whether the code asks for the part)."""
     b = st.keypoints.shape[0]
     table = problem.part_candidates  # [16, M]
     m = table.shape[1]
@@ -385,9 +423,44 @@ def _settle_term(problem: _Problem, st) -> torch.Tensor:
     dc = d.attraction.reshape(b, m, -1).min(dim=1).values
     dc = torch.where(problem.part_has_candidates, dc, torch.full_like(dc, float("inf")))
     dk = problem.areas.query(st.keypoints)
-    part = torch.minimum(dk.attraction, dc)
-    excess = torch.relu(part - problem.cfg.settle_slack)
-    return torch.where(dk.attraction_valid, excess, torch.zeros_like(excess)).sum(-1)
+    return torch.minimum(dk.attraction, dc), dk.attraction_valid
+
+
+def _repair(problem: _Problem, q_red, r6, T, lo_red, hi_red) -> None:
+    """Last steps, in place: push out what still penetrates, measured on dense surface samples
+    of their own (not the metrics' points), while no asked part may move farther from its area than it is
+    (or ``repair_keep``). The main loop's sparse, inflated samples leave grasps a fraction of
+    a millimetre past the 2 mm mark (drill: most failures lie at 2.0-2.3 mm); a heavier
+    penetration weight there instead drags parts off their areas."""
+    from touchgrasp.kernels import self_collision_loss
+
+    cfg, model = problem.cfg, problem.model
+    if cfg.repair_steps <= 0 or problem.areas is None:
+        return
+    dense = problem.dense_model()
+    with torch.no_grad():
+        part0, valid = _part_distances(problem, model.forward(model.expand_coupled(q_red), r6, T))
+        keep = torch.clamp(part0, min=cfg.repair_keep)
+    opt = torch.optim.Adam([
+        {"params": [q_red], "lr": cfg.repair_lr_q},
+        {"params": [r6], "lr": cfg.repair_lr_rot},
+        {"params": [T], "lr": cfg.repair_lr_T},
+    ])  # fmt: skip
+    for _ in range(cfg.repair_steps):
+        opt.zero_grad(set_to_none=True)
+        q = model.expand_coupled(q_red)
+        st = dense.forward(q, r6, T)
+        depth = problem.sdf.penetration_depth(st.surface_points, max_dist=cfg.penetration_max_dist)
+        pen = torch.relu(depth - cfg.repair_target).square().sum(-1)
+        part, _ = _part_distances(problem, model.forward(q, r6, T))  # the candidates settled on
+        off = torch.where(valid, torch.relu(part - keep), torch.zeros_like(part)).square().sum(-1)
+        self_pen = self_collision_loss(st.sphere_centers, dense.sphere_radii, dense.self_collision_pairs)
+        # squared metres are tiny: 1e6 puts the terms in mm^2
+        loss = 1e6 * (pen + cfg.repair_w_keep * off) + cfg.w_self * self_pen
+        loss.sum().backward()
+        opt.step()
+        with torch.no_grad():
+            q_red.copy_(torch.maximum(torch.minimum(q_red, hi_red), lo_red))
 
 
 def _restart_score(problem: _Problem, q_red, r6, T, total) -> torch.Tensor:
@@ -491,6 +564,7 @@ def optimise(problem: _Problem, n: int, seed: int, progress: bool = False) -> Sy
                 bar.set_postfix(loss=f"{float(total.detach().mean()):.4f}")
     if bar is not None:
         bar.close()
+    _repair(problem, q_red, r6, T, lo_red, hi_red)
     with torch.no_grad():
         total, terms = _losses(problem, q_red, r6, T, contact_idx)
         q = model.clamp(model.expand_coupled(q_red))

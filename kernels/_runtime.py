@@ -8,6 +8,7 @@ once per device and cached on disk by Warp itself.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import os
 import sys
 import threading
@@ -69,26 +70,25 @@ def _silenced():
         os.close(null)
 
 
-def wp_kernels():
-    """The module of Warp kernels (imported after `warp()` so nothing prints on import)."""
-    mod = _state.get("kernels")
+def wp_module(name: str):
+    """One of this package's modules of Warp kernels (``_wp_kernels``, ``_wp_collision``,
+    ``_wp_fk``), imported after `warp()` so that Warp is initialised first and quietly."""
+    mod = _state.get(name)
     if mod is None:
         warp()
-        from . import _wp_kernels as mod
-
-        _state["kernels"] = mod
+        mod = importlib.import_module(f"{__package__}.{name}")
+        _state[name] = mod
     return mod
+
+
+def wp_kernels():
+    """The distance-field and area kernels (`_wp_kernels`)."""
+    return wp_module("_wp_kernels")
 
 
 def wp_collision():
-    """The Warp module of the self-collision kernel (`_wp_collision`), imported after `warp()`."""
-    mod = _state.get("collision")
-    if mod is None:
-        warp()
-        from . import _wp_collision as mod
-
-        _state["collision"] = mod
-    return mod
+    """The self-collision kernel (`_wp_collision`)."""
+    return wp_module("_wp_collision")
 
 
 def torch_device(device: "str | torch.device | None") -> torch.device:

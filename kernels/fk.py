@@ -74,8 +74,7 @@ class _TreeFKFn(torch.autograd.Function):
     def forward(ctx, q, R, T, tree):
         device = _runtime.torch_device(q.device)
         wp = _runtime.warp()
-        from . import _wp_fk as k
-
+        k = _runtime.wp_module("_wp_fk")
         B, L = q.shape[0], tree.num_links
         rot = torch.empty(B, L, 3, 3, dtype=torch.float32, device=device)
         pos = torch.empty(B, L, 3, dtype=torch.float32, device=device)
@@ -94,8 +93,7 @@ class _TreeFKFn(torch.autograd.Function):
         tree = ctx.tree
         device = rot.device
         wp = _runtime.warp()
-        from . import _wp_fk as k
-
+        k = _runtime.wp_module("_wp_fk")
         B = q.shape[0]
         # the kernel accumulates into these in place, so they must be private copies
         g_rot = torch.zeros_like(rot) if g_rot is None else g_rot.float().contiguous().clone()

@@ -235,6 +235,7 @@ def query_areas(
     task_index: wp.array(dtype=wp.int32),
     keypoints: wp.array2d(dtype=wp.vec3),
     max_dist: float,
+    rep_max_dist: float,
     att_distance: wp.array2d(dtype=float),
     att_closest: wp.array2d(dtype=wp.vec3),
     att_area: wp.array2d(dtype=wp.int32),
@@ -247,12 +248,13 @@ def query_areas(
     # One thread per (grasp b, part j). The attraction region of part j is the union of the
     # task's areas whose touch bit j is set; the repulsion region is the union of the other
     # functional areas. A min over per-area BVH queries is the distance to the union, and each
-    # query is bounded by the best distance found so far, so later areas prune early.
+    # query is bounded by the best distance found so far, so later areas prune early. The
+    # repulsion search may start from a smaller bound (the loss's β: beyond it the term is 0).
     b, j = wp.tid()
     t = task_index[b]
     p = keypoints[b, j]
     best_att = max_dist
-    best_rep = max_dist
+    best_rep = rep_max_dist
     c_att = p
     c_rep = p
     a_att = int(-1)

@@ -63,8 +63,8 @@ class AreaDistances:
 
 class _AreaQueryFn(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, keypoints, task_index, areas):
-        out = areas._launch(keypoints, task_index)
+    def forward(ctx, keypoints, task_index, areas, rep_max_dist):
+        out = areas._launch(keypoints, task_index, rep_max_dist)
         att_d, att_c, att_a, rep_d, rep_c, rep_a, att_g, rep_g = out
         ctx.save_for_backward(att_g, rep_g)
         ctx.mark_non_differentiable(att_c, att_a, rep_c, rep_a)
@@ -75,7 +75,7 @@ class _AreaQueryFn(torch.autograd.Function):
     def backward(ctx, g_att, _c1, _a1, g_rep, _c2, _a2):
         att_g, rep_g = ctx.saved_tensors
         grad = g_att.unsqueeze(-1) * att_g + g_rep.unsqueeze(-1) * rep_g
-        return grad, None, None
+        return grad, None, None, None
 
 
 def _task_arrays(i: int, task) -> tuple:
@@ -198,10 +198,14 @@ class BatchedAreaSet:
             self._per_device[device] = entry
         return entry
 
-    def query(self, keypoints: torch.Tensor, task_index: "torch.Tensor | int") -> AreaDistances:
+    def query(self, keypoints: torch.Tensor, task_index: "torch.Tensor | int", *,
+              repulsion_max_dist: float | None = None) -> AreaDistances:
         """Distances of keypoints [B,P,3] to the regions of their task (task_index [B] or int).
 
-        Task indices are checked on CPU and trusted on CUDA (checking would synchronise).
+        repulsion_max_dist: a smaller bound for the repulsion search only (the repulsion loss
+        is zero beyond its β, so it passes that): farther regions come back at this distance
+        with repulsion_valid False. Task indices are checked on CPU and trusted on CUDA
+        (checking would synchronise).
         Float64 keypoints are accepted; results and gradients come back in the input dtype.
         """
         if not isinstance(keypoints, torch.Tensor) or keypoints.ndim != 3 or \
@@ -228,7 +232,10 @@ class BatchedAreaSet:
                     f"task_index must lie in [0, {self.num_tasks}), found "
                     f"{int(idx.min())}..{int(idx.max())}"
                 )
-        att_d, att_c, att_a, rep_d, rep_c, rep_a = _AreaQueryFn.apply(k, idx, self)
+        rep_bound = self.max_dist if repulsion_max_dist is None else min(self.max_dist, float(repulsion_max_dist))
+        if not rep_bound > 0:
+            raise ValueError(f"repulsion_max_dist must be positive, got {repulsion_max_dist}")
+        att_d, att_c, att_a, rep_d, rep_c, rep_a = _AreaQueryFn.apply(k, idx, self, rep_bound)
         return AreaDistances(
             attraction=att_d.to(dtype),
             attraction_closest=att_c.to(dtype),
@@ -240,7 +247,7 @@ class BatchedAreaSet:
             repulsion_valid=rep_a >= 0,
         )
 
-    def _launch(self, keypoints, task_index):
+    def _launch(self, keypoints, task_index, rep_max_dist):
         device = _runtime.torch_device(keypoints.device)
         e = self._ensure(device)
         b, p = keypoints.shape[:2]
@@ -257,7 +264,7 @@ class BatchedAreaSet:
                 _runtime.wp_kernels().query_areas,
                 (b, p),
                 [e["meshes"], e["first"], e["touch"], e["functional"], a(task_index, wp.int32),
-                 a(keypoints, wp.vec3), self.max_dist,
+                 a(keypoints, wp.vec3), self.max_dist, float(rep_max_dist),
                  a(att_d), a(att_c, wp.vec3), a(att_a, wp.int32), a(att_g, wp.vec3),
                  a(rep_d), a(rep_c, wp.vec3), a(rep_a, wp.int32), a(rep_g, wp.vec3)],
                 device,
@@ -284,5 +291,5 @@ class AreaSet:
     def num_parts(self) -> int:
         return self._batch.num_parts
 
-    def query(self, keypoints: torch.Tensor) -> AreaDistances:
-        return self._batch.query(keypoints, 0)
+    def query(self, keypoints: torch.Tensor, *, repulsion_max_dist: float | None = None) -> AreaDistances:
+        return self._batch.query(keypoints, 0, repulsion_max_dist=repulsion_max_dist)

@@ -152,6 +152,30 @@ def test_beyond_max_dist_is_invalid_without_gradient():
     assert torch.all(kp.grad == 0)
 
 
+def test_repulsion_bound_keeps_near_regions_and_drops_far_ones():
+    """The repulsion search bound of the loss: within it the brute-force distance, beyond it
+    invalid at the bound without gradient; the attraction is untouched."""
+    v, f, areas = object_with_areas()
+    masks = random_masks(len(areas), seed=3)
+    functional = masks.any(axis=1)
+    aset = AreaSet(v, f, areas, masks)
+    kp = torch.tensor(keypoints_near(v, 6, seed=4), dtype=torch.float32, requires_grad=True)
+    bound = 0.02
+    d = aset.query(kp, repulsion_max_dist=bound)
+    att, att_ok, rep, rep_ok, _ = brute_regions(kp.detach().double(), v, f, areas, masks, functional)
+    near = rep_ok & (rep < bound - 1e-5)
+    far = ~rep_ok | (rep > bound + 1e-5)
+    assert near.any() and far.any()
+    np.testing.assert_allclose(d.repulsion[near].detach().numpy(), rep[near].numpy(), atol=2e-6)
+    assert d.repulsion_valid[near].all() and not d.repulsion_valid[far].any()
+    assert torch.all(d.repulsion[far] == bound)
+    np.testing.assert_allclose(d.attraction[att_ok].detach().numpy(), att[att_ok].numpy(), atol=2e-6)
+    (g,) = torch.autograd.grad(d.repulsion.sum(), kp)
+    assert torch.all(g[far] == 0) and torch.all(g[near].norm(dim=-1) > 0.99)
+    with pytest.raises(ValueError, match="repulsion_max_dist"):
+        aset.query(kp, repulsion_max_dist=0.0)
+
+
 def test_float64_keypoints_and_zero_grasps():
     v, f, areas = object_with_areas()
     aset = AreaSet(v, f, areas, random_masks(len(areas), seed=1))

@@ -419,10 +419,11 @@ def _part_distances(problem: _Problem, st) -> tuple[torch.Tensor, torch.Tensor]:
     table = problem.part_candidates  # [16, M]
     m = table.shape[1]
     pts = st.contact_points[:, table.reshape(-1)].reshape(b, table.shape[0], m, 3)
-    d = problem.areas.query(pts.permute(0, 2, 1, 3).reshape(b * m, table.shape[0], 3))
+    # only the attraction is read: a tiny repulsion bound skips that search
+    d = problem.areas.query(pts.permute(0, 2, 1, 3).reshape(b * m, table.shape[0], 3), repulsion_max_dist=1e-9)
     dc = d.attraction.reshape(b, m, -1).min(dim=1).values
     dc = torch.where(problem.part_has_candidates, dc, torch.full_like(dc, float("inf")))
-    dk = problem.areas.query(st.keypoints)
+    dk = problem.areas.query(st.keypoints, repulsion_max_dist=1e-9)
     return torch.minimum(dk.attraction, dc), dk.attraction_valid
 
 
@@ -471,7 +472,7 @@ def _restart_score(problem: _Problem, q_red, r6, T, total) -> torch.Tensor:
     if problem.areas is None:
         return total
     st = problem.model.forward(problem.model.expand_coupled(q_red), r6, T)
-    d = problem.areas.query(st.keypoints)
+    d = problem.areas.query(st.keypoints, repulsion_max_dist=1e-9)
     missed = (d.attraction_valid & (d.attraction > 0.005)).sum(-1).to(total.dtype)
     return missed * 1e3 + total
 

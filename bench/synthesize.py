@@ -61,11 +61,16 @@ def main() -> None:
         card = torch.cuda.get_device_name()
     else:
         card = f"{platform.machine()} CPU, {torch.get_num_threads()} threads"
-    print(f"object {ann.name} task {task} mode {args.mode} steps {args.steps} on {card}")
+    print(f"object {ann.name} task {task} mode {args.mode} steps {args.steps} on {card}", flush=True)
     # warm-up: kernels compile, BVHs build
+    t0 = time.perf_counter()
     synthesize(ann, task, num=8, seed=args.seed, mode=args.mode, config=SynthesisConfig(steps=2),
                model=model, with_metrics=False)  # fmt: skip
+    print(f"warm-up (compile, BVHs) {time.perf_counter() - t0:.1f} s", flush=True)
+    head = f"{'batch':>6} {'synth s':>8} {'eval s':>8} {'valid':>6} {'valid/s':>8} {'e2e/s':>7} {'x base':>7} {'peak GiB':>9}"
+    print(head, flush=True)
     rows = []
+    base = float("nan")
     for b in [int(x) for x in args.batches.split(",")]:
         if args.device == "cuda":
             torch.cuda.synchronize()
@@ -86,13 +91,14 @@ def main() -> None:
             m["qm"][pre] = grasp_metrics(gs.q[pre], gs.R[pre], gs.T[pre], ann, task, model=eval_model)["qm"]
         t_eval = time.perf_counter() - t0
         valid = int(valid_mask(m).sum())
-        rows.append((b, t_syn, t_eval, valid, valid / t_syn, valid / (t_syn + t_eval), peak))
-    base = rows[0][4] if rows[0][4] > 0 else float("nan")
-    head = f"{'batch':>6} {'synth s':>8} {'eval s':>8} {'valid':>6} {'valid/s':>8} {'e2e/s':>7} {'x base':>7} {'peak GiB':>9}"
-    print(head)
-    for b, ts, te, v, rate, e2e, peak in rows:
+        rate = valid / t_syn
+        if not rows:
+            base = rate if rate > 0 else float("nan")
+        rows.append(b)
         ratio = rate / base if base == base and base > 0 else float("nan")
-        print(f"{b:6d} {ts:8.2f} {te:8.2f} {v:6d} {rate:8.2f} {e2e:7.2f} {ratio:7.2f} {peak:9.2f}")
+        # each row as soon as its batch is done: a run cut short keeps what it measured
+        print(f"{b:6d} {t_syn:8.2f} {t_eval:8.2f} {valid:6d} {rate:8.2f} {valid / (t_syn + t_eval):7.2f} "
+              f"{ratio:7.2f} {peak:9.2f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -227,7 +227,8 @@ def make_objective(cfg: dict, dataset, device):
         if int(cfg["train"]["stage1_epochs"]) > 0 and not stable:
             raise ConfigError("train.stage1_epochs > 0 needs train.stable_grasps (a folder of <object>.npz stable grasp sets)")
         if stable and not Path(stable).is_dir():
-            raise ConfigError(f"train.stable_grasps: {stable}: no such folder")
+            raise ConfigError(f"train.stable_grasps: {stable}: no such folder (build the bank with "
+                              f"`python -m touchgrasp.models.stable_bank {stable}`, or set train.stage1_epochs: 0)")
         return GraspObjective(dataset, cfg["loss"], device, stable_grasps=stable)
     return SegObjective(cfg["loss"])
 

@@ -1,0 +1,69 @@
+"""The stable grasp bank of stage-1 pre-training: filtered, resumable, shardable."""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from touchgrasp.grasps import GraspSet
+from touchgrasp.models.stable_bank import build_bank, main
+
+BUNDLED = Path(__file__).resolve().parents[1] / "annotations" / "objects"
+
+
+@pytest.fixture()
+def two_objects(tmp_path):
+    src = tmp_path / "objects"
+    src.mkdir()
+    names = ["bottle_003", "banana_001"]
+    for n in names:
+        shutil.copy(BUNDLED / f"{n}.usdc", src / f"{n}.usdc")
+    (src / "split.json").write_text(json.dumps({"version": 1, "seed": 0, "test_fraction": 0.0,
+                                                "train": sorted(names), "test": []}))
+    return src, sorted(names)
+
+
+@pytest.mark.slow
+def test_bank_keeps_only_stable_grasps_and_resumes(two_objects, tmp_path):
+    src, names = two_objects
+    out = tmp_path / "bank"
+    kept = build_bank(out, source=str(src), split="train", num=8, steps=40, seed=3)
+    assert sorted(kept) == names
+    for n in names:
+        gs = GraspSet.load(out / f"{n}.npz")
+        assert len(gs) == kept[n] <= 8 and gs.object == n
+        # every kept grasp is stable by the stored metrics (the filter is the bank's contract)
+        assert np.all(gs.metrics["qm"] > 0) and np.all(gs.metrics["penetration_mm"] <= 2.0)
+    assert sum(kept.values()) > 0
+    before = {n: (out / f"{n}.npz").stat().st_mtime_ns for n in names}
+    assert build_bank(out, source=str(src), split="train", num=8, steps=40, seed=3) == {}  # all there
+    assert {n: (out / f"{n}.npz").stat().st_mtime_ns for n in names} == before
+
+
+@pytest.mark.slow
+def test_shards_split_the_objects_and_reproduce_the_unsharded_run(two_objects, tmp_path):
+    src, names = two_objects
+    whole = build_bank(tmp_path / "a", source=str(src), num=4, steps=10, seed=1)
+    part0 = build_bank(tmp_path / "b", source=str(src), num=4, steps=10, seed=1, shard=(0, 2))
+    part1 = build_bank(tmp_path / "b", source=str(src), num=4, steps=10, seed=1, shard=(1, 2))
+    assert set(part0).isdisjoint(part1) and {**part0, **part1} == whole
+    for n in names:
+        a, b = GraspSet.load(tmp_path / "a" / f"{n}.npz"), GraspSet.load(tmp_path / "b" / f"{n}.npz")
+        np.testing.assert_array_equal(a.q, b.q)
+    with pytest.raises(ValueError, match="shard"):
+        build_bank(tmp_path / "c", source=str(src), shard=(2, 2))
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "c"), "--shard", "x"])
+
+
+def test_training_config_names_the_missing_bank(tmp_path, monkeypatch):
+    from touchgrasp.models.config import ConfigError, load_config
+    from touchgrasp.models.train import make_objective
+
+    monkeypatch.chdir(tmp_path)  # runs/stable does not exist here
+    cfg = load_config("grasp_quick", {"train": {"stage1_epochs": 1, "stable_grasps": "runs/stable"}})
+    with pytest.raises(ConfigError, match="stable_bank"):
+        make_objective(cfg, None, "cpu")

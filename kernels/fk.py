@@ -45,6 +45,12 @@ class KinematicTree:
         self._root_t = root[:3, 3].astype(np.float32)
         self._dev: dict[torch.device, list] = {}
 
+    def __getstate__(self):
+        # the per-device uploads hold Warp descriptors (not picklable): rebuilt on first use
+        state = dict(self.__dict__)
+        state["_dev"] = {}
+        return state
+
     def _args(self, device: torch.device) -> list:
         args = self._dev.get(device)
         if args is None:

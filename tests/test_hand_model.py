@@ -376,3 +376,17 @@ def test_fk_backend_choice():
     assert not HandModel.shadow(dtype=torch.float64, num_surface_points=64)._warp_fk_here()
     with pytest.raises(TouchgraspError, match="fk must be one of"):
         HandModel.shadow(num_surface_points=64, fk="jax")
+
+
+def test_model_pickles_after_a_warp_forward():
+    """A posed model (its Warp FK uploads cached) pickles without them, e.g. into a spawned
+    worker: the cached Warp descriptors hold raw device pointers, stale in another process."""
+    import pickle
+
+    m = HandModel.shadow(num_surface_points=64, fk="warp")
+    q = m.random_q(2, seed=3)
+    before = m.forward(q).keypoints
+    assert m._kinematic_tree()._dev
+    again = pickle.loads(pickle.dumps(m))
+    assert again._kinematic_tree()._dev == {}
+    assert torch.allclose(again.forward(q).keypoints, before)

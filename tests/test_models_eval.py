@@ -14,6 +14,7 @@ from test_models_toys import toy_objects
 from test_models_train import tiny_cfg
 from touchgrasp.cli import cli
 from touchgrasp.errors import TouchgraspError
+from touchgrasp.grasps import GraspSet
 from touchgrasp.models.config import ConfigError, load_config
 from touchgrasp.models.train import train
 
@@ -181,6 +182,25 @@ def test_predict_cli_writes_a_ranked_grasp_set(run, object_file, tmp_path):
         assert str(z["object"]) == "toy_box_0" and str(z["task"]) == "hold"
     r = CliRunner().invoke(cli, ["predict", str(object_file), "-n", "5", "-o", str(out), "--checkpoint", str(run)])
     assert r.exit_code == 2 and "exists" in r.output
+
+
+def test_predict_optimise_runs_the_optimiser_from_the_network(run, object_file, tmp_path):
+    """--optimise N: the network's grasps refined by the synthesis optimiser, a planner of its
+    own (method network+optimiseN) whose set carries the shared metrics and is no worse than
+    the raw network's grasps on the distance of the asked parts to their areas."""
+    from touchgrasp.dataset import load
+    from touchgrasp.quality.metrics import grasp_metrics
+
+    raw_out, opt_out = tmp_path / "raw.npz", tmp_path / "opt.npz"
+    base = ["predict", str(object_file), "--task", "hold", "-n", "4", "--checkpoint", str(run), "--device", "cpu"]
+    assert CliRunner().invoke(cli, base + ["-o", str(raw_out)]).exit_code == 0
+    r = CliRunner().invoke(cli, base + ["-o", str(opt_out), "--optimise", "30"])
+    assert r.exit_code == 0, r.output
+    raw, opt = GraspSet.load(raw_out), GraspSet.load(opt_out)
+    assert opt.method == "network+optimise30" and len(opt) == 4
+    assert {"doc_cm", "code_satisfaction", "penetration_mm", "qm"} <= set(opt.metrics)
+    m_raw = grasp_metrics(raw.q, raw.R, raw.T, load(object_file), "hold")
+    assert np.nanmean(opt.metrics["doc_cm"]) < np.nanmean(m_raw["doc_cm"])
 
 
 def test_cli_errors_are_one_line_exit_2(tmp_path, object_file):

@@ -13,7 +13,8 @@ def test_shipped_planners_registered_lazily():
     code = "from touchgrasp import planners; print(','.join(planners.names()))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     found = out.stdout.strip().split(",")
-    assert "optimise" in found and "network" in found
+    assert "optimise" in found and "network" in found and "network+optimise" in found
+    assert planners.make("network+optimise").optimise_steps == 100
 
 
 def test_unknown_planner_names_the_known_ones():

@@ -99,3 +99,23 @@ def test_cli_writes_a_loadable_set_and_refuses_to_overwrite(stapler, tmp_path):
     r = CliRunner().invoke(cli, ["synthesize", str(usd), "--task", "nope", "-o", str(tmp_path / "x.npz")])
     assert r.exit_code == 2 and "nope" in r.output
     assert CliRunner().invoke(cli, ["synthesize", "--help"]).exit_code == 0
+
+
+def test_init_grasps_are_refined_not_replaced(stapler):
+    """synthesize(init=...) starts from the given poses: with one step it returns them (up to
+    the repair's small moves), and from perturbed copies it pulls the parts back onto their
+    areas without sampling new starts."""
+    good = synthesize(stapler, "staple", num=6, seed=1, steps=120)
+    init = (good.q, good.R, good.T)
+    out = synthesize(stapler, "staple", seed=0, steps=1, init=init, method="test+init")
+    assert len(out) == 6 and out.method == "test+init"
+    # each output grasp is one of the inputs, moved by at most a few millimetres
+    d = np.linalg.norm(out.T[:, None] - good.T[None], axis=-1).min(axis=1)
+    assert np.all(d < 0.005)
+    rng = np.random.default_rng(0)
+    off = (good.q, good.R, good.T + rng.normal(scale=0.004, size=good.T.shape))
+    shaken = synthesize(stapler, "staple", seed=0, steps=1, init=off).metrics["code_satisfaction"].mean()
+    back = synthesize(stapler, "staple", seed=0, steps=60, init=off).metrics["code_satisfaction"].mean()
+    assert back > shaken
+    with pytest.raises(SynthesisError, match="init must be"):
+        synthesize(stapler, "staple", init=(good.q[:, :20], good.R, good.T))

@@ -15,11 +15,13 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
 @click.option("--seg", "seg", type=click.Path(exists=True), default=None, help="Segmentation network: predict the codes from the bare cloud instead of reading the annotation's.")
 @click.option("--observation", type=click.Choice(["full", "partial"]), default="full", show_default=True)
 @click.option("--refine", type=int, default=0, show_default=True, help="Refine the network's grasps for N steps on the semantic losses.")
+@click.option("--optimise", "optimise", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Then run the synthesis optimiser's late schedule (contact settling, repair) for N steps from them.")
 @click.option("--device", default="auto", show_default=True)
 @seed_option
 @force_option
 @quiet_option
-def command(object_path, task, num, out, checkpoint, seg, observation, refine, device, seed, force, quiet):
+def command(object_path, task, num, out, checkpoint, seg, observation, refine, optimise, device, seed, force, quiet):
     """Predict N grasps for OBJECT.usda and TASK; write them as a grasp set."""
     from touchgrasp.dataset import load
     from touchgrasp.io import check_writable
@@ -29,7 +31,8 @@ def command(object_path, task, num, out, checkpoint, seg, observation, refine, d
     check_writable(out, overwrite=force)
     ann = load(object_path)
     gs = predict_grasps(ann, task, num, checkpoint=checkpoint, seg_checkpoint=seg, observation=observation,
-                        device=device, seed=seed, annotation_path=str(object_path), refine_steps=refine)
+                        device=device, seed=seed, annotation_path=str(object_path), refine_steps=refine,
+                        optimise_steps=optimise)  # fmt: skip
     gs.save(out, overwrite=force)
     if not quiet:
         click.echo(f"{out}: {len(gs)} grasps of {gs.object} / {gs.task} ({gs.method})")

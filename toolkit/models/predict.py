@@ -40,6 +40,7 @@ def predict_grasps(
     annotation_path: str = "",
     rank: bool = True,
     refine_steps: int = 0,
+    optimise_steps: int = 0,
 ) -> GraspSet:
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
@@ -88,11 +89,21 @@ def predict_grasps(
         metrics = {f"loss_{k}": v[:, 0].double().cpu().numpy() for k, v in terms.items()}
         order = np.argsort(metrics["loss_total"], kind="stable")
     order = order[:num]
+    method = "network" + ("+seg" if seg is not None else "") + (f"+refine{int(refine_steps)}" if refine_steps else "")
+    if optimise_steps > 0:
+        # the synthesis optimiser's late schedule (settling, repair) from the network's grasps:
+        # a planner of its own ("network+optimise"), reported apart from the raw network
+        from touchgrasp.synthesis import synthesize
+
+        i = order
+        return synthesize(ann, t.name, steps=int(optimise_steps), seed=seed, device=str(dev),
+                          init=(q.cpu().numpy()[i], R.cpu().numpy()[i], T.cpu().numpy()[i]),
+                          annotation_path=annotation_path, method=f"{method}+optimise{int(optimise_steps)}")  # fmt: skip
     return GraspSet(
         object=ann.name, task=t.name, code=max(t.codes, key=lambda c: bin(int(c)).count("1")),
         joint_names=list(FINGER_JOINT_NAMES), q=q.cpu().numpy()[order], R=R.cpu().numpy()[order],
         T=T.cpu().numpy()[order], annotation=annotation_path,
-        method="network" + ("+seg" if seg is not None else "") + (f"+refine{int(refine_steps)}" if refine_steps else ""),
+        method=method,
         seed=seed,
         metrics={k: v[order] for k, v in metrics.items()},
     )
@@ -104,13 +115,27 @@ class NetworkPlanner:
 
     name = "network"
 
-    def __init__(self, checkpoint=None, seg_checkpoint=None, device: str = "auto", observation: str = "full"):
+    def __init__(self, checkpoint=None, seg_checkpoint=None, device: str = "auto", observation: str = "full",
+                 optimise_steps: int = 0):
         self.checkpoint, self.seg_checkpoint = checkpoint, seg_checkpoint
         self.device, self.observation = device, observation
+        self.optimise_steps = int(optimise_steps)
 
     def plan(self, obs: planners.Observation, num: int, seed: int = 0) -> GraspSet:
         if obs.annotation is None:
-            raise TouchgraspError("the network planner needs an annotated object (Observation.annotation)")
+            raise TouchgraspError(f"the {self.name} planner needs an annotated object (Observation.annotation)")
         return predict_grasps(obs.annotation, obs.task, num, checkpoint=self.checkpoint,
                               seg_checkpoint=self.seg_checkpoint, observation=self.observation,
-                              device=self.device, seed=seed)
+                              device=self.device, seed=seed, optimise_steps=self.optimise_steps)
+
+
+@planners.register("network+optimise")
+class NetworkOptimisePlanner(NetworkPlanner):
+    """The network's grasps as starts of the synthesis optimiser's late schedule (settling,
+    repair): ``optimise_steps`` (100) steps from them (bench/network_init.py compares)."""
+
+    name = "network+optimise"
+
+    def __init__(self, checkpoint=None, seg_checkpoint=None, device: str = "auto", observation: str = "full",
+                 optimise_steps: int = 100):
+        super().__init__(checkpoint, seg_checkpoint, device, observation, optimise_steps)

@@ -135,6 +135,9 @@ class SynthesisResult:
 
 # seed of the repair phase's surface samples: not the metrics' (HandModel's default seed 0)
 REPAIR_SAMPLE_SEED = 7
+# Where on the schedule a run from given grasps (``synthesize(init=...)``) begins: the end of
+# the noise and the restarts, full penetration weight, the settling on.
+INIT_START = 0.6
 
 
 class _Problem:
@@ -492,7 +495,12 @@ def _stable_contact_choice(model, n: int, k: int, rng: np.random.Generator) -> n
     return out
 
 
-def optimise(problem: _Problem, n: int, seed: int, progress: bool = False) -> SynthesisResult:
+def optimise(problem: _Problem, n: int, seed: int, progress: bool = False, init=None,
+             start: float = 0.0) -> SynthesisResult:
+    """``n`` grasps from sampled starts, or from ``init`` = (q [n,22], R [n,3,3], T [n,3]) in
+    the object frame. ``start`` (0..1): the point of the schedule the run begins at (ramps,
+    noise, restarts and the settling read the schedule's progress), so a refinement of given
+    grasps can run only its late part: full penetration weight, settling, no noise."""
     model, cfg = problem.model, problem.cfg
     dev, dt = model.device, model.dtype
     rng = np.random.default_rng(seed)
@@ -507,7 +515,15 @@ def optimise(problem: _Problem, n: int, seed: int, progress: bool = False) -> Sy
     if problem.mode == "stable":
         def choice(m):
             return _stable_contact_choice(model, m, cfg.stable_contacts, rng)
-    q0, R0, T0, c0 = sample_starts(problem, n, rng, choice)
+    if init is None:
+        q0, R0, T0, c0 = sample_starts(problem, n, rng, choice)
+    else:
+        q_in, R0, T0 = (np.asarray(x, dtype=np.float64) for x in init)
+        if q_in.shape != (n, 22) or R0.shape != (n, 3, 3) or T0.shape != (n, 3):
+            raise SynthesisError(f"init must be q [{n},22], R [{n},3,3], T [{n},3]; got "
+                                 f"{q_in.shape}, {R0.shape}, {T0.shape}")  # fmt: skip
+        q0 = model.reduce_coupled(torch.as_tensor(q_in, dtype=dt)).cpu().numpy()
+        c0 = choice(n) if choice else None
     q_red, r6, T = (x.clone().requires_grad_(True) for x in tensors(q0, R0, T0))
     contact_idx = None if c0 is None else torch.as_tensor(c0, device=dev)
     opt = torch.optim.Adam([
@@ -515,7 +531,10 @@ def optimise(problem: _Problem, n: int, seed: int, progress: bool = False) -> Sy
         {"params": [r6], "lr": cfg.lr_rot},
         {"params": [T], "lr": cfg.lr_T},
     ])  # fmt: skip
-    restart_steps = {int(f * cfg.steps) for f in cfg.restarts if 0 < f < 1}
+    if not 0.0 <= start < 1.0:
+        raise SynthesisError(f"start must lie in [0, 1), got {start}")
+    # the restarts that fall in the part of the schedule this run covers
+    restart_steps = {int((f - start) / (1.0 - start) * cfg.steps) for f in cfg.restarts if start < f < 1}
     lo_red, hi_red = (model.reduce_coupled(x[None])[0] for x in (problem.lo, problem.hi))
     bar = None
     if progress:
@@ -524,7 +543,7 @@ def optimise(problem: _Problem, n: int, seed: int, progress: bool = False) -> Sy
         bar = tqdm(total=cfg.steps, desc=f"synthesize {n} ({problem.mode})", unit="step")
     total = None
     for step in range(cfg.steps):
-        frac = step / max(cfg.steps - 1, 1)
+        frac = start + (1.0 - start) * step / max(cfg.steps - 1, 1)
         opt.zero_grad(set_to_none=True)
         total, _ = _losses(problem, q_red, r6, T, contact_idx, progress=frac)
         total.sum().backward()
@@ -624,6 +643,8 @@ def synthesize(
     annotation_path: str = "",
     model=None,
     with_metrics: bool = True,
+    init=None,
+    method: str | None = None,
 ):
     """Synthesise ``num`` grasps for an ``ObjectAnnotation`` and return a ``GraspSet``, best first.
 
@@ -631,6 +652,10 @@ def synthesize(
     ``mode="stable"`` ignores codes and asks for force closure. The set carries
     ``q_pregrasp``/``q_squeeze`` and the metrics of ``touchgrasp.quality.metrics`` plus
     ``energy`` (the final loss), and is ranked valid first, then by energy.
+    ``init`` = (q [N,22], R [N,3,3], T [N,3]) in the object frame (e.g. a network's grasps):
+    optimise those instead of sampled starts, running only the late part of the schedule
+    (from ``INIT_START``: full penetration weight, contact settling, no noise or restarts)
+    and the repair; ``num`` is then N. ``method`` names the result (default: the mode's).
     """
     from touchgrasp.grasps import GraspSet
     from touchgrasp.hand import HandModel
@@ -647,7 +672,11 @@ def synthesize(
         raise SynthesisError("synthesis optimises the 22 finger joints; pass a model built with wrist=False")
     task_obj = annotation.task(task) if (mode == "functional" or annotation.tasks) else None
     problem = _Problem(annotation, task_obj.name if task_obj else None, mode, model, cfg)
-    res = optimise(problem, num, seed, progress=progress)
+    if init is not None:
+        num = int(np.asarray(init[0]).shape[0])
+        res = optimise(problem, num, seed, progress=progress, init=init, start=INIT_START)
+    else:
+        res = optimise(problem, num, seed, progress=progress)
     q_pre, q_sq = squeeze_and_pregrasp(model, res.q, res.R, res.T, problem.sdf, cfg.squeeze_depth,
                                        cfg.pregrasp_open)  # fmt: skip
     q, R, T = (x.double().cpu().numpy() for x in (res.q, res.R, res.T))
@@ -672,7 +701,7 @@ def synthesize(
     gs = GraspSet(
         object=annotation.name, task=task_obj.name if task_obj else "", code=code,
         joint_names=model.joint_names, q=q, R=R, T=T, annotation=str(annotation_path),
-        method=f"optimise/{mode}", seed=seed,
+        method=method or f"optimise/{mode}", seed=seed,
         q_pregrasp=q_pre.double().cpu().numpy(), q_squeeze=q_sq.double().cpu().numpy(), metrics=metrics,
     )  # fmt: skip
     return gs.subset(order)

@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Every GPU benchmark of docs/benchmarks.md in one go, for a bare GPU node (torch, numpy, scipy
+# installed; the rest from wheels), each step under its own time limit and printing as it goes:
+#   bash bench/gpu.sh [WHEEL_DIR] [BUNDLE]    # default .wt and runs/bottle.npz
+# WHEEL_DIR: ../shared/tools/device-wheels.sh output (warp-slim.tar.xz + pyyaml tqdm click
+# trimesh wheels). BUNDLE: a cloud bundle with bottle_000 (`python -m touchgrasp.models.data
+# runs/bottle.npz --source DIR --views 1`, DIR holding bottle_000.usdc and a split.json).
+set -u
+wheels=${1:-.wt}
+bundle=${2:-runs/bottle.npz}
+site=${TMPDIR:-/tmp}/touchgrasp-site
+mkdir -p "$site"
+if [ -f "$wheels/warp-slim.tar.xz" ] && [ ! -d "$site/warp" ]; then tar -xJf "$wheels/warp-slim.tar.xz" -C "$site"; fi
+if ls "$wheels"/*.whl >/dev/null 2>&1; then
+  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$site" "$wheels"/*.whl
+fi
+export PYTHONPATH="$site${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1
+source "$(dirname "$0")/uninstalled.sh"
+quiet() { grep -v -i "warning\|DeprecationWarning\|^ *warn\|Warp CUDA error"; }
+start=$(date +%s)
+step() { echo; echo "=== [$(( $(date +%s) - start )) s] $1"; }
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+step "hand kinematics";  timeout 120 python bench/fk.py --device cuda --batch-sizes 1,1024,65536 --min-time 0.3 2>&1 | quiet
+step "kernels, hand workload"; timeout 150 python bench/kernels.py --device cuda --hand --faces 5000,10000,50000 2>&1 | quiet | grep -E "term:|losses|breakdown|faces warp|target|near-surface|speed"
+step "kernels, coherent"; timeout 60 python bench/kernels.py --device cuda --coherent --faces 10000 2>&1 | quiet | tail -6
+step "synthesis";        timeout 240 python bench/synthesize.py --device cuda --data "$bundle" --object bottle_000 --batches 64,256,1024,4096,8192 --steps 200 2>&1 | quiet
+step "done"

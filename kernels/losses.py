@@ -244,7 +244,7 @@ def semantic_losses(
     if areas is not None:
         batch = areas.batched if hasattr(areas, "batched") else areas
         # the repulsion term is zero beyond β: its search need not look farther
-        beta = cfg.beta if isinstance(cfg.beta, (int, float)) else max(float(x) for x in torch.as_tensor(cfg.beta).reshape(-1))
+        beta = cfg.beta if isinstance(cfg.beta, (int, float)) else float(torch.as_tensor(cfg.beta).max())
         d = batch.query(keypoints, task_index, repulsion_max_dist=float(beta))
         out["attraction"] = attraction_loss(d, cfg.alpha)
         out["repulsion"] = repulsion_loss(d, cfg.gamma, cfg.beta, cfg.epsilon)

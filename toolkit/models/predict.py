@@ -95,9 +95,8 @@ def predict_grasps(
         # a planner of its own ("network+optimise"), reported apart from the raw network
         from touchgrasp.synthesis import synthesize
 
-        i = order
         return synthesize(ann, t.name, steps=int(optimise_steps), seed=seed, device=str(dev),
-                          init=(q.cpu().numpy()[i], R.cpu().numpy()[i], T.cpu().numpy()[i]),
+                          init=(q.cpu().numpy()[order], R.cpu().numpy()[order], T.cpu().numpy()[order]),
                           annotation_path=annotation_path, method=f"{method}+optimise{int(optimise_steps)}")  # fmt: skip
     return GraspSet(
         object=ann.name, task=t.name, code=max(t.codes, key=lambda c: bin(int(c)).count("1")),

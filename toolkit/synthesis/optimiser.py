@@ -104,9 +104,10 @@ class SynthesisConfig:
     w_settle: float = 30.0
     settle_start: float = 0.6
     settle_slack: float = 0.004
-    # Repair phase after the main loop (``_repair``): ``repair_steps`` Adam steps on the
-    # metrics' dense surface samples, pushing depth beyond ``repair_target`` out while each
-    # asked part stays within max(its distance, ``repair_keep``) of its area. 0 turns it off.
+    # Repair phase after the main loop (``_repair``): ``repair_steps`` Adam steps on
+    # ``repair_surface_points`` surface samples of its own seed (not the metrics' points),
+    # pushing depth beyond ``repair_target`` out while each asked part stays within
+    # max(its distance, ``repair_keep``) of its area. 0 turns it off.
     repair_steps: int = 40
     repair_surface_points: int = 4096
     repair_target: float = 0.001
@@ -135,6 +136,8 @@ class SynthesisResult:
 
 # seed of the repair phase's surface samples: not the metrics' (HandModel's default seed 0)
 REPAIR_SAMPLE_SEED = 7
+# Repulsion bound of area queries that read the attraction only: skips that search.
+_ATTRACTION_ONLY = 1e-9
 # Where on the schedule a run from given grasps (``synthesize(init=...)``) begins: the end of
 # the noise and the restarts, full penetration weight, the settling on.
 INIT_START = 0.6
@@ -422,11 +425,11 @@ def _part_distances(problem: _Problem, st) -> tuple[torch.Tensor, torch.Tensor]:
     table = problem.part_candidates  # [16, M]
     m = table.shape[1]
     pts = st.contact_points[:, table.reshape(-1)].reshape(b, table.shape[0], m, 3)
-    # only the attraction is read: a tiny repulsion bound skips that search
-    d = problem.areas.query(pts.permute(0, 2, 1, 3).reshape(b * m, table.shape[0], 3), repulsion_max_dist=1e-9)
+    d = problem.areas.query(pts.permute(0, 2, 1, 3).reshape(b * m, table.shape[0], 3),
+                            repulsion_max_dist=_ATTRACTION_ONLY)  # fmt: skip
     dc = d.attraction.reshape(b, m, -1).min(dim=1).values
     dc = torch.where(problem.part_has_candidates, dc, torch.full_like(dc, float("inf")))
-    dk = problem.areas.query(st.keypoints, repulsion_max_dist=1e-9)
+    dk = problem.areas.query(st.keypoints, repulsion_max_dist=_ATTRACTION_ONLY)
     return torch.minimum(dk.attraction, dc), dk.attraction_valid
 
 
@@ -436,6 +439,7 @@ def _repair(problem: _Problem, q_red, r6, T, lo_red, hi_red) -> None:
     (or ``repair_keep``). The main loop's sparse, inflated samples leave grasps a fraction of
     a millimetre past the 2 mm mark (drill: most failures lie at 2.0-2.3 mm); a heavier
     penetration weight there instead drags parts off their areas."""
+    from touchgrasp.hand.model import HandState
     from touchgrasp.kernels import self_collision_loss
 
     cfg, model = problem.cfg, problem.model
@@ -452,11 +456,12 @@ def _repair(problem: _Problem, q_red, r6, T, lo_red, hi_red) -> None:
     ])  # fmt: skip
     for _ in range(cfg.repair_steps):
         opt.zero_grad(set_to_none=True)
-        q = model.expand_coupled(q_red)
-        st = dense.forward(q, r6, T)
+        st = dense.forward(model.expand_coupled(q_red), r6, T)
         depth = problem.sdf.penetration_depth(st.surface_points, max_dist=cfg.penetration_max_dist)
         pen = torch.relu(depth - cfg.repair_target).square().sum(-1)
-        part, _ = _part_distances(problem, model.forward(q, r6, T))  # the candidates settled on
+        # the same link poses carry the optimised model's contact candidates (the ones settled
+        # on; the dense model's seed placed its own): one FK serves both
+        part, _ = _part_distances(problem, HandState(model, st.q, st.link_rot, st.link_pos))
         off = torch.where(valid, torch.relu(part - keep), torch.zeros_like(part)).square().sum(-1)
         self_pen = self_collision_loss(st.sphere_centers, dense.sphere_radii, dense.self_collision_pairs)
         # squared metres are tiny: 1e6 puts the terms in mm^2
@@ -475,7 +480,7 @@ def _restart_score(problem: _Problem, q_red, r6, T, total) -> torch.Tensor:
     if problem.areas is None:
         return total
     st = problem.model.forward(problem.model.expand_coupled(q_red), r6, T)
-    d = problem.areas.query(st.keypoints, repulsion_max_dist=1e-9)
+    d = problem.areas.query(st.keypoints, repulsion_max_dist=_ATTRACTION_ONLY)
     missed = (d.attraction_valid & (d.attraction > 0.005)).sum(-1).to(total.dtype)
     return missed * 1e3 + total
 

@@ -59,6 +59,36 @@ def test_shards_split_the_objects_and_reproduce_the_unsharded_run(two_objects, t
         main([str(tmp_path / "c"), "--shard", "x"])
 
 
+@pytest.mark.slow
+def test_functional_bank_keeps_on_target_grasps_per_task_and_reads_a_cloud_bundle(two_objects, tmp_path):
+    from touchgrasp.dataset import load
+    from touchgrasp.models.data import export_bundle
+
+    src, names = two_objects
+    tasks = {n: sorted(load(src / f"{n}.usdc").tasks) for n in names}
+    out = tmp_path / "functional"
+    kept = build_bank(out, source=str(src), num=6, steps=40, seed=2, mode="functional")
+    stems = sorted(f"{n}__{t}" for n in names for t in tasks[n])
+    assert sorted(kept) == stems
+    for stem in stems:
+        gs = GraspSet.load(out / f"{stem}.npz")
+        n, t = stem.split("__")
+        assert gs.object == n and gs.task == t and len(gs) == kept[stem] <= 6
+        # the bank's contract: on target (code), stable (QM > 0), shallow
+        assert np.all(gs.metrics["code_satisfaction"] >= 0.9 - 1e-9)
+        assert np.all(gs.metrics["qm"] > 0) and np.all(gs.metrics["penetration_mm"] <= 2.0)
+    assert sum(kept.values()) > 0
+    # the same objects from a cloud bundle (no USD reader needed) give the same grasps
+    bundle = export_bundle(tmp_path / "clouds.npz", source=str(src), splits=("train",), partial_views=0)
+    again = build_bank(tmp_path / "from_bundle", source=str(bundle), num=6, steps=40, seed=2, mode="functional")
+    assert again == kept
+    first = stems[0]
+    np.testing.assert_allclose(GraspSet.load(tmp_path / "from_bundle" / f"{first}.npz").q,
+                               GraspSet.load(out / f"{first}.npz").q, atol=1e-5)
+    with pytest.raises(ValueError, match="mode"):
+        build_bank(tmp_path / "x", source=str(src), mode="grasp")
+
+
 def test_training_config_names_the_missing_bank(tmp_path, monkeypatch):
     from touchgrasp.models.config import ConfigError, load_config
     from touchgrasp.models.train import make_objective

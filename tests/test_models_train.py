@@ -196,6 +196,75 @@ def test_stage1_regression_is_distance_to_nearest_stable_grasp(tmp_path, objects
     assert r.history[1]["stage"] == 2 and "loss/regression" not in r.history[1]
 
 
+def test_functional_bank_targets_its_task_and_falls_back_to_stable(tmp_path):
+    """Per item (object, task): the functional bank's <object>__<task>.npz when it holds grasps,
+    else the object's stable grasps; an item with neither has regression 0."""
+    from touchgrasp.grasps import GraspSet
+    from touchgrasp.hand.description import JOINT_NAMES
+    from touchgrasp.models.losses import GraspObjective, to_mesh_frame
+    from touchgrasp.models.rotation import rotation_about_z
+
+    objs = toy_objects(3)
+    cfg = tiny_cfg()
+    ds = CloudDataset(objs, num_points=128, seed=0)
+    meta = model_meta(cfg, ds)
+    batch = collate([ds[i] for i in range(len(ds))])
+    items = [(ds.banks[bi].name, task) for bi, task in ds.items]
+    assert len({n for n, _ in items}) == len(items) == 3
+    rng = np.random.default_rng(1)
+
+    def grasps(name, task, S):
+        q = rng.uniform(0, 0.5, (S, 24)).astype(np.float32)
+        R = rotation_about_z(torch.tensor(rng.uniform(0, 6, S))).numpy()
+        T = rng.normal(scale=0.05, size=(S, 3))
+        return GraspSet(name, task, 0, list(JOINT_NAMES), q, R, T), (q[:, 2:], R, T)
+
+    stable_dir, func_dir = tmp_path / "stable", tmp_path / "functional"
+    stable_dir.mkdir()
+    func_dir.mkdir()
+    expected = {}
+    # item 0: its functional grasps win over its object's stable ones
+    gs, expected[0] = grasps(*items[0], 4)
+    gs.save(func_dir / f"{items[0][0]}__{items[0][1]}.npz")
+    grasps(items[0][0], "", 2)[0].save(stable_dir / f"{items[0][0]}.npz")
+    # item 1: an empty functional file -> the stable grasps of its object
+    grasps(*items[1], 3)[0].subset(np.zeros(0, dtype=np.int64)).save(func_dir / f"{items[1][0]}__{items[1][1]}.npz")
+    gs, expected[1] = grasps(items[1][0], "", 2)
+    gs.save(stable_dir / f"{items[1][0]}.npz")
+    # item 2: nothing in either bank -> no target
+    obj = GraspObjective(ds, cfg["loss"], "cpu", stable_grasps=str(stable_dir), functional_grasps=str(func_dir))
+    assert obj.bank.sources == {"functional": 1, "stable": 1, "none": 1}
+    obj.stage = 1
+    torch.manual_seed(0)
+    model = build_model(cfg, meta)
+    with torch.no_grad():
+        out = obj.predict(model, batch)
+        terms = obj(out, batch)
+        Rm, Tm = to_mesh_frame(out["R"], out["T"], batch["rotation_z"], batch["centre"])
+    for b in range(batch["points"].shape[0]):
+        item = int(batch["item_index"][b])
+        for k in range(out["q"].shape[1]):
+            got = float(terms["regression"][b, k])
+            if item not in expected:
+                assert got == 0.0
+                continue
+            qs, Rs, Ts = expected[item]
+            d = [np.mean((out["q"][b, k].numpy() - qs[s]) ** 2) + 10 * np.linalg.norm(Tm[b, k].numpy() - Ts[s])
+                 + np.sum((Rm[b, k].numpy() - Rs[s]) ** 2) for s in range(len(qs))]
+            assert got == pytest.approx(min(d), rel=1e-4)
+    assert sorted(int(i) for i in batch["item_index"]) == [0, 1, 2]
+
+
+def test_training_config_names_a_missing_functional_bank(tmp_path, monkeypatch):
+    from touchgrasp.models.config import ConfigError
+    from touchgrasp.models.train import make_objective
+
+    monkeypatch.chdir(tmp_path)
+    cfg = load_config("grasp_quick", {"train": {"stage1_epochs": 1, "functional_grasps": "runs/functional"}})
+    with pytest.raises(ConfigError, match="--mode functional"):
+        make_objective(cfg, None, "cpu")
+
+
 def test_an_existing_rerun_recording_is_not_overwritten_without_force(tmp_path, objects):
     from touchgrasp.errors import TouchgraspError
 

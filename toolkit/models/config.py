@@ -51,8 +51,10 @@ DEFAULTS: dict = {
         "warmup_epochs": 1,
         "grad_clip": 1.0,
         "amp": True,  # CUDA only
-        "stage1_epochs": 0,  # pre-training epochs on stable grasps (needs data.stable_grasps)
+        "stage1_epochs": 0,  # pre-training epochs on the grasp banks (needs a bank folder below)
+        "stage1_fraction": 0.0,  # > 0: stage 1 is this share of the planned epochs (after the time budget)
         "stable_grasps": "",  # folder of <object>.npz stable GraspSets for stage 1
+        "functional_grasps": "",  # folder of <object>__<task>.npz functional GraspSets (before stable)
         "best_of_k_weight": 0.9,  # weight of the best hypothesis; the rest share 1 - this
         "time_budget_min": 0.0,  # > 0: after epoch 1, cut the planned epochs to fit (schedule re-planned)
     },
@@ -62,7 +64,7 @@ DEFAULTS: dict = {
         "angle": 0.1,
         "self_collision": 1.0,
         "penetration": 10.0,
-        "regression": 1.0,  # stage 1: distance to the nearest stable grasp
+        "regression": 1.0,  # stage 1: distance to the nearest grasp of the item's bank
         "repulsion_margin": 0.01,  # metres: non-coded parts kept this far from coded areas
         "diversity": 0.0,
     },

@@ -6,8 +6,9 @@ object's mesh frame, runs the batched hand forward kinematics, and evaluates the
 with touchgrasp.kernels on the exact meshes: attraction (each coded part's keypoint to its area),
 repulsion (parts away from areas whose code excludes them), joint-angle limits, self-collision
 and penetration of the hand surface samples. Stage 1 adds a set-to-prediction regression term:
-the distance to the nearest stable grasp of the object (so the target is one grasp, not the
-average of many). Every term comes back per grasp, [B,K].
+the distance to the nearest grasp of the item's bank (so the target is one grasp, not the
+average of many): the task's functional grasps where a functional bank has them, else the
+object's stable grasps. Every term comes back per grasp, [B,K].
 """
 from __future__ import annotations
 
@@ -61,7 +62,8 @@ class HandAdapter:
 class GraspObjective:
     """Semantic losses of K grasps per item, [B,K] per term plus the weighted ``total``."""
 
-    def __init__(self, dataset, loss_cfg: dict, device, stable_grasps: str | None = None):
+    def __init__(self, dataset, loss_cfg: dict, device, stable_grasps: str | None = None,
+                 functional_grasps: str | None = None):
         from touchgrasp.kernels import BatchedAreaSet, BatchedMeshSDF, LossConfig, TaskAreas
 
         self.device = torch.device(device)
@@ -86,7 +88,8 @@ class GraspObjective:
             lambda_attraction=1.0, lambda_repulsion=1.0, lambda_angle=1.0, lambda_self=1.0,
             lambda_penetration=1.0,
         )
-        self.stable = StableBank(stable_grasps, dataset, self.device) if stable_grasps else None
+        self.bank = (GraspBank(dataset, self.device, stable_grasps, functional_grasps)
+                     if (stable_grasps or functional_grasps) else None)
         self.stage = 2
 
     def predict(self, model, batch: dict) -> dict:
@@ -110,51 +113,61 @@ class GraspObjective:
         )
         res = {k: terms[k].reshape(B, K) for k in _WEIGHT_KEYS}
         total = sum(float(self.cfg[k]) * res[k] for k in _WEIGHT_KEYS)
-        if self.stable is not None and self.stage == 1:
-            res["regression"] = self.stable.distance(batch["object_index"], q, Rm, Tm)
+        if self.bank is not None and self.stage == 1:
+            res["regression"] = self.bank.distance(batch["item_index"], q, Rm, Tm)
             total = total + float(self.cfg["regression"]) * res["regression"]
         res["total"] = total
         return res
 
 
-class StableBank:
-    """Stable grasps per object (GraspSet files ``<object>.npz``) for the stage-1 regression."""
+class GraspBank:
+    """Regression targets per training item (object, task) for stage 1: the functional bank's
+    ``<object>__<task>.npz`` when it holds grasps, else the stable bank's ``<object>.npz``
+    (GraspSet files of touchgrasp.models.stable_bank). An item with neither has no target."""
 
-    def __init__(self, folder: str, dataset, device):
+    def __init__(self, dataset, device, stable: str | None = None, functional: str | None = None):
         from touchgrasp.grasps import GraspSet
         from touchgrasp.hand.description import FINGER_JOINT_NAMES
 
-        qs, Rs, Ts, counts = [], [], [], []
-        for bank in dataset.banks:
-            path = Path(folder) / f"{bank.name}.npz"
-            if not path.is_file():
-                qs.append(np.zeros((0, 22)))
-                Rs.append(np.zeros((0, 3, 3)))
-                Ts.append(np.zeros((0, 3)))
-                counts.append(0)
-                continue
-            gs = GraspSet.load(path)
-            cols = [gs.joint_names.index(n) for n in FINGER_JOINT_NAMES]
-            qs.append(gs.q[:, cols])
-            Rs.append(gs.R)
-            Ts.append(gs.T)
-            counts.append(len(gs))
+        cache: dict[Path, tuple] = {}
+
+        def read(path: Path):
+            if path not in cache:
+                gs = GraspSet.load(path) if path.is_file() else None
+                if gs is None or len(gs) == 0:
+                    cache[path] = None
+                else:
+                    cols = [gs.joint_names.index(n) for n in FINGER_JOINT_NAMES]
+                    cache[path] = (gs.q[:, cols], gs.R, gs.T)
+            return cache[path]
+
+        sets = []
+        self.sources = {"functional": 0, "stable": 0, "none": 0}
+        for bi, task in dataset.items:
+            name = dataset.banks[bi].name
+            got = read(Path(functional) / f"{name}__{task}.npz") if functional else None
+            kind = "functional"
+            if got is None and stable:
+                got, kind = read(Path(stable) / f"{name}.npz"), "stable"
+            self.sources[kind if got is not None else "none"] += 1
+            sets.append(got if got is not None else (np.zeros((0, 22)), np.zeros((0, 3, 3)), np.zeros((0, 3))))
+        counts = [len(x[0]) for x in sets]
         S = max(1, max(counts))
 
-        def pad(xs, shape):
-            out = np.zeros((len(xs), S, *shape), dtype=np.float32)
-            for i, x in enumerate(xs):
-                out[i, : len(x)] = x
+        def pad(j, shape):
+            out = np.zeros((len(sets), S, *shape), dtype=np.float32)
+            for i, x in enumerate(sets):
+                out[i, : len(x[j])] = x[j]
             return torch.tensor(out, device=device)
 
-        self.q, self.R, self.T = pad(qs, (22,)), pad(Rs, (3, 3)), pad(Ts, (3,))
-        self.valid = torch.zeros(len(xs := counts), S, dtype=torch.bool, device=device)
-        for i, c in enumerate(xs):
+        self.q, self.R, self.T = pad(0, (22,)), pad(1, (3, 3)), pad(2, (3,))
+        self.valid = torch.zeros(len(sets), S, dtype=torch.bool, device=device)
+        for i, c in enumerate(counts):
             self.valid[i, :c] = True
 
-    def distance(self, obj: torch.Tensor, q, R, T) -> torch.Tensor:
-        """[B,K]: min over the object's stable grasps of joint L2 + 10·translation + rotation."""
-        qs, Rs, Ts, v = self.q[obj], self.R[obj], self.T[obj], self.valid[obj]  # [B,S,...]
+    def distance(self, item: torch.Tensor, q, R, T) -> torch.Tensor:
+        """[B,K]: min over the item's bank grasps of joint L2 + 10·translation + rotation."""
+        qs, Rs, Ts, v = self.q[item], self.R[item], self.T[item], self.valid[item]  # [B,S,...]
         dq = (q[:, :, None] - qs[:, None]).square().mean(-1)
         dt = (T[:, :, None] - Ts[:, None]).norm(dim=-1) * 10.0
         dr = (R[:, :, None] - Rs[:, None]).square().sum((-1, -2))

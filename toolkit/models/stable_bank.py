@@ -1,16 +1,22 @@
-"""Stable grasp bank for stage-1 pre-training: force-closure grasps per object of a split.
+"""Grasp banks for stage-1 pre-training: optimiser grasps per object (or per task) of a split.
 
-The seed pre-trains on GraspIt grasps; touchgrasp synthesises its own with the optimiser's
-``mode="stable"`` (force-closure energy, no code). This writes one GraspSet per object,
-``<folder>/<object>.npz``, keeping only grasps that are stable by the shared metrics (QM > 0 and
-penetration within ``max_penetration_mm``): the regression term pulls the network towards the
-nearest of them, so an unstable grasp in the bank would be a wrong target.
+The seed pre-trains on GraspIt grasps; touchgrasp synthesises its own with the optimiser.
+``--mode stable`` (the default) uses ``mode="stable"`` (force-closure energy, no code) and writes
+one GraspSet per object, ``<folder>/<object>.npz``, keeping only grasps that are stable by the
+shared metrics (QM > 0 and penetration within ``max_penetration_mm``): the regression term pulls
+the network towards the nearest of them, so an unstable grasp in the bank would be a wrong target.
+
+``--mode functional`` synthesises each task's grasps (its codes) and writes
+``<folder>/<object>__<task>.npz``, keeping those that are also on target (code satisfaction
+≥ ``min_code_satisfaction``). This is an extension of the seed's recipe (``train.functional_grasps``):
+the optimiser acts as the teacher of stage 1, still without human grasp labels.
 
     python -m touchgrasp.models.stable_bank runs/stable --split train --num 32 --steps 150
+    python -m touchgrasp.models.stable_bank runs/functional --mode functional --num 16
 
-Objects whose file exists are skipped (a stopped run resumes where it was); ``--shard i/n``
-splits the objects between processes. Each object is seeded by ``seed`` plus its index in the
-sorted object list, so sharding does not change what is produced.
+Files that exist are skipped (a stopped run resumes where it was); ``--shard i/n`` splits the
+objects (or object-task items) between processes. Each is seeded by ``seed`` plus its index in
+the sorted list, so sharding does not change what is produced.
 """
 from __future__ import annotations
 
@@ -20,11 +26,16 @@ from pathlib import Path
 import numpy as np
 
 
+MODES = ("stable", "functional")
+
+
 def build_bank(folder, source: str = "bundled", split: str = "train", num: int = 32, steps: int = 150,
                seed: int = 0, device: str = "cpu", max_penetration_mm: float = 2.0,
-               shard: tuple[int, int] = (0, 1), progress: bool = False) -> dict[str, int]:
-    """Synthesise and filter stable grasps for every object of ``split``; {object: grasps kept}."""
-    from touchgrasp.models.data import load_objects
+               shard: tuple[int, int] = (0, 1), progress: bool = False, mode: str = "stable",
+               min_code_satisfaction: float = 0.9) -> dict[str, int]:
+    """Synthesise and filter grasps for every object (``mode="stable"``) or every object's task
+    (``"functional"``) of ``split``; {file stem: grasps kept}."""
+    from touchgrasp.models.data import load_bundle, load_objects
     from touchgrasp.synthesis import synthesize
 
     folder = Path(folder)
@@ -32,37 +43,56 @@ def build_bank(folder, source: str = "bundled", split: str = "train", num: int =
     k, n = shard
     if not (n >= 1 and 0 <= k < n):
         raise ValueError(f"shard {k}/{n}: need 0 <= i < n")
-    anns = sorted(load_objects(source, split), key=lambda a: a.name)
+    if mode not in MODES:
+        raise ValueError(f"mode {mode!r}: expected one of {', '.join(MODES)}")
+    # a cloud bundle (.npz) carries the meshes and areas: no USD reader needed on a GPU node
+    anns = load_bundle(source, split)[0] if str(source).endswith(".npz") else load_objects(source, split)
+    anns = sorted(anns, key=lambda a: a.name)
+    if mode == "stable":
+        jobs = [(ann, None, ann.name) for ann in anns]
+    else:
+        jobs = [(ann, t, bank_stem(ann.name, t)) for ann in anns for t in sorted(ann.tasks)]
     kept: dict[str, int] = {}
-    for i, ann in enumerate(anns):
+    for i, (ann, task, stem) in enumerate(jobs):
         if i % n != k:
             continue
-        out = folder / f"{ann.name}.npz"
+        out = folder / f"{stem}.npz"
         if out.exists():
             continue
-        gs = synthesize(ann, None, num=num, seed=seed + i, mode="stable", device=device, steps=steps,
+        gs = synthesize(ann, task, num=num, seed=seed + i, mode=mode, device=device, steps=steps,
                         progress=False)
         m = gs.metrics
         good = (np.asarray(m["qm"]) > 0) & (np.asarray(m["penetration_mm"]) <= max_penetration_mm)
-        kept[ann.name] = int(good.sum())
+        if mode == "functional":
+            good &= np.asarray(m["code_satisfaction"]) >= min_code_satisfaction - 1e-9
+        kept[stem] = int(good.sum())
         # An object with no stable grasp still gets its (empty) file, so a rerun does not retry it
         # forever; the bank reader treats zero grasps as "no regression target".
         gs.subset(np.flatnonzero(good)).save(out)
         if progress:
-            print(f"{ann.name}: {int(good.sum())}/{num} stable", flush=True)
+            print(f"{stem}: {int(good.sum())}/{num} kept", flush=True)
     return kept
+
+
+def bank_stem(obj: str, task: str | None) -> str:
+    """File stem of a bank entry: ``<object>`` (stable) or ``<object>__<task>`` (functional)."""
+    return obj if task is None else f"{obj}__{task}"
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m touchgrasp.models.stable_bank", description=__doc__.split("\n\n")[0])
     p.add_argument("folder", help="output folder of <object>.npz grasp sets")
-    p.add_argument("--source", default="bundled", help="bundled, or a folder of annotations with split.json")
+    p.add_argument("--source", default="bundled",
+                   help="bundled, a folder of annotations with split.json, or a cloud bundle .npz")
     p.add_argument("--split", default="train", choices=["train", "test", "all"])
-    p.add_argument("--num", type=int, default=32, help="grasps synthesised per object (before filtering)")
+    p.add_argument("--mode", default="stable", choices=MODES,
+                   help="stable: force closure per object; functional: each task's codes per object-task")
+    p.add_argument("--num", type=int, default=32, help="grasps synthesised per object or task (before filtering)")
     p.add_argument("--steps", type=int, default=150)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
     p.add_argument("--max-penetration-mm", type=float, default=2.0)
+    p.add_argument("--min-code-satisfaction", type=float, default=0.9, help="functional mode: share of code bits met")
     p.add_argument("--shard", default="0/1", help="i/n: this process takes objects i, i+n, ...")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     a = p.parse_args(argv)
@@ -75,9 +105,9 @@ def main(argv=None) -> int:
     except ValueError:
         p.error(f"--shard {a.shard!r}: expected i/n, e.g. 0/2")
     kept = build_bank(a.folder, a.source, a.split, a.num, a.steps, a.seed, a.device, a.max_penetration_mm,
-                      (k, n), progress=True)
+                      (k, n), progress=True, mode=a.mode, min_code_satisfaction=a.min_code_satisfaction)
     total = sum(kept.values())
-    print(f"{len(kept)} objects synthesised, {total} stable grasps kept ({a.folder})")
+    print(f"{len(kept)} {'objects' if a.mode == 'stable' else 'tasks'} synthesised, {total} grasps kept ({a.folder})")
     return 0
 
 

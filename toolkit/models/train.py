@@ -224,13 +224,27 @@ def make_objective(cfg: dict, dataset, device):
 
     if cfg["model"]["kind"] == "grasp":
         stable = cfg["train"]["stable_grasps"] or None
-        if int(cfg["train"]["stage1_epochs"]) > 0 and not stable:
-            raise ConfigError("train.stage1_epochs > 0 needs train.stable_grasps (a folder of <object>.npz stable grasp sets)")
-        if stable and not Path(stable).is_dir():
-            raise ConfigError(f"train.stable_grasps: {stable}: no such folder (build the bank with "
-                              f"`python -m touchgrasp.models.stable_bank {stable}`, or set train.stage1_epochs: 0)")
-        return GraspObjective(dataset, cfg["loss"], device, stable_grasps=stable)
+        functional = cfg["train"]["functional_grasps"] or None
+        if stage1_epochs(cfg["train"], 1) > 0 and not (stable or functional):
+            raise ConfigError("train.stage1_epochs (or stage1_fraction) > 0 needs train.stable_grasps (a folder of <object>.npz stable "
+                              "grasp sets) or train.functional_grasps")
+        for key, folder, mode in (("stable_grasps", stable, ""), ("functional_grasps", functional, " --mode functional")):
+            if folder and not Path(folder).is_dir():
+                raise ConfigError(f"train.{key}: {folder}: no such folder (build the bank with "
+                                  f"`python -m touchgrasp.models.stable_bank {folder}{mode}`, or set train.stage1_epochs: 0)")
+        return GraspObjective(dataset, cfg["loss"], device, stable_grasps=stable, functional_grasps=functional)
     return SegObjective(cfg["loss"])
+
+
+def stage1_epochs(tcfg: dict, planned_epochs: int) -> int:
+    """Epochs of stage 1: ``stage1_fraction`` of the planned epochs when it is set (so a time
+    budget that re-plans the run keeps the same split), else ``stage1_epochs``."""
+    frac = float(tcfg.get("stage1_fraction", 0.0))
+    if not 0.0 <= frac <= 1.0:
+        raise ConfigError(f"train.stage1_fraction {frac}: expected a share in [0, 1]")
+    if frac > 0:
+        return max(1, round(frac * planned_epochs))
+    return int(tcfg["stage1_epochs"])
 
 
 def reduce_hypotheses(terms: dict[str, torch.Tensor], best_weight: float) -> dict[str, torch.Tensor]:
@@ -352,8 +366,8 @@ def train(
     while epoch < (epochs if max_epochs is None else min(epochs, start_epoch + int(max_epochs))):
         sampler.set_epoch(epoch)
         dataset.set_epoch(epoch)
-        # stage 1: pre-training on stable grasps (regression + losses), then stage 2: losses only
-        objective.stage = 1 if epoch < int(tcfg["stage1_epochs"]) else 2
+        # stage 1: pre-training on the grasp banks (regression + losses), then stage 2: losses only
+        objective.stage = 1 if epoch < stage1_epochs(tcfg, epochs) else 2
         model.train()
         sums: dict[str, float] = {}
         t0, n_seen = time.perf_counter(), 0

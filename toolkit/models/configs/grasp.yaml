@@ -1,10 +1,13 @@
 # The grasp network meant for one GPU: KPConv, K = 8 hypotheses, N = 2,048 points, trained on
 # both observation modes (full clouds as the seed, and rendered single views as a robot sees
-# them; each item one or the other) and evaluated on each. Stage 1 pre-trains on the stable
-# grasp bank (build it first: `python -m touchgrasp.models.stable_bank runs/stable`), then the
-# seed's losses alone. The time budget keeps the run within ~5 min of training on an H100
-# (the schedule is re-planned after epoch 1); < 8 GB of memory. grasp_nopretrain.yaml is the
-# same without stage 1 (the seed's "without pre-training" row).
+# them; each item one or the other) and evaluated on each. Stage 1 (the first half of the
+# epochs) pre-trains on grasp banks synthesised by the optimiser: each task's functional grasps
+# (`python -m touchgrasp.models.stable_bank runs/functional --mode functional`), the object's
+# stable grasps where a task has none (`... runs/stable`); then the seed's losses alone. The
+# functional bank is touchgrasp's extension of the seed's recipe (no human grasp labels either).
+# The time budget keeps the run within ~7 min of training on one GPU (the schedule is re-planned
+# after epoch 1); < 8 GB of memory. grasp_stable.yaml pre-trains on stable grasps only (as the
+# seed), grasp_nopretrain.yaml not at all (the seed's "without pre-training" row).
 name: grasp
 model:
   kind: grasp
@@ -23,6 +26,7 @@ train:
   batch_size: 32
   lr: 1.0e-3
   warmup_epochs: 1
-  time_budget_min: 5.0
-  stage1_epochs: 5
+  time_budget_min: 7.0
+  stage1_fraction: 0.5
+  functional_grasps: runs/functional
   stable_grasps: runs/stable

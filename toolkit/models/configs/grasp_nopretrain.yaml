@@ -1,4 +1,4 @@
-# grasp.yaml without stage 1 (no stable-grasp pre-training): the ablation row of Table 1.
+# grasp.yaml without stage 1 (no pre-training on any grasp bank): the ablation row of Table 1.
 name: grasp_nopretrain
 model:
   kind: grasp
@@ -17,4 +17,4 @@ train:
   batch_size: 32
   lr: 1.0e-3
   warmup_epochs: 1
-  time_budget_min: 5.0
+  time_budget_min: 7.0

@@ -371,7 +371,8 @@ def collate(items: list[dict]) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m touchgrasp.models.data OUT.npz [--views 8] [--points 2048]``: a cloud bundle."""
+    """``python -m touchgrasp.models.data OUT.npz [--views 8] [--points 2048] [--splits train,test]``:
+    a cloud bundle."""
     import argparse
 
     ap = argparse.ArgumentParser(description="Write a cloud bundle (meshes, areas, rendered views) of the dataset.")
@@ -379,12 +380,17 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--source", default="bundled", help="bundled or a folder of annotation files with split.json")
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--points", type=int, default=2048, help="points kept per rendered view")
+    ap.add_argument("--splits", default="train,test", help="comma-separated splits to include")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--force", action="store_true")
     a = ap.parse_args(argv)
+    splits = tuple(x.strip() for x in a.splits.split(",") if x.strip())
+    bad = [x for x in splits if x not in ("train", "test")]
+    if bad or not splits:
+        ap.error(f"--splits {a.splits!r}: expected train, test or train,test")
     try:
-        path = export_bundle(a.out, a.source, partial_views=a.views, view_points=a.points, seed=a.seed,
-                             overwrite=a.force, quiet=False)
+        path = export_bundle(a.out, a.source, splits=splits, partial_views=a.views, view_points=a.points,
+                             seed=a.seed, overwrite=a.force, quiet=False)
     except TouchgraspError as e:
         raise SystemExit(f"error: {e}") from None
     print(f"{path}: {path.stat().st_size / 2**20:.1f} MiB")

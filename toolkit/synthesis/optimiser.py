@@ -435,7 +435,8 @@ def _part_distances(problem: _Problem, st) -> tuple[torch.Tensor, torch.Tensor]:
 
 def _repair(problem: _Problem, q_red, r6, T, lo_red, hi_red) -> None:
     """Last steps, in place: push out what still penetrates, measured on dense surface samples
-    of their own (not the metrics' points), while no asked part may move farther from its area than it is
+    of their own (not the metrics' points; grasps already within ``repair_target`` on them are
+    left as they are), while no asked part may move farther from its area than it is
     (or ``repair_keep``). The main loop's sparse, inflated samples leave grasps a fraction of
     a millimetre past the 2 mm mark (drill: most failures lie at 2.0-2.3 mm); a heavier
     penetration weight there instead drags parts off their areas."""
@@ -447,16 +448,25 @@ def _repair(problem: _Problem, q_red, r6, T, lo_red, hi_red) -> None:
         return
     dense = problem.dense_model()
     with torch.no_grad():
-        part0, valid = _part_distances(problem, model.forward(model.expand_coupled(q_red), r6, T))
+        # only grasps that still penetrate take part: the terms are per grasp (and so is Adam),
+        # so the others would only be nudged by self-collision; skipping them is most of the
+        # phase's cost on objects that are already clear
+        st = dense.forward(model.expand_coupled(q_red), r6, T)
+        depth = problem.sdf.penetration_depth(st.surface_points, max_dist=cfg.penetration_max_dist)
+        todo = torch.nonzero((depth > cfg.repair_target).any(-1)).flatten()
+        if todo.numel() == 0:
+            return
+        qs, rs, ts = (x[todo].detach().clone().requires_grad_(True) for x in (q_red, r6, T))
+        part0, valid = _part_distances(problem, model.forward(model.expand_coupled(qs), rs, ts))
         keep = torch.clamp(part0, min=cfg.repair_keep)
     opt = torch.optim.Adam([
-        {"params": [q_red], "lr": cfg.repair_lr_q},
-        {"params": [r6], "lr": cfg.repair_lr_rot},
-        {"params": [T], "lr": cfg.repair_lr_T},
+        {"params": [qs], "lr": cfg.repair_lr_q},
+        {"params": [rs], "lr": cfg.repair_lr_rot},
+        {"params": [ts], "lr": cfg.repair_lr_T},
     ])  # fmt: skip
     for _ in range(cfg.repair_steps):
         opt.zero_grad(set_to_none=True)
-        st = dense.forward(model.expand_coupled(q_red), r6, T)
+        st = dense.forward(model.expand_coupled(qs), rs, ts)
         depth = problem.sdf.penetration_depth(st.surface_points, max_dist=cfg.penetration_max_dist)
         pen = torch.relu(depth - cfg.repair_target).square().sum(-1)
         # the same link poses carry the optimised model's contact candidates (the ones settled
@@ -469,7 +479,9 @@ def _repair(problem: _Problem, q_red, r6, T, lo_red, hi_red) -> None:
         loss.sum().backward()
         opt.step()
         with torch.no_grad():
-            q_red.copy_(torch.maximum(torch.minimum(q_red, hi_red), lo_red))
+            qs.copy_(torch.maximum(torch.minimum(qs, hi_red), lo_red))
+    with torch.no_grad():
+        q_red[todo], r6[todo], T[todo] = qs, rs, ts
 
 
 def _restart_score(problem: _Problem, q_red, r6, T, total) -> torch.Tensor:

@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# The shipped grasp-network run on one GPU: the three Table 1 recipes trained at once (one run
-# alone leaves the card mostly idle), each under its config's time budget.
-#   bash bench/gpu_train.sh [BUNDLE] [OUTDIR]   # default runs/clouds.npz and runs
+# The shipped grasp-network run on one GPU: Table 1 recipes trained at once (one run alone
+# leaves the card mostly idle), each under its config's time budget.
+#   bash bench/gpu_train.sh [BUNDLE] [OUTDIR] [CONFIG ...]
+# default runs/clouds.npz, runs, and the configs grasp and grasp_nopretrain (grasp_stable is the
+# third recipe); each run goes to OUTDIR/<config>.
 # Needs the banks of bench/gpu_banks.sh in runs/functional and runs/stable, and the package
 # importable (`source bench/uninstalled.sh`, warp on PYTHONPATH). Writes OUTDIR/<run>/ (the
 # checkpoint, metrics.csv) and OUTDIR/<run>.pt: the model without its optimiser state, small
@@ -13,15 +15,17 @@ outdir=${2:-runs}
 mkdir -p "$outdir"
 start=$(date +%s)
 T() { python -m touchgrasp.models.train --data "$bundle" --device cuda --quiet --force "$@"; }
+shift $(( $# < 2 ? $# : 2 ))
+configs=("$@")
+[ ${#configs[@]} -gt 0 ] || configs=(grasp grasp_nopretrain)
 pids=()
-for run in grasp:grasp grasp_stable:grasp_stable grasp_nopretrain:grasp_np; do
-  cfg=${run%%:*}; name=${run##*:}
-  T --config "$cfg" --out "$outdir/$name" > "$outdir/$name.log" 2>&1 & pids+=($!)
+for name in "${configs[@]}"; do
+  T --config "$name" --out "$outdir/$name" > "$outdir/$name.log" 2>&1 & pids+=($!)
 done
 rc=0
 for p in "${pids[@]}"; do wait "$p" || rc=1; done  # wait on the PIDs: a bare wait can hang
 echo "trained in $(( $(date +%s) - start )) s (rc $rc)"
-for name in grasp grasp_stable grasp_np; do
+for name in "${configs[@]}"; do
   tail -n 3 "$outdir/$name.log"
   python - "$outdir/$name/checkpoint.pt" "$outdir/$name.pt" <<'EOF' || rc=1
 import sys, torch

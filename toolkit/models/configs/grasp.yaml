@@ -5,7 +5,7 @@
 # (`python -m touchgrasp.models.stable_bank runs/functional --mode functional`), the object's
 # stable grasps where a task has none (`... runs/stable`); then the seed's losses alone. The
 # functional bank is touchgrasp's extension of the seed's recipe (no human grasp labels either).
-# The time budget keeps the run within ~7 min of training on one GPU (the schedule is re-planned
+# The time budget keeps the run within ~6 min of training on one GPU (the schedule is re-planned
 # after epoch 1); < 8 GB of memory. grasp_stable.yaml pre-trains on stable grasps only (as the
 # seed), grasp_nopretrain.yaml not at all (the seed's "without pre-training" row).
 name: grasp
@@ -26,7 +26,7 @@ train:
   batch_size: 32
   lr: 1.0e-3
   warmup_epochs: 1
-  time_budget_min: 7.0
+  time_budget_min: 6.0
   stage1_fraction: 0.5
   functional_grasps: runs/functional
   stable_grasps: runs/stable

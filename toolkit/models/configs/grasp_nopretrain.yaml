@@ -17,4 +17,4 @@ train:
   batch_size: 32
   lr: 1.0e-3
   warmup_epochs: 1
-  time_budget_min: 7.0
+  time_budget_min: 6.0

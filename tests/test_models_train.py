@@ -274,3 +274,15 @@ def test_an_existing_rerun_recording_is_not_overwritten_without_force(tmp_path, 
         train(tiny_cfg(epochs=1), tmp_path / "run", annotations=objects, quiet=True, rerun=str(rrd))
     assert rrd.read_bytes() == b"earlier recording"
     assert not (tmp_path / "run").exists()
+
+
+def test_stage1_fraction_follows_the_planned_epochs():
+    from touchgrasp.models.config import ConfigError
+    from touchgrasp.models.train import stage1_epochs
+
+    assert stage1_epochs({"stage1_epochs": 5, "stage1_fraction": 0.0}, 60) == 5
+    assert stage1_epochs({"stage1_epochs": 5, "stage1_fraction": 0.5}, 60) == 30
+    assert stage1_epochs({"stage1_epochs": 0, "stage1_fraction": 0.5}, 37) == 18  # round half to even
+    assert stage1_epochs({"stage1_epochs": 0, "stage1_fraction": 0.01}, 10) == 1  # never zero when asked
+    with pytest.raises(ConfigError, match="stage1_fraction"):
+        stage1_epochs({"stage1_epochs": 0, "stage1_fraction": 1.5}, 10)

@@ -8,13 +8,13 @@
 # importable (`source bench/uninstalled.sh`, warp on PYTHONPATH). Writes OUTDIR/<run>/ (the
 # checkpoint, metrics.csv) and OUTDIR/<run>.pt: the model without its optimiser state, small
 # enough to carry back; `python -m touchgrasp.models.weights OUTDIR/grasp.pt grasp.safetensors`
-# exports it.
+# exports it. BUDGET=MIN overrides the configs' time budgets.
 set -u
 bundle=${1:-runs/clouds.npz}
 outdir=${2:-runs}
 mkdir -p "$outdir"
 start=$(date +%s)
-T() { python -m touchgrasp.models.train --data "$bundle" --device cuda --quiet --force "$@"; }
+T() { python -m touchgrasp.models.train --data "$bundle" --device cuda --quiet --force ${BUDGET:+--time-budget "$BUDGET"} "$@"; }
 shift $(( $# < 2 ? $# : 2 ))
 configs=("$@")
 [ ${#configs[@]} -gt 0 ] || configs=(grasp grasp_nopretrain)

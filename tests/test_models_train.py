@@ -286,3 +286,21 @@ def test_stage1_fraction_follows_the_planned_epochs():
     assert stage1_epochs({"stage1_epochs": 0, "stage1_fraction": 0.01}, 10) == 1  # never zero when asked
     with pytest.raises(ConfigError, match="stage1_fraction"):
         stage1_epochs({"stage1_epochs": 0, "stage1_fraction": 1.5}, 10)
+
+
+def test_time_budget_flag_overrides_the_config(tmp_path):
+    from touchgrasp.models.train import main
+
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(
+        "name: tiny\nmodel: {kind: grasp, backbone: kpconv, backbone_args: {widths: [8, 16], first_dl: 0.02, "
+        "max_neighbors: 6}, hypotheses: 2, hidden: 16}\n"
+        "data: {max_objects: 1, num_points: 96, observation: full, samples_per_epoch: 2}\n"
+        "train: {epochs: 4, batch_size: 2, warmup_epochs: 0}\n"
+    )
+    # a budget of ~0 leaves only the first epoch (the one that measures the step time)
+    main(["--config", str(cfg), "--out", str(tmp_path / "run"), "--device", "cpu", "--quiet", "--time-budget", "1e-6"])
+    ck = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
+    assert ck["planned_epochs"] == 1 and ck["config"]["train"]["time_budget_min"] == 1e-6
+    with pytest.raises(SystemExit):
+        main(["--config", str(cfg), "--out", str(tmp_path / "x"), "--time-budget", "-1"])

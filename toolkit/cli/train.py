@@ -16,11 +16,13 @@ from touchgrasp.cli._common import force_option, quiet_option
 @click.option("--seed", type=int, default=None, help="Random seed (default: the config's, 0).")
 @click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
 @click.option("--epochs", type=int, default=None, help="Override train.epochs.")
+@click.option("--time-budget", "time_budget", type=float, default=None,
+              help="Override train.time_budget_min (minutes of training; 0 = run the planned epochs).")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
 @click.option("--rerun", "rerun", type=click.Path(dir_okay=False), default=None, help="Also log the curves to this rerun recording (.rrd).")
 @force_option
 @quiet_option
-def command(config, quick, out, data, seed, device, epochs, resume, rerun, force, quiet):
+def command(config, quick, out, data, seed, device, epochs, time_budget, resume, rerun, force, quiet):
     """Train a network; checkpoints every epoch, metrics per epoch to CSV.
 
     Under torchrun (DDP) the same command trains on every process:
@@ -38,7 +40,11 @@ def command(config, quick, out, data, seed, device, epochs, resume, rerun, force
         raise click.UsageError("give --config (a YAML path or a bundled name) or --quick")
     over: dict = {}
     if epochs is not None:
-        over["train"] = {"epochs": epochs}
+        over.setdefault("train", {})["epochs"] = epochs
+    if time_budget is not None:
+        if time_budget < 0:
+            raise click.BadParameter(f"{time_budget}: minutes must be >= 0", param_hint="--time-budget")
+        over.setdefault("train", {})["time_budget_min"] = time_budget
     if data is not None:
         over["data"] = {"source": str(data)}
     cfg = load_config(config, over or None)

@@ -500,12 +500,17 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--force", action="store_true")
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--epochs", type=int, default=None)
+    ap.add_argument("--time-budget", type=float, default=None, help="override train.time_budget_min (minutes)")
     ap.add_argument("--rerun", default=None)
     ap.add_argument("--data", default=None, help="folder of annotations or a cloud bundle .npz")
     a = ap.parse_args(argv)
     over: dict = {}
     if a.epochs:
-        over["train"] = {"epochs": a.epochs}
+        over.setdefault("train", {})["epochs"] = a.epochs
+    if a.time_budget is not None:
+        if a.time_budget < 0:
+            ap.error(f"--time-budget {a.time_budget}: minutes must be >= 0")
+        over.setdefault("train", {})["time_budget_min"] = a.time_budget
     if a.data:
         over["data"] = {"source": a.data}
     try:

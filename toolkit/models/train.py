@@ -335,6 +335,10 @@ def train(
     meta["data_version"] = data_version(cfg)
     model = build_model(cfg, meta).to(dev)
     objective = make_objective(cfg, dataset, dev)
+    bank = getattr(objective, "bank", None)
+    if bank is not None and rank == 0 and not quiet:
+        # the stage-1 targets per item: worth seeing before minutes of training on them
+        print("stage-1 targets: " + ", ".join(f"{n} {k}" for k, n in bank.sources.items()) + " items", flush=True)
     epochs = planned
     per_rank = max(1, int(tcfg["batch_size"]) // world)
     sampler = EpochSampler(len(dataset), seed, rank, world)

@@ -128,6 +128,7 @@ class GraspBank:
     def __init__(self, dataset, device, stable: str | None = None, functional: str | None = None):
         from touchgrasp.grasps import GraspSet
         from touchgrasp.hand.description import FINGER_JOINT_NAMES
+        from touchgrasp.models.stable_bank import bank_stem
 
         cache: dict[Path, tuple] = {}
 
@@ -145,10 +146,10 @@ class GraspBank:
         self.sources = {"functional": 0, "stable": 0, "none": 0}
         for bi, task in dataset.items:
             name = dataset.banks[bi].name
-            got = read(Path(functional) / f"{name}__{task}.npz") if functional else None
+            got = read(Path(functional) / f"{bank_stem(name, task)}.npz") if functional else None
             kind = "functional"
             if got is None and stable:
-                got, kind = read(Path(stable) / f"{name}.npz"), "stable"
+                got, kind = read(Path(stable) / f"{bank_stem(name, None)}.npz"), "stable"
             self.sources[kind if got is not None else "none"] += 1
             sets.append(got if got is not None else (np.zeros((0, 22)), np.zeros((0, 3, 3)), np.zeros((0, 3))))
         counts = [len(x[0]) for x in sets]

@@ -12,7 +12,7 @@ the network towards the nearest of them, so an unstable grasp in the bank would 
 the optimiser acts as the teacher of stage 1, still without human grasp labels.
 
     python -m touchgrasp.models.stable_bank runs/stable --split train --num 32 --steps 150
-    python -m touchgrasp.models.stable_bank runs/functional --mode functional --num 16
+    python -m touchgrasp.models.stable_bank runs/functional --mode functional --num 24
 
 Files that exist are skipped (a stopped run resumes where it was); ``--shard i/n`` splits the
 objects (or object-task items) between processes. Each is seeded by ``seed`` plus its index in

@@ -224,7 +224,7 @@ def make_objective(cfg: dict, dataset, device):
 
     if cfg["model"]["kind"] == "grasp":
         stable = cfg["train"]["stable_grasps"] or None
-        functional = cfg["train"]["functional_grasps"] or None
+        functional = cfg["train"].get("functional_grasps") or None  # absent in configs of older runs
         if stage1_epochs(cfg["train"], 1) > 0 and not (stable or functional):
             raise ConfigError("train.stage1_epochs (or stage1_fraction) > 0 needs train.stable_grasps (a folder of <object>.npz stable "
                               "grasp sets) or train.functional_grasps")

@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # Every GPU benchmark of docs/benchmarks.md in one go, for a bare GPU node (torch, numpy, scipy
 # installed; the rest from wheels), each step under its own time limit and printing as it goes:
-#   bash bench/gpu.sh [WHEEL_DIR] [BUNDLE]    # default .wt and runs/bottle.npz
+#   bash bench/gpu.sh [WHEEL_DIR] [BUNDLE]    # default .whl and runs/bottle.npz
 # WHEEL_DIR: ../shared/tools/device-wheels.sh output (warp-slim.tar.xz + pyyaml tqdm click
 # trimesh wheels). BUNDLE: a cloud bundle with bottle_000 (`python -m touchgrasp.models.data
 # runs/bottle.npz --source DIR --views 1`, DIR holding bottle_000.usdc and a split.json).
 set -u
-wheels=${1:-.wt}
+wheels=${1:-.whl}
 bundle=${2:-runs/bottle.npz}
 site=${TMPDIR:-/tmp}/touchgrasp-site
 mkdir -p "$site"

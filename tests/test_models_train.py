@@ -159,10 +159,24 @@ def test_time_budget_cuts_planned_epochs_and_resume_keeps_them(tmp_path, objects
     assert len(again.history) == 1
 
 
+def _stage1_terms(obj, cfg, meta, batch):
+    """A fresh network's grasps on ``batch``, their stage-1 terms and their mesh-frame R, T."""
+    from touchgrasp.models.losses import to_mesh_frame
+
+    obj.stage = 1
+    torch.manual_seed(0)
+    model = build_model(cfg, meta)
+    with torch.no_grad():
+        out = obj.predict(model, batch)
+        terms = obj(out, batch)
+        Rm, Tm = to_mesh_frame(out["R"], out["T"], batch["rotation_z"], batch["centre"])
+    return out, terms, Rm, Tm
+
+
 def test_stage1_regression_is_distance_to_nearest_stable_grasp(tmp_path, objects, setup):
     from touchgrasp.grasps import GraspSet
     from touchgrasp.hand.description import JOINT_NAMES
-    from touchgrasp.models.losses import GraspObjective, to_mesh_frame
+    from touchgrasp.models.losses import GraspObjective
     from touchgrasp.models.rotation import rotation_about_z
 
     cfg, ds, meta, _, batch = setup
@@ -176,13 +190,7 @@ def test_stage1_regression_is_distance_to_nearest_stable_grasp(tmp_path, objects
         GraspSet(a.name, "hold", 0, list(JOINT_NAMES), q, R, T).save(tmp_path / f"{a.name}.npz")
         stable[a.name] = (q[:, 2:], R, T)
     obj = GraspObjective(ds, cfg["loss"], "cpu", stable_grasps=str(tmp_path))
-    obj.stage = 1
-    torch.manual_seed(0)
-    model = build_model(cfg, meta)
-    with torch.no_grad():
-        out = obj.predict(model, batch)
-        terms = obj(out, batch)
-        Rm, Tm = to_mesh_frame(out["R"], out["T"], batch["rotation_z"], batch["centre"])
+    out, terms, Rm, Tm = _stage1_terms(obj, cfg, meta, batch)
     for b in range(batch["points"].shape[0]):
         qs, Rs, Ts = stable[ds.banks[int(batch["object_index"][b])].name]
         for k in range(out["q"].shape[1]):
@@ -201,7 +209,7 @@ def test_functional_bank_targets_its_task_and_falls_back_to_stable(tmp_path):
     else the object's stable grasps; an item with neither has regression 0."""
     from touchgrasp.grasps import GraspSet
     from touchgrasp.hand.description import JOINT_NAMES
-    from touchgrasp.models.losses import GraspObjective, to_mesh_frame
+    from touchgrasp.models.losses import GraspObjective
     from touchgrasp.models.rotation import rotation_about_z
 
     objs = toy_objects(3)
@@ -234,13 +242,7 @@ def test_functional_bank_targets_its_task_and_falls_back_to_stable(tmp_path):
     # item 2: nothing in either bank -> no target
     obj = GraspObjective(ds, cfg["loss"], "cpu", stable_grasps=str(stable_dir), functional_grasps=str(func_dir))
     assert obj.bank.sources == {"functional": 1, "stable": 1, "none": 1}
-    obj.stage = 1
-    torch.manual_seed(0)
-    model = build_model(cfg, meta)
-    with torch.no_grad():
-        out = obj.predict(model, batch)
-        terms = obj(out, batch)
-        Rm, Tm = to_mesh_frame(out["R"], out["T"], batch["rotation_z"], batch["centre"])
+    out, terms, Rm, Tm = _stage1_terms(obj, cfg, meta, batch)
     for b in range(batch["points"].shape[0]):
         item = int(batch["item_index"][b])
         for k in range(out["q"].shape[1]):

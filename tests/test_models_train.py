@@ -304,5 +304,5 @@ def test_time_budget_flag_overrides_the_config(tmp_path):
     main(["--config", str(cfg), "--out", str(tmp_path / "run"), "--device", "cpu", "--quiet", "--time-budget", "1e-6"])
     ck = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
     assert ck["planned_epochs"] == 1 and ck["config"]["train"]["time_budget_min"] == 1e-6
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit, match="time_budget_min"):  # checked by train(), for every entry point
         main(["--config", str(cfg), "--out", str(tmp_path / "x"), "--time-budget", "-1"])

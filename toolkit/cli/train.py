@@ -42,8 +42,6 @@ def command(config, quick, out, data, seed, device, epochs, time_budget, resume,
     if epochs is not None:
         over.setdefault("train", {})["epochs"] = epochs
     if time_budget is not None:
-        if time_budget < 0:
-            raise click.BadParameter(f"{time_budget}: minutes must be >= 0", param_hint="--time-budget")
         over.setdefault("train", {})["time_budget_min"] = time_budget
     if data is not None:
         over["data"] = {"source": str(data)}

@@ -299,6 +299,8 @@ def train(
 
     from touchgrasp.models.data import collate
 
+    if float(cfg["train"]["time_budget_min"]) < 0:
+        raise ConfigError(f"train.time_budget_min {cfg['train']['time_budget_min']}: minutes must be >= 0")
     out = Path(out_dir)
     ck_path = out / CHECKPOINT
     if ck_path.exists() and not resume and not force:
@@ -512,8 +514,6 @@ def main(argv: list[str] | None = None) -> None:
     if a.epochs:
         over.setdefault("train", {})["epochs"] = a.epochs
     if a.time_budget is not None:
-        if a.time_budget < 0:
-            ap.error(f"--time-budget {a.time_budget}: minutes must be >= 0")
         over.setdefault("train", {})["time_budget_min"] = a.time_budget
     if a.data:
         over["data"] = {"source": a.data}

@@ -29,6 +29,7 @@ DEFAULTS: dict = {
         "hypotheses": 8,  # K grasps per (object, code) for the best-of-K term
         "hidden": 256,
         "use_normals": True,
+        "canonical_z": False,  # grasp: work in the frame that turns the coded area to +X (grasp_net)
         "category_input": False,  # seg: category one-hot given to the network
     },
     "data": {

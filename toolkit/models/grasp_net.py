@@ -4,6 +4,12 @@ Each grasp is Shadow Hand joint angles (22, the hand without the wrist; squashed
 limits by a sigmoid), a 6D rotation and a translation (metres, object frame). K hypotheses per
 input, trained with a best-of-K term, give several distinct grasps for one object and code
 instead of the average of the many good ones.
+
+With ``canonical_z`` the network works in a frame of its input: the cloud is turned about
+gravity (Z) so that the coded area lies along +X from the object's centre (``canonical_angle``),
+and the grasps are turned back. The training data rotates every object about Z at random, so
+without it the network must learn that equivariance from the data; with it the output follows any
+turn about Z by construction and the capacity goes to the grasp itself.
 """
 from __future__ import annotations
 
@@ -11,7 +17,7 @@ import torch
 from torch import nn
 
 from touchgrasp.models.backbones import global_pool, make_backbone
-from touchgrasp.models.rotation import rotation_from_6d, rotation_to_6d
+from touchgrasp.models.rotation import rotation_about_z, rotation_from_6d, rotation_to_6d
 
 NUM_JOINTS = 22
 _POSE = NUM_JOINTS + 6 + 3
@@ -22,6 +28,36 @@ _T_SCALE = 0.1
 _PALM_STANDOFF, _PALM_MID = 0.04, 0.05
 # Coordinates enter the backbone in decimetres for the same reason.
 _XYZ_SCALE = 10.0
+
+
+def coded_anchor(points, touch, mask) -> torch.Tensor:
+    """[B,3]: centroid of the coded (functional) points seen; the origin (the object's centre)
+    without any."""
+    w = touch.amax(-1).to(points.dtype) * mask.to(points.dtype)
+    return (w[..., None] * points).sum(1) / w.sum(1, keepdim=True).clamp_min(1.0)
+
+
+def canonical_angle(points, normals, touch, mask) -> torch.Tensor:
+    """[B]: the angle about Z of the coded area's horizontal direction, seen from the cloud.
+
+    The direction is the horizontal offset of the coded points' centroid from the cloud's
+    centroid (relative to the cloud's horizontal radius) plus the coded points' mean horizontal
+    normal: both follow the object when it turns about Z, so ``canonical_angle`` of a turned
+    cloud is the angle plus the turn. For an area around the whole object (both terms near zero)
+    the angle is as arbitrary as the object is symmetric about Z.
+    """
+    m = mask.to(points.dtype)
+    centre = (m[..., None] * points).sum(1) / m.sum(1, keepdim=True).clamp_min(1.0)
+    w = touch.amax(-1).to(points.dtype) * m
+    none = w.sum(1, keepdim=True) <= 0
+    w = torch.where(none, m, w)
+    wn = w / w.sum(1, keepdim=True).clamp_min(1.0)
+    rel = points - centre[:, None]
+    radius = ((rel[..., :2].square().sum(-1) * m).sum(1) / m.sum(1).clamp_min(1.0)).sqrt().clamp_min(1e-6)
+    offset = (wn[..., None] * rel).sum(1)[:, :2] / radius[:, None]
+    normal = (wn[..., None] * normals).sum(1)[:, :2]
+    d = offset + normal
+    return torch.atan2(d[:, 1], d[:, 0])
 
 
 def point_features(points, normals, touch, use_normals: bool = True) -> torch.Tensor:
@@ -43,9 +79,11 @@ class GraspNet(nn.Module):
         hypotheses: int = 8,
         hidden: int = 256,
         use_normals: bool = True,
+        canonical_z: bool = False,
     ):
         super().__init__()
         self.K, self.use_normals = int(hypotheses), bool(use_normals)
+        self.canonical_z = bool(canonical_z)
         in_ch = 3 + (3 if use_normals else 0) + 16
         self.backbone = make_backbone(backbone, in_ch, **(backbone_args or {}))
         c = self.backbone.out_channels * 2 + 16
@@ -62,8 +100,6 @@ class GraspNet(nn.Module):
         # Start the K hypotheses from K palms around the object (rotations about Z), the coded
         # area's centroid in front of the palm (palmar side is -y in the palm frame, fingers along +z),
         # so best-of-K has distinct candidates to choose from from the first step on.
-        from touchgrasp.models.rotation import rotation_about_z
-
         last = self.head[-1]
         nn.init.normal_(last.weight, std=1e-3)
         bias = torch.zeros(self.K, _POSE)
@@ -79,6 +115,12 @@ class GraspNet(nn.Module):
         """points/normals [B,N,3], touch [B,N,16] -> q [B,K,22], rot6d [B,K,6], R [B,K,3,3], T [B,K,3]."""
         if mask is None:
             mask = torch.ones(points.shape[:2], dtype=torch.bool, device=points.device)
+        turn = None
+        if self.canonical_z:
+            # work in the input's own frame (module docstring); turn the grasps back at the end
+            turn = rotation_about_z(canonical_angle(points.float(), normals.float(), touch.float(), mask))
+            points = points @ turn.to(points.dtype)  # row vectors: p @ Rz(phi) = Rz(-phi) p
+            normals = normals @ turn.to(normals.dtype)
         feats = point_features(points, normals, touch, self.use_normals)
         levels = self.backbone(points, feats, mask)
         code = touch.amax(1)  # the task's touch bits, also as a global input
@@ -87,9 +129,13 @@ class GraspNet(nn.Module):
         raw_q, r6, t = out[..., :NUM_JOINTS], out[..., NUM_JOINTS : NUM_JOINTS + 6], out[..., NUM_JOINTS + 6 :]
         # translations are offsets from the centroid of the coded (functional) points seen, so
         # every hypothesis starts at the area the code asks for; the object centre without one
-        w = (touch.amax(-1) * mask.to(touch.dtype)).float()
-        anchor = (w[..., None] * points.float()).sum(1) / w.sum(1, keepdim=True).clamp_min(1.0)
+        T = coded_anchor(points.float(), touch.float(), mask)[:, None, :] + t * _T_SCALE
+        if turn is not None:
+            Rz = turn[:, None].float()
+            T = (Rz @ T[..., None])[..., 0]
+            # Gram-Schmidt commutes with a rotation, so turning both 6D columns turns R
+            r6 = torch.cat([(Rz @ r6[..., :3, None])[..., 0], (Rz @ r6[..., 3:, None])[..., 0]], -1)
         q = self.q_lower + (self.q_upper - self.q_lower) * torch.sigmoid(raw_q)
         # rounding can put q one ulp past a limit; the hand's limits are exact
         q = torch.maximum(torch.minimum(q, self.q_upper), self.q_lower)
-        return {"q": q, "rot6d": r6, "R": rotation_from_6d(r6), "T": anchor[:, None, :] + t * _T_SCALE}
+        return {"q": q, "rot6d": r6, "R": rotation_from_6d(r6), "T": T}

@@ -109,14 +109,14 @@ class EpochSampler(Sampler):
 
 def build_model(cfg: dict, meta: dict) -> nn.Module:
     """The network a config describes; ``meta`` holds what the data decides (limits, vocabulary)."""
-    m = cfg["model"]
+    m = cfg["model"]  # may be a stored config from before a key existed: .get() with its default
     if m["kind"] == "grasp":
         from touchgrasp.models.grasp_net import GraspNet
 
         return GraspNet(
             torch.tensor(meta["q_lower"]), torch.tensor(meta["q_upper"]), backbone=m["backbone"],
             backbone_args=m["backbone_args"], hypotheses=m["hypotheses"], hidden=m["hidden"],
-            use_normals=m["use_normals"],
+            use_normals=m["use_normals"], canonical_z=m.get("canonical_z", False),
         )
     from touchgrasp.models.seg_net import SegNet
 

@@ -4,6 +4,7 @@ model:
   kind: grasp
   backbone: kpconv
   backbone_args: {widths: [16, 32, 64], first_dl: 0.012, max_neighbors: 12}
+  canonical_z: true
   hypotheses: 4
   hidden: 64
 data:

@@ -371,3 +371,62 @@ def test_network_planner_through_the_registry(run, objects, tmp_path):
         planners.make("nope")
     with pytest.raises(TouchgraspError, match="needs an annotated object"):
         planners.make("network", checkpoint=run).plan(planners.Observation(task="hold"), 2)
+
+
+def test_rank_hypotheses_puts_the_highest_score_first():
+    from touchgrasp.models.grasp_net import rank_hypotheses
+
+    g = torch.Generator().manual_seed(3)
+    out = {"q": torch.rand(2, 4, 22, generator=g), "R": torch.rand(2, 4, 3, 3, generator=g),
+           "T": torch.rand(2, 4, 3, generator=g), "score": torch.randn(2, 4, generator=g)}
+    ranked = rank_hypotheses(out)
+    for b in range(2):
+        order = sorted(range(4), key=lambda k: -float(out["score"][b, k]))
+        for key in out:
+            assert torch.equal(ranked[key][b], out[key][b, order]), key
+    no_score = {k: v for k, v in out.items() if k != "score"}
+    assert rank_hypotheses(no_score) is no_score
+
+
+def test_score_head_learns_the_lowest_loss_pick_and_eval_reports_it(tmp_path, objects):
+    import csv
+
+    from touchgrasp.grasps import GraspSet
+    from touchgrasp.models.data import CloudDataset, collate
+    from touchgrasp.models.evaluate import evaluate_grasp, report_markdown
+    from touchgrasp.models.losses import GraspObjective
+    from touchgrasp.models.train import build_model, model_meta
+    from touchgrasp.quality.metrics import grasp_metrics
+
+    cfg = tiny_cfg(epochs=1)
+    cfg["model"]["score_head"] = True
+    # the term: cross-entropy of the score against the hypothesis of lowest loss (without it)
+    ds = CloudDataset(objects, num_points=128, seed=0)
+    torch.manual_seed(0)
+    model = build_model(cfg, model_meta(cfg, ds))
+    obj = GraspObjective(ds, cfg["loss"], "cpu")
+    batch = collate([ds[i] for i in range(len(ds))])
+    out = model(batch["points"], batch["normals"], batch["touch"])
+    terms = obj(out, batch)
+    w = cfg["loss"]["score"]
+    before = terms["total"] - w * terms["score"]
+    for b in range(before.shape[0]):
+        best = int(before[b].argmin())
+        want = -torch.log_softmax(out["score"][b].detach(), 0)[best]
+        assert torch.allclose(terms["score"][b], want.expand(3), atol=1e-6)
+    # trained, evaluated: one extra row, the network's first pick per item, read back from the files
+    run = tmp_path / "run"
+    train(cfg, run, annotations=objects, quiet=True, device="cpu")
+    with open(run / "metrics.csv") as f:
+        assert "loss/score" in next(csv.reader(f))
+    rep = evaluate_grasp(run, "all", annotations=objects, quiet=True, grasps_out=tmp_path / "gs")
+    top = rep["top1"]
+    assert top["grasps"] == rep["items"] == len(objects)
+    docs = []
+    for f in sorted((tmp_path / "gs").glob("*.npz")):
+        gs = GraspSet.load(f)
+        ann = next(a for a in objects if a.name == gs.object)
+        docs.append(grasp_metrics(gs.q[:1], gs.R[:1], gs.T[:1], ann, gs.task)["doc_cm"][0])
+    assert top["mean_doc_cm"] == pytest.approx(np.mean(docs), rel=1e-6)
+    rows = [line for line in report_markdown([rep]).splitlines() if "own top-1" in line]
+    assert len(rows) == 1 and f"{top['mean_doc_cm']:.3f}" in rows[0]

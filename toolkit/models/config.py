@@ -30,6 +30,7 @@ DEFAULTS: dict = {
         "hidden": 256,
         "use_normals": True,
         "canonical_z": False,  # grasp: work in the frame that turns the coded area to +X (grasp_net)
+        "score_head": False,  # grasp: also score the K hypotheses (the network's own pick first)
         "category_input": False,  # seg: category one-hot given to the network
     },
     "data": {
@@ -65,6 +66,7 @@ DEFAULTS: dict = {
         "angle": 0.1,
         "self_collision": 1.0,
         "penetration": 10.0,
+        "score": 0.1,  # score head: cross-entropy of its pick against the lowest-loss hypothesis
         "regression": 1.0,  # stage 1: distance to the nearest grasp of the item's bank
         "repulsion_margin": 0.01,  # metres: non-coded parts kept this far from coded areas
         "diversity": 0.0,

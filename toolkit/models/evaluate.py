@@ -1,6 +1,7 @@
 """Evaluation of trained networks: the seed's Table 1 and the functional metrics, as markdown + JSON.
 
-Grasp network (per (object, task) of a split, K grasps each, all K counted): the per-grasp
+Grasp network (per (object, task) of a split, K grasps each, all K counted; a network with a
+score head also gets a ``top1`` summary, the one hypothesis per item it ranks first): the per-grasp
 metrics are those every stage reports, ``touchgrasp.quality.metrics.grasp_metrics`` (``METRICS``:
 ``doc_cm``, ``qm``, ``penetration_mm``, ``code_satisfaction``, ``wrong_contact``, ...), and the
 aggregates are its ``summarize`` (``mean_doc_cm``, ``mean_qm`` with −1 counted as is,
@@ -56,14 +57,17 @@ def _eval_dataset(ck: dict, split: str, observation: str | None, seed: int, anno
 
 
 def predict_batch(model, batch: dict, touch: torch.Tensor | None = None, refine=None):
-    """K grasps per item in the annotation's mesh frame: q [B,K,22], R [B,K,3,3], T [B,K,3].
+    """K grasps per item in the annotation's mesh frame: q [B,K,22], R [B,K,3,3], T [B,K,3]; the
+    network's own pick first when it has a score head.
 
     ``refine`` = (objective, steps): refine the network's grasps on the semantic losses first.
     """
     from touchgrasp.models.losses import to_mesh_frame
 
+    from touchgrasp.models.grasp_net import rank_hypotheses
+
     with torch.no_grad():
-        out = model(batch["points"], batch["normals"], batch["touch"] if touch is None else touch)
+        out = rank_hypotheses(model(batch["points"], batch["normals"], batch["touch"] if touch is None else touch))
     if refine is not None and refine[1] > 0:
         from touchgrasp.models.refine import refine_grasps
 
@@ -173,6 +177,7 @@ def evaluate_grasp(
 
         refine = (GraspObjective(ds, ck["config"]["loss"], dev), int(refine_steps))
     per: dict[str, list] = {}
+    top: dict[str, list] = {}  # the network's own pick per item (score head only)
     div: list[dict] = []
     item = 0
     for batch in tqdm(list(_loader(ds, batch_size)), desc=f"eval {split}", disable=quiet, leave=False):
@@ -186,6 +191,7 @@ def evaluate_grasp(
             m = scorer.score(ii, q[b], R[b], T[b])
             for k, v in m.items():
                 per.setdefault(k, []).append(v)
+                top.setdefault(k, []).append(np.asarray(v)[:1])
             if grasps_out is not None:
                 _write_item_grasps(grasps_out, ds, ii, q[b], R[b], T[b], m, overwrite, "network" + ("+seg" if seg is not None else "")
                                    + (f"+refine{refine_steps}" if refine_steps else ""), seed)
@@ -193,12 +199,16 @@ def evaluate_grasp(
             item += 1
     summary = summarise(per)
     summary.update({f"diversity_{k}": float(np.mean([d[k] for d in div])) for k in div[0]})
-    return {
+    report = {
         "checkpoint": str(checkpoint), "split": split, "observation": cfg["data"]["observation"],
         "codes": ("predicted" if seg is not None else "ground truth") + (f" +refine {refine_steps}" if refine_steps else ""),
         "items": item,
         "hypotheses": int(q.shape[1]), "config": ck["config"]["name"], "metrics": summary,
     }
+    if getattr(model, "scorer", None) is not None:
+        # one grasp per item, as the seed's Table 1: the hypothesis the network itself ranks first
+        report["top1"] = summarise(top)
+    return report
 
 
 def _item_grasps_path(folder, name: str, task: str) -> Path:
@@ -280,15 +290,19 @@ def report_markdown(reports: list[dict]) -> str:
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in grasp:
-            m = r["metrics"]
-            lines.append(
-                f"| {r['config']} | {r['split']} | {r['observation']} | {r['codes']} | {m['grasps']} | "
-                f"{m['mean_doc_cm']:.3f} | {100 * m['qm_positive_rate']:.1f}% | {m['mean_qm']:.4f} | "
-                f"{m['mean_qm_clipped']:.4f} | {100 * m['mean_code_satisfaction']:.1f}% | "
-                f"{100 * m['wrong_contact_rate']:.1f}% | "
-                f"{m['mean_penetration_mm']:.2f} | {100 * m['penetration_le_1mm_rate']:.1f}% | "
-                f"{m['diversity_rot_deg']:.1f} | {m['diversity_trans_cm']:.2f} |"
-            )
+            rows = [(r["codes"], r["metrics"])]
+            if "top1" in r:
+                rows.append((f"{r['codes']}, own top-1", r["top1"]))
+            for codes, m in rows:
+                div = (f"{m['diversity_rot_deg']:.1f} | {m['diversity_trans_cm']:.2f}"
+                       if "diversity_rot_deg" in m else "— | —")
+                lines.append(
+                    f"| {r['config']} | {r['split']} | {r['observation']} | {codes} | {m['grasps']} | "
+                    f"{m['mean_doc_cm']:.3f} | {100 * m['qm_positive_rate']:.1f}% | {m['mean_qm']:.4f} | "
+                    f"{m['mean_qm_clipped']:.4f} | {100 * m['mean_code_satisfaction']:.1f}% | "
+                    f"{100 * m['wrong_contact_rate']:.1f}% | "
+                    f"{m['mean_penetration_mm']:.2f} | {100 * m['penetration_le_1mm_rate']:.1f}% | {div} |"
+                )
     if seg:
         if lines:
             lines.append("")

@@ -80,6 +80,7 @@ class GraspNet(nn.Module):
         hidden: int = 256,
         use_normals: bool = True,
         canonical_z: bool = False,
+        score_head: bool = False,
     ):
         super().__init__()
         self.K, self.use_normals = int(hypotheses), bool(use_normals)
@@ -92,6 +93,12 @@ class GraspNet(nn.Module):
             nn.Linear(hidden, hidden), nn.LayerNorm(hidden), nn.LeakyReLU(0.1),
             nn.Linear(hidden, self.K * _POSE),
         )
+        # the network's own pick among its K hypotheses: logits of "this one is the best", learned
+        # from which hypothesis had the lowest loss (GraspObjective); it reads the pooled features
+        # detached, so ranking does not pull on the features the grasps come from
+        self.scorer = nn.Sequential(
+            nn.Linear(c, hidden), nn.LayerNorm(hidden), nn.LeakyReLU(0.1), nn.Linear(hidden, self.K),
+        ) if score_head else None
         self.register_buffer("q_lower", torch.as_tensor(q_lower, dtype=torch.float32).reshape(NUM_JOINTS))
         self.register_buffer("q_upper", torch.as_tensor(q_upper, dtype=torch.float32).reshape(NUM_JOINTS))
         self._init_hypotheses()
@@ -112,7 +119,8 @@ class GraspNet(nn.Module):
             last.bias.copy_(bias.reshape(-1))
 
     def forward(self, points, normals, touch, mask=None) -> dict[str, torch.Tensor]:
-        """points/normals [B,N,3], touch [B,N,16] -> q [B,K,22], rot6d [B,K,6], R [B,K,3,3], T [B,K,3]."""
+        """points/normals [B,N,3], touch [B,N,16] -> q [B,K,22], rot6d [B,K,6], R [B,K,3,3], T [B,K,3]
+        (and score [B,K] with a score head)."""
         if mask is None:
             mask = torch.ones(points.shape[:2], dtype=torch.bool, device=points.device)
         turn = None
@@ -138,4 +146,20 @@ class GraspNet(nn.Module):
         q = self.q_lower + (self.q_upper - self.q_lower) * torch.sigmoid(raw_q)
         # rounding can put q one ulp past a limit; the hand's limits are exact
         q = torch.maximum(torch.minimum(q, self.q_upper), self.q_lower)
-        return {"q": q, "rot6d": r6, "R": rotation_from_6d(r6), "T": T}
+        res = {"q": q, "rot6d": r6, "R": rotation_from_6d(r6), "T": T}
+        if self.scorer is not None:
+            res["score"] = self.scorer(g.detach()).float()
+        return res
+
+
+def rank_hypotheses(out: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The K hypotheses of each item ordered by the network's own score, best first (unchanged
+    for a network without a score head)."""
+    if "score" not in out:
+        return out
+    order = out["score"].argsort(1, descending=True)
+    res = {}
+    for k, v in out.items():
+        idx = order.reshape(*order.shape, *([1] * (v.dim() - 2))).expand(*order.shape, *v.shape[2:])
+        res[k] = v.gather(1, idx)
+    return res

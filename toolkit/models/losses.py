@@ -116,6 +116,13 @@ class GraspObjective:
         if self.bank is not None and self.stage == 1:
             res["regression"] = self.bank.distance(batch["item_index"], q, Rm, Tm)
             total = total + float(self.cfg["regression"]) * res["regression"]
+        if "score" in out:
+            # the score head learns which hypothesis came out best (the same on every one of the K,
+            # so the best-of-K weighting leaves it whole)
+            best = total.detach().argmin(1)
+            ce = F.cross_entropy(out["score"].float(), best, reduction="none")
+            res["score"] = ce[:, None].expand(B, K)
+            total = total + float(self.cfg.get("score", 0.1)) * res["score"]
         res["total"] = total
         return res
 

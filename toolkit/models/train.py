@@ -117,6 +117,7 @@ def build_model(cfg: dict, meta: dict) -> nn.Module:
             torch.tensor(meta["q_lower"]), torch.tensor(meta["q_upper"]), backbone=m["backbone"],
             backbone_args=m["backbone_args"], hypotheses=m["hypotheses"], hidden=m["hidden"],
             use_normals=m["use_normals"], canonical_z=m.get("canonical_z", False),
+            score_head=m.get("score_head", False),
         )
     from touchgrasp.models.seg_net import SegNet
 

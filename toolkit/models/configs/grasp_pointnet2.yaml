@@ -5,6 +5,7 @@ model:
   backbone: pointnet2
   backbone_args: {widths: [64, 128, 256, 512], npoints: [512, 128, 32], radii: [0.02, 0.05, 0.12], nsample: 32}
   canonical_z: true
+  score_head: true
   hypotheses: 8
   hidden: 512
 data:

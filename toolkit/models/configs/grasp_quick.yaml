@@ -5,6 +5,7 @@ model:
   backbone: kpconv
   backbone_args: {widths: [16, 32, 64], first_dl: 0.012, max_neighbors: 12}
   canonical_z: true
+  score_head: true
   hypotheses: 4
   hidden: 64
 data:

@@ -6,6 +6,7 @@ model:
   backbone: kpconv
   backbone_args: {widths: [64, 128, 256, 512], first_dl: 0.008, max_neighbors: 20, blocks_per_level: 1}
   canonical_z: true
+  score_head: true
   hypotheses: 8
   hidden: 512
 data:

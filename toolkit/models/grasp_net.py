@@ -60,6 +60,15 @@ def canonical_angle(points, normals, touch, mask) -> torch.Tensor:
     return torch.atan2(d[:, 1], d[:, 0])
 
 
+def turn_about_z(v: torch.Tensor, c: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+    """[B,M,3] vectors turned about Z by the angle of cosine ``c`` and sine ``s`` ([B,1] each).
+    Written out rather than as a matrix product, which autocast would run in bfloat16 (a
+    millimetre at a 0.1 m offset); this stays in the vectors' precision."""
+    c, s = c.to(v.dtype), s.to(v.dtype)
+    x, y = v[..., 0], v[..., 1]
+    return torch.stack([c * x - s * y, s * x + c * y, v[..., 2]], -1)
+
+
 def point_features(points, normals, touch, use_normals: bool = True) -> torch.Tensor:
     parts = [points * _XYZ_SCALE]
     if use_normals:
@@ -126,9 +135,10 @@ class GraspNet(nn.Module):
         turn = None
         if self.canonical_z:
             # work in the input's own frame (module docstring); turn the grasps back at the end
-            turn = rotation_about_z(canonical_angle(points.float(), normals.float(), touch.float(), mask))
-            points = points @ turn.to(points.dtype)  # row vectors: p @ Rz(phi) = Rz(-phi) p
-            normals = normals @ turn.to(normals.dtype)
+            phi = canonical_angle(points.float(), normals.float(), touch.float(), mask)
+            turn = (torch.cos(phi)[:, None], torch.sin(phi)[:, None])  # [B,1] each
+            points = turn_about_z(points, turn[0], -turn[1])
+            normals = turn_about_z(normals, turn[0], -turn[1])
         feats = point_features(points, normals, touch, self.use_normals)
         levels = self.backbone(points, feats, mask)
         code = touch.amax(1)  # the task's touch bits, also as a global input
@@ -139,10 +149,9 @@ class GraspNet(nn.Module):
         # every hypothesis starts at the area the code asks for; the object centre without one
         T = coded_anchor(points.float(), touch.float(), mask)[:, None, :] + t * _T_SCALE
         if turn is not None:
-            Rz = turn[:, None].float()
-            T = (Rz @ T[..., None])[..., 0]
+            T = turn_about_z(T, *turn)
             # Gram-Schmidt commutes with a rotation, so turning both 6D columns turns R
-            r6 = torch.cat([(Rz @ r6[..., :3, None])[..., 0], (Rz @ r6[..., 3:, None])[..., 0]], -1)
+            r6 = torch.cat([turn_about_z(r6[..., :3], *turn), turn_about_z(r6[..., 3:], *turn)], -1)
         q = self.q_lower + (self.q_upper - self.q_lower) * torch.sigmoid(raw_q)
         # rounding can put q one ulp past a limit; the hand's limits are exact
         q = torch.maximum(torch.minimum(q, self.q_upper), self.q_lower)

@@ -1,0 +1,61 @@
+"""Benchmark: what `touchgrasp predict -n N` hands a user, for one or more grasp weights.
+
+For every (object, task) item of a split: ``predict_grasps(ann, task, N)`` with the given weights
+(the shipped ones by default), full cloud, ground-truth codes, ranked by the semantic loss on the
+annotation as `predict` does; scored by touchgrasp.quality.metrics. Rows: all N grasps, and the
+first one (the grasp a user takes first). Unlike eval-model's table this measures the planner's
+output after its own ranking, so weights with and without a score head compare on equal terms.
+
+    python bench/predict_quality.py --weights shipped runs/grasp_cpu --split test -n 8 --threads 2
+"""
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+
+import numpy as np
+import torch
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--weights", nargs="+", default=["shipped"], help="checkpoints, run folders or weights files; 'shipped'")
+    ap.add_argument("--split", default="test", choices=["train", "test"])
+    ap.add_argument("-n", "--num", type=int, default=8)
+    ap.add_argument("--max-items", type=int, default=0, help="0: every item of the split")
+    ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--device", default="cpu")
+    a = ap.parse_args()
+    if a.threads:
+        torch.set_num_threads(a.threads)
+
+    from touchgrasp.models.data import load_objects
+    from touchgrasp.models.predict import predict_grasps
+    from touchgrasp.quality.metrics import grasp_metrics
+
+    items = [(ann, t) for ann in load_objects("bundled", a.split) for t, task in ann.tasks.items()
+             if any(not ar.code.is_empty for ar in task.areas)]  # fmt: skip
+    if a.max_items:
+        items = items[: a.max_items]
+    machine = torch.cuda.get_device_name() if a.device.startswith("cuda") else f"{platform.machine()} CPU, {torch.get_num_threads()} threads"
+    print(f"# {len(items)} items of the {a.split} split, predict -n {a.num}; {machine}", flush=True)
+    print("\n| weights | rows | grasps | s per item | Mean DoC (cm) | QM>0 | code sat. | pen. ≤ 1 mm |")
+    print("|---|---|---|---|---|---|---|---|")
+    for w in a.weights:
+        ck = None if w == "shipped" else w
+        per, t = [], 0.0
+        for ann, task in items:
+            t0 = time.perf_counter()
+            gs = predict_grasps(ann, task, a.num, checkpoint=ck, device=a.device, seed=0)
+            t += time.perf_counter() - t0
+            per.append(grasp_metrics(gs.q, gs.R, gs.T, ann, task))
+        for rows, sl in ((f"all {a.num}", slice(None)), ("first", slice(0, 1))):
+            m = {k: np.concatenate([x[k][sl] for x in per]) for k in ("doc_cm", "qm", "code_satisfaction", "penetration_mm")}
+            print(f"| {w} | {rows} | {len(m['qm'])} | {t / len(items):.2f} | {np.nanmean(m['doc_cm']):.3f} | "
+                  f"{(m['qm'] > 0).mean():.1%} | {np.nanmean(m['code_satisfaction']):.1%} | "
+                  f"{(m['penetration_mm'] <= 1.0).mean():.1%} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

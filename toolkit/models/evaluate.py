@@ -62,9 +62,8 @@ def predict_batch(model, batch: dict, touch: torch.Tensor | None = None, refine=
 
     ``refine`` = (objective, steps): refine the network's grasps on the semantic losses first.
     """
-    from touchgrasp.models.losses import to_mesh_frame
-
     from touchgrasp.models.grasp_net import rank_hypotheses
+    from touchgrasp.models.losses import to_mesh_frame
 
     with torch.no_grad():
         out = rank_hypotheses(model(batch["points"], batch["normals"], batch["touch"] if touch is None else touch))

@@ -150,6 +150,12 @@ def test_weights_roundtrip_read_by_plain_safetensors(run, tmp_path):
 
     ck = load_checkpoint(run)
     path = weights.export(ck, tmp_path / "grasp.safetensors", metrics={"mean_doc_cm": 1.0})
+    # the permissions a plain open() gives (safetensors replaces the temporary file it writes)
+    import os
+
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask
     raw = load_file(str(path))
     for k, v in ck["model"].items():
         np.testing.assert_array_equal(raw[k], v.float().numpy())

@@ -35,6 +35,8 @@ def atomic_path(path: str | os.PathLike, overwrite: bool = False) -> Iterator[Pa
     os.chmod(tmp_path, 0o666 & ~umask)
     try:
         yield tmp_path
+        # again after the writer: some (safetensors) replace the file and bring back 0600
+        os.chmod(tmp_path, 0o666 & ~umask)
         with open(tmp_path, "rb+") as f:
             os.fsync(f.fileno())
         os.replace(tmp_path, path)

@@ -11,11 +11,12 @@ default). All are scored by touchgrasp.quality.metrics on the same hand model.
 from __future__ import annotations
 
 import argparse
-import platform
 import time
 
 import numpy as np
 import torch
+
+from _common import machine, split_items
 
 
 def main() -> None:
@@ -30,17 +31,12 @@ def main() -> None:
     if a.threads:
         torch.set_num_threads(a.threads)
 
-    from touchgrasp.models.data import load_objects
     from touchgrasp.models.predict import predict_grasps
     from touchgrasp.quality.metrics import grasp_metrics
     from touchgrasp.synthesis import synthesize
 
-    items = [(ann, t) for ann in load_objects("bundled", a.split) for t, task in ann.tasks.items()
-             if any(not ar.code.is_empty for ar in task.areas)]  # fmt: skip
-    if a.max_items:
-        items = items[: a.max_items]
-    machine = torch.cuda.get_device_name() if a.device.startswith("cuda") else f"{platform.machine()} CPU, {torch.get_num_threads()} threads"
-    print(f"# {len(items)} items of the {a.split} split x {a.grasps} grasps; optimiser steps {a.steps}; {machine}", flush=True)
+    items = split_items(a.split, a.max_items)
+    print(f"# {len(items)} items of the {a.split} split x {a.grasps} grasps; optimiser steps {a.steps}; {machine(a.device)}", flush=True)
     rows = {name: {"t": 0.0, "m": []} for name in ("network", f"network+optimise{a.steps}", f"optimise{a.steps}", "optimise200")}
     for ann, task in items:
         t0 = time.perf_counter()

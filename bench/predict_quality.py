@@ -11,11 +11,12 @@ output after its own ranking, so weights with and without a score head compare o
 from __future__ import annotations
 
 import argparse
-import platform
 import time
 
 import numpy as np
 import torch
+
+from _common import machine, split_items
 
 
 def main() -> None:
@@ -30,16 +31,11 @@ def main() -> None:
     if a.threads:
         torch.set_num_threads(a.threads)
 
-    from touchgrasp.models.data import load_objects
     from touchgrasp.models.predict import predict_grasps
     from touchgrasp.quality.metrics import grasp_metrics
 
-    items = [(ann, t) for ann in load_objects("bundled", a.split) for t, task in ann.tasks.items()
-             if any(not ar.code.is_empty for ar in task.areas)]  # fmt: skip
-    if a.max_items:
-        items = items[: a.max_items]
-    machine = torch.cuda.get_device_name() if a.device.startswith("cuda") else f"{platform.machine()} CPU, {torch.get_num_threads()} threads"
-    print(f"# {len(items)} items of the {a.split} split, predict -n {a.num}; {machine}", flush=True)
+    items = split_items(a.split, a.max_items)
+    print(f"# {len(items)} items of the {a.split} split, predict -n {a.num}; {machine(a.device)}", flush=True)
     print("\n| weights | rows | grasps | s per item | Mean DoC (cm) | QM>0 | code sat. | pen. ≤ 1 mm |")
     print("|---|---|---|---|---|---|---|---|")
     for w in a.weights:

@@ -122,7 +122,7 @@ class GraspObjective:
             best = total.detach().argmin(1)
             ce = F.cross_entropy(out["score"].float(), best, reduction="none")
             res["score"] = ce[:, None].expand(B, K)
-            total = total + float(self.cfg.get("score", 0.1)) * res["score"]
+            total = total + float(self.cfg["score"]) * res["score"]
         res["total"] = total
         return res
 

@@ -172,14 +172,32 @@ def test_force_closure_lp_agrees_with_epsilon(shape):
         (AXES, np.zeros((6, 3))),  # zero normals
         (np.array([[0.0, 0, z] for z in (-1, 0, 1, 2)]), np.array([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]])),  # collinear
         (np.ones((4, 3)), -np.ones((4, 3))),  # coincident contacts
-        (np.ones((3, 2)), np.ones((3, 2))),  # wrong shape
-        ("abc", None),
     ],
 )
 def test_degenerate_inputs_return_minus_one_with_reason(points, normals):
     r = epsilon(points, normals, return_reason=True)
     assert r.value == -1.0 and isinstance(r.reason, str) and r.reason
     assert force_closure(points, normals) is False
+
+
+@pytest.mark.parametrize(
+    "points,normals,kwargs,match",
+    [
+        (np.ones((3, 2)), np.ones((3, 2)), {}, r"\[K,3\], found \(3, 2\)"),
+        (AXES, -AXES[:4], {}, r"\[K,3\]"),
+        ("abc", None, {}, "not numeric"),
+        (AXES, -AXES, {"mu": -0.1}, "friction coefficient"),
+        (AXES, -AXES, {"num_edges": 2}, "at least 3 edges"),
+        (AXES, -AXES, {"torque_scale": 0.0}, "torque_scale"),
+        (AXES, -AXES, {"center": [0.0, 0.0]}, "center must be a finite 3-vector"),
+    ],
+)
+def test_malformed_inputs_raise(points, normals, kwargs, match):
+    # A caller's mistake must not read as "no force closure".
+    with pytest.raises(ValueError, match=match):
+        epsilon(points, normals, **kwargs)
+    with pytest.raises(ValueError, match=match):
+        force_closure(points, normals, **kwargs)
 
 
 def test_frictionless_six_contacts_have_no_strict_interior():

@@ -101,27 +101,37 @@ def primitive_wrenches(
     return np.concatenate([f, tau], axis=-1)
 
 
-def _check_input(points, normals, mu, num_edges, torque_scale):
-    """(points [K,3], normals [K,3]) or a reason string."""
+def _check_input(points, normals, mu, num_edges, torque_scale, center=None):
+    """(points [K,3], normals [K,3]) or the reason the contacts are degenerate.
+
+    Malformed input (not numeric, not [K,3], an impossible friction coefficient, cone, torque
+    scale or centre) is a caller's mistake and raises ValueError; a contact set that is well
+    formed but cannot be in force closure (fewer than 2 contacts, a NaN from a failed contact
+    query, a zero normal) is a physical answer and comes back as a reason (ε = −1).
+    """
     try:
         p = np.asarray(points, dtype=np.float64)
         n = np.asarray(normals, dtype=np.float64)
     except (TypeError, ValueError) as e:
-        return f"contacts are not numeric arrays ({e})"
+        raise ValueError(f"contacts are not numeric arrays ({e})") from None
     if p.ndim != 2 or p.shape[-1] != 3 or n.shape != p.shape:
-        return f"points and normals must both be [K,3], found {p.shape} and {n.shape}"
+        raise ValueError(f"points and normals must both be [K,3], found {p.shape} and {n.shape}")
+    if not np.isfinite(mu) or mu < 0:
+        raise ValueError(f"friction coefficient must be finite and >= 0, found {mu}")
+    if int(num_edges) < 3:
+        raise ValueError(f"a friction cone needs at least 3 edges, found {num_edges}")
+    if torque_scale is not None and not (np.isfinite(torque_scale) and torque_scale > 0):
+        raise ValueError(f"torque_scale must be finite and > 0, found {torque_scale}")
+    if center is not None:
+        c = np.asarray(center, dtype=np.float64).reshape(-1)
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            raise ValueError(f"center must be a finite 3-vector, found {c}")
     if len(p) < 2:
         return f"{len(p)} contact(s): force closure needs at least 2"
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(n))):
         return "NaN or infinite contact point or normal"
     if np.any(np.linalg.norm(n, axis=1) < 1e-12):
         return "a contact normal has zero length"
-    if not np.isfinite(mu) or mu < 0:
-        return f"friction coefficient must be finite and >= 0, found {mu}"
-    if int(num_edges) < 3:
-        return f"a friction cone needs at least 3 edges, found {num_edges}"
-    if torque_scale is not None and not (np.isfinite(torque_scale) and torque_scale > 0):
-        return f"torque_scale must be finite and > 0, found {torque_scale}"
     return p, n
 
 
@@ -195,7 +205,8 @@ def epsilon(
     object's maximum radius and centroid to follow the evaluation protocol). ``norm``: ``"l1"``
     (GraspIt's QM) or ``"linf"`` (exact, so only for a few contacts: :class:`LinfTooLarge` beyond
     ``MAX_LINF_POINTS`` candidate vertices). With ``return_reason=True`` an :class:`EpsilonResult`
-    ``(value, reason)`` comes back instead of a float. Never raises on degenerate contacts.
+    ``(value, reason)`` comes back instead of a float. Degenerate contacts give −1 with their
+    reason; malformed input (not [K,3], μ < 0, fewer than 3 cone edges, ...) raises ValueError.
     """
     if norm not in ("l1", "linf"):
         raise ValueError(f"norm must be 'l1' or 'linf', found {norm!r}")
@@ -204,14 +215,10 @@ def epsilon(
 
 
 def _epsilon(points, normals, mu, num_edges, torque_scale, center, norm) -> EpsilonResult:
-    checked = _check_input(points, normals, mu, num_edges, torque_scale)
+    checked = _check_input(points, normals, mu, num_edges, torque_scale, center)
     if isinstance(checked, str):
         return EpsilonResult(-1.0, checked)
     p, n = checked
-    if center is not None:
-        c = np.asarray(center, dtype=np.float64).reshape(-1)
-        if c.shape != (3,) or not np.all(np.isfinite(c)):
-            return EpsilonResult(-1.0, f"center must be a finite 3-vector, found {c}")
     if torque_scale is None and center is None and np.ptp(p, axis=0).max() < 1e-12:
         return EpsilonResult(-1.0, "all contacts coincide")
     w = primitive_wrenches(p, n, mu, int(num_edges), torque_scale, center)
@@ -247,7 +254,7 @@ def force_closure(
     """
     from scipy.optimize import linprog
 
-    checked = _check_input(points, normals, mu, num_edges, torque_scale)
+    checked = _check_input(points, normals, mu, num_edges, torque_scale, center)
     if isinstance(checked, str):
         return (False, 0.0) if return_margin else False
     p, n = checked

@@ -436,3 +436,45 @@ def test_score_head_learns_the_lowest_loss_pick_and_eval_reports_it(tmp_path, ob
     assert top["mean_doc_cm"] == pytest.approx(np.mean(docs), rel=1e-6)
     rows = [line for line in report_markdown([rep]).splitlines() if "own top-1" in line]
     assert len(rows) == 1 and f"{top['mean_doc_cm']:.3f}" in rows[0]
+
+
+def test_contact_term_matches_trimesh_distances_of_the_asked_parts(objects):
+    from touchgrasp.codes import touch_bits_matrix
+    from touchgrasp.hand.model import HandModel
+    from touchgrasp.models.data import CloudDataset, collate
+    from touchgrasp.models.losses import GraspObjective, to_mesh_frame
+    from touchgrasp.models.train import build_model, model_meta
+
+    cfg = tiny_cfg(epochs=1)
+    cfg["loss"]["contact"] = 0.5
+    ds = CloudDataset(objects, num_points=128, seed=0)
+    torch.manual_seed(1)
+    model = build_model(cfg, model_meta(cfg, ds))
+    obj = GraspObjective(ds, cfg["loss"], "cpu")
+    batch = collate([ds[i] for i in range(len(ds))])
+    out = model(batch["points"], batch["normals"], batch["touch"])
+    terms = obj(out, batch)
+    # the term enters the total with its weight, and has a gradient
+    assert "contact" in terms and terms["contact"].shape == out["q"].shape[:2]
+    without = GraspObjective(ds, {**cfg["loss"], "contact": 0.0}, "cpu")(out, batch)
+    assert "contact" not in without
+    assert torch.allclose(terms["total"], without["total"] + 0.5 * terms["contact"], atol=1e-6)
+    terms["contact"].sum().backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.parameters())
+    got = terms["contact"].detach()
+    # reference: the hand model again, trimesh's closest points, loops over parts
+    hand = HandModel.shadow(num_surface_points=512)
+    part = hand.contact_part.numpy()
+    B, K = out["q"].shape[:2]
+    Rm, Tm = to_mesh_frame(out["R"].detach(), out["T"].detach(), batch["rotation_z"], batch["centre"])
+    for b in range(B):
+        bi, task = ds.items[int(batch["item_index"][b])]
+        ann = ds.banks[bi].annotation
+        mesh = trimesh.Trimesh(ann.vertices, ann.faces, process=False)
+        asked = touch_bits_matrix(ann.tasks[task].codes).astype(bool).any(0)
+        st = hand.forward(out["q"][b].detach(), Rm[b], Tm[b])
+        for k in range(K):
+            cp = st.contact_points[k].numpy().astype(np.float64)
+            d = trimesh.proximity.closest_point(mesh, cp)[1]
+            want = sum(d[part == j].min() for j in range(16) if asked[j])
+            assert float(got[b, k]) == pytest.approx(want, rel=1e-4, abs=2e-5)

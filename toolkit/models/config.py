@@ -66,6 +66,7 @@ DEFAULTS: dict = {
         "angle": 0.1,
         "self_collision": 1.0,
         "penetration": 10.0,
+        "contact": 0.0,  # asked parts: nearest contact candidate to the surface (what QM counts)
         "score": 0.1,  # score head: cross-entropy of its pick against the lowest-loss hypothesis
         "regression": 1.0,  # stage 1: distance to the nearest grasp of the item's bank
         "repulsion_margin": 0.01,  # metres: non-coded parts kept this far from coded areas

@@ -56,7 +56,22 @@ class HandAdapter:
             "sphere_centers": st.sphere_centers,
             "sphere_radii": self.model.sphere_radii,
             "sphere_pairs": self.model.self_collision_pairs,
+            "contact_points": st.contact_points,
         }
+
+    def part_candidates(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """([16, M] contact-candidate indices per hand part, padded by repeating the part's first
+        one so a minimum over a row is unchanged; [16] whether the part has any)."""
+        from touchgrasp.codes import NUM_TOUCH_BITS
+
+        part = self.model.contact_part.cpu().numpy()
+        per = [np.flatnonzero(part == j) for j in range(NUM_TOUCH_BITS)]
+        table = np.zeros((NUM_TOUCH_BITS, max(1, max(len(x) for x in per))), dtype=np.int64)
+        for j, x in enumerate(per):
+            if len(x):
+                table[j] = np.concatenate([x, np.full(table.shape[1] - len(x), x[0])])
+        has = torch.tensor([len(x) > 0 for x in per], device=self.device)
+        return torch.as_tensor(table, device=self.device), has
 
 
 class GraspObjective:
@@ -72,14 +87,19 @@ class GraspObjective:
         lo, hi = finger_limits()
         self.q_lower = torch.tensor(lo, device=self.device)
         self.q_upper = torch.tensor(hi, device=self.device)
-        tasks = []
+        tasks, asked = [], []
         for bi, task in dataset.items:
             bank = dataset.banks[bi]
             t = bank.annotation.tasks[task]
+            bits = touch_bits_matrix(t.codes)
             tasks.append(TaskAreas(
                 bank.annotation.vertices, bank.annotation.faces, [a.faces for a in t.areas],
-                touch_bits_matrix(t.codes), [not c.is_empty for c in t.codes],
+                bits, [not c.is_empty for c in t.codes],
             ))
+            asked.append(np.asarray(bits, dtype=bool).reshape(-1, bits.shape[-1]).any(0))
+        # [items, 16]: the parts some area of the item's task asks for (the contact term's parts)
+        self.asked = torch.tensor(np.stack(asked), device=self.device)
+        self.candidates, self.has_candidates = self.hand.part_candidates()
         dev = str(self.device)
         self.areas = BatchedAreaSet(tasks, device=dev)
         self.sdf = BatchedMeshSDF([(b.annotation.vertices, b.annotation.faces) for b in dataset.banks], device=dev)
@@ -113,6 +133,9 @@ class GraspObjective:
         )
         res = {k: terms[k].reshape(B, K) for k in _WEIGHT_KEYS}
         total = sum(float(self.cfg[k]) * res[k] for k in _WEIGHT_KEYS)
+        if float(self.cfg.get("contact", 0.0)) > 0:
+            res["contact"] = self.contact(h["contact_points"], batch["item_index"], batch["object_index"], K)
+            total = total + float(self.cfg["contact"]) * res["contact"]
         if self.bank is not None and self.stage == 1:
             res["regression"] = self.bank.distance(batch["item_index"], q, Rm, Tm)
             total = total + float(self.cfg["regression"]) * res["regression"]
@@ -125,6 +148,20 @@ class GraspObjective:
             total = total + float(self.cfg["score"]) * res["score"]
         res["total"] = total
         return res
+
+
+    def contact(self, contact_points: torch.Tensor, item: torch.Tensor, obj: torch.Tensor, K: int) -> torch.Tensor:
+        """[B,K]: Σ over the parts the item's code asks for of the distance from the part's
+        nearest contact candidate to the object's surface (unsigned). Attraction pulls each
+        part's keypoint (inside the phalanx) towards its area; QM counts a part in contact only
+        where one of its candidates (on the skin) lies within 5 mm of the surface, so this term
+        asks for what force closure is measured on."""
+        BK, C = contact_points.shape[:2]
+        r = self.sdf.query(contact_points.reshape(-1, 3), obj.repeat_interleave(K * C), signed=False)
+        d = r.distance.reshape(BK, C)
+        part = d[:, self.candidates.reshape(-1)].reshape(BK, *self.candidates.shape).min(-1).values  # [BK,16]
+        use = self.asked[item].repeat_interleave(K, dim=0) & self.has_candidates
+        return torch.where(use, part, torch.zeros_like(part)).sum(-1).reshape(-1, K)
 
 
 class GraspBank:

@@ -32,3 +32,5 @@ train:
   stage1_fraction: 0.5
   functional_grasps: runs/functional
   stable_grasps: runs/stable
+loss:
+  contact: 1.0  # measured on the CPU recipe (docs/benchmarks.md); not yet in a GPU run

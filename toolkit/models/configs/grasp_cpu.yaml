@@ -1,6 +1,6 @@
-# The grasp network for a machine without a GPU (2 CPU cores, ~40 min): the recipe of grasp.yaml
-# (canonical frame, score head, K = 8, both observation modes, stage 1 = first half of the epochs
-# on the functional + stable grasp banks) on a small KPConv (32-64-128) and 768 points, the size
+# The grasp network for a machine without a GPU (2 CPU cores, ~60 min): the recipe of grasp.yaml
+# (canonical frame, score head, contact term, K = 8, both observation modes, stage 1 = first half
+# of the epochs on the functional + stable grasp banks) on a small KPConv (32-64-128) and 768 points, the size
 # the CPU recipe comparison of docs/benchmarks.md measured. Train it with the cloud bundle, which
 # holds the rendered views: `touchgrasp train --config grasp_cpu --data runs/clouds.npz`.
 name: grasp_cpu
@@ -22,7 +22,9 @@ train:
   batch_size: 16
   lr: 2.0e-3
   warmup_epochs: 1
-  time_budget_min: 40.0
+  time_budget_min: 60.0
   stage1_fraction: 0.5
   functional_grasps: runs/functional
   stable_grasps: runs/stable
+loss:
+  contact: 1.0

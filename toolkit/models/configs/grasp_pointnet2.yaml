@@ -20,3 +20,5 @@ train:
   lr: 1.0e-3
   warmup_epochs: 1
   time_budget_min: 7
+loss:
+  contact: 1.0  # as grasp.yaml

@@ -23,3 +23,5 @@ train:
   time_budget_min: 6.0
   stage1_epochs: 5
   stable_grasps: runs/stable
+loss:
+  contact: 1.0  # as grasp.yaml

@@ -1,9 +1,29 @@
-"""What several bench/ scripts share: the annotated items of a split and the machine line."""
+"""What several bench/ scripts share: their split options, the annotated items of a split and the
+machine line."""
 from __future__ import annotations
 
+import argparse
 import platform
 
 import torch
+
+
+def split_parser(description: str) -> argparse.ArgumentParser:
+    """A parser with the options of a per-item benchmark over a split: --split, --max-items,
+    --threads, --device. Parse with :func:`parse`, which also applies --threads."""
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--split", default="test", choices=["train", "test"])
+    ap.add_argument("--max-items", type=int, default=0, help="0: every item of the split")
+    ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    ap.add_argument("--device", default="cpu")
+    return ap
+
+
+def parse(ap: argparse.ArgumentParser) -> argparse.Namespace:
+    a = ap.parse_args()
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    return a
 
 
 def split_items(split: str, max_items: int = 0) -> list:

@@ -10,26 +10,18 @@ default). All are scored by touchgrasp.quality.metrics on the same hand model.
 """
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
-import torch
 
-from _common import machine, split_items
+from _common import machine, parse, split_items, split_parser
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--split", default="test", choices=["train", "test"])
+    ap = split_parser(__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--grasps", type=int, default=8)
-    ap.add_argument("--max-items", type=int, default=0, help="0: every item of the split")
-    ap.add_argument("--threads", type=int, default=0)
-    ap.add_argument("--device", default="cpu")
-    a = ap.parse_args()
-    if a.threads:
-        torch.set_num_threads(a.threads)
+    a = parse(ap)
 
     from touchgrasp.models.predict import predict_grasps
     from touchgrasp.quality.metrics import grasp_metrics

@@ -34,6 +34,9 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    ap.add_argument("--eval-max", type=int, default=0,
+                    help="check validity on a random sample of this many grasps of a larger batch and "
+                         "scale the valid count (marked ~); 0: check every grasp")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -83,21 +86,30 @@ def main() -> None:
         t_syn = time.perf_counter() - t0
         peak = torch.cuda.max_memory_allocated() / 2**30 if args.device == "cuda" else float("nan")
         t0 = time.perf_counter()
+        # the CPU-side checks (qhull per grasp) cost far more than a GPU batch's synthesis: a
+        # random sample (not the first grasps: the set may come sorted by loss) estimates the count
+        n = b
+        pick = np.arange(b)
+        if args.eval_max and b > args.eval_max:
+            n = args.eval_max
+            pick = np.sort(np.random.default_rng(args.seed).choice(b, n, replace=False))
+        q, R, T = gs.q[pick], gs.R[pick], gs.T[pick]
         # QM (qhull per grasp, the costly check) only for grasps that pass the cheap ones
-        m = grasp_metrics(gs.q, gs.R, gs.T, ann, task, model=eval_model, qm_for=np.zeros(b, bool))
-        m["qm"] = np.full(b, -1.0)
+        m = grasp_metrics(q, R, T, ann, task, model=eval_model, qm_for=np.zeros(n, bool))
+        m["qm"] = np.full(n, -1.0)
         pre = valid_mask(m, require_force_closure=False)
         if pre.any():
-            m["qm"][pre] = grasp_metrics(gs.q[pre], gs.R[pre], gs.T[pre], ann, task, model=eval_model)["qm"]
-        t_eval = time.perf_counter() - t0
-        valid = int(valid_mask(m).sum())
+            m["qm"][pre] = grasp_metrics(q[pre], R[pre], T[pre], ann, task, model=eval_model)["qm"]
+        t_eval = (time.perf_counter() - t0) * b / n  # scaled to the whole batch
+        valid = int(round(valid_mask(m).sum() * b / n))
         rate = valid / t_syn
         if not rows:
             base = rate if rate > 0 else float("nan")
         rows.append(b)
         ratio = rate / base if base == base and base > 0 else float("nan")
         # each row as soon as its batch is done: a run cut short keeps what it measured
-        print(f"{b:6d} {t_syn:8.2f} {t_eval:8.2f} {valid:6d} {rate:8.2f} {valid / (t_syn + t_eval):7.2f} "
+        mark = "~" if n < b else " "
+        print(f"{b:6d} {t_syn:8.2f} {t_eval:8.2f} {mark}{valid:5d} {rate:8.2f} {valid / (t_syn + t_eval):7.2f} "
               f"{ratio:7.2f} {peak:9.2f}", flush=True)
 
 

@@ -38,6 +38,8 @@ def main() -> None:
                     help="check validity on a random sample of this many grasps of a larger batch and "
                          "scale the valid count (marked ~); 0: check every grasp")
     args = ap.parse_args()
+    if args.eval_max < 0:
+        ap.error(f"--eval-max must be >= 0, found {args.eval_max}")
     if args.threads:
         torch.set_num_threads(args.threads)
 
@@ -72,6 +74,9 @@ def main() -> None:
     print(f"warm-up (compile, BVHs) {time.perf_counter() - t0:.1f} s", flush=True)
     head = f"{'batch':>6} {'synth s':>8} {'eval s':>8} {'valid':>6} {'valid/s':>8} {'e2e/s':>7} {'x base':>7} {'peak GiB':>9}"
     print(head, flush=True)
+    if args.eval_max:
+        print(f"(~: batches over {args.eval_max} grasps checked on a random sample of {args.eval_max}; "
+              "their valid count, eval s and rates are scaled estimates)", flush=True)
     rows = []
     base = float("nan")
     for b in [int(x) for x in args.batches.split(",")]:

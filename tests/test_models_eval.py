@@ -447,6 +447,8 @@ def test_contact_term_matches_trimesh_distances_of_the_asked_parts(objects):
 
     cfg = tiny_cfg(epochs=1)
     cfg["loss"]["contact"] = 0.5
+    # no score head: its target (the lowest-total hypothesis) would change with the term
+    cfg["model"]["score_head"] = False
     ds = CloudDataset(objects, num_points=128, seed=0)
     torch.manual_seed(1)
     model = build_model(cfg, model_meta(cfg, ds))

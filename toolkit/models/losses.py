@@ -149,13 +149,13 @@ class GraspObjective:
         res["total"] = total
         return res
 
-
     def contact(self, contact_points: torch.Tensor, item: torch.Tensor, obj: torch.Tensor, K: int) -> torch.Tensor:
         """[B,K]: Σ over the parts the item's code asks for of the distance from the part's
         nearest contact candidate to the object's surface (unsigned). Attraction pulls each
-        part's keypoint (inside the phalanx) towards its area; QM counts a part in contact only
-        where one of its candidates (on the skin) lies within 5 mm of the surface, so this term
-        asks for what force closure is measured on."""
+        part's keypoint (inside the phalanx) towards its area; QM takes a part's contact from its
+        nearest candidate or keypoint within 5 mm of the surface, and the candidates on the skin
+        are the ones that can get there without the phalanx sinking in: this term asks for the
+        contacts force closure is measured on."""
         BK, C = contact_points.shape[:2]
         r = self.sdf.query(contact_points.reshape(-1, 3), obj.repeat_interleave(K * C), signed=False)
         d = r.distance.reshape(BK, C)

@@ -193,6 +193,17 @@ def test_contact_candidates(model, shapes):
         assert -local_n[i, 1] >= 0.25 or (PARTS[part[i]].endswith("distal") and local_n[i, 2] >= 0.7)
 
 
+def test_part_candidate_table_holds_each_parts_candidates(model):
+    table, has = model.part_candidate_table()
+    part = model.contact_part.numpy()
+    t = table.numpy()
+    assert t.shape == (16, np.bincount(part).max()) and has.all()
+    for j in range(16):
+        # every candidate of the part, and nothing else (the padding repeats one of them)
+        assert set(t[j]) == set(np.flatnonzero(part == j).tolist())
+        assert t[j, 0] == np.flatnonzero(part == j)[0]
+
+
 def test_self_collision_spheres(model, shapes):
     st = model.forward(torch.zeros(1, 22, dtype=torch.float64))
     links = model.sphere_link.numpy()

@@ -394,25 +394,31 @@ def test_rank_hypotheses_puts_the_highest_score_first():
     assert rank_hypotheses(no_score) is no_score
 
 
+def _untrained_forward(objects, cfg, seed):
+    """(dataset, model, batch of every item, the model's output): a freshly built grasp net."""
+    from touchgrasp.models.data import CloudDataset, collate
+    from touchgrasp.models.train import build_model, model_meta
+
+    ds = CloudDataset(objects, num_points=128, seed=0)
+    torch.manual_seed(seed)
+    model = build_model(cfg, model_meta(cfg, ds))
+    batch = collate([ds[i] for i in range(len(ds))])
+    return ds, model, batch, model(batch["points"], batch["normals"], batch["touch"])
+
+
 def test_score_head_learns_the_lowest_loss_pick_and_eval_reports_it(tmp_path, objects):
     import csv
 
     from touchgrasp.grasps import GraspSet
-    from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.models.evaluate import evaluate_grasp, report_markdown
     from touchgrasp.models.losses import GraspObjective
-    from touchgrasp.models.train import build_model, model_meta
     from touchgrasp.quality.metrics import grasp_metrics
 
     cfg = tiny_cfg(epochs=1)
     cfg["model"]["score_head"] = True
     # the term: cross-entropy of the score against the hypothesis of lowest loss (without it)
-    ds = CloudDataset(objects, num_points=128, seed=0)
-    torch.manual_seed(0)
-    model = build_model(cfg, model_meta(cfg, ds))
+    ds, model, batch, out = _untrained_forward(objects, cfg, seed=0)
     obj = GraspObjective(ds, cfg["loss"], "cpu")
-    batch = collate([ds[i] for i in range(len(ds))])
-    out = model(batch["points"], batch["normals"], batch["touch"])
     terms = obj(out, batch)
     w = cfg["loss"]["score"]
     before = terms["total"] - w * terms["score"]
@@ -441,20 +447,14 @@ def test_score_head_learns_the_lowest_loss_pick_and_eval_reports_it(tmp_path, ob
 def test_contact_term_matches_trimesh_distances_of_the_asked_parts(objects):
     from touchgrasp.codes import touch_bits_matrix
     from touchgrasp.hand.model import HandModel
-    from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.models.losses import GraspObjective, to_mesh_frame
-    from touchgrasp.models.train import build_model, model_meta
 
     cfg = tiny_cfg(epochs=1)
     cfg["loss"]["contact"] = 0.5
     # no score head: its target (the lowest-total hypothesis) would change with the term
     cfg["model"]["score_head"] = False
-    ds = CloudDataset(objects, num_points=128, seed=0)
-    torch.manual_seed(1)
-    model = build_model(cfg, model_meta(cfg, ds))
+    ds, model, batch, out = _untrained_forward(objects, cfg, seed=1)
     obj = GraspObjective(ds, cfg["loss"], "cpu")
-    batch = collate([ds[i] for i in range(len(ds))])
-    out = model(batch["points"], batch["normals"], batch["touch"])
     terms = obj(out, batch)
     # the term enters the total with its weight, and has a gradient
     assert "contact" in terms and terms["contact"].shape == out["q"].shape[:2]

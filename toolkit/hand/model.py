@@ -557,6 +557,20 @@ class HandModel:
     def num_contacts(self) -> int:
         return int(self.contact_part.shape[0])
 
+    def part_candidate_table(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """([16, M] int64 contact-candidate indices per part in code order, padded by repeating
+        the part's first one so that a minimum over a row is unchanged; [16] bool, whether the
+        part has any candidate), on the model's device: ``contact_points[:, table]`` gathers
+        [B, 16, M] points, one row per part."""
+        part = self.contact_part.cpu().numpy()
+        per = [np.flatnonzero(part == j) for j in range(len(PARTS))]
+        table = np.zeros((len(PARTS), max(1, max(len(x) for x in per))), dtype=np.int64)
+        for j, x in enumerate(per):
+            if len(x):
+                table[j] = np.concatenate([x, np.full(table.shape[1] - len(x), x[0])])
+        dev = self.contact_part.device
+        return torch.as_tensor(table, device=dev), torch.tensor([len(x) > 0 for x in per], device=dev)
+
     @property
     def num_spheres(self) -> int:
         return int(self.sphere_radii.shape[0])

@@ -59,20 +59,6 @@ class HandAdapter:
             "contact_points": st.contact_points,
         }
 
-    def part_candidates(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """([16, M] contact-candidate indices per hand part, padded by repeating the part's first
-        one so a minimum over a row is unchanged; [16] whether the part has any)."""
-        from touchgrasp.codes import NUM_TOUCH_BITS
-
-        part = self.model.contact_part.cpu().numpy()
-        per = [np.flatnonzero(part == j) for j in range(NUM_TOUCH_BITS)]
-        table = np.zeros((NUM_TOUCH_BITS, max(1, max(len(x) for x in per))), dtype=np.int64)
-        for j, x in enumerate(per):
-            if len(x):
-                table[j] = np.concatenate([x, np.full(table.shape[1] - len(x), x[0])])
-        has = torch.tensor([len(x) > 0 for x in per], device=self.device)
-        return torch.as_tensor(table, device=self.device), has
-
 
 class GraspObjective:
     """Semantic losses of K grasps per item, [B,K] per term plus the weighted ``total``."""
@@ -96,10 +82,10 @@ class GraspObjective:
                 bank.annotation.vertices, bank.annotation.faces, [a.faces for a in t.areas],
                 bits, [not c.is_empty for c in t.codes],
             ))
-            asked.append(np.asarray(bits, dtype=bool).reshape(-1, bits.shape[-1]).any(0))
+            asked.append(np.asarray(bits, dtype=bool).any(0))
         # [items, 16]: the parts some area of the item's task asks for (the contact term's parts)
         self.asked = torch.tensor(np.stack(asked), device=self.device)
-        self.candidates, self.has_candidates = self.hand.part_candidates()
+        self.candidates, self.has_candidates = self.hand.model.part_candidate_table()
         dev = str(self.device)
         self.areas = BatchedAreaSet(tasks, device=dev)
         self.sdf = BatchedMeshSDF([(b.annotation.vertices, b.annotation.faces) for b in dataset.banks], device=dev)

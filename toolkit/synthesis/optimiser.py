@@ -197,17 +197,9 @@ class _Problem:
         self.axis = _long_axis(v[f[self.anchor_faces].reshape(-1)])
         lo, hi = model.limits(22)
         self.lo, self.hi = lo, hi
-        # [16, M] contact-candidate indices per part, padded by repeating the part's first one
-        # (a repeat changes no minimum); parts without candidates are left out of the settling
-        part = model.contact_part.cpu().numpy()
-        per = [np.flatnonzero(part == j) for j in range(len(PARTS))]
-        width = max(1, max(len(x) for x in per))
-        table = np.zeros((len(PARTS), width), dtype=np.int64)
-        for j, x in enumerate(per):
-            if len(x):
-                table[j] = np.concatenate([x, np.full(width - len(x), x[0])])
-        self.part_candidates = torch.as_tensor(table, device=dev)
-        self.part_has_candidates = torch.as_tensor([len(x) > 0 for x in per], device=dev)
+        # [16, M] contact-candidate indices per part; parts without candidates are left out of
+        # the settling
+        self.part_candidates, self.part_has_candidates = model.part_candidate_table()
         self._dense = None
 
     def dense_model(self):

@@ -372,6 +372,20 @@ def _in_box(p: wp.vec3, lo: wp.vec3, hi: wp.vec3, margin: float):
             and p[1] < hi[1] - margin and p[2] > lo[2] + margin and p[2] < hi[2] - margin)
 
 
+@wp.func
+def _node_axis(x: float, lo: float, h: float, offset: float, n: int):
+    # index of the node nearest to x along one axis (nodes at lo + (i + offset) h, i < n)
+    i = int(0)
+    if h > 0.0:
+        i = int(wp.floor((x - lo) / h - offset + 0.5))
+    return wp.clamp(i, 0, n - 1)
+
+
+# Tolerance (metres) of the node grid's bounds: far above the float32 rounding of a node's
+# distance and of |p - node| at object scale, far below any depth that matters.
+NODE_SLACK = wp.constant(1.0e-5)
+
+
 @wp.kernel
 def depth_sign_feature(
     meshes: wp.array(dtype=wp.uint64),
@@ -384,6 +398,12 @@ def depth_sign_feature(
     face_base: wp.array(dtype=wp.int32),
     vertex_normals: wp.array(dtype=wp.vec3),
     edge_normals: wp.array(dtype=wp.vec3),
+    node_res: int,  # nodes per axis of the node grid; 0: no grid
+    node_offset: wp.vec3,  # nodes at lo + (i + offset) * step on each axis
+    node_step: wp.array(dtype=wp.vec3),  # per mesh
+    node_base: wp.array(dtype=wp.int32),  # per mesh: first node in node_dist / node_sign
+    node_dist: wp.array(dtype=float),  # unsigned distance at each node
+    node_sign: wp.array(dtype=wp.int32),  # its sign: +1 outside, -1 inside, 0 not sure
     depth: wp.array2d(dtype=float),
     grad: wp.array2d(dtype=wp.vec3),
 ):
@@ -392,11 +412,47 @@ def depth_sign_feature(
     mesh = meshes[m]
     p = points[b, s]
     bound = bounds[m]
-    # Most hand samples are centimetres outside. A closest-point search of radius `near` is
-    # cheap; beyond it a point is either outside (depth 0) or deep inside. Deep inside needs
-    # the box shrunk by `near`; within it one ray tells: on a closed mesh the first face hit
-    # is left (normal along the ray) only from inside. Only confirmed interior points pay
-    # for the full search up to the interior bound.
+    lo = box_lo[m]
+    hi = box_hi[m]
+    if node_res > 0:
+        # The signed distance is 1-Lipschitz: with u and sg the nearest node's distance and
+        # sign and r = |p - node|, sdf(p) >= u - r at an outside node, sdf(p) <= r - u at an
+        # inside one, and |sdf(p)| <= u + r anywhere. So a point outside the box, or farther
+        # from an outside node than the node is from the surface, is outside with one read;
+        # every other point needs only a search of radius u + r (a cell across, not the whole
+        # interior bound), and no sign test when the node proves it inside.
+        if not _in_box(p, lo, hi, 0.0):
+            _write_depth(b, s, mesh, p, False, 1.0, 0, 0.0, 0.0, depth, grad)
+            return
+        h = node_step[m]
+        ix = _node_axis(p[0], lo[0], h[0], node_offset[0], node_res)
+        iy = _node_axis(p[1], lo[1], h[1], node_offset[1], node_res)
+        iz = _node_axis(p[2], lo[2], h[2], node_offset[2], node_res)
+        node = lo + wp.vec3((float(ix) + node_offset[0]) * h[0], (float(iy) + node_offset[1]) * h[1],
+                            (float(iz) + node_offset[2]) * h[2])
+        k = node_base[m] + (ix * node_res + iy) * node_res + iz
+        u = node_dist[k]
+        sg = node_sign[k]
+        r = wp.length(p - node)
+        if sg > 0 and u - r > NODE_SLACK:
+            _write_depth(b, s, mesh, p, False, 1.0, 0, 0.0, 0.0, depth, grad)
+            return
+        qn = wp.mesh_query_point_no_sign(mesh, p, wp.min(u + r + NODE_SLACK, bound))
+        sign_n = float(1.0)
+        if qn.result:
+            if sg < 0 and r < u - NODE_SLACK:
+                sign_n = -1.0
+            else:
+                c = wp.mesh_eval_position(mesh, qn.face, qn.u, qn.v)
+                sign_n = _feature_sign(mesh, qn.face, qn.u, qn.v, p - c, vertex_base[m],
+                                       face_base[m], vertex_normals, edge_normals)
+        _write_depth(b, s, mesh, p, qn.result, sign_n, qn.face, qn.u, qn.v, depth, grad)
+        return
+    # Without the grid: most hand samples are centimetres outside. A closest-point search of
+    # radius `near` is cheap; beyond it a point is either outside (depth 0) or deep inside.
+    # Deep inside needs the box shrunk by `near`; within it one ray tells: on a closed mesh
+    # the first face hit is left (normal along the ray) only from inside. Only confirmed
+    # interior points pay for the full search up to the interior bound.
     near = wp.min(bound, NEAR_SEARCH)
     q = wp.mesh_query_point_no_sign(mesh, p, near)
     sign = float(1.0)
@@ -404,7 +460,7 @@ def depth_sign_feature(
         c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
         sign = _feature_sign(mesh, q.face, q.u, q.v, p - c, vertex_base[m], face_base[m],
                              vertex_normals, edge_normals)
-    elif near < bound and _in_box(p, box_lo[m], box_hi[m], near):
+    elif near < bound and _in_box(p, lo, hi, near):
         ray = wp.mesh_query_ray(mesh, p, RAY_DIRECTION, 1.0e6)
         if ray.result:
             if wp.dot(wp.mesh_eval_face_normal(mesh, ray.face), RAY_DIRECTION) > 0.0:

@@ -71,8 +71,37 @@ class _DepthFn(torch.autograd.Function):
         return grad_depth.unsqueeze(-1) * direction, None, None, None
 
 
-# nodes per axis of the grid that bounds each mesh's interior depth (BatchedMeshSDF.inner_bound)
+# Nodes per axis of each mesh's coarse grid of signed distance (BatchedMeshSDF.nodes), by the
+# device it is built on: on a GPU a cell of a few millimetres at hand scale (a sample a
+# centimetre off the surface is proved outside by one read) costs nothing to build; on a CPU
+# the exact queries of 32^3 nodes for a hundred meshes would take half a minute, 16^3 seconds.
+NODE_GRID = {"cpu": 16, "cuda": 32}
+# nodes per axis when the grid only bounds the interior depth (node_grid=0 or a sign method
+# the culling does not use)
 _INNER_GRID = 24
+# Where the nodes sit in their cells, a fraction of a step per axis (irrational, near 0.5):
+# off the box's corners and mid-planes, where symmetric objects put exact ties between features.
+_NODE_OFFSET = (0.4142136, 0.4472136, 0.5527864)
+
+
+@dataclass
+class NodeGrid:
+    """Signed distance of each mesh at the nodes of a grid over its bounding box (one device).
+
+    Node (i, j, k) of mesh m lies at lo[m] + ((i, j, k) + offset) * step[m]; its unsigned
+    distance is distance[base[m] + (i * n + j) * n + k] and its sign +1 (outside), -1 (inside)
+    or 0 where the pseudo-normal sign and the winding number disagree (then it proves nothing).
+    reach[m] bounds the distance from any point of the box to its nearest node.
+    """
+
+    resolution: int
+    offset: tuple[float, float, float]
+    lo: torch.Tensor  # [M,3]
+    step: torch.Tensor  # [M,3]
+    base: torch.Tensor  # [M] int32
+    distance: torch.Tensor  # [M * n^3] float32
+    sign: torch.Tensor  # [M * n^3] int32
+    reach: torch.Tensor  # [M] float32
 
 
 class BatchedMeshSDF:
@@ -93,6 +122,10 @@ class BatchedMeshSDF:
         epsilon: tolerance of the "warp_normal" sign, a fraction of the mean edge length.
         winding_accuracy, winding_threshold: fast-winding-number accuracy (2.0 = Warp's default)
             and the winding number above which a point counts as inside.
+        node_grid: nodes per axis of each mesh's coarse signed-distance grid (`nodes()`), with
+            which `penetration_depth` (sign "normal") proves most samples outside by one read
+            and bounds the search of the rest; results are those without it. None: NODE_GRID
+            by device (16 on CPU, 32 on CUDA); 0 turns the culling off.
     """
 
     def __init__(
@@ -105,11 +138,17 @@ class BatchedMeshSDF:
         epsilon: float = 1e-3,
         winding_accuracy: float = 2.0,
         winding_threshold: float = 0.5,
+        node_grid: int | None = None,
     ) -> None:
         if sign not in SIGN_METHODS:
             raise ValueError(f"sign must be one of {SIGN_METHODS}, got {sign!r}")
         if not max_dist > 0:
             raise ValueError(f"max_dist must be positive, got {max_dist}")
+        if node_grid is not None and (
+                isinstance(node_grid, bool) or not isinstance(node_grid, (int, np.integer))
+                or node_grid < 0 or node_grid == 1):
+            raise ValueError(f"node_grid must be None (by device), 0 (off) or an int >= 2, got "
+                             f"{node_grid!r}")
         meshes = list(meshes)
         if not meshes:
             raise ValueError("BatchedMeshSDF needs at least one mesh")
@@ -121,9 +160,11 @@ class BatchedMeshSDF:
         self.epsilon = float(epsilon)
         self.winding_accuracy = float(winding_accuracy)
         self.winding_threshold = float(winding_threshold)
+        self.node_grid = None if node_grid is None else int(node_grid)
         self.device = _runtime.torch_device(device)
         self._per_device: dict[torch.device, tuple] = {}
         self._inner: dict[torch.device, torch.Tensor] = {}
+        self._nodes: dict[torch.device, NodeGrid] = {}
         self._box: dict[torch.device, tuple[torch.Tensor, torch.Tensor]] = {}
         self._ensure(self.device)
 
@@ -245,36 +286,105 @@ class BatchedMeshSDF:
     def inner_bound(self, device: "str | torch.device | None" = None) -> torch.Tensor:
         """[M] float32: per mesh, an upper bound on the depth of its deepest interior point.
 
-        Signed distance is 1-Lipschitz, so a point inside lies at most half a cell diagonal h
-        deeper than the nearest node of a grid over the mesh's box: max over nodes of the
-        depth, plus h, bounds every interior depth. `penetration_depth` searches no farther
-        (no inside point is missed; points farther outside are pruned at once, which is most
-        of a hand's samples). Computed once per device with this field's own sign method.
+        Signed distance is 1-Lipschitz, so a point inside lies at most `reach` (the farthest a
+        point of the box can be from its nearest node) deeper than that node: the deepest node
+        plus the reach bounds every interior depth. `penetration_depth` searches no farther.
         """
         device = _runtime.torch_device(device if device is not None else self.device)
         cached = self._inner.get(device)
+        if cached is None:
+            g = self.nodes(device)
+            n3 = g.resolution ** 3
+            # a node of unknown sign may be inside: count its distance as depth
+            depth = torch.where(g.sign > 0, torch.zeros_like(g.distance), g.distance)
+            deepest = depth.reshape(self.num_meshes, n3).amax(1)
+            # + 1 % and 0.1 mm: float32 rounding of the nodes and the query must not cut it
+            cached = deepest + g.reach * 1.01 + 1e-4
+            self._inner[device] = cached
+        return cached
+
+    def culls(self) -> bool:
+        """Whether `penetration_depth` uses the node grid (sign "normal", node_grid not 0)."""
+        return self.sign == "normal" and self.node_grid != 0
+
+    def nodes(self, device: "str | torch.device | None" = None) -> NodeGrid:
+        """The coarse grid of each mesh's signed distance on `device` (built once, cached).
+
+        node_grid nodes per axis over each mesh's bounding box (NODE_GRID by device when
+        None, 24 when node_grid is 0), exact
+        distances from this field's query. Each node's sign is checked against the winding
+        number for sign "normal" (the culling must not trust a sign the two methods dispute:
+        such nodes get sign 0 and prove nothing).
+        """
+        device = _runtime.torch_device(device if device is not None else self.device)
+        cached = self._nodes.get(device)
         if cached is not None:
             return cached
-        n = _INNER_GRID
-        pts, idx, half_diag = [], [], []
-        for m, (v, _) in enumerate(self._arrays):
-            lo, hi = v.min(0).astype(np.float64), v.max(0).astype(np.float64)
-            axes = [np.linspace(lo[k], hi[k], n) for k in range(3)]
-            grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-            pts.append(grid)
-            idx.append(np.full(len(grid), m, dtype=np.int32))
-            half_diag.append(0.5 * np.linalg.norm((hi - lo) / (n - 1)))
-        p = torch.as_tensor(np.concatenate(pts), dtype=torch.float32, device=device)
-        i = torch.as_tensor(np.concatenate(idx), device=device)
-        reach = max(float(np.linalg.norm(v.max(0) - v.min(0))) for v, _ in self._arrays) + 1e-3
+        n = (NODE_GRID[device.type] if self.node_grid is None
+             else self.node_grid or _INNER_GRID)
+        offset = torch.tensor(_NODE_OFFSET, dtype=torch.float64)
+        lo_np = np.stack([v.min(0) for v, _ in self._arrays]).astype(np.float64)
+        hi_np = np.stack([v.max(0) for v, _ in self._arrays]).astype(np.float64)
+        lo = torch.as_tensor(lo_np)
+        step = torch.as_tensor((hi_np - lo_np) / n)
+        i = torch.arange(n, dtype=torch.float64)
+        ijk = torch.stack(torch.meshgrid(i, i, i, indexing="ij"), -1).reshape(-1, 3)
+        pts = lo[:, None, :] + (ijk[None] + offset) * step[:, None, :]  # [M, n^3, 3]
+        # the farthest a point of the box lies from its nearest node, per axis: half a step
+        # inside, `offset` (or 1 - offset) steps at the box's faces
+        per_axis = torch.maximum(torch.maximum(offset, 1.0 - offset), torch.tensor(0.5))
+        reach = torch.linalg.norm(per_axis * step, dim=1)
+        m = self.num_meshes
+        index = torch.arange(m, dtype=torch.int32).repeat_interleave(n ** 3).to(device)
+        flat = pts.reshape(-1, 3).to(device=device, dtype=torch.float32)
+        radius = float(np.linalg.norm(hi_np - lo_np, axis=1).max()) + 1e-3
         with torch.no_grad():
-            d = self.query(p, i, max_dist=reach, signed=self.sign != "none").distance
-        deepest = torch.zeros(self.num_meshes, dtype=torch.float32, device=device)
-        deepest = deepest.scatter_reduce(0, i.long(), (-d).clamp(min=0), reduce="amax")
-        # + 1 % and 0.1 mm: float32 rounding of the grid and the query must not cut the bound
-        bound = deepest + torch.as_tensor(half_diag, dtype=torch.float32, device=device) * 1.01 + 1e-4
-        self._inner[device] = bound
-        return bound
+            d = self.query(flat, index, max_dist=radius, signed=self.sign != "none").distance
+            sign = torch.where(d < 0, -1, 1).to(torch.int32)
+            if self.sign == "normal":
+                sign = torch.where(sign == self._winding_sign(flat, index, radius), sign,
+                                   torch.zeros_like(sign))
+            elif self.sign == "none":
+                sign = torch.zeros_like(sign)
+        cached = NodeGrid(
+            resolution=n, offset=tuple(float(x) for x in offset),
+            lo=lo.to(device=device, dtype=torch.float32),
+            step=step.to(device=device, dtype=torch.float32),
+            base=torch.arange(0, m * n ** 3, n ** 3, dtype=torch.int32, device=device),
+            distance=d.abs().contiguous(), sign=sign.contiguous(),
+            reach=reach.to(device=device, dtype=torch.float32),
+        )
+        self._nodes[device] = cached
+        return cached
+
+    def _winding_sign(self, points: torch.Tensor, index: torch.Tensor, radius: float):
+        """+1/-1 by the winding number at points [N,3] of meshes index [N] (a one-off check)."""
+        wp = _runtime.warp()
+        k = _runtime.wp_kernels()
+        a = _runtime.as_wp
+        wdev = _runtime.wp_device(points.device)
+        built = [wp.Mesh(points=wp.array(v, dtype=wp.vec3, device=wdev),
+                         indices=wp.array(f.reshape(-1), dtype=wp.int32, device=wdev),
+                         support_winding_number=True) for v, f in self._arrays]
+        ids = wp.array(np.array([b.id for b in built], dtype=np.uint64), dtype=wp.uint64,
+                       device=wdev)
+        wp.synchronize_device(wdev)
+        n = points.shape[0]
+        out = [torch.empty(n, dtype=torch.float32, device=points.device),
+               torch.empty(n, 3, dtype=torch.float32, device=points.device),
+               torch.empty(n, 3, dtype=torch.float32, device=points.device),
+               torch.empty(n, dtype=torch.int32, device=points.device),
+               torch.empty(n, dtype=torch.int32, device=points.device),
+               torch.empty(n, 3, dtype=torch.float32, device=points.device)]
+        _runtime.launch(k.query_sign_winding, n,
+                        [ids, a(index, wp.int32), a(points.contiguous(), wp.vec3), float(radius),
+                         self.winding_accuracy, self.winding_threshold]
+                        + [a(out[0]), a(out[1], wp.vec3), a(out[2], wp.vec3), a(out[3], wp.int32),
+                           a(out[4], wp.int32), a(out[5], wp.vec3)], points.device)
+        sign = torch.where(out[0] < 0, -1, 1).to(torch.int32)
+        if points.device.type == "cuda":
+            torch.cuda.current_stream(points.device).synchronize()  # before `built` is freed
+        return sign
 
     def _mesh_index(self, mesh_index, n: int, device: torch.device) -> torch.Tensor:
         if isinstance(mesh_index, (int, np.integer)):
@@ -308,8 +418,18 @@ class BatchedMeshSDF:
         tail = [a(depth), a(direction, wp.vec3)]
         if self.sign == "normal":
             lo, hi = self._boxes(device)
-            _runtime.launch(k.depth_sign_feature, (b, s), head + [a(lo, wp.vec3), a(hi, wp.vec3)] + extra + tail,
-                            device)
+            if self.culls():
+                g = self.nodes(device)
+                grid = [g.resolution, wp.vec3(*g.offset), a(g.step, wp.vec3), a(g.base, wp.int32),
+                        a(g.distance), a(g.sign, wp.int32)]
+            else:
+                empty_f = torch.zeros(1, dtype=torch.float32, device=device)
+                empty_i = torch.zeros(1, dtype=torch.int32, device=device)
+                empty_v = torch.zeros(1, 3, dtype=torch.float32, device=device)
+                grid = [0, wp.vec3(0.0, 0.0, 0.0), a(empty_v, wp.vec3), a(empty_i, wp.int32),
+                        a(empty_f), a(empty_i, wp.int32)]
+            _runtime.launch(k.depth_sign_feature, (b, s),
+                            head + [a(lo, wp.vec3), a(hi, wp.vec3)] + extra + grid + tail, device)
         elif self.sign == "winding":
             _runtime.launch(k.depth_sign_winding, (b, s),
                             head + [self.winding_accuracy, self.winding_threshold] + tail, device)

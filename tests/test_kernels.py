@@ -359,9 +359,12 @@ def test_inner_bound_covers_the_deepest_point_and_stays_tight():
     thin = trimesh.creation.box((0.20, 0.01, 0.08))
     batch = BatchedMeshSDF([(box.vertices, box.faces), (thin.vertices, thin.faces)])
     bound = batch.inner_bound().numpy()
+    n = batch.nodes().resolution
     for b, (mesh, r_in) in enumerate(((box, 0.02), (thin, 0.005))):
-        cell = np.linalg.norm(mesh.extents / 23) / 2
-        assert r_in <= bound[b] <= r_in + 1.02 * cell + 1e-4
+        # no point of the box is farther from its nearest node than 0.59 of a cell diagonal
+        # (nodes sit at most 0.59 of a step in from the faces, half a step apart inside)
+        cell = np.linalg.norm(mesh.extents / n)
+        assert r_in <= bound[b] <= r_in + 1.01 * 0.59 * cell + 1e-4
     # the centre of each box is found at its full depth (a radius cut below it would miss it)
     depth = batch.penetration_depth(torch.zeros(2, 1, 3), torch.tensor([0, 1]))
     np.testing.assert_allclose(depth[:, 0].numpy(), [0.02, 0.005], atol=1e-6)
@@ -386,3 +389,95 @@ def test_cuda_matches_brute_force():
     depth = sdf.penetration_depth(p.detach().reshape(1, -1, 3))
     np.testing.assert_allclose(depth.cpu().numpy()[0][clear],
                                torch.relu(-ref_d).detach().numpy()[clear], atol=2e-6)
+
+
+def _cull_meshes():
+    """Watertight test shapes for the node grid: non-convex, with a hole through, thin, boxy
+    (mid-plane ties between features), and two spheres of different sizes in one batch."""
+    torus = trimesh.creation.torus(major_radius=0.04, minor_radius=0.012, major_sections=32,
+                                   minor_sections=16)
+    thin = trimesh.creation.box((0.12, 0.008, 0.05))
+    box = trimesh.creation.box((0.06, 0.06, 0.06))
+    return [noisy_sphere(2, seed=3), (torus.vertices, torus.faces), (thin.vertices, thin.faces),
+            (box.vertices, box.faces), noisy_sphere(1, radius=0.02, seed=4)]
+
+
+def _cull_points(v, rng, n=400):
+    """Points of every kind the node grid decides on: far outside, outside the box, in the box
+    but outside the object, near the surface on both sides, deep inside."""
+    lo, hi = v.min(0), v.max(0)
+    span = hi - lo
+    box = rng.uniform(lo - 0.2 * span, hi + 0.2 * span, size=(n, 3))
+    fi = rng.integers(0, len(v), size=n // 2)
+    near = v[fi] + rng.normal(scale=0.003, size=(n // 2, 3))
+    far = rng.normal(size=(20, 3)) * 0.5
+    return np.concatenate([box, near, far, [(lo + hi) / 2]])
+
+
+@pytest.mark.parametrize("node_grid", [2, 7, 32])
+def test_node_grid_changes_no_depth_or_gradient(node_grid):
+    """penetration_depth with the node grid against the brute-force reference and against
+    itself without the grid (the same kernel's older path): the grid only prunes."""
+    meshes = _cull_meshes()
+    with_grid = BatchedMeshSDF(meshes, node_grid=node_grid)
+    without = BatchedMeshSDF(meshes, node_grid=0)
+    assert with_grid.culls() and not without.culls()
+    rng = np.random.default_rng(node_grid)
+    pts = [_cull_points(np.asarray(v), rng) for v, _ in meshes]
+    s = min(len(p) for p in pts)
+    p = torch.tensor(np.stack([x[:s] for x in pts]), dtype=torch.float32, requires_grad=True)
+    index = torch.arange(len(meshes))
+    depth = with_grid.penetration_depth(p, index)
+    (g,) = torch.autograd.grad(depth.sum(), p)
+    p0 = p.detach().clone().requires_grad_(True)
+    depth0 = without.penetration_depth(p0, index)
+    (g0,) = torch.autograd.grad(depth0.sum(), p0)
+    np.testing.assert_allclose(depth.detach().numpy(), depth0.detach().numpy(), atol=1e-7)
+    np.testing.assert_allclose(g.numpy(), g0.numpy(), atol=1e-6)
+    for b, (v, f) in enumerate(meshes):
+        q = torch.tensor(np.stack(pts[b][:s]), dtype=torch.float64)
+        sd, _, _, amb, w = signed_brute(q, v, f)
+        clear = (~amb & ((w - 0.5).abs() > 0.1) & (sd.abs() > 1e-5)).numpy()
+        np.testing.assert_allclose(depth[b].detach().numpy()[clear],
+                                   torch.relu(-sd).numpy()[clear], atol=2e-6)
+        assert (sd < -1e-3).sum() > 20  # inside points of every shape are exercised
+
+
+def test_node_grid_signs_match_an_independent_inside_test():
+    """Each node's sign against trimesh's ray-based contains(), its distance against the
+    brute-force reference (trimesh's closest_point is off by microns on these meshes); nodes the
+    two sign methods dispute (sign 0) prove nothing and change no result."""
+    meshes = _cull_meshes()
+    batch = BatchedMeshSDF(meshes, node_grid=12)
+    g = batch.nodes()
+    n3 = g.resolution ** 3
+    i = torch.arange(g.resolution, dtype=torch.float64)
+    ijk = torch.stack(torch.meshgrid(i, i, i, indexing="ij"), -1).reshape(-1, 3)
+    for m, (v, f) in enumerate(meshes):
+        nodes = (g.lo[m].double() + (ijk + torch.tensor(g.offset, dtype=torch.float64))
+                 * g.step[m].double()).numpy()
+        mesh = trimesh.Trimesh(v, f, process=False)
+        dist = unsigned_brute(torch.as_tensor(nodes), v, f)[0].numpy()
+        np.testing.assert_allclose(g.distance[m * n3:(m + 1) * n3].numpy(), dist, atol=5e-8)
+        sign = g.sign[m * n3:(m + 1) * n3].numpy()
+        clear = dist > 1e-4
+        inside = mesh.contains(nodes)
+        assert (sign[clear] != 0).mean() > 0.99
+        known = clear & (sign != 0)
+        np.testing.assert_array_equal(sign[known] < 0, inside[known])
+    # a grid that trusts no node (all signs 0) must give the same depths as the full one
+    rng = np.random.default_rng(5)
+    pts = torch.tensor(np.stack([_cull_points(np.asarray(v), rng)[:300] for v, _ in meshes]),
+                       dtype=torch.float32)
+    index = torch.arange(len(meshes))
+    full = batch.penetration_depth(pts, index)
+    g.sign.zero_()
+    np.testing.assert_allclose(batch.penetration_depth(pts, index).numpy(), full.numpy(), atol=1e-7)
+
+
+def test_node_grid_rejects_bad_resolutions():
+    v, f = noisy_sphere(1)
+    for bad in (-1, 1, 2.5, True, "32"):
+        with pytest.raises(ValueError, match="node_grid"):
+            BatchedMeshSDF([(v, f)], node_grid=bad)
+    assert not BatchedMeshSDF([(v, f)], sign="winding").culls()

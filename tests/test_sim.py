@@ -344,3 +344,40 @@ def test_report_contacts_lie_on_the_object_in_its_own_frame(bottle, good):
     # CoACD parts sit up to a few mm off the true surface
     assert np.percentile(dist, 90) < 0.004
     assert np.mean(np.einsum("ij,ij->i", N, mesh.face_normals[tri]) < 0) > 0.9
+
+
+def _pushed_out(bottle, max_depenetration_velocity, steps=5, overlap=0.01):
+    """How far the solver moves the bottle out of a static wall it overlaps by ``overlap`` in
+    ``steps`` steps (the hand far away)."""
+    import sapien
+    import sapien.physx as physx
+
+    from touchgrasp.sim import SimScene
+    from touchgrasp.sim.scene import SimConfig
+
+    s = SimScene(config=SimConfig(max_depenetration_velocity=max_depenetration_velocity))
+    s.set_object(bottle)
+    s.hand.set_root_pose(np.eye(3), np.array([0.0, 0.0, 1.0]))
+    wall = physx.PhysxRigidStaticComponent()
+    half = 0.02
+    wall.attach(physx.PhysxCollisionShapeBox(np.array([half, 0.1, 0.1], np.float32), s.material))
+    e = sapien.Entity()
+    e.add_component(wall)
+    e.set_pose(sapien.Pose([BOTTLE["diameter"] / 2 + half - overlap, 0.0, 0.0]))
+    s.scene.add_entity(e)
+    for _ in range(steps):
+        s.step()
+    return float(np.linalg.norm(s.body.entity.get_pose().p)), steps * s.config.timestep
+
+
+def test_overlap_is_resolved_at_the_bounded_depenetration_speed(bottle):
+    """An object overlapping something is pushed out no faster than max_depenetration_velocity:
+    0.1 m/s moves it at most 0.1 m/s x the elapsed time, where PhysX's unbounded default
+    clears the whole 1 cm overlap at once."""
+    moved, elapsed = _pushed_out(bottle, 0.1)
+    assert 0.5 * 0.1 * elapsed < moved <= 0.1 * elapsed * 1.05 + 1e-4
+    unbounded, _ = _pushed_out(bottle, None)
+    assert unbounded > 0.008
+    from touchgrasp.sim.scene import SimConfig
+
+    assert SimConfig().max_depenetration_velocity == 1.0

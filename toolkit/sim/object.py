@@ -144,6 +144,8 @@ class SimObject:
         body.set_solver_position_iterations(int(config.solver_position_iterations))
         body.set_solver_velocity_iterations(int(config.solver_velocity_iterations))
         body.set_sleep_threshold(0.0)
+        if config.max_depenetration_velocity is not None:
+            body.set_max_depenetration_velocity(float(config.max_depenetration_velocity))
         entity = sapien.Entity()
         entity.set_name(f"object:{self.name}")
         entity.add_component(body)

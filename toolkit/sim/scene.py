@@ -46,6 +46,10 @@ class SimConfig:
     dynamic_friction: float = 0.5
     restitution: float = 0.0
     contact_offset: float = 0.002  # m: shapes closer than this generate contacts
+    # m/s at most that the solver pushes the object out of an overlap with the hand (None:
+    # PhysX's default, unbounded). The convex parts bulge a few mm out of concave regions, so
+    # fingers closing on a handle overlap them; unbounded, the solver fires the object away.
+    max_depenetration_velocity: float | None = 1.0
     # hand drives (per joint, force mode)
     stiffness: float = 20.0  # N m / rad
     damping: float = 1.0  # N m s / rad

@@ -119,6 +119,27 @@ def _feature_sign(
     return s
 
 
+@wp.func
+def _in_box(p: wp.vec3, lo: wp.vec3, hi: wp.vec3, margin: float):
+    # an interior point deeper than `margin` lies in the box shrunk by it on every side
+    return (p[0] > lo[0] + margin and p[0] < hi[0] - margin and p[1] > lo[1] + margin
+            and p[1] < hi[1] - margin and p[2] > lo[2] + margin and p[2] < hi[2] - margin)
+
+
+@wp.func
+def _node_axis(x: float, lo: float, h: float, offset: float, n: int):
+    # index of the node nearest to x along one axis (nodes at lo + (i + offset) h, i < n)
+    i = int(0)
+    if h > 0.0:
+        i = int(wp.floor((x - lo) / h - offset + 0.5))
+    return wp.clamp(i, 0, n - 1)
+
+
+# Tolerance (metres) of the node grid's bounds: far above the float32 rounding of a node's
+# distance and of |p - node| at object scale, far below any depth that matters.
+NODE_SLACK = wp.constant(1.0e-5)
+
+
 @wp.kernel
 def query_sign_feature(
     meshes: wp.array(dtype=wp.uint64),
@@ -236,6 +257,12 @@ def query_areas(
     keypoints: wp.array2d(dtype=wp.vec3),
     max_dist: float,
     rep_max_dist: float,
+    node_res: int,  # nodes per axis of each task's node grid; 0: no grid
+    node_offset: wp.vec3,
+    node_lo: wp.array(dtype=wp.vec3),  # per task: nodes at lo + (i + offset) * step
+    node_step: wp.array(dtype=wp.vec3),
+    node_base: wp.array(dtype=wp.int32),  # per area: first node in node_dist (-1: none)
+    node_dist: wp.array(dtype=float),  # unsigned distance of each node to its area
     att_distance: wp.array2d(dtype=float),
     att_closest: wp.array2d(dtype=wp.vec3),
     att_area: wp.array2d(dtype=wp.int32),
@@ -250,6 +277,10 @@ def query_areas(
     # functional areas. A min over per-area BVH queries is the distance to the union, and each
     # query is bounded by the best distance found so far, so later areas prune early. The
     # repulsion search may start from a smaller bound (the loss's β: beyond it the term is 0).
+    # With the node grid, the distance to an area is 1-Lipschitz like any distance: with u the
+    # nearest node's distance to the area and r = |p - node|, it lies in [u - r, u + r], so an
+    # area that cannot beat the best so far is skipped by one read and the others are searched
+    # within u + r (not the whole max_dist).
     b, j = wp.tid()
     t = task_index[b]
     p = keypoints[b, j]
@@ -261,12 +292,29 @@ def query_areas(
     a_rep = int(-1)
     first = area_first[t]
     last = area_first[t + 1]
+    k = int(0)
+    r = float(0.0)
+    if node_res > 0:
+        lo = node_lo[t]
+        h = node_step[t]
+        ix = _node_axis(p[0], lo[0], h[0], node_offset[0], node_res)
+        iy = _node_axis(p[1], lo[1], h[1], node_offset[1], node_res)
+        iz = _node_axis(p[2], lo[2], h[2], node_offset[2], node_res)
+        node = lo + wp.vec3((float(ix) + node_offset[0]) * h[0], (float(iy) + node_offset[1]) * h[1],
+                            (float(iz) + node_offset[2]) * h[2])
+        k = (ix * node_res + iy) * node_res + iz
+        r = wp.length(p - node)
     for a in range(first, last):
         if area_functional[a] != 0:
             attract = area_touch[a, j] != 0
             bound = best_rep
             if attract:
                 bound = best_att
+            if node_res > 0:
+                u = node_dist[node_base[a] + k]
+                if u - r > bound + NODE_SLACK:
+                    continue
+                bound = wp.min(bound, u + r + NODE_SLACK)
             q = wp.mesh_query_point_no_sign(area_meshes[a], p, bound)
             if q.result:
                 c = wp.mesh_eval_position(area_meshes[a], q.face, q.u, q.v)
@@ -363,27 +411,6 @@ def depth_sign_winding(
     p = points[b, s]
     q = wp.mesh_query_point_sign_winding_number(mesh, p, bounds[m], accuracy, threshold)
     _write_depth(b, s, mesh, p, q.result, q.sign, q.face, q.u, q.v, depth, grad)
-
-
-@wp.func
-def _in_box(p: wp.vec3, lo: wp.vec3, hi: wp.vec3, margin: float):
-    # an interior point deeper than `margin` lies in the box shrunk by it on every side
-    return (p[0] > lo[0] + margin and p[0] < hi[0] - margin and p[1] > lo[1] + margin
-            and p[1] < hi[1] - margin and p[2] > lo[2] + margin and p[2] < hi[2] - margin)
-
-
-@wp.func
-def _node_axis(x: float, lo: float, h: float, offset: float, n: int):
-    # index of the node nearest to x along one axis (nodes at lo + (i + offset) h, i < n)
-    i = int(0)
-    if h > 0.0:
-        i = int(wp.floor((x - lo) / h - offset + 0.5))
-    return wp.clamp(i, 0, n - 1)
-
-
-# Tolerance (metres) of the node grid's bounds: far above the float32 rounding of a node's
-# distance and of |p - node| at object scale, far below any depth that matters.
-NODE_SLACK = wp.constant(1.0e-5)
 
 
 @wp.kernel

@@ -22,6 +22,12 @@ from torch.autograd.function import once_differentiable
 
 from . import _runtime
 from ._geometry import mesh_arrays
+from .sdf import _NODE_OFFSET, NODE_GRID
+
+# The node grid of a task covers its mesh's box grown by this much (metres) on every side:
+# keypoints hover around the object, and outside the grid the nearest node still gives valid,
+# if looser, bounds.
+_NODE_MARGIN = 0.02
 
 
 @dataclass
@@ -133,14 +139,26 @@ class BatchedAreaSet:
             the task and area index.
         device: where the BVHs are first built; queries on another device get their own copy.
         max_dist: bound of the queries (metres); larger regions distances come back invalid.
+        node_grid: nodes per axis of each task's grid of the distances to its areas (`nodes()`),
+            with which the query skips an area that cannot beat the best distance so far by one
+            read and searches the others within a bound; results are those without it. None:
+            NODE_GRID by device (16 on CPU, 32 on CUDA); 0 turns it off.
     """
 
-    def __init__(self, tasks: Sequence, device=None, max_dist: float = 10.0) -> None:
+    def __init__(self, tasks: Sequence, device=None, max_dist: float = 10.0,
+                 node_grid: int | None = None) -> None:
         tasks = list(tasks)
         if not tasks:
             raise ValueError("BatchedAreaSet needs at least one task")
         if not max_dist > 0:
             raise ValueError(f"max_dist must be positive, got {max_dist}")
+        if node_grid is not None and (
+                isinstance(node_grid, bool) or not isinstance(node_grid, (int, np.integer))
+                or node_grid < 0 or node_grid == 1):
+            raise ValueError(f"node_grid must be None (by device), 0 (off) or an int >= 2, got "
+                             f"{node_grid!r}")
+        self.node_grid = None if node_grid is None else int(node_grid)
+        self._nodes: dict[torch.device, dict] = {}
         self._tasks = [_task_arrays(i, t) for i, t in enumerate(tasks)]
         parts = {t[2].shape[1] for t in self._tasks}
         if len(parts) != 1:
@@ -197,6 +215,65 @@ class BatchedAreaSet:
             wp.synchronize_device(wdev)
             self._per_device[device] = entry
         return entry
+
+    def nodes(self, device: "str | torch.device | None" = None) -> dict | None:
+        """The node grid on `device` (built once, cached), None when node_grid is 0.
+
+        Per task, n^3 nodes at lo + ((i, j, k) + offset) * step over its mesh's box grown by
+        2 cm; per functional area, the exact unsigned distance of each of its task's nodes to
+        the area's faces ("dist", from base[area]; base -1 for areas never queried).
+        """
+        device = _runtime.torch_device(device if device is not None else self.device)
+        n = NODE_GRID[device.type] if self.node_grid is None else self.node_grid
+        if n == 0:
+            return None
+        cached = self._nodes.get(device)
+        if cached is not None:
+            return cached
+        e = self._ensure(device)
+        offset = torch.tensor(_NODE_OFFSET, dtype=torch.float64)
+        i = torch.arange(n, dtype=torch.float64)
+        ijk = torch.stack(torch.meshgrid(i, i, i, indexing="ij"), -1).reshape(-1, 3) + offset
+        los, steps, pts, index, base = [], [], [], [], []
+        count = 0
+        for t, (v, _faces_of, _masks, functional) in enumerate(self._tasks):
+            lo = torch.as_tensor(v.min(0), dtype=torch.float64) - _NODE_MARGIN
+            step = (torch.as_tensor(v.max(0), dtype=torch.float64) + _NODE_MARGIN - lo) / n
+            los.append(lo)
+            steps.append(step)
+            grid = lo + ijk * step
+            for a in range(len(functional)):
+                if not functional[a]:
+                    base.append(-1)
+                    continue
+                base.append(count)
+                count += n ** 3
+                pts.append(grid)
+                index.append(torch.full((n ** 3,), int(self._first[t]) + a, dtype=torch.int32))
+        dist = torch.zeros(max(count, 1), dtype=torch.float32, device=device)
+        if count:
+            wp = _runtime.warp()
+            a_ = _runtime.as_wp
+            p = torch.cat(pts).to(device=device, dtype=torch.float32).contiguous()
+            idx = torch.cat(index).to(device)
+            m = p.shape[0]
+            scratch = [torch.empty(m, 3, dtype=torch.float32, device=device) for _ in range(3)]
+            ints = [torch.empty(m, dtype=torch.int32, device=device) for _ in range(2)]
+            _runtime.launch(
+                _runtime.wp_kernels().query_unsigned, m,
+                [e["meshes"], a_(idx, wp.int32), a_(p, wp.vec3), self.max_dist, a_(dist),
+                 a_(scratch[0], wp.vec3), a_(scratch[1], wp.vec3), a_(ints[0], wp.int32),
+                 a_(ints[1], wp.int32), a_(scratch[2], wp.vec3)], device)
+        cached = {
+            "resolution": n,
+            "offset": tuple(float(x) for x in offset),
+            "lo": torch.stack(los).to(device=device, dtype=torch.float32).contiguous(),
+            "step": torch.stack(steps).to(device=device, dtype=torch.float32).contiguous(),
+            "base": torch.tensor(base, dtype=torch.int32, device=device),
+            "dist": dist,
+        }
+        self._nodes[device] = cached
+        return cached
 
     def query(self, keypoints: torch.Tensor, task_index: "torch.Tensor | int", *,
               repulsion_max_dist: float | None = None) -> AreaDistances:
@@ -260,12 +337,20 @@ class BatchedAreaSet:
         if b:
             wp = _runtime.warp()
             a = _runtime.as_wp
+            g = self.nodes(device)
+            if g is None:
+                one = torch.zeros(1, 3, **f32)
+                grid = [0, wp.vec3(0.0, 0.0, 0.0), a(one, wp.vec3), a(one, wp.vec3),
+                        a(torch.zeros(1, **i32), wp.int32), a(torch.zeros(1, **f32))]
+            else:
+                grid = [g["resolution"], wp.vec3(*g["offset"]), a(g["lo"], wp.vec3),
+                        a(g["step"], wp.vec3), a(g["base"], wp.int32), a(g["dist"])]
             _runtime.launch(
                 _runtime.wp_kernels().query_areas,
                 (b, p),
                 [e["meshes"], e["first"], e["touch"], e["functional"], a(task_index, wp.int32),
-                 a(keypoints, wp.vec3), self.max_dist, float(rep_max_dist),
-                 a(att_d), a(att_c, wp.vec3), a(att_a, wp.int32), a(att_g, wp.vec3),
+                 a(keypoints, wp.vec3), self.max_dist, float(rep_max_dist)] + grid +
+                [a(att_d), a(att_c, wp.vec3), a(att_a, wp.int32), a(att_g, wp.vec3),
                  a(rep_d), a(rep_c, wp.vec3), a(rep_a, wp.int32), a(rep_g, wp.vec3)],
                 device,
             )
@@ -277,10 +362,10 @@ class AreaSet:
     touch_masks)`; `query(keypoints [B,P,3])` -> AreaDistances (see BatchedAreaSet)."""
 
     def __init__(self, vertices, faces, area_faces, touch_masks, functional=None, device=None,
-                 max_dist: float = 10.0) -> None:
+                 max_dist: float = 10.0, node_grid: int | None = None) -> None:
         self._batch = BatchedAreaSet(
             [TaskAreas(vertices, faces, area_faces, touch_masks, functional)],
-            device=device, max_dist=max_dist,
+            device=device, max_dist=max_dist, node_grid=node_grid,
         )
 
     @property

@@ -229,3 +229,69 @@ def test_cuda_matches_brute_force():
     np.testing.assert_allclose(d.repulsion.detach().cpu().numpy()[okr.numpy()],
                                rr.detach().numpy()[okr.numpy()], atol=2e-6)
     np.testing.assert_allclose(g.cpu().numpy(), g_ref.numpy(), atol=1e-4)
+
+
+@pytest.mark.parametrize("node_grid", [2, 6, 32])
+def test_node_grid_changes_no_distance(node_grid):
+    """The area query with the node grid (areas skipped by their nodes' bounds, searches cut to
+    them) against brute force and against the query without the grid, on keypoints near the
+    surface, in the grid and far outside it (the nearest node then gives loose bounds), with
+    a repulsion bound as the loss passes it, in a batch of tasks of different sizes."""
+    tasks, refs = [], []
+    for t, (sub, n_areas, rad) in enumerate([(1, 3, 0.03), (3, 5, 0.06), (2, 4, 0.04)]):
+        v, f, areas = object_with_areas(sub, rad, n_areas, seed=t)
+        masks = random_masks(n_areas, seed=20 + t)
+        tasks.append(TaskAreas(v, f, areas, masks))
+        refs.append((v, f, areas, masks))
+    grid = BatchedAreaSet(tasks, node_grid=node_grid)
+    plain = BatchedAreaSet(tasks, node_grid=0)
+    assert grid.nodes()["resolution"] == node_grid and plain.nodes() is None
+    rng = np.random.default_rng(node_grid)
+    b = 12
+    task_index = torch.tensor(rng.integers(0, 3, size=b))
+    kp = keypoints_near(np.full((1, 3), 0.05), b, seed=4)
+    kp[:2] *= 6.0  # far outside every grid
+    kp = torch.tensor(kp, dtype=torch.float32, requires_grad=True)
+    for beta in (None, 0.01):
+        d = grid.query(kp, task_index, repulsion_max_dist=beta)
+        d0 = plain.query(kp, task_index, repulsion_max_dist=beta)
+        for name in ("attraction", "repulsion", "attraction_closest", "repulsion_closest"):
+            np.testing.assert_allclose(getattr(d, name).detach().numpy(),
+                                       getattr(d0, name).detach().numpy(), atol=1e-7)
+        for name in ("attraction_valid", "repulsion_valid", "attraction_area", "repulsion_area"):
+            assert torch.equal(getattr(d, name), getattr(d0, name))
+    d = grid.query(kp, task_index)
+    (g,) = torch.autograd.grad((d.attraction * d.attraction_valid).sum()
+                               + (d.repulsion * d.repulsion_valid).sum(), kp)
+    for t, (v, f, areas, masks) in enumerate(refs):
+        sel = task_index == t
+        if not sel.any():
+            continue
+        q = kp.detach()[sel].double().requires_grad_(True)
+        ra, oka, rr, okr, _ = brute_regions(q, v, f, areas, masks, masks.any(1))
+        np.testing.assert_allclose(d.attraction[sel][oka].detach().numpy(),
+                                   ra[oka].detach().numpy(), atol=2e-6)
+        np.testing.assert_allclose(d.repulsion[sel][okr].detach().numpy(),
+                                   rr[okr].detach().numpy(), atol=2e-6)
+        (g_ref,) = torch.autograd.grad((ra * oka).sum() + (rr * okr).sum(), q)
+        np.testing.assert_allclose(g[sel].numpy(), g_ref.numpy(), atol=1e-4)
+
+
+def test_node_grid_distances_are_the_areas_distances():
+    v, f, areas = object_with_areas(2, 0.05, 3, seed=0)
+    masks = random_masks(3, seed=30)
+    aset = BatchedAreaSet([TaskAreas(v, f, areas, masks)], node_grid=5)
+    g = aset.nodes()
+    n = g["resolution"]
+    i = torch.arange(n, dtype=torch.float64)
+    ijk = torch.stack(torch.meshgrid(i, i, i, indexing="ij"), -1).reshape(-1, 3)
+    nodes = g["lo"][0].double() + (ijk + torch.tensor(g["offset"], dtype=torch.float64)) * g["step"][0].double()
+    for a in range(3):
+        if not masks[a].any():
+            assert int(g["base"][a]) == -1
+            continue
+        ref = unsigned_brute(nodes, v, f, face_subset=areas[a])[0].numpy()
+        base = int(g["base"][a])
+        np.testing.assert_allclose(g["dist"][base:base + n ** 3].numpy(), ref, atol=5e-8)
+    with pytest.raises(ValueError, match="node_grid"):
+        BatchedAreaSet([TaskAreas(v, f, areas, masks)], node_grid=1)

@@ -311,10 +311,9 @@ class BatchedMeshSDF:
         """The coarse grid of each mesh's signed distance on `device` (built once, cached).
 
         node_grid nodes per axis over each mesh's bounding box (NODE_GRID by device when
-        None, 24 when node_grid is 0), exact
-        distances from this field's query. Each node's sign is checked against the winding
-        number for sign "normal" (the culling must not trust a sign the two methods dispute:
-        such nodes get sign 0 and prove nothing).
+        None, 24 when node_grid is 0), exact distances from this field's query. Each node's
+        sign is checked against the winding number for sign "normal" (the culling must not
+        trust a sign the two methods dispute: such nodes get sign 0 and prove nothing).
         """
         device = _runtime.torch_device(device if device is not None else self.device)
         cached = self._nodes.get(device)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -480,3 +481,19 @@ def test_contact_term_matches_trimesh_distances_of_the_asked_parts(objects):
             d = trimesh.proximity.closest_point(mesh, cp)[1]
             want = sum(d[part == j].min() for j in range(16) if asked[j])
             assert float(got[b, k]) == pytest.approx(want, rel=1e-4, abs=2e-5)
+
+
+def test_annotation_file_of_a_source(tmp_path):
+    """Grasp sets written by the evaluation name the object's file: found in the bundled
+    dataset, in a folder, and through a cloud bundle's recorded source; "" otherwise."""
+    from touchgrasp import dataset
+    from touchgrasp.models.data import annotation_file
+
+    path = Path(annotation_file("bundled", "bottle_000"))
+    assert path.is_file() and dataset.load(path).name == "bottle_000"
+    assert annotation_file(path.parent.parent, "bottle_000") == str(path)
+    np.savez(tmp_path / "clouds.npz", format=np.asarray("x"), source=np.asarray("bundled"))
+    assert annotation_file(tmp_path / "clouds.npz", "bottle_000") == str(path)
+    assert annotation_file("bundled", "no_such_object") == ""
+    assert annotation_file(tmp_path / "missing.npz", "bottle_000") == ""
+    assert annotation_file(tmp_path, "bottle_000") == ""

@@ -223,6 +223,25 @@ def _bundled_root() -> Path:
     return Path(pkg.__file__).resolve().parent
 
 
+def annotation_file(source, name: str) -> str:
+    """The annotation file of object ``name`` in a data source: ``bundled``, a folder of
+    annotation USD files, or a cloud bundle (.npz), which names the source it was built from.
+    "" when none is found (a grasp set then needs ``touchgrasp evaluate --objects``)."""
+    src = str(source)
+    if src.endswith(".npz"):
+        try:
+            with np.load(src, allow_pickle=False) as z:
+                src = str(z["source"])
+        except Exception:  # no such bundle, or not ours: nothing to point at
+            return ""
+    root = _bundled_root() if src == "bundled" else Path(src)
+    if not root.is_dir():
+        return ""
+    from touchgrasp import dataset
+
+    return next((str(p) for p in dataset.find_annotations(root) if p.stem == name), "")
+
+
 def _split_file(root: Path) -> Path | None:
     for cand in (root / "split.json", root / "data" / "split.json"):
         if cand.is_file():

@@ -193,7 +193,8 @@ def evaluate_grasp(
                 top.setdefault(k, []).append(np.asarray(v)[:1])
             if grasps_out is not None:
                 _write_item_grasps(grasps_out, ds, ii, q[b], R[b], T[b], m, overwrite, "network" + ("+seg" if seg is not None else "")
-                                   + (f"+refine{refine_steps}" if refine_steps else ""), seed)
+                                   + (f"+refine{refine_steps}" if refine_steps else ""), seed,
+                                   "" if annotations is not None else cfg["data"]["source"])
             div.append(diversity(q[b].cpu(), R[b].cpu(), T[b].cpu()))
             item += 1
     summary = summarise(per)
@@ -214,15 +215,20 @@ def _item_grasps_path(folder, name: str, task: str) -> Path:
     return Path(folder) / f"{name}__{task}.npz"
 
 
-def _write_item_grasps(folder, ds, item: int, q, R, T, metrics: dict, overwrite: bool, method: str, seed: int) -> None:
+def _write_item_grasps(folder, ds, item: int, q, R, T, metrics: dict, overwrite: bool, method: str, seed: int,
+                       source="") -> None:
+    """One item's grasps as a grasp set; it names the object's annotation file when the data
+    ``source`` has one, so that ``touchgrasp evaluate`` finds the object with no flags."""
     from touchgrasp.grasps import GraspSet
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
+    from touchgrasp.models.data import annotation_file
 
     bi, task = ds.items[item]
     ann = ds.banks[bi].annotation
     codes = ann.tasks[task].codes
     gs = GraspSet(
         object=ann.name, task=task, code=max(codes, key=lambda c: bin(int(c)).count("1")),
+        annotation=annotation_file(source, ann.name) if source else "",
         joint_names=list(FINGER_JOINT_NAMES), q=q.cpu().numpy(), R=R.cpu().numpy(), T=T.cpu().numpy(),
         method=method, seed=seed, metrics={k: np.asarray(v, dtype=np.float64) for k, v in metrics.items()},
     )

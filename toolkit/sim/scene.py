@@ -58,7 +58,7 @@ class SimConfig:
     wrist_damping: float = 10.0
     # object
     density: float = 500.0  # kg / m^3 when the annotation states no mass
-    coacd_threshold: float = 0.05  # CoACD concavity threshold
+    coacd_threshold: float = 0.02  # CoACD concavity threshold (0.05 left parts 2-4 mm proud of a drill handle)
     coacd_max_convex_hull: int = 32
     coacd_max_ch_vertex: int = 64
     coacd_preprocess: str = "auto"

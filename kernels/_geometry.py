@@ -35,6 +35,34 @@ def query_points(points: torch.Tensor, what: str) -> torch.Tensor:
     return points.to(torch.float32).contiguous()
 
 
+def _welded(vertices: np.ndarray) -> np.ndarray:
+    """Index of each vertex's position class: vertices closer than 1e-7 of the box diagonal are one."""
+    v = vertices.astype(np.float64)
+    span = float(np.linalg.norm(v.max(0) - v.min(0))) or 1.0
+    _, weld = np.unique(np.round(v / (1e-7 * span)).astype(np.int64), axis=0, return_inverse=True)
+    return weld.reshape(-1)
+
+
+def is_closed_outward(vertices: np.ndarray, faces: np.ndarray) -> bool:
+    """Whether a mesh bounds a volume with outward faces: after welding, every directed edge
+    appears once and its reverse once (closed, consistently oriented), and the enclosed volume
+    is positive. Only then is the pseudo-normal sign exact and the signed distance 1-Lipschitz."""
+    wf = _welded(vertices)[faces.astype(np.int64)]
+    edges = np.concatenate([wf[:, [0, 1]], wf[:, [1, 2]], wf[:, [2, 0]]])
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    if len(edges) == 0:
+        return False
+    directed, counts = np.unique(edges, axis=0, return_counts=True)
+    if np.any(counts != 1):
+        return False
+    key = lambda e: e[:, 0] * (int(wf.max()) + 1) + e[:, 1]  # noqa: E731
+    if not np.array_equal(np.sort(key(directed)), np.sort(key(directed[:, ::-1]))):
+        return False
+    c = vertices.astype(np.float64)[faces.astype(np.int64)]
+    volume = np.einsum("ij,ij->i", c[:, 0], np.cross(c[:, 1], c[:, 2])).sum() / 6.0
+    return bool(volume > 0)
+
+
 def feature_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Angle-weighted pseudo-normals of a mesh's vertices [V,3] and face edges [F,3,3].
 
@@ -45,10 +73,7 @@ def feature_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray
     """
     v = vertices.astype(np.float64)
     f = faces.astype(np.int64)
-    span = float(np.linalg.norm(v.max(0) - v.min(0))) or 1.0
-    _, weld = np.unique(np.round(v / (1e-7 * span)).astype(np.int64), axis=0,
-                        return_inverse=True)
-    weld = weld.reshape(-1)
+    weld = _welded(vertices)
     wf = weld[f]
     corners = v[f]  # [F,3,3]
     n = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])

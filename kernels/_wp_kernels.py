@@ -427,6 +427,7 @@ def depth_sign_feature(
     edge_normals: wp.array(dtype=wp.vec3),
     node_res: int,  # nodes per axis of the node grid; 0: no grid
     node_offset: wp.vec3,  # nodes at lo + (i + offset) * step on each axis
+    node_closed: wp.array(dtype=wp.int32),  # per mesh: 1 where the grid may be used
     node_step: wp.array(dtype=wp.vec3),  # per mesh
     node_base: wp.array(dtype=wp.int32),  # per mesh: first node in node_dist / node_sign
     node_dist: wp.array(dtype=float),  # unsigned distance at each node
@@ -441,8 +442,8 @@ def depth_sign_feature(
     bound = bounds[m]
     lo = box_lo[m]
     hi = box_hi[m]
-    if node_res > 0:
-        # The signed distance is 1-Lipschitz: with u and sg the nearest node's distance and
+    if node_res > 0 and node_closed[m] != 0:
+        # On a closed, outward mesh the signed distance is 1-Lipschitz: with u and sg the nearest node's distance and
         # sign and r = |p - node|, sdf(p) >= u - r at an outside node, sdf(p) <= r - u at an
         # inside one, and |sdf(p)| <= u + r anywhere. So a point outside the box, or farther
         # from an outside node than the node is from the surface, is outside with one read;

@@ -22,7 +22,7 @@ from torch.autograd.function import once_differentiable
 
 from . import _runtime
 from ._geometry import mesh_arrays
-from .sdf import _NODE_OFFSET, NODE_GRID
+from .sdf import _NODE_OFFSET, check_node_grid, node_axes, node_resolution
 
 # The node grid of a task covers its mesh's box grown by this much (metres) on every side:
 # keypoints hover around the object, and outside the grid the nearest node still gives valid,
@@ -43,6 +43,18 @@ class TaskAreas:
     area_faces: Sequence[object]
     touch_masks: object
     functional: object = None
+
+
+@dataclass
+class AreaNodeGrid:
+    """Distances of each task's grid nodes to each of its functional areas (one device)."""
+
+    resolution: int
+    offset: tuple[float, float, float]
+    lo: torch.Tensor  # [T,3] per task
+    step: torch.Tensor  # [T,3]
+    base: torch.Tensor  # [A] int32 per area: first node in distance, -1 for areas never queried
+    distance: torch.Tensor  # [sum over functional areas of n^3] float32, unsigned
 
 
 @dataclass
@@ -152,13 +164,8 @@ class BatchedAreaSet:
             raise ValueError("BatchedAreaSet needs at least one task")
         if not max_dist > 0:
             raise ValueError(f"max_dist must be positive, got {max_dist}")
-        if node_grid is not None and (
-                isinstance(node_grid, bool) or not isinstance(node_grid, (int, np.integer))
-                or node_grid < 0 or node_grid == 1):
-            raise ValueError(f"node_grid must be None (by device), 0 (off) or an int >= 2, got "
-                             f"{node_grid!r}")
-        self.node_grid = None if node_grid is None else int(node_grid)
-        self._nodes: dict[torch.device, dict] = {}
+        self.node_grid = check_node_grid(node_grid)
+        self._nodes: dict[torch.device, AreaNodeGrid] = {}
         self._tasks = [_task_arrays(i, t) for i, t in enumerate(tasks)]
         parts = {t[2].shape[1] for t in self._tasks}
         if len(parts) != 1:
@@ -216,62 +223,59 @@ class BatchedAreaSet:
             self._per_device[device] = entry
         return entry
 
-    def nodes(self, device: "str | torch.device | None" = None) -> dict | None:
-        """The node grid on `device` (built once, cached), None when node_grid is 0.
+    def nodes(self, device: "str | torch.device | None" = None) -> "AreaNodeGrid | None":
+        """The node grid on `device` (built once, cached), None when its resolution is 0.
 
         Per task, n^3 nodes at lo + ((i, j, k) + offset) * step over its mesh's box grown by
         2 cm; per functional area, the exact unsigned distance of each of its task's nodes to
-        the area's faces ("dist", from base[area]; base -1 for areas never queried).
+        the area's faces (from base[area]; base -1 for areas never queried).
         """
         device = _runtime.torch_device(device if device is not None else self.device)
-        n = NODE_GRID[device.type] if self.node_grid is None else self.node_grid
+        n = node_resolution(self.node_grid, device)
         if n == 0:
             return None
         cached = self._nodes.get(device)
         if cached is not None:
             return cached
         e = self._ensure(device)
-        offset = torch.tensor(_NODE_OFFSET, dtype=torch.float64)
-        i = torch.arange(n, dtype=torch.float64)
-        ijk = torch.stack(torch.meshgrid(i, i, i, indexing="ij"), -1).reshape(-1, 3) + offset
-        los, steps, pts, index, base = [], [], [], [], []
-        count = 0
+        wp = _runtime.warp()
+        a_ = _runtime.as_wp
+        los, steps, base = [], [], []
+        count = sum(int(f.sum()) for *_, f in self._tasks) * n ** 3
+        dist = torch.zeros(max(count, 1), dtype=torch.float32, device=device)
+        # one launch per functional area over its task's nodes: the transient buffers stay
+        # one task's size (n^3 points), however many areas the set holds
+        m = n ** 3
+        scratch = [torch.empty(m, 3, dtype=torch.float32, device=device) for _ in range(3)]
+        ints = [torch.empty(m, dtype=torch.int32, device=device) for _ in range(2)]
+        start = 0
         for t, (v, _faces_of, _masks, functional) in enumerate(self._tasks):
             lo = torch.as_tensor(v.min(0), dtype=torch.float64) - _NODE_MARGIN
             step = (torch.as_tensor(v.max(0), dtype=torch.float64) + _NODE_MARGIN - lo) / n
             los.append(lo)
             steps.append(step)
-            grid = lo + ijk * step
+            pts = node_axes(lo, step, n).to(device=device, dtype=torch.float32).contiguous()
             for a in range(len(functional)):
                 if not functional[a]:
                     base.append(-1)
                     continue
-                base.append(count)
-                count += n ** 3
-                pts.append(grid)
-                index.append(torch.full((n ** 3,), int(self._first[t]) + a, dtype=torch.int32))
-        dist = torch.zeros(max(count, 1), dtype=torch.float32, device=device)
-        if count:
-            wp = _runtime.warp()
-            a_ = _runtime.as_wp
-            p = torch.cat(pts).to(device=device, dtype=torch.float32).contiguous()
-            idx = torch.cat(index).to(device)
-            m = p.shape[0]
-            scratch = [torch.empty(m, 3, dtype=torch.float32, device=device) for _ in range(3)]
-            ints = [torch.empty(m, dtype=torch.int32, device=device) for _ in range(2)]
-            _runtime.launch(
-                _runtime.wp_kernels().query_unsigned, m,
-                [e["meshes"], a_(idx, wp.int32), a_(p, wp.vec3), self.max_dist, a_(dist),
-                 a_(scratch[0], wp.vec3), a_(scratch[1], wp.vec3), a_(ints[0], wp.int32),
-                 a_(ints[1], wp.int32), a_(scratch[2], wp.vec3)], device)
-        cached = {
-            "resolution": n,
-            "offset": tuple(float(x) for x in offset),
-            "lo": torch.stack(los).to(device=device, dtype=torch.float32).contiguous(),
-            "step": torch.stack(steps).to(device=device, dtype=torch.float32).contiguous(),
-            "base": torch.tensor(base, dtype=torch.int32, device=device),
-            "dist": dist,
-        }
+                base.append(start)
+                idx = torch.full((m,), int(self._first[t]) + a, dtype=torch.int32, device=device)
+                _runtime.launch(
+                    _runtime.wp_kernels().query_unsigned, m,
+                    [e["meshes"], a_(idx, wp.int32), a_(pts, wp.vec3), self.max_dist,
+                     a_(dist[start:start + m]), a_(scratch[0], wp.vec3), a_(scratch[1], wp.vec3),
+                     a_(ints[0], wp.int32), a_(ints[1], wp.int32), a_(scratch[2], wp.vec3)],
+                    device)
+                start += m
+        cached = AreaNodeGrid(
+            resolution=n,
+            offset=tuple(float(x) for x in _NODE_OFFSET),
+            lo=torch.stack(los).to(device=device, dtype=torch.float32).contiguous(),
+            step=torch.stack(steps).to(device=device, dtype=torch.float32).contiguous(),
+            base=torch.tensor(base, dtype=torch.int32, device=device),
+            distance=dist,
+        )
         self._nodes[device] = cached
         return cached
 
@@ -343,8 +347,8 @@ class BatchedAreaSet:
                 grid = [0, wp.vec3(0.0, 0.0, 0.0), a(one, wp.vec3), a(one, wp.vec3),
                         a(torch.zeros(1, **i32), wp.int32), a(torch.zeros(1, **f32))]
             else:
-                grid = [g["resolution"], wp.vec3(*g["offset"]), a(g["lo"], wp.vec3),
-                        a(g["step"], wp.vec3), a(g["base"], wp.int32), a(g["dist"])]
+                grid = [g.resolution, wp.vec3(*g.offset), a(g.lo, wp.vec3), a(g.step, wp.vec3),
+                        a(g.base, wp.int32), a(g.distance)]
             _runtime.launch(
                 _runtime.wp_kernels().query_areas,
                 (b, p),

@@ -15,7 +15,7 @@ import torch
 from torch.autograd.function import once_differentiable
 
 from . import _runtime
-from ._geometry import feature_normals, mesh_arrays, query_points
+from ._geometry import feature_normals, is_closed_outward, mesh_arrays, query_points
 
 SIGN_METHODS = ("normal", "winding", "none", "warp_normal")
 
@@ -84,6 +84,29 @@ _INNER_GRID = 24
 _NODE_OFFSET = (0.4142136, 0.4472136, 0.5527864)
 
 
+def check_node_grid(node_grid) -> "int | None":
+    """The node_grid argument of the mesh classes: None (by device), 0 (off) or an int >= 2."""
+    if node_grid is None:
+        return None
+    if isinstance(node_grid, bool) or not isinstance(node_grid, (int, np.integer)) or \
+            node_grid < 0 or node_grid == 1:
+        raise ValueError(f"node_grid must be None (by device), 0 (off) or an int >= 2, got "
+                         f"{node_grid!r}")
+    return int(node_grid)
+
+
+def node_resolution(node_grid: "int | None", device: torch.device) -> int:
+    """Nodes per axis on `device` for a node_grid argument (0: no grid)."""
+    return NODE_GRID.get(device.type, NODE_GRID["cuda"]) if node_grid is None else node_grid
+
+
+def node_axes(lo: torch.Tensor, step: torch.Tensor, n: int) -> torch.Tensor:
+    """[n^3,3] positions (float64) of the nodes lo + ((i, j, k) + offset) * step, i slowest."""
+    i = torch.arange(n, dtype=torch.float64)
+    ijk = torch.stack(torch.meshgrid(i, i, i, indexing="ij"), -1).reshape(-1, 3)
+    return lo.double() + (ijk + torch.tensor(_NODE_OFFSET, dtype=torch.float64)) * step.double()
+
+
 @dataclass
 class NodeGrid:
     """Signed distance of each mesh at the nodes of a grid over its bounding box (one device).
@@ -91,7 +114,9 @@ class NodeGrid:
     Node (i, j, k) of mesh m lies at lo[m] + ((i, j, k) + offset) * step[m]; its unsigned
     distance is distance[base[m] + (i * n + j) * n + k] and its sign +1 (outside), -1 (inside)
     or 0 where the pseudo-normal sign and the winding number disagree (then it proves nothing).
-    reach[m] bounds the distance from any point of the box to its nearest node.
+    reach[m] bounds the distance from any point of the box to its nearest node. The
+    penetration query uses the grid only for meshes with closed[m] (closed, outward faces:
+    there the signed distance is 1-Lipschitz and the pseudo-normal sign exact).
     """
 
     resolution: int
@@ -102,6 +127,7 @@ class NodeGrid:
     distance: torch.Tensor  # [M * n^3] float32
     sign: torch.Tensor  # [M * n^3] int32
     reach: torch.Tensor  # [M] float32
+    closed: torch.Tensor  # [M] int32: 1 where the mesh is closed and outward (the grid is used)
 
 
 class BatchedMeshSDF:
@@ -123,9 +149,9 @@ class BatchedMeshSDF:
         winding_accuracy, winding_threshold: fast-winding-number accuracy (2.0 = Warp's default)
             and the winding number above which a point counts as inside.
         node_grid: nodes per axis of each mesh's coarse signed-distance grid (`nodes()`), with
-            which `penetration_depth` (sign "normal") proves most samples outside by one read
-            and bounds the search of the rest; results are those without it. None: NODE_GRID
-            by device (16 on CPU, 32 on CUDA); 0 turns the culling off.
+            which `penetration_depth` (sign "normal", meshes closed with outward faces) proves
+            most samples outside by one read and bounds the search of the rest; results are
+            those without it. None: NODE_GRID by device (16 on CPU, 32 on CUDA); 0: off.
     """
 
     def __init__(
@@ -144,11 +170,7 @@ class BatchedMeshSDF:
             raise ValueError(f"sign must be one of {SIGN_METHODS}, got {sign!r}")
         if not max_dist > 0:
             raise ValueError(f"max_dist must be positive, got {max_dist}")
-        if node_grid is not None and (
-                isinstance(node_grid, bool) or not isinstance(node_grid, (int, np.integer))
-                or node_grid < 0 or node_grid == 1):
-            raise ValueError(f"node_grid must be None (by device), 0 (off) or an int >= 2, got "
-                             f"{node_grid!r}")
+        node_grid = check_node_grid(node_grid)
         meshes = list(meshes)
         if not meshes:
             raise ValueError("BatchedMeshSDF needs at least one mesh")
@@ -160,7 +182,11 @@ class BatchedMeshSDF:
         self.epsilon = float(epsilon)
         self.winding_accuracy = float(winding_accuracy)
         self.winding_threshold = float(winding_threshold)
-        self.node_grid = None if node_grid is None else int(node_grid)
+        self.node_grid = node_grid
+        # open, inverted or non-manifold meshes keep the path without the grid (same results
+        # as before it; the pseudo-normal sign is not exact there anyway)
+        self._closed = ([is_closed_outward(v, f) for v, f in self._arrays] if sign == "normal"
+                        else [False] * len(self._arrays))
         self.device = _runtime.torch_device(device)
         self._per_device: dict[torch.device, tuple] = {}
         self._inner: dict[torch.device, torch.Tensor] = {}
@@ -256,7 +282,9 @@ class BatchedMeshSDF:
         The lean form of `query` for the penetration loss: [B,S] depth, differentiable, zero
         outside and for points with no face within max_dist. The search radius is also capped
         at each mesh's `inner_bound`, which changes no result (no interior point is deeper)
-        and prunes the query for points far outside. Needs a signed method.
+        and prunes the query for points far outside; with sign "normal" the node grid
+        (`nodes()`) proves most samples outside by one read and bounds the search of the rest
+        on closed, outward meshes (again no result changes). Needs a signed method.
         """
         if self.sign == "none":
             raise ValueError("penetration_depth needs a signed BatchedMeshSDF (sign 'normal' or "
@@ -289,6 +317,7 @@ class BatchedMeshSDF:
         Signed distance is 1-Lipschitz, so a point inside lies at most `reach` (the farthest a
         point of the box can be from its nearest node) deeper than that node: the deepest node
         plus the reach bounds every interior depth. `penetration_depth` searches no farther.
+        With sign "normal", meshes that are not closed with outward faces get no bound (inf).
         """
         device = _runtime.torch_device(device if device is not None else self.device)
         cached = self._inner.get(device)
@@ -300,12 +329,19 @@ class BatchedMeshSDF:
             deepest = depth.reshape(self.num_meshes, n3).amax(1)
             # + 1 % and 0.1 mm: float32 rounding of the nodes and the query must not cut it
             cached = deepest + g.reach * 1.01 + 1e-4
+            if self.sign == "normal":
+                # an open or inverted mesh has no interior that the pseudo-normal sign and the
+                # Lipschitz bound would agree on: no bound there (max_dist alone)
+                closed = torch.tensor(self._closed, dtype=torch.bool, device=device)
+                cached = torch.where(closed, cached, torch.full_like(cached, float("inf")))
             self._inner[device] = cached
         return cached
 
-    def culls(self) -> bool:
-        """Whether `penetration_depth` uses the node grid (sign "normal", node_grid not 0)."""
-        return self.sign == "normal" and self.node_grid != 0
+    def uses_node_grid(self, device: "str | torch.device | None" = None) -> bool:
+        """Whether `penetration_depth` on `device` uses the node grid: sign "normal" and a
+        resolution > 0 there (and then only for the meshes that are closed and outward)."""
+        device = _runtime.torch_device(device if device is not None else self.device)
+        return self.sign == "normal" and node_resolution(self.node_grid, device) > 0
 
     def nodes(self, device: "str | torch.device | None" = None) -> NodeGrid:
         """The coarse grid of each mesh's signed distance on `device` (built once, cached).
@@ -319,16 +355,14 @@ class BatchedMeshSDF:
         cached = self._nodes.get(device)
         if cached is not None:
             return cached
-        n = (NODE_GRID[device.type] if self.node_grid is None
-             else self.node_grid or _INNER_GRID)
+        culls = self.uses_node_grid(device)
+        n = node_resolution(self.node_grid, device) if culls else _INNER_GRID
         offset = torch.tensor(_NODE_OFFSET, dtype=torch.float64)
         lo_np = np.stack([v.min(0) for v, _ in self._arrays]).astype(np.float64)
         hi_np = np.stack([v.max(0) for v, _ in self._arrays]).astype(np.float64)
         lo = torch.as_tensor(lo_np)
         step = torch.as_tensor((hi_np - lo_np) / n)
-        i = torch.arange(n, dtype=torch.float64)
-        ijk = torch.stack(torch.meshgrid(i, i, i, indexing="ij"), -1).reshape(-1, 3)
-        pts = lo[:, None, :] + (ijk[None] + offset) * step[:, None, :]  # [M, n^3, 3]
+        pts = torch.stack([node_axes(lo[m], step[m], n) for m in range(len(lo))])  # [M, n^3, 3]
         # the farthest a point of the box lies from its nearest node, per axis: half a step
         # inside, `offset` (or 1 - offset) steps at the box's faces
         per_axis = torch.maximum(torch.maximum(offset, 1.0 - offset), torch.tensor(0.5))
@@ -340,7 +374,7 @@ class BatchedMeshSDF:
         with torch.no_grad():
             d = self.query(flat, index, max_dist=radius, signed=self.sign != "none").distance
             sign = torch.where(d < 0, -1, 1).to(torch.int32)
-            if self.sign == "normal":
+            if culls:
                 sign = torch.where(sign == self._winding_sign(flat, index, radius), sign,
                                    torch.zeros_like(sign))
             elif self.sign == "none":
@@ -352,6 +386,8 @@ class BatchedMeshSDF:
             base=torch.arange(0, m * n ** 3, n ** 3, dtype=torch.int32, device=device),
             distance=d.abs().contiguous(), sign=sign.contiguous(),
             reach=reach.to(device=device, dtype=torch.float32),
+            closed=torch.tensor([int(c and culls) for c in self._closed], dtype=torch.int32,
+                                device=device),
         )
         self._nodes[device] = cached
         return cached
@@ -417,16 +453,12 @@ class BatchedMeshSDF:
         tail = [a(depth), a(direction, wp.vec3)]
         if self.sign == "normal":
             lo, hi = self._boxes(device)
-            if self.culls():
-                g = self.nodes(device)
-                grid = [g.resolution, wp.vec3(*g.offset), a(g.step, wp.vec3), a(g.base, wp.int32),
-                        a(g.distance), a(g.sign, wp.int32)]
-            else:
-                empty_f = torch.zeros(1, dtype=torch.float32, device=device)
-                empty_i = torch.zeros(1, dtype=torch.int32, device=device)
-                empty_v = torch.zeros(1, 3, dtype=torch.float32, device=device)
-                grid = [0, wp.vec3(0.0, 0.0, 0.0), a(empty_v, wp.vec3), a(empty_i, wp.int32),
-                        a(empty_f), a(empty_i, wp.int32)]
+            # the grid of the interior bound (24^3, unsigned where not culling) is passed too;
+            # with resolution 0 or closed 0 the kernel never reads it
+            g = self.nodes(device)
+            res = g.resolution if self.uses_node_grid(device) else 0
+            grid = [res, wp.vec3(*g.offset), a(g.closed, wp.int32), a(g.step, wp.vec3),
+                    a(g.base, wp.int32), a(g.distance), a(g.sign, wp.int32)]
             _runtime.launch(k.depth_sign_feature, (b, s),
                             head + [a(lo, wp.vec3), a(hi, wp.vec3)] + extra + grid + tail, device)
         elif self.sign == "winding":

@@ -421,7 +421,7 @@ def test_node_grid_changes_no_depth_or_gradient(node_grid):
     meshes = _cull_meshes()
     with_grid = BatchedMeshSDF(meshes, node_grid=node_grid)
     without = BatchedMeshSDF(meshes, node_grid=0)
-    assert with_grid.culls() and not without.culls()
+    assert with_grid.uses_node_grid() and not without.uses_node_grid()
     rng = np.random.default_rng(node_grid)
     pts = [_cull_points(np.asarray(v), rng) for v, _ in meshes]
     s = min(len(p) for p in pts)
@@ -441,6 +441,45 @@ def test_node_grid_changes_no_depth_or_gradient(node_grid):
         np.testing.assert_allclose(depth[b].detach().numpy()[clear],
                                    torch.relu(-sd).numpy()[clear], atol=2e-6)
         assert (sd < -1e-3).sum() > 20  # inside points of every shape are exercised
+    # every branch of the kernel is taken: outside the box, proved outside by its node, proved
+    # inside (no sign test), searched with the sign test
+    counts = _node_branches(with_grid, p.detach().reshape(-1, 3), index.repeat_interleave(s))
+    assert all(c > 0 for c in counts.values()), counts
+
+
+def _node_branches(batch, points, mesh_index):
+    """How many points [N,3] take each branch of the node-grid penetration kernel (recomputed
+    here from the grid: nearest node, its distance u and sign, r = |p - node|)."""
+    g = batch.nodes()
+    n = g.resolution
+    lo, step = g.lo[mesh_index], g.step[mesh_index]
+    hi = torch.stack([torch.as_tensor(batch.mesh(int(m))[0].max(0)) for m in mesh_index])
+    in_box = ((points > lo) & (points < hi)).all(1)
+    off = torch.tensor(g.offset)
+    idx = torch.where(step > 0, torch.floor((points - lo) / step.clamp(min=1e-30) - off + 0.5),
+                      torch.zeros_like(points)).long().clamp(0, n - 1)
+    r = (points - (lo + (idx + off) * step)).norm(dim=1)
+    k = g.base[mesh_index].long() + (idx[:, 0] * n + idx[:, 1]) * n + idx[:, 2]
+    u, sg = g.distance[k], g.sign[k]
+    out = in_box & (sg > 0) & (u - r > 1e-5)
+    inside = in_box & ~out & (sg < 0) & (r < u - 1e-5)
+    return {"outside box": int((~in_box).sum()), "proved outside": int(out.sum()),
+            "proved inside": int(inside.sum()), "searched": int((in_box & ~out & ~inside).sum())}
+
+
+def test_node_grid_leaves_open_and_inverted_meshes_to_the_exact_path():
+    """Meshes that are not closed with outward faces (an open box, an inverted box) are not
+    culled: their depths are those of the path without the grid, sample for sample."""
+    box = trimesh.creation.box((0.06, 0.05, 0.04))
+    meshes = [(box.vertices, box.faces), (box.vertices, box.faces[:-2]),
+              (box.vertices, box.faces[:, ::-1])]
+    grid = BatchedMeshSDF(meshes, node_grid=8)
+    assert grid.nodes().closed.tolist() == [1, 0, 0]
+    rng = np.random.default_rng(2)
+    pts = torch.tensor(rng.uniform(-0.04, 0.04, size=(3, 300, 3)), dtype=torch.float32)
+    index = torch.arange(3)
+    np.testing.assert_array_equal(grid.penetration_depth(pts, index).numpy(),
+                                  BatchedMeshSDF(meshes, node_grid=0).penetration_depth(pts, index).numpy())
 
 
 def test_node_grid_signs_match_an_independent_inside_test():
@@ -480,4 +519,4 @@ def test_node_grid_rejects_bad_resolutions():
     for bad in (-1, 1, 2.5, True, "32"):
         with pytest.raises(ValueError, match="node_grid"):
             BatchedMeshSDF([(v, f)], node_grid=bad)
-    assert not BatchedMeshSDF([(v, f)], sign="winding").culls()
+    assert not BatchedMeshSDF([(v, f)], sign="winding").uses_node_grid()

@@ -245,7 +245,7 @@ def test_node_grid_changes_no_distance(node_grid):
         refs.append((v, f, areas, masks))
     grid = BatchedAreaSet(tasks, node_grid=node_grid)
     plain = BatchedAreaSet(tasks, node_grid=0)
-    assert grid.nodes()["resolution"] == node_grid and plain.nodes() is None
+    assert grid.nodes().resolution == node_grid and plain.nodes() is None
     rng = np.random.default_rng(node_grid)
     b = 12
     task_index = torch.tensor(rng.integers(0, 3, size=b))
@@ -282,16 +282,16 @@ def test_node_grid_distances_are_the_areas_distances():
     masks = random_masks(3, seed=30)
     aset = BatchedAreaSet([TaskAreas(v, f, areas, masks)], node_grid=5)
     g = aset.nodes()
-    n = g["resolution"]
+    n = g.resolution
     i = torch.arange(n, dtype=torch.float64)
     ijk = torch.stack(torch.meshgrid(i, i, i, indexing="ij"), -1).reshape(-1, 3)
-    nodes = g["lo"][0].double() + (ijk + torch.tensor(g["offset"], dtype=torch.float64)) * g["step"][0].double()
+    nodes = g.lo[0].double() + (ijk + torch.tensor(g.offset, dtype=torch.float64)) * g.step[0].double()
     for a in range(3):
         if not masks[a].any():
-            assert int(g["base"][a]) == -1
+            assert int(g.base[a]) == -1
             continue
         ref = unsigned_brute(nodes, v, f, face_subset=areas[a])[0].numpy()
-        base = int(g["base"][a])
-        np.testing.assert_allclose(g["dist"][base:base + n ** 3].numpy(), ref, atol=5e-8)
+        base = int(g.base[a])
+        np.testing.assert_allclose(g.distance[base:base + n ** 3].numpy(), ref, atol=5e-8)
     with pytest.raises(ValueError, match="node_grid"):
         BatchedAreaSet([TaskAreas(v, f, areas, masks)], node_grid=1)

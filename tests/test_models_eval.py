@@ -491,6 +491,7 @@ def test_annotation_file_of_a_source(tmp_path):
 
     path = Path(annotation_file("bundled", "bottle_000"))
     assert path.is_file() and dataset.load(path).name == "bottle_000"
+    assert path.is_absolute()
     assert annotation_file(path.parent.parent, "bottle_000") == str(path)
     np.savez(tmp_path / "clouds.npz", format=np.asarray("x"), source=np.asarray("bundled"))
     assert annotation_file(tmp_path / "clouds.npz", "bottle_000") == str(path)

@@ -381,3 +381,6 @@ def test_overlap_is_resolved_at_the_bounded_depenetration_speed(bottle):
     from touchgrasp.sim.scene import SimConfig
 
     assert SimConfig().max_depenetration_velocity == 1.0
+    for bad in (0.0, -1.0, "fast"):
+        with pytest.raises(ValueError, match="max_depenetration_velocity"):
+            SimConfig(max_depenetration_velocity=bad)

@@ -13,6 +13,8 @@ so a partial observation is still trained against the object, not against what t
 """
 from __future__ import annotations
 
+import functools
+
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -224,22 +226,27 @@ def _bundled_root() -> Path:
 
 
 def annotation_file(source, name: str) -> str:
-    """The annotation file of object ``name`` in a data source: ``bundled``, a folder of
-    annotation USD files, or a cloud bundle (.npz), which names the source it was built from.
-    "" when none is found (a grasp set then needs ``touchgrasp evaluate --objects``)."""
-    src = str(source)
+    """The annotation file (absolute path) of object ``name`` in a data source: ``bundled``, a
+    folder of annotation USD files, or a cloud bundle (.npz), which names the source it was
+    built from. "" when none is found (a grasp set then needs ``touchgrasp evaluate --objects``).
+    Files are matched by stem, as load_objects names them."""
+    return _annotation_files(str(source)).get(name, "")
+
+
+@functools.lru_cache(maxsize=8)
+def _annotation_files(src: str) -> dict[str, str]:
     if src.endswith(".npz"):
         try:
             with np.load(src, allow_pickle=False) as z:
                 src = str(z["source"])
         except Exception:  # no such bundle, or not ours: nothing to point at
-            return ""
+            return {}
     root = _bundled_root() if src == "bundled" else Path(src)
     if not root.is_dir():
-        return ""
+        return {}
     from touchgrasp import dataset
 
-    return next((str(p) for p in dataset.find_annotations(root) if p.stem == name), "")
+    return {p.stem: str(p.resolve()) for p in dataset.find_annotations(root)}
 
 
 def _split_file(root: Path) -> Path | None:

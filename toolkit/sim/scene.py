@@ -58,7 +58,7 @@ class SimConfig:
     wrist_damping: float = 10.0
     # object
     density: float = 500.0  # kg / m^3 when the annotation states no mass
-    coacd_threshold: float = 0.02  # CoACD concavity threshold (0.05 left parts 2-4 mm proud of a drill handle)
+    coacd_threshold: float = 0.02  # CoACD concavity threshold (at 0.05 parts stood up to 4 mm proud of the drill)
     coacd_max_convex_hull: int = 32
     coacd_max_ch_vertex: int = 64
     coacd_preprocess: str = "auto"
@@ -83,6 +83,11 @@ class SimConfig:
     max_penetration_mm: float = 5.0  # a grasp penetrating deeper at placement is not a success
     contact_distance: float = 0.005  # m: simulated contacts with separation below this count
     mu: float = 0.5  # friction coefficient of epsilon on simulated contacts (quality protocol)
+
+    def __post_init__(self) -> None:
+        v = self.max_depenetration_velocity
+        if v is not None and not (isinstance(v, (int, float)) and v > 0):
+            raise ValueError(f"SimConfig.max_depenetration_velocity must be None or > 0 (m/s), got {v!r}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -498,3 +498,21 @@ def test_annotation_file_of_a_source(tmp_path):
     assert annotation_file("bundled", "no_such_object") == ""
     assert annotation_file(tmp_path / "missing.npz", "bottle_000") == ""
     assert annotation_file(tmp_path, "bottle_000") == ""
+
+
+def test_cli_eval_model_of_shipped_weights_reads_the_bundled_dataset(tmp_path, monkeypatch):
+    """The shipped weights name the cloud bundle they were trained from (a path of that
+    machine); `touchgrasp eval-model` evaluates them on the bundled dataset unless --data
+    says otherwise, and its grasp sets name the object's annotation file."""
+    from touchgrasp.grasps import GraspSet
+    from touchgrasp.models import weights
+
+    shipped = weights.shipped("grasp")
+    monkeypatch.chdir(tmp_path)  # where no runs/ folder exists
+    r = CliRunner().invoke(cli, ["eval-model", str(shipped), "--split", "test", "--observation", "full",
+                                 "--max-objects", "1", "--device", "cpu", "--grasps-out", "gs", "-q"])
+    assert r.exit_code == 0, r.output
+    files = sorted((tmp_path / "gs").glob("*.npz"))
+    assert files
+    gs = GraspSet.load(files[0])
+    assert Path(gs.annotation).is_file() and Path(gs.annotation).stem == gs.object

@@ -25,23 +25,20 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
 def command(checkpoint, split, observation, seg, data, max_objects, refine, grasps_out, device, out, seed, force, quiet):
     """Evaluate CHECKPOINT (a checkpoint.pt, its run folder, or shipped weights) on a split."""
     from touchgrasp.models import evaluate as ev
-    from touchgrasp.models.data import load_bundle, load_objects
     from touchgrasp.models.train import load_checkpoint
 
     ck = load_checkpoint(checkpoint)
-    anns = views = None
-    if data is not None and str(data).endswith(".npz"):
-        anns, views = load_bundle(str(data), split, max_objects)
-    elif data is not None:
-        anns = load_objects(str(data), split, max_objects)
+    # the bundled dataset unless --data names another: the path a run was trained from (often
+    # a cloud bundle of that machine) need not exist where its weights are evaluated
+    source = str(data) if data is not None else "bundled"
     kind = ck["config"]["model"]["kind"]
     if kind == "grasp":
         rep = ev.evaluate_grasp(ck_path(checkpoint), split, observation=observation, seg_checkpoint=seg, device=device,
-                                seed=seed, annotations=anns, views=views, max_objects=max_objects, quiet=quiet,
+                                seed=seed, source=source, max_objects=max_objects, quiet=quiet,
                                 refine_steps=refine, grasps_out=grasps_out, overwrite=force)
     else:
         rep = ev.evaluate_seg(ck_path(checkpoint), split, observation=observation, device=device, seed=seed,
-                              annotations=anns, views=views, max_objects=max_objects, quiet=quiet)
+                              source=source, max_objects=max_objects, quiet=quiet)
     click.echo(ev.report_markdown([rep]), nl=False)
     if out:
         md, js = ev.write_reports([rep], out, overwrite=force)

@@ -41,10 +41,15 @@ def _loader(dataset, batch_size):
         yield collate([dataset[i] for i in range(s, min(len(dataset), s + batch_size))])
 
 
-def _eval_dataset(ck: dict, split: str, observation: str | None, seed: int, annotations, max_objects: int, views=None):
+def _eval_dataset(ck: dict, split: str, observation: str | None, seed: int, annotations, max_objects: int, views=None,
+                  source=None):
+    """The evaluation dataset: ``annotations`` (with ``views``) when given, else the data
+    ``source`` ("bundled", a folder or a cloud bundle), else the one the model was trained on."""
     from touchgrasp.models.train import make_dataset
 
     cfg = json.loads(json.dumps(ck["config"]))
+    if source is not None:
+        cfg["data"]["source"] = str(source)
     cfg["data"]["samples_per_epoch"] = 0
     cfg["data"]["max_objects"] = int(max_objects)
     if observation:
@@ -147,9 +152,12 @@ def evaluate_grasp(
     refine_steps: int = 0,
     grasps_out=None,
     overwrite: bool = False,
+    source=None,
 ) -> dict:
     """Table-1 metrics of a grasp checkpoint on a split (optionally with predicted codes, and
-    with ``refine_steps`` of test-time refinement on the losses). ``grasps_out``: a folder that
+    with ``refine_steps`` of test-time refinement on the losses). Data: ``annotations`` when
+    given, else ``source`` ("bundled", a folder, a cloud bundle), else the training run's
+    source. ``grasps_out``: a folder that
     receives one grasp set per item, ``<object>__<task>.npz``, for the simulation toolkit
     (``touchgrasp evaluate``) to measure SAPIEN success on; existing ones are replaced only
     with ``overwrite``."""
@@ -160,7 +168,7 @@ def evaluate_grasp(
     dev = pick_device(device)
     model, ck = model_from_checkpoint(checkpoint)
     model.to(dev)
-    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views)
+    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views, source)
     if grasps_out is not None:
         # refuse before the work, not after the first batch
         for bi, task in ds.items:
@@ -244,13 +252,13 @@ def predicted_touch(seg, batch: dict) -> torch.Tensor:
 
 @torch.no_grad()
 def evaluate_seg(checkpoint, split: str = "test", *, observation=None, device="cpu", seed=0, annotations=None,
-                 views=None, max_objects: int = 0, batch_size: int = 16, quiet: bool = False) -> dict:
+                 views=None, max_objects: int = 0, batch_size: int = 16, quiet: bool = False, source=None) -> dict:
     from touchgrasp.models.train import model_from_checkpoint, pick_device
 
     dev = pick_device(device)
     model, ck = model_from_checkpoint(checkpoint)
     model.to(dev)
-    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views)
+    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views, source)
     A = len(ck["meta"]["area_vocab"])
     inter, union = np.zeros(A), np.zeros(A)
     correct = total = 0

@@ -365,6 +365,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--refine", type=int, default=0, help="also report the grasps after N refinement steps")
     ap.add_argument("--grasps-out", default=None, help="write the test-split grasps (full clouds, ground-truth codes) as grasp sets here")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--data", default=None,
+                    help="data source: bundled, a folder of annotations or a cloud bundle (default: the run's own)")
     ap.add_argument("-o", "--out", required=True)
     ap.add_argument("--force", action="store_true")
     a = ap.parse_args(argv)
@@ -376,18 +378,20 @@ def main(argv: list[str] | None = None) -> None:
                 gout = a.grasps_out if (a.grasps_out and split == splits[-1] and o == obs[0]) else None
                 reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
                                               max_objects=a.max_objects, quiet=True, grasps_out=gout,
-                                              overwrite=a.force))
+                                              overwrite=a.force, source=a.data))
                 print(report_markdown(reports[-1:]), flush=True)
                 if a.refine:
                     reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
-                                                  max_objects=a.max_objects, quiet=True, refine_steps=a.refine))
+                                                  max_objects=a.max_objects, quiet=True, refine_steps=a.refine,
+                                                  source=a.data))
                     print(report_markdown(reports[-1:]), flush=True)
         if a.seg:
             for o in obs:
                 reports.append(evaluate_seg(a.seg, splits[-1], observation=o, device=a.device, seed=a.seed,
-                                            max_objects=a.max_objects, quiet=True))
+                                            max_objects=a.max_objects, quiet=True, source=a.data))
                 reports.append(evaluate_grasp(a.grasp, splits[-1], observation=o, seg_checkpoint=a.seg,
-                                              device=a.device, seed=a.seed, max_objects=a.max_objects, quiet=True))
+                                              device=a.device, seed=a.seed, max_objects=a.max_objects, quiet=True,
+                                              source=a.data))
                 print(report_markdown(reports[-2:]), flush=True)
         md, js = write_reports(reports, a.out, overwrite=a.force)
     except TouchgraspError as e:

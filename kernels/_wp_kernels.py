@@ -135,6 +135,22 @@ def _node_axis(x: float, lo: float, h: float, offset: float, n: int):
     return wp.clamp(i, 0, n - 1)
 
 
+@wp.func
+def _nearest_node(p: wp.vec3, lo: wp.vec3, h: wp.vec3, offset: wp.vec3, n: int):
+    # (i, j, k) of the grid node nearest to p (the grid's layout: BatchedMeshSDF.nodes)
+    return wp.vec3i(_node_axis(p[0], lo[0], h[0], offset[0], n),
+                    _node_axis(p[1], lo[1], h[1], offset[1], n),
+                    _node_axis(p[2], lo[2], h[2], offset[2], n))
+
+
+@wp.func
+def _node_distance(p: wp.vec3, ijk: wp.vec3i, lo: wp.vec3, h: wp.vec3, offset: wp.vec3):
+    # |p - node (i, j, k)|
+    node = lo + wp.vec3((float(ijk[0]) + offset[0]) * h[0], (float(ijk[1]) + offset[1]) * h[1],
+                        (float(ijk[2]) + offset[2]) * h[2])
+    return wp.length(p - node)
+
+
 # Tolerance (metres) of the node grid's bounds: far above the float32 rounding of a node's
 # distance and of |p - node| at object scale, far below any depth that matters.
 NODE_SLACK = wp.constant(1.0e-5)
@@ -295,15 +311,9 @@ def query_areas(
     k = int(0)
     r = float(0.0)
     if node_res > 0:
-        lo = node_lo[t]
-        h = node_step[t]
-        ix = _node_axis(p[0], lo[0], h[0], node_offset[0], node_res)
-        iy = _node_axis(p[1], lo[1], h[1], node_offset[1], node_res)
-        iz = _node_axis(p[2], lo[2], h[2], node_offset[2], node_res)
-        node = lo + wp.vec3((float(ix) + node_offset[0]) * h[0], (float(iy) + node_offset[1]) * h[1],
-                            (float(iz) + node_offset[2]) * h[2])
-        k = (ix * node_res + iy) * node_res + iz
-        r = wp.length(p - node)
+        ijk = _nearest_node(p, node_lo[t], node_step[t], node_offset, node_res)
+        k = (ijk[0] * node_res + ijk[1]) * node_res + ijk[2]
+        r = _node_distance(p, ijk, node_lo[t], node_step[t], node_offset)
     for a in range(first, last):
         if area_functional[a] != 0:
             attract = area_touch[a, j] != 0
@@ -452,16 +462,11 @@ def depth_sign_feature(
         if not _in_box(p, lo, hi, 0.0):
             _write_depth(b, s, mesh, p, False, 1.0, 0, 0.0, 0.0, depth, grad)
             return
-        h = node_step[m]
-        ix = _node_axis(p[0], lo[0], h[0], node_offset[0], node_res)
-        iy = _node_axis(p[1], lo[1], h[1], node_offset[1], node_res)
-        iz = _node_axis(p[2], lo[2], h[2], node_offset[2], node_res)
-        node = lo + wp.vec3((float(ix) + node_offset[0]) * h[0], (float(iy) + node_offset[1]) * h[1],
-                            (float(iz) + node_offset[2]) * h[2])
-        k = node_base[m] + (ix * node_res + iy) * node_res + iz
+        ijk = _nearest_node(p, lo, node_step[m], node_offset, node_res)
+        k = node_base[m] + (ijk[0] * node_res + ijk[1]) * node_res + ijk[2]
         u = node_dist[k]
         sg = node_sign[k]
-        r = wp.length(p - node)
+        r = _node_distance(p, ijk, lo, node_step[m], node_offset)
         if sg > 0 and u - r > NODE_SLACK:
             _write_depth(b, s, mesh, p, False, 1.0, 0, 0.0, 0.0, depth, grad)
             return

@@ -110,10 +110,20 @@ def test_batch_mixing_tasks_of_different_objects_and_sizes():
     kp = torch.tensor(keypoints_near(np.full((1, 3), 0.05), b, seed=3), dtype=torch.float32,
                       requires_grad=True)
     d = batch.query(kp, task_index)
+    assert_matches_brute_force(d, kp, task_index, refs)
+    for t, (_v, _f, areas, _masks) in enumerate(refs):
+        assert d.attraction_area[task_index == t].max() < len(areas)
+
+
+def assert_matches_brute_force(d, kp, task_index, refs):
+    """Distances, validity and the gradient of both valid sums of a batch query `d` of keypoints
+    `kp` against brute_regions, task by task (refs[t] = (v, f, areas, masks))."""
     (g,) = torch.autograd.grad((d.attraction * d.attraction_valid).sum()
                                + (d.repulsion * d.repulsion_valid).sum(), kp)
     for t, (v, f, areas, masks) in enumerate(refs):
         sel = task_index == t
+        if not sel.any():
+            continue
         q = kp.detach()[sel].double().requires_grad_(True)
         ra, oka, rr, okr, _ = brute_regions(q, v, f, areas, masks, masks.any(1))
         assert torch.equal(d.attraction_valid[sel], oka)
@@ -123,7 +133,6 @@ def test_batch_mixing_tasks_of_different_objects_and_sizes():
                                    rr[okr].detach().numpy(), atol=2e-6)
         (g_ref,) = torch.autograd.grad((ra * oka).sum() + (rr * okr).sum(), q)
         np.testing.assert_allclose(g[sel].numpy(), g_ref.numpy(), atol=1e-4)
-        assert d.attraction_area[sel].max() < len(areas)
 
 
 def test_functional_flags_put_bitless_areas_into_repulsion():
@@ -260,21 +269,7 @@ def test_node_grid_changes_no_distance(node_grid):
                                        getattr(d0, name).detach().numpy(), atol=1e-7)
         for name in ("attraction_valid", "repulsion_valid", "attraction_area", "repulsion_area"):
             assert torch.equal(getattr(d, name), getattr(d0, name))
-    d = grid.query(kp, task_index)
-    (g,) = torch.autograd.grad((d.attraction * d.attraction_valid).sum()
-                               + (d.repulsion * d.repulsion_valid).sum(), kp)
-    for t, (v, f, areas, masks) in enumerate(refs):
-        sel = task_index == t
-        if not sel.any():
-            continue
-        q = kp.detach()[sel].double().requires_grad_(True)
-        ra, oka, rr, okr, _ = brute_regions(q, v, f, areas, masks, masks.any(1))
-        np.testing.assert_allclose(d.attraction[sel][oka].detach().numpy(),
-                                   ra[oka].detach().numpy(), atol=2e-6)
-        np.testing.assert_allclose(d.repulsion[sel][okr].detach().numpy(),
-                                   rr[okr].detach().numpy(), atol=2e-6)
-        (g_ref,) = torch.autograd.grad((ra * oka).sum() + (rr * okr).sum(), q)
-        np.testing.assert_allclose(g[sel].numpy(), g_ref.numpy(), atol=1e-4)
+    assert_matches_brute_force(grid.query(kp, task_index), kp, task_index, refs)
 
 
 def test_node_grid_distances_are_the_areas_distances():

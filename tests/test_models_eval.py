@@ -483,6 +483,54 @@ def test_contact_term_matches_trimesh_distances_of_the_asked_parts(objects):
             assert float(got[b, k]) == pytest.approx(want, rel=1e-4, abs=2e-5)
 
 
+def test_force_closure_term_matches_a_numpy_wrench_sum(objects):
+    """The training's force-closure term against the wrench sum written out here: each asked
+    part's nearest contact candidate (trimesh's closest points), pushing towards its closest point
+    (away from it when trimesh's signed distance says inside), torques about the object's
+    centroid over its maximum radius."""
+    from touchgrasp.codes import touch_bits_matrix
+    from touchgrasp.hand.model import HandModel
+    from touchgrasp.models.losses import GraspObjective, to_mesh_frame
+    from touchgrasp.quality.epsilon import object_center_and_radius
+
+    cfg = tiny_cfg(epochs=1)
+    cfg["loss"]["force_closure"] = 0.25
+    cfg["model"]["score_head"] = False
+    ds, model, batch, out = _untrained_forward(objects, cfg, seed=2)
+    terms = GraspObjective(ds, cfg["loss"], "cpu")(out, batch)
+    without = GraspObjective(ds, {**cfg["loss"], "force_closure": 0.0}, "cpu")(out, batch)
+    assert "force_closure" not in without and "contact" not in terms
+    assert torch.allclose(terms["total"], without["total"] + 0.25 * terms["force_closure"], atol=1e-6)
+    terms["force_closure"].sum().backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.parameters())
+    got = terms["force_closure"].detach()
+    hand = HandModel.shadow(num_surface_points=512)
+    part = hand.contact_part.numpy()
+    B, K = out["q"].shape[:2]
+    Rm, Tm = to_mesh_frame(out["R"].detach(), out["T"].detach(), batch["rotation_z"], batch["centre"])
+    for b in range(B):
+        bi, task = ds.items[int(batch["item_index"][b])]
+        ann = ds.banks[bi].annotation
+        mesh = trimesh.Trimesh(ann.vertices, ann.faces, process=False)
+        c, radius = object_center_and_radius(ann.vertices, ann.faces)
+        asked = touch_bits_matrix(ann.tasks[task].codes).astype(bool).any(0)
+        st = hand.forward(out["q"][b].detach(), Rm[b], Tm[b])
+        for k in range(K):
+            cp = st.contact_points[k].numpy().astype(np.float64)
+            foot, d, _ = trimesh.proximity.closest_point(mesh, cp)
+            inside = trimesh.proximity.signed_distance(mesh, cp) > 0
+            force, torque = np.zeros(3), np.zeros(3)
+            for j in range(16):
+                if not asked[j] or not (part == j).any():
+                    continue
+                i = np.flatnonzero(part == j)[np.argmin(d[part == j])]
+                n = (foot[i] - cp[i]) / np.linalg.norm(foot[i] - cp[i]) * (-1.0 if inside[i] else 1.0)
+                force += n
+                torque += np.cross(cp[i] - c, n) / radius
+            want = np.sqrt(force @ force + torque @ torque)
+            assert float(got[b, k]) == pytest.approx(want, rel=1e-4, abs=1e-5)
+
+
 def test_annotation_file_of_a_source(tmp_path):
     """Grasp sets written by the evaluation name the object's file: found in the bundled
     dataset, in a folder, and through a cloud bundle's recorded source; "" otherwise."""

@@ -19,6 +19,7 @@ import torch
 import torch.nn.functional as F
 
 from touchgrasp.codes import touch_bits_matrix
+from touchgrasp.quality.epsilon import force_closure_energy, object_center_and_radius
 
 _WEIGHT_KEYS = ("attraction", "repulsion", "angle", "self_collision", "penetration")
 
@@ -89,6 +90,10 @@ class GraspObjective:
         dev = str(self.device)
         self.areas = BatchedAreaSet(tasks, device=dev)
         self.sdf = BatchedMeshSDF([(b.annotation.vertices, b.annotation.faces) for b in dataset.banks], device=dev)
+        # per object: GraspIt's torque frame (centroid, maximum radius), for the force-closure term
+        frames = [object_center_and_radius(b.annotation.vertices, b.annotation.faces) for b in dataset.banks]
+        self.object_center = torch.tensor(np.stack([c for c, _ in frames]), dtype=torch.float32, device=self.device)
+        self.object_radius = torch.tensor([r for _, r in frames], dtype=torch.float32, device=self.device)
         self.loss_config = LossConfig(
             beta=float(self.cfg.get("repulsion_margin", 0.01)),
             lambda_attraction=1.0, lambda_repulsion=1.0, lambda_angle=1.0, lambda_self=1.0,
@@ -119,9 +124,15 @@ class GraspObjective:
         )
         res = {k: terms[k].reshape(B, K) for k in _WEIGHT_KEYS}
         total = sum(float(self.cfg[k]) * res[k] for k in _WEIGHT_KEYS)
-        if float(self.cfg.get("contact", 0.0)) > 0:
-            res["contact"] = self.contact(h["contact_points"], batch["item_index"], batch["object_index"], K)
-            total = total + float(self.cfg["contact"]) * res["contact"]
+        w_contact, w_fc = float(self.cfg.get("contact", 0.0)), float(self.cfg.get("force_closure", 0.0))
+        if w_contact > 0 or w_fc > 0:
+            contact, fc = self.contact(h["contact_points"], batch["item_index"], batch["object_index"], K)
+            if w_contact > 0:
+                res["contact"] = contact
+                total = total + w_contact * contact
+            if w_fc > 0:
+                res["force_closure"] = fc
+                total = total + w_fc * fc
         if self.bank is not None and self.stage == 1:
             res["regression"] = self.bank.distance(batch["item_index"], q, Rm, Tm)
             total = total + float(self.cfg["regression"]) * res["regression"]
@@ -135,19 +146,43 @@ class GraspObjective:
         res["total"] = total
         return res
 
-    def contact(self, contact_points: torch.Tensor, item: torch.Tensor, obj: torch.Tensor, K: int) -> torch.Tensor:
-        """[B,K]: Σ over the parts the item's code asks for of the distance from the part's
-        nearest contact candidate to the object's surface (unsigned). Attraction pulls each
-        part's keypoint (inside the phalanx) towards its area; QM takes a part's contact from its
-        nearest candidate or keypoint within 5 mm of the surface, and the candidates on the skin
-        are the ones that can get there without the phalanx sinking in: this term asks for the
-        contacts force closure is measured on."""
+    def contact(self, contact_points: torch.Tensor, item: torch.Tensor, obj: torch.Tensor, K: int):
+        """([B,K] contact term, [B,K] force-closure energy) of the parts the item's code asks for.
+
+        Contact: Σ over the asked parts of the distance from the part's nearest contact candidate
+        to the object's surface (unsigned). Attraction pulls each part's keypoint (inside the
+        phalanx) towards its area; QM takes a part's contact from its nearest candidate or keypoint
+        within 5 mm of the surface, and the candidates on the skin are the ones that can get there
+        without the phalanx sinking in: this term asks for the contacts force closure is measured on.
+
+        Force closure: DexGraspNet's ‖G n‖ (touchgrasp.quality.epsilon.force_closure_energy) over
+        the same contacts, each pushing into the object along the distance field's gradient at it
+        (detached, as the optimiser's stable mode's normals), torques over the object's maximum
+        radius about its centroid. Zero when unit pushes at the contacts balance, which is what QM's
+        friction cones need to hold the object; the contact term keeps the contacts on the surface.
+        """
         BK, C = contact_points.shape[:2]
         r = self.sdf.query(contact_points.reshape(-1, 3), obj.repeat_interleave(K * C), signed=False)
         d = r.distance.reshape(BK, C)
-        part = d[:, self.candidates.reshape(-1)].reshape(BK, *self.candidates.shape).min(-1).values  # [BK,16]
+        table = self.candidates  # [16, M] candidate indices per part
+        part_d, pick = d[:, table.reshape(-1)].reshape(BK, *table.shape).min(-1)  # [BK,16]
         use = self.asked[item].repeat_interleave(K, dim=0) & self.has_candidates
-        return torch.where(use, part, torch.zeros_like(part)).sum(-1).reshape(-1, K)
+        contact = torch.where(use, part_d, torch.zeros_like(part_d)).sum(-1).reshape(-1, K)
+        idx = torch.gather(table.expand(BK, -1, -1), 2, pick[..., None])[..., 0]  # [BK,16] candidate
+        pts = torch.gather(contact_points, 1, idx[..., None].expand(-1, -1, 3))
+        # inward: along the distance field's gradient, from the candidate to its closest point
+        # (flipped for a candidate already inside), so it stays continuous where the closest
+        # point is on an edge or vertex; minus the face normal for a candidate on the surface
+        pick3 = idx[..., None].expand(-1, -1, 3)
+        n = -torch.gather(r.normal.reshape(BK, C, 3), 1, pick3).detach()
+        to_foot = torch.gather(r.closest.reshape(BK, C, 3), 1, pick3).detach() - pts.detach()
+        side = torch.sign((to_foot * n).sum(-1, keepdim=True))
+        length = to_foot.norm(dim=-1, keepdim=True)
+        inward = torch.where((length > 1e-6) & (side != 0), side * to_foot / length.clamp_min(1e-6), n)
+        o = obj.repeat_interleave(K)
+        fc = force_closure_energy(pts, inward, center=self.object_center[o], torque_scale=self.object_radius[o],
+                                  weights=use.to(pts.dtype))
+        return contact, fc.reshape(-1, K)
 
 
 class GraspBank:

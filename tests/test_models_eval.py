@@ -210,6 +210,28 @@ def test_predict_optimise_runs_the_optimiser_from_the_network(run, object_file, 
     assert np.nanmean(opt.metrics["doc_cm"]) < np.nanmean(m_raw["doc_cm"])
 
 
+def test_eval_model_optimise_reports_the_network_plus_optimiser_planner(run, objects, tmp_path):
+    """evaluate_grasp(optimise_steps=N): Table 1 of the network's grasps after N optimiser steps,
+    labelled as such; the sets it writes carry the planner's name, and their metrics recomputed
+    from the files give the report's figures; the asked parts end nearer their areas."""
+    from touchgrasp.models.evaluate import evaluate_grasp
+    from touchgrasp.quality.metrics import grasp_metrics
+
+    raw = evaluate_grasp(run, "all", annotations=objects, quiet=True)
+    opt = evaluate_grasp(run, "all", annotations=objects, quiet=True, optimise_steps=20, grasps_out=tmp_path / "gs")
+    assert opt["codes"] == "ground truth +optimise 20" and opt["items"] == raw["items"]
+    files = sorted((tmp_path / "gs").glob("*.npz"))
+    assert len(files) == opt["items"]
+    docs = []
+    for f in files:
+        gs = GraspSet.load(f)
+        assert gs.method == "network+optimise20" and len(gs) == raw["hypotheses"]
+        ann = next(a for a in objects if a.name == gs.object)
+        docs.append(grasp_metrics(gs.q, gs.R, gs.T, ann, gs.task)["doc_cm"])
+    assert opt["metrics"]["mean_doc_cm"] == pytest.approx(np.nanmean(np.concatenate(docs)), rel=1e-6)
+    assert opt["metrics"]["mean_doc_cm"] < raw["metrics"]["mean_doc_cm"]
+
+
 def test_cli_errors_are_one_line_exit_2(tmp_path, object_file):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"garbage")

@@ -150,12 +150,15 @@ def evaluate_grasp(
     batch_size: int = 16,
     quiet: bool = False,
     refine_steps: int = 0,
+    optimise_steps: int = 0,
     grasps_out=None,
     overwrite: bool = False,
     source=None,
 ) -> dict:
     """Table-1 metrics of a grasp checkpoint on a split (optionally with predicted codes, and
-    with ``refine_steps`` of test-time refinement on the losses). Data: ``annotations`` when
+    with ``refine_steps`` of test-time refinement on the losses, or handed to the synthesis
+    optimiser for ``optimise_steps`` as its starts: the planner "network+optimise", whose first
+    grasp per item is then the optimiser's first, valid ones by energy). Data: ``annotations`` when
     given, else ``source`` ("bundled", a folder, a cloud bundle), else the training run's
     source. ``grasps_out``: a folder that
     receives one grasp set per item, ``<object>__<task>.npz``, for the simulation toolkit
@@ -193,6 +196,8 @@ def evaluate_grasp(
         if seg is not None:
             touch = predicted_touch(seg, batch)
         q, R, T = predict_batch(model, batch, touch, refine)
+        if optimise_steps > 0:
+            q, R, T = _optimise_batch(ds, batch, q, R, T, int(optimise_steps), seed, dev)
         for b in range(q.shape[0]):
             ii = int(batch["item_index"][b])
             m = scorer.score(ii, q[b], R[b], T[b])
@@ -201,7 +206,8 @@ def evaluate_grasp(
                 top.setdefault(k, []).append(np.asarray(v)[:1])
             if grasps_out is not None:
                 _write_item_grasps(grasps_out, ds, ii, q[b], R[b], T[b], m, overwrite, "network" + ("+seg" if seg is not None else "")
-                                   + (f"+refine{refine_steps}" if refine_steps else ""), seed,
+                                   + (f"+refine{refine_steps}" if refine_steps else "")
+                                   + (f"+optimise{optimise_steps}" if optimise_steps else ""), seed,
                                    "" if annotations is not None else cfg["data"]["source"])
             div.append(diversity(q[b].cpu(), R[b].cpu(), T[b].cpu()))
             item += 1
@@ -209,7 +215,8 @@ def evaluate_grasp(
     summary.update({f"diversity_{k}": float(np.mean([d[k] for d in div])) for k in div[0]})
     report = {
         "checkpoint": str(checkpoint), "split": split, "observation": cfg["data"]["observation"],
-        "codes": ("predicted" if seg is not None else "ground truth") + (f" +refine {refine_steps}" if refine_steps else ""),
+        "codes": ("predicted" if seg is not None else "ground truth") + (f" +refine {refine_steps}" if refine_steps else "")
+        + (f" +optimise {optimise_steps}" if optimise_steps else ""),
         "items": item,
         "hypotheses": int(q.shape[1]), "config": ck["config"]["name"], "metrics": summary,
     }
@@ -217,6 +224,20 @@ def evaluate_grasp(
         # one grasp per item, as the seed's Table 1: the hypothesis the network itself ranks first
         report["top1"] = summarise(top)
     return report
+
+
+def _optimise_batch(ds, batch: dict, q, R, T, steps: int, seed: int, dev):
+    """Each item's K grasps (mesh frame) after ``steps`` of the synthesis optimiser started from
+    them, in the optimiser's order (valid first, then by energy), as [B,K,...] tensors."""
+    from touchgrasp.synthesis import synthesize
+
+    out = []
+    for b in range(q.shape[0]):
+        bi, task = ds.items[int(batch["item_index"][b])]
+        init = tuple(x[b].detach().float().cpu().numpy() for x in (q, R, T))
+        gs = synthesize(ds.banks[bi].annotation, task, steps=steps, seed=seed, device=str(dev), init=init)
+        out.append([torch.as_tensor(x, dtype=torch.float32, device=q.device) for x in (gs.q, gs.R, gs.T)])
+    return tuple(torch.stack(x) for x in zip(*out))
 
 
 def _item_grasps_path(folder, name: str, task: str) -> Path:
@@ -363,6 +384,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--device", default="auto")
     ap.add_argument("--max-objects", type=int, default=0)
     ap.add_argument("--refine", type=int, default=0, help="also report the grasps after N refinement steps")
+    ap.add_argument("--optimise", type=int, default=0,
+                    help="also report the grasps after N steps of the synthesis optimiser (network+optimise); "
+                         "with --grasps-out its sets go to GRASPS_OUT/optimiseN")
     ap.add_argument("--grasps-out", default=None, help="write the test-split grasps (full clouds, ground-truth codes) as grasp sets here")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--data", default=None,
@@ -384,6 +408,12 @@ def main(argv: list[str] | None = None) -> None:
                     reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
                                                   max_objects=a.max_objects, quiet=True, refine_steps=a.refine,
                                                   source=a.data))
+                    print(report_markdown(reports[-1:]), flush=True)
+                if a.optimise:
+                    reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
+                                                  max_objects=a.max_objects, quiet=True, optimise_steps=a.optimise,
+                                                  grasps_out=gout and Path(gout) / f"optimise{a.optimise}",
+                                                  overwrite=a.force, source=a.data))
                     print(report_markdown(reports[-1:]), flush=True)
         if a.seg:
             for o in obs:

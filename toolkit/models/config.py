@@ -67,7 +67,7 @@ DEFAULTS: dict = {
         "self_collision": 1.0,
         "penetration": 10.0,
         "contact": 0.0,  # asked parts: nearest contact candidate to the surface (what QM counts)
-        "force_closure": 0.0,  # DexGraspNet's ||G n|| over those contacts (inward face normals)
+        "force_closure": 0.0,  # DexGraspNet's ||G n|| over those contacts (off: see docs/models.md)
         "score": 0.1,  # score head: cross-entropy of its pick against the lowest-loss hypothesis
         "regression": 1.0,  # stage 1: distance to the nearest grasp of the item's bank
         "repulsion_margin": 0.01,  # metres: non-coded parts kept this far from coded areas

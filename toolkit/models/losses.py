@@ -126,7 +126,8 @@ class GraspObjective:
         total = sum(float(self.cfg[k]) * res[k] for k in _WEIGHT_KEYS)
         w_contact, w_fc = float(self.cfg.get("contact", 0.0)), float(self.cfg.get("force_closure", 0.0))
         if w_contact > 0 or w_fc > 0:
-            contact, fc = self.contact(h["contact_points"], batch["item_index"], batch["object_index"], K)
+            contact, fc = self.contact(h["contact_points"], batch["item_index"], batch["object_index"], K,
+                                       force_closure=w_fc > 0)
             if w_contact > 0:
                 res["contact"] = contact
                 total = total + w_contact * contact
@@ -146,8 +147,10 @@ class GraspObjective:
         res["total"] = total
         return res
 
-    def contact(self, contact_points: torch.Tensor, item: torch.Tensor, obj: torch.Tensor, K: int):
-        """([B,K] contact term, [B,K] force-closure energy) of the parts the item's code asks for.
+    def contact(self, contact_points: torch.Tensor, item: torch.Tensor, obj: torch.Tensor, K: int,
+                force_closure: bool = False):
+        """([B,K] contact term, [B,K] force-closure energy or None) of the parts the item's code
+        asks for (the energy only with ``force_closure``).
 
         Contact: Σ over the asked parts of the distance from the part's nearest contact candidate
         to the object's surface (unsigned). Attraction pulls each part's keypoint (inside the
@@ -168,12 +171,14 @@ class GraspObjective:
         part_d, pick = d[:, table.reshape(-1)].reshape(BK, *table.shape).min(-1)  # [BK,16]
         use = self.asked[item].repeat_interleave(K, dim=0) & self.has_candidates
         contact = torch.where(use, part_d, torch.zeros_like(part_d)).sum(-1).reshape(-1, K)
+        if not force_closure:
+            return contact, None
         idx = torch.gather(table.expand(BK, -1, -1), 2, pick[..., None])[..., 0]  # [BK,16] candidate
-        pts = torch.gather(contact_points, 1, idx[..., None].expand(-1, -1, 3))
+        pick3 = idx[..., None].expand(-1, -1, 3)
+        pts = torch.gather(contact_points, 1, pick3)
         # inward: along the distance field's gradient, from the candidate to its closest point
         # (flipped for a candidate already inside), so it stays continuous where the closest
         # point is on an edge or vertex; minus the face normal for a candidate on the surface
-        pick3 = idx[..., None].expand(-1, -1, 3)
         n = -torch.gather(r.normal.reshape(BK, C, 3), 1, pick3).detach()
         to_foot = torch.gather(r.closest.reshape(BK, C, 3), 1, pick3).detach() - pts.detach()
         side = torch.sign((to_foot * n).sum(-1, keepdim=True))

@@ -399,7 +399,8 @@ def term_calls(x, aset, sdf, cfg):
     def penetration(bound):
         def run():
             sp.grad = None
-            sdf.penetration_depth(sp, max_dist=bound).sum().backward()
+            sdf.penetration_depth(sp, max_dist=bound,
+                                  approximate_beyond=cfg.penetration_approximate_beyond).sum().backward()
         return run
 
     other = OTHER_PEN_BOUND[LOSS_CONFIG_NAME]
@@ -598,12 +599,21 @@ def main(argv=None):
     ap.add_argument("--loss-config", choices=["train", "synthesis"], default="train",
                     help="LossConfig as GraspObjective (train, penetration_max_dist 1.0 m) or "
                          "the synthesis optimiser (0.04 m) builds it")
+    ap.add_argument("--approximate-beyond", type=float, default=None,
+                    help="LossConfig.penetration_approximate_beyond (m): deep samples take the node "
+                         "grid's trilinear depth (default: every depth exact)")
     args = ap.parse_args(argv)
     global COHERENT, HAND, LOSS_CONFIG, LOSS_CONFIG_NAME
     COHERENT = args.coherent
     HAND = args.hand
     LOSS_CONFIG_NAME = args.loss_config
     LOSS_CONFIG, config_line = loss_config(args.loss_config)
+    if args.approximate_beyond is not None:
+        import dataclasses
+
+        LOSS_CONFIG = dataclasses.replace(LOSS_CONFIG, penetration_approximate_beyond=args.approximate_beyond)
+        config_line += (f"; penetration_approximate_beyond={args.approximate_beyond} m (deep samples: "
+                        "the grid's trilinear depth; the torch reference stays exact)")
     if args.threads:
         torch.set_num_threads(args.threads)
     devices = ["cpu", "cuda"] if args.device == "all" else [args.device]

@@ -7,6 +7,8 @@ grasps x S samples:
              in-limit joints, the palm 1-3 cm off the surface facing it (bench/kernels.py --hand)
   near       samples within 5 mm of the surface on both sides, random order
   near-z     the same samples sorted along a Z-order curve (neighbours query neighbours)
+With --approximate-beyond D[,D...] a second table times each grid again with
+penetration_depth(..., approximate_beyond=D) and gives its error against the exact depths.
 For each node-grid resolution (0 = no grid: the near search, shrunk box and ray of before) the
 time per call and the samples/s; "x grid 0" is the grid-0 time in the same process over this
 one's. The branch columns say where the samples go with the grid: outside the mesh's box,
@@ -67,6 +69,8 @@ def main(argv=None):
     ap.add_argument("--max-dist", type=float, default=1.0, help="penetration_max_dist (training: 1 m)")
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--approximate-beyond", default="",
+                    help="comma-separated depths (m): also time each node grid with approximate_beyond")
     a = ap.parse_args(argv)
     if a.threads:
         torch.set_num_threads(a.threads)
@@ -82,9 +86,11 @@ def main(argv=None):
     print(f"# {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, {card}, torch "
           f"{torch.__version__}, warp {warp.__version__}; {a.grasps} grasps x {a.surface} samples, "
           f"max_dist {a.max_dist} m, fwd+bwd, mean of {a.repeats}")
+    beyonds = [float(x) for x in a.approximate_beyond.split(",") if x]
     print("| faces | workload | node grid | ms/call | samples/s | x grid 0 | build (s) | out of box "
           "| proved out | searched | inside |")
     print("|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    approx_rows = []
     for faces in (int(x) for x in a.faces.split(",")):
         v, f = kb.geodesic_sphere(faces, seed=faces)
         rng = np.random.default_rng(0)
@@ -127,6 +133,26 @@ def main(argv=None):
                                   for k in ("out of box", "proved out", "searched", "inside"))
                 print(f"| {len(f):,} | {work} | {ng or '-'} | {t * 1e3:.2f} | {pts.numel() / 3 / t:.2e} "
                       f"| {base / t:.2f} | {build:.2f} | {cols} |", flush=True)
+                for beyond in beyonds if ng else []:
+                    def approx_call():
+                        pg.grad = None
+                        sdf.penetration_depth(pg, 0, max_dist=a.max_dist, approximate_beyond=beyond).sum().backward()
+
+                    ta = kb.timed(approx_call, device, a.repeats)
+                    err = (sdf.penetration_depth(pts, 0, max_dist=a.max_dist, approximate_beyond=beyond)
+                           - reference).abs()
+                    changed = err > 1e-6
+                    approx_rows.append(
+                        f"| {len(f):,} | {work} | {ng} | {beyond * 1e3:g} | {ta * 1e3:.2f} | {base / ta:.2f} "
+                        f"| {t / ta:.2f} | {100 * changed.float().mean():.2f} % | {err.max() * 1e3:.3f} "
+                        f"| {(err[changed].mean() if changed.any() else err.sum()) * 1e3:.3f} |")
+    if approx_rows:
+        print("\napproximate_beyond (deep samples take the grid's trilinear depth): time and error "
+              "against the exact depth of the same process")
+        print("| faces | workload | node grid | beyond (mm) | ms/call | x grid 0 | x exact, same grid "
+              "| samples changed | max error (mm) | mean error of changed (mm) |")
+        print("|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+        print("\n".join(approx_rows))
 
 
 if __name__ == "__main__":

@@ -156,6 +156,41 @@ def _node_distance(p: wp.vec3, ijk: wp.vec3i, lo: wp.vec3, h: wp.vec3, offset: w
 NODE_SLACK = wp.constant(1.0e-5)
 
 
+@wp.func
+def _node_trilinear(p: wp.vec3, lo: wp.vec3, h: wp.vec3, offset: wp.vec3, n: int, base: int,
+                    node_dist: wp.array(dtype=float), node_sign: wp.array(dtype=wp.int32)):
+    # (signed distance, its gradient, ok) of the trilinear interpolant of the node grid at p;
+    # ok is False where a corner's sign is unsure (0), or the grid has fewer than 2 nodes
+    value = float(0.0)
+    gradient = wp.vec3(0.0, 0.0, 0.0)
+    if n < 2:
+        return value, gradient, False
+    c = wp.vec3((p[0] - lo[0]) / h[0] - offset[0], (p[1] - lo[1]) / h[1] - offset[1],
+                (p[2] - lo[2]) / h[2] - offset[2])
+    i0 = wp.clamp(int(wp.floor(c[0])), 0, n - 2)
+    j0 = wp.clamp(int(wp.floor(c[1])), 0, n - 2)
+    k0 = wp.clamp(int(wp.floor(c[2])), 0, n - 2)
+    t = wp.vec3(wp.clamp(c[0] - float(i0), 0.0, 1.0), wp.clamp(c[1] - float(j0), 0.0, 1.0),
+                wp.clamp(c[2] - float(k0), 0.0, 1.0))
+    for corner in range(8):
+        fi = float(corner // 4)
+        fj = float((corner // 2) % 2)
+        fk = float(corner % 2)
+        k = base + ((i0 + corner // 4) * n + j0 + (corner // 2) % 2) * n + k0 + corner % 2
+        sg = node_sign[k]
+        if sg == 0:
+            return value, gradient, False
+        f = float(sg) * node_dist[k]
+        # weight of this corner per axis (t or 1 - t) and its derivative (+1 or -1)
+        wx = fi * t[0] + (1.0 - fi) * (1.0 - t[0])
+        wy = fj * t[1] + (1.0 - fj) * (1.0 - t[1])
+        wz = fk * t[2] + (1.0 - fk) * (1.0 - t[2])
+        value += f * wx * wy * wz
+        gradient += f * wp.vec3((2.0 * fi - 1.0) * wy * wz / h[0], wx * (2.0 * fj - 1.0) * wz / h[1],
+                                wx * wy * (2.0 * fk - 1.0) / h[2])
+    return value, gradient, True
+
+
 @wp.kernel
 def query_sign_feature(
     meshes: wp.array(dtype=wp.uint64),
@@ -442,6 +477,7 @@ def depth_sign_feature(
     node_base: wp.array(dtype=wp.int32),  # per mesh: first node in node_dist / node_sign
     node_dist: wp.array(dtype=float),  # unsigned distance at each node
     node_sign: wp.array(dtype=wp.int32),  # its sign: +1 outside, -1 inside, 0 not sure
+    approximate_beyond: float,  # > 0: samples proved deeper than this take the grid's trilinear depth
     depth: wp.array2d(dtype=float),
     grad: wp.array2d(dtype=wp.vec3),
 ):
@@ -470,6 +506,20 @@ def depth_sign_feature(
         if sg > 0 and u - r > NODE_SLACK:
             _write_depth(b, s, mesh, p, False, 1.0, 0, 0.0, 0.0, depth, grad)
             return
+        if approximate_beyond > 0.0 and sg < 0 and u - r > approximate_beyond:
+            # Proved deeper than approximate_beyond: the exact search of a deep point visits
+            # most faces within its depth (all of them at a sphere's centre), so take the
+            # grid's trilinear signed distance and its gradient instead (docs/kernels.md).
+            value, gradient, ok = _node_trilinear(p, lo, node_step[m], node_offset, node_res,
+                                                  node_base[m], node_dist, node_sign)
+            if ok:
+                if value < 0.0:
+                    depth[b, s] = -value
+                    grad[b, s] = -gradient
+                else:
+                    depth[b, s] = 0.0
+                    grad[b, s] = wp.vec3(0.0, 0.0, 0.0)
+                return
         qn = wp.mesh_query_point_no_sign(mesh, p, wp.min(u + r + NODE_SLACK, bound))
         sign_n = float(1.0)
         if qn.result:

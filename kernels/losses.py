@@ -31,6 +31,9 @@ class LossConfig:
     penetration_max_dist: bound of the signed query for surface samples; samples deeper than
         this inside the object come back `far` and count as not penetrating, so keep it above
         the object's inner radius (the default covers hand-sized objects).
+    penetration_approximate_beyond: metres or None (exact, the default): samples the node grid
+        proves deeper than this take its trilinear depth (BatchedMeshSDF.penetration_depth),
+        which spares the exact search its most expensive points.
     """
 
     alpha: "float | Sequence[float]" = 1.0
@@ -45,6 +48,7 @@ class LossConfig:
     lambda_penetration: float = 10.0
     lambda_contact: float = 0.0
     penetration_max_dist: float = 1.0
+    penetration_approximate_beyond: "float | None" = None
 
 
 TERMS = ("attraction", "repulsion", "angle", "self_collision", "penetration", "contact")
@@ -263,7 +267,7 @@ def semantic_losses(
             raise ValueError("penetration and contact losses need an sdf (MeshSDF/BatchedMeshSDF)")
     if surface_points is not None:
         out["penetration"] = _signed_term(field_, surface_points, object_index,
-                                          cfg.penetration_max_dist)
+                                          cfg.penetration_max_dist, cfg.penetration_approximate_beyond)
     if contact_points is not None:
         out["contact"] = _contact_term(field_, contact_points, object_index, contact_mask)
     out["total"] = (
@@ -283,8 +287,8 @@ def _flat_index(index, b: int, s: int, device) -> "torch.Tensor | int":
     return index
 
 
-def _signed_term(field_: BatchedMeshSDF, points, object_index, max_dist) -> torch.Tensor:
-    depth = field_.penetration_depth(points, object_index, max_dist=max_dist)
+def _signed_term(field_: BatchedMeshSDF, points, object_index, max_dist, approximate_beyond=None) -> torch.Tensor:
+    depth = field_.penetration_depth(points, object_index, max_dist=max_dist, approximate_beyond=approximate_beyond)
     return depth.sum(-1)
 
 

@@ -59,8 +59,8 @@ class _MeshQueryFn(torch.autograd.Function):
 
 class _DepthFn(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, points, mesh_index, field, max_dist):
-        depth, direction = field._launch_depth(points, mesh_index, max_dist)
+    def forward(ctx, points, mesh_index, field, max_dist, approximate_beyond):
+        depth, direction = field._launch_depth(points, mesh_index, max_dist, approximate_beyond)
         ctx.save_for_backward(direction)
         return depth
 
@@ -68,7 +68,7 @@ class _DepthFn(torch.autograd.Function):
     @once_differentiable
     def backward(ctx, grad_depth):
         (direction,) = ctx.saved_tensors
-        return grad_depth.unsqueeze(-1) * direction, None, None, None
+        return grad_depth.unsqueeze(-1) * direction, None, None, None, None
 
 
 # Nodes per axis of each mesh's coarse grid of signed distance (BatchedMeshSDF.nodes), by the
@@ -276,6 +276,7 @@ class BatchedMeshSDF:
         mesh_index: "torch.Tensor | int",
         *,
         max_dist: float | None = None,
+        approximate_beyond: float | None = None,
     ) -> torch.Tensor:
         """Depth below the surface, max(-sdf, 0), of points [B,S,3]; mesh_index [B] or int.
 
@@ -285,6 +286,13 @@ class BatchedMeshSDF:
         and prunes the query for points far outside; with sign "normal" the node grid
         (`nodes()`) proves most samples outside by one read and bounds the search of the rest
         on closed, outward meshes (again no result changes). Needs a signed method.
+
+        approximate_beyond (metres, default None: every depth exact): where the node grid is
+        used, a sample its nearest node proves deeper than this takes the trilinear
+        interpolation of the grid's signed distances (and that interpolant's gradient) instead
+        of the exact search, which for a deep point visits most faces within its depth. The
+        loss of deep samples then carries the grid's interpolation error (docs/kernels.md);
+        samples shallower than the bound stay exact.
         """
         if self.sign == "none":
             raise ValueError("penetration_depth needs a signed BatchedMeshSDF (sign 'normal' or "
@@ -299,7 +307,12 @@ class BatchedMeshSDF:
         bound = self.max_dist if max_dist is None else float(max_dist)
         if not bound > 0:
             raise ValueError(f"max_dist must be positive, got {bound}")
-        return _DepthFn.apply(p, idx, self, bound).to(dtype)
+        beyond = 0.0
+        if approximate_beyond is not None:
+            beyond = float(approximate_beyond)
+            if not beyond > 0:
+                raise ValueError(f"approximate_beyond must be positive (metres) or None, got {approximate_beyond}")
+        return _DepthFn.apply(p, idx, self, bound, beyond).to(dtype)
 
     def _boxes(self, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
         """[M,3] lower and upper corners of each mesh's bounding box on `device` (cached)."""
@@ -437,7 +450,7 @@ class BatchedMeshSDF:
             )
         return idx
 
-    def _launch_depth(self, points, mesh_index, max_dist):
+    def _launch_depth(self, points, mesh_index, max_dist, approximate_beyond: float = 0.0):
         device = _runtime.torch_device(points.device)
         _, ids, extra = self._ensure(device)
         b, s = points.shape[:2]
@@ -458,7 +471,7 @@ class BatchedMeshSDF:
             g = self.nodes(device)
             res = g.resolution if self.uses_node_grid(device) else 0
             grid = [res, wp.vec3(*g.offset), a(g.closed, wp.int32), a(g.step, wp.vec3),
-                    a(g.base, wp.int32), a(g.distance), a(g.sign, wp.int32)]
+                    a(g.base, wp.int32), a(g.distance), a(g.sign, wp.int32), float(approximate_beyond)]
             _runtime.launch(k.depth_sign_feature, (b, s),
                             head + [a(lo, wp.vec3), a(hi, wp.vec3)] + extra + grid + tail, device)
         elif self.sign == "winding":
@@ -547,9 +560,10 @@ class MeshSDF:
               signed: bool = True) -> SDFQuery:
         return self._batch.query(points, 0, max_dist=max_dist, signed=signed)
 
-    def penetration_depth(self, points: torch.Tensor, *, max_dist: float | None = None):
+    def penetration_depth(self, points: torch.Tensor, *, max_dist: float | None = None,
+                          approximate_beyond: float | None = None):
         """max(-sdf, 0) of points [B,S,3] -> [B,S] (see BatchedMeshSDF.penetration_depth)."""
-        return self._batch.penetration_depth(points, 0, max_dist=max_dist)
+        return self._batch.penetration_depth(points, 0, max_dist=max_dist, approximate_beyond=approximate_beyond)
 
     def grid(self, resolution: int = 64, padding: float = 0.01, device=None):
         """Dense signed-distance grid over the bounding box grown by `padding` (metres).

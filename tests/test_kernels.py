@@ -514,6 +514,76 @@ def test_node_grid_signs_match_an_independent_inside_test():
     np.testing.assert_allclose(batch.penetration_depth(pts, index).numpy(), full.numpy(), atol=1e-7)
 
 
+def _trilinear_reference(g, m: int, points: torch.Tensor) -> torch.Tensor:
+    """The trilinear interpolant of mesh m's node grid at points [N,3] (float64, autograd),
+    written out from the grid's layout: corners around the point, clamped to the grid."""
+    n = g.resolution
+    lo, step = g.lo[m].double(), g.step[m].double()
+    c = (points - lo) / step - torch.tensor(g.offset, dtype=torch.float64)
+    i0 = torch.clamp(torch.floor(c.detach()), 0, n - 2).long()
+    t = torch.clamp(c - i0, 0, 1)
+    value = torch.zeros(len(points), dtype=torch.float64)
+    for di in (0, 1):
+        for dj in (0, 1):
+            for dk in (0, 1):
+                k = g.base[m].long() + ((i0[:, 0] + di) * n + i0[:, 1] + dj) * n + i0[:, 2] + dk
+                f = g.sign[k].double() * g.distance[k].double()
+                w = ((t[:, 0] if di else 1 - t[:, 0]) * (t[:, 1] if dj else 1 - t[:, 1])
+                     * (t[:, 2] if dk else 1 - t[:, 2]))
+                value = value + f * w
+    return value
+
+
+@pytest.mark.parametrize("node_grid", [7, 32])
+def test_penetration_depth_approximate_beyond(node_grid):
+    """approximate_beyond: samples the nearest node proves deeper than the bound take the grid's
+    trilinear depth (against the interpolant written out here, value and gradient), every other
+    sample keeps the exact depth; on the sphere the approximation stays within a cell of the
+    brute-force depth."""
+    meshes = [noisy_sphere(3, seed=7), noisy_sphere(2, radius=0.03, seed=8)]
+    batch = BatchedMeshSDF(meshes, node_grid=node_grid)
+    g = batch.nodes()
+    rng = np.random.default_rng(node_grid)
+    pts = [_cull_points(np.asarray(v), rng, n=600) for v, _ in meshes]
+    # and a shell of deep points, where the approximation applies
+    pts = [np.concatenate([x, rng.normal(size=(300, 3)) * 0.012]) for x in pts]
+    s = min(len(x) for x in pts)
+    p = torch.tensor(np.stack([x[:s] for x in pts]), dtype=torch.float32, requires_grad=True)
+    index = torch.arange(2)
+    beyond = 0.008
+    exact = batch.penetration_depth(p, index)
+    (g_exact,) = torch.autograd.grad(exact.sum(), p)
+    approx = batch.penetration_depth(p, index, approximate_beyond=beyond)
+    (g_approx,) = torch.autograd.grad(approx.sum(), p)
+    for m, (v, f) in enumerate(meshes):
+        q = p.detach()[m].double()
+        # which samples the kernel approximates: the nearest node inside and u - r > beyond
+        n = g.resolution
+        off = torch.tensor(g.offset, dtype=torch.float64)
+        idx = torch.floor((q - g.lo[m].double()) / g.step[m].double() - off + 0.5).long().clamp(0, n - 1)
+        r = (q - (g.lo[m].double() + (idx + off) * g.step[m].double())).norm(dim=1)
+        k = g.base[m].long() + (idx[:, 0] * n + idx[:, 1]) * n + idx[:, 2]
+        hi = torch.as_tensor(v.max(0))
+        in_box = ((q > g.lo[m].double()) & (q < hi)).all(1)
+        deep = in_box & (g.sign[k] < 0) & (g.distance[k].double() - r > beyond)
+        assert 20 < int(deep.sum()) < s // 2
+        # the others: exact, value and gradient
+        np.testing.assert_allclose(approx[m].detach().numpy()[~deep], exact[m].detach().numpy()[~deep], atol=1e-7)
+        np.testing.assert_allclose(g_approx[m].numpy()[~deep], g_exact[m].numpy()[~deep], atol=1e-6)
+        # the deep ones: minus the interpolant and its gradient
+        qd = q[deep].clone().requires_grad_(True)
+        ref = -_trilinear_reference(g, m, qd)
+        (g_ref,) = torch.autograd.grad(ref.sum(), qd)
+        np.testing.assert_allclose(approx[m].detach().numpy()[deep], ref.detach().numpy(), atol=2e-6)
+        np.testing.assert_allclose(g_approx[m].numpy()[deep], g_ref.numpy(), atol=2e-4, rtol=1e-4)
+        # and within a cell diagonal of the exact depth (brute force)
+        sd = signed_brute(q[deep], v, f)[0]
+        cell = float(g.step[m].norm())
+        assert (approx[m].detach().double()[deep] - torch.relu(-sd)).abs().max() < cell
+    with pytest.raises(ValueError, match="approximate_beyond"):
+        batch.penetration_depth(p, index, approximate_beyond=0.0)
+
+
 def test_node_grid_rejects_bad_resolutions():
     v, f = noisy_sphere(1)
     for bad in (-1, 1, 2.5, True, "32"):

@@ -553,6 +553,21 @@ def test_force_closure_term_matches_a_numpy_wrench_sum(objects):
             assert float(got[b, k]) == pytest.approx(want, rel=1e-4, abs=1e-5)
 
 
+def test_penetration_approximate_beyond_reaches_the_kernels(objects):
+    """loss.penetration_approximate_beyond: 0 keeps every depth exact, > 0 reaches the kernels'
+    LossConfig (the kernel side is tested in test_kernels.py), negative is a config error."""
+    from touchgrasp.models.losses import GraspObjective
+
+    cfg = tiny_cfg(epochs=1)
+    cfg["model"]["score_head"] = False
+    ds, model, batch, out = _untrained_forward(objects, cfg, seed=3)
+    assert GraspObjective(ds, cfg["loss"], "cpu").loss_config.penetration_approximate_beyond is None
+    obj = GraspObjective(ds, {**cfg["loss"], "penetration_approximate_beyond": 0.004}, "cpu")
+    assert obj.loss_config.penetration_approximate_beyond == 0.004
+    with pytest.raises(ConfigError, match="penetration_approximate_beyond"):
+        load_config("grasp_quick", {"loss": {"penetration_approximate_beyond": -0.001}})
+
+
 def test_annotation_file_of_a_source(tmp_path):
     """Grasp sets written by the evaluation name the object's file: found in the bundled
     dataset, in a folder, and through a cloud bundle's recorded source; "" otherwise."""

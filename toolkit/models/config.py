@@ -71,6 +71,9 @@ DEFAULTS: dict = {
         "score": 0.1,  # score head: cross-entropy of its pick against the lowest-loss hypothesis
         "regression": 1.0,  # stage 1: distance to the nearest grasp of the item's bank
         "repulsion_margin": 0.01,  # metres: non-coded parts kept this far from coded areas
+        # metres; > 0: surface samples the node grid proves deeper take its trilinear depth
+        # (LossConfig.penetration_approximate_beyond, docs/kernels.md); 0: every depth exact
+        "penetration_approximate_beyond": 0.0,
         "diversity": 0.0,
     },
 }
@@ -142,3 +145,5 @@ def validate(cfg: dict, where: str) -> None:
             raise ConfigError(f"{where}: train.{key} must be >= 1")
     if int(m["hypotheses"]) < 1:
         raise ConfigError(f"{where}: model.hypotheses must be >= 1")
+    if float(cfg["loss"]["penetration_approximate_beyond"]) < 0:
+        raise ConfigError(f"{where}: loss.penetration_approximate_beyond must be >= 0 (metres; 0 = exact)")

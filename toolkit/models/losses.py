@@ -96,6 +96,7 @@ class GraspObjective:
         self.object_radius = torch.tensor([r for _, r in frames], dtype=torch.float32, device=self.device)
         self.loss_config = LossConfig(
             beta=float(self.cfg.get("repulsion_margin", 0.01)),
+            penetration_approximate_beyond=float(self.cfg.get("penetration_approximate_beyond", 0.0)) or None,
             lambda_attraction=1.0, lambda_repulsion=1.0, lambda_angle=1.0, lambda_self=1.0,
             lambda_penetration=1.0,
         )

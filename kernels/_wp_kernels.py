@@ -506,10 +506,12 @@ def depth_sign_feature(
         if sg > 0 and u - r > NODE_SLACK:
             _write_depth(b, s, mesh, p, False, 1.0, 0, 0.0, 0.0, depth, grad)
             return
-        if approximate_beyond > 0.0 and sg < 0 and u - r > approximate_beyond:
+        if approximate_beyond > 0.0 and sg < 0 and u - r > approximate_beyond and u + r < bound:
             # Proved deeper than approximate_beyond: the exact search of a deep point visits
             # most faces within its depth (all of them at a sphere's centre), so take the
             # grid's trilinear signed distance and its gradient instead (docs/kernels.md).
+            # Only where the exact search would surely find a face (u + r < bound): beyond the
+            # bound a sample counts as not penetrating, with or without the approximation.
             value, gradient, ok = _node_trilinear(p, lo, node_step[m], node_offset, node_res,
                                                   node_base[m], node_dist, node_sign)
             if ok:

@@ -580,6 +580,12 @@ def test_penetration_depth_approximate_beyond(node_grid):
         sd = signed_brute(q[deep], v, f)[0]
         cell = float(g.step[m].norm())
         assert (approx[m].detach().double()[deep] - torch.relu(-sd)).abs().max() < cell
+    # samples deeper than a search bound count as not penetrating, with or without it
+    short = batch.penetration_depth(p, index, max_dist=0.01).detach()
+    short_approx = batch.penetration_depth(p, index, max_dist=0.01, approximate_beyond=beyond).detach()
+    beyond_bound = exact.detach() > 0.0101
+    assert beyond_bound.sum() > 20 and (short[beyond_bound] == 0).all()
+    assert (short_approx[beyond_bound] == 0).all()
     with pytest.raises(ValueError, match="approximate_beyond"):
         batch.penetration_depth(p, index, approximate_beyond=0.0)
 

@@ -467,10 +467,30 @@ def test_score_head_learns_the_lowest_loss_pick_and_eval_reports_it(tmp_path, ob
     assert len(rows) == 1 and f"{top['mean_doc_cm']:.3f}" in rows[0]
 
 
-def test_contact_term_matches_trimesh_distances_of_the_asked_parts(objects):
+def _contact_reference(ds, batch, out):
+    """Per (item b, hypothesis k) of a forward pass: the object's annotation and trimesh mesh,
+    the parts its task asks for, the hand's contact candidates [C,3] (float64, mesh frame, the
+    hand model run again here) and each candidate's part, for the contact-term references."""
     from touchgrasp.codes import touch_bits_matrix
     from touchgrasp.hand.model import HandModel
-    from touchgrasp.models.losses import GraspObjective, to_mesh_frame
+    from touchgrasp.models.losses import to_mesh_frame
+
+    hand = HandModel.shadow(num_surface_points=512)
+    part = hand.contact_part.numpy()
+    B, K = out["q"].shape[:2]
+    Rm, Tm = to_mesh_frame(out["R"].detach(), out["T"].detach(), batch["rotation_z"], batch["centre"])
+    for b in range(B):
+        bi, task = ds.items[int(batch["item_index"][b])]
+        ann = ds.banks[bi].annotation
+        mesh = trimesh.Trimesh(ann.vertices, ann.faces, process=False)
+        asked = touch_bits_matrix(ann.tasks[task].codes).astype(bool).any(0)
+        st = hand.forward(out["q"][b].detach(), Rm[b], Tm[b])
+        for k in range(K):
+            yield b, k, ann, mesh, asked, st.contact_points[k].numpy().astype(np.float64), part
+
+
+def test_contact_term_matches_trimesh_distances_of_the_asked_parts(objects):
+    from touchgrasp.models.losses import GraspObjective
 
     cfg = tiny_cfg(epochs=1)
     cfg["loss"]["contact"] = 0.5
@@ -488,21 +508,10 @@ def test_contact_term_matches_trimesh_distances_of_the_asked_parts(objects):
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.parameters())
     got = terms["contact"].detach()
     # reference: the hand model again, trimesh's closest points, loops over parts
-    hand = HandModel.shadow(num_surface_points=512)
-    part = hand.contact_part.numpy()
-    B, K = out["q"].shape[:2]
-    Rm, Tm = to_mesh_frame(out["R"].detach(), out["T"].detach(), batch["rotation_z"], batch["centre"])
-    for b in range(B):
-        bi, task = ds.items[int(batch["item_index"][b])]
-        ann = ds.banks[bi].annotation
-        mesh = trimesh.Trimesh(ann.vertices, ann.faces, process=False)
-        asked = touch_bits_matrix(ann.tasks[task].codes).astype(bool).any(0)
-        st = hand.forward(out["q"][b].detach(), Rm[b], Tm[b])
-        for k in range(K):
-            cp = st.contact_points[k].numpy().astype(np.float64)
-            d = trimesh.proximity.closest_point(mesh, cp)[1]
-            want = sum(d[part == j].min() for j in range(16) if asked[j])
-            assert float(got[b, k]) == pytest.approx(want, rel=1e-4, abs=2e-5)
+    for b, k, _, mesh, asked, cp, part in _contact_reference(ds, batch, out):
+        d = trimesh.proximity.closest_point(mesh, cp)[1]
+        want = sum(d[part == j].min() for j in range(16) if asked[j])
+        assert float(got[b, k]) == pytest.approx(want, rel=1e-4, abs=2e-5)
 
 
 def test_force_closure_term_matches_a_numpy_wrench_sum(objects):
@@ -510,9 +519,7 @@ def test_force_closure_term_matches_a_numpy_wrench_sum(objects):
     part's nearest contact candidate (trimesh's closest points), pushing towards its closest point
     (away from it when trimesh's signed distance says inside), torques about the object's
     centroid over its maximum radius."""
-    from touchgrasp.codes import touch_bits_matrix
-    from touchgrasp.hand.model import HandModel
-    from touchgrasp.models.losses import GraspObjective, to_mesh_frame
+    from touchgrasp.models.losses import GraspObjective
     from touchgrasp.quality.epsilon import object_center_and_radius
 
     cfg = tiny_cfg(epochs=1)
@@ -526,31 +533,20 @@ def test_force_closure_term_matches_a_numpy_wrench_sum(objects):
     terms["force_closure"].sum().backward()
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.parameters())
     got = terms["force_closure"].detach()
-    hand = HandModel.shadow(num_surface_points=512)
-    part = hand.contact_part.numpy()
-    B, K = out["q"].shape[:2]
-    Rm, Tm = to_mesh_frame(out["R"].detach(), out["T"].detach(), batch["rotation_z"], batch["centre"])
-    for b in range(B):
-        bi, task = ds.items[int(batch["item_index"][b])]
-        ann = ds.banks[bi].annotation
-        mesh = trimesh.Trimesh(ann.vertices, ann.faces, process=False)
+    for b, k, ann, mesh, asked, cp, part in _contact_reference(ds, batch, out):
         c, radius = object_center_and_radius(ann.vertices, ann.faces)
-        asked = touch_bits_matrix(ann.tasks[task].codes).astype(bool).any(0)
-        st = hand.forward(out["q"][b].detach(), Rm[b], Tm[b])
-        for k in range(K):
-            cp = st.contact_points[k].numpy().astype(np.float64)
-            foot, d, _ = trimesh.proximity.closest_point(mesh, cp)
-            inside = trimesh.proximity.signed_distance(mesh, cp) > 0
-            force, torque = np.zeros(3), np.zeros(3)
-            for j in range(16):
-                if not asked[j] or not (part == j).any():
-                    continue
-                i = np.flatnonzero(part == j)[np.argmin(d[part == j])]
-                n = (foot[i] - cp[i]) / np.linalg.norm(foot[i] - cp[i]) * (-1.0 if inside[i] else 1.0)
-                force += n
-                torque += np.cross(cp[i] - c, n) / radius
-            want = np.sqrt(force @ force + torque @ torque)
-            assert float(got[b, k]) == pytest.approx(want, rel=1e-4, abs=1e-5)
+        foot, d, _ = trimesh.proximity.closest_point(mesh, cp)
+        inside = trimesh.proximity.signed_distance(mesh, cp) > 0
+        force, torque = np.zeros(3), np.zeros(3)
+        for j in range(16):
+            if not asked[j] or not (part == j).any():
+                continue
+            i = np.flatnonzero(part == j)[np.argmin(d[part == j])]
+            n = (foot[i] - cp[i]) / np.linalg.norm(foot[i] - cp[i]) * (-1.0 if inside[i] else 1.0)
+            force += n
+            torque += np.cross(cp[i] - c, n) / radius
+        want = np.sqrt(force @ force + torque @ torque)
+        assert float(got[b, k]) == pytest.approx(want, rel=1e-4, abs=1e-5)
 
 
 def test_penetration_approximate_beyond_reaches_the_kernels(objects):

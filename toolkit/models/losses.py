@@ -90,10 +90,12 @@ class GraspObjective:
         dev = str(self.device)
         self.areas = BatchedAreaSet(tasks, device=dev)
         self.sdf = BatchedMeshSDF([(b.annotation.vertices, b.annotation.faces) for b in dataset.banks], device=dev)
-        # per object: GraspIt's torque frame (centroid, maximum radius), for the force-closure term
-        frames = [object_center_and_radius(b.annotation.vertices, b.annotation.faces) for b in dataset.banks]
-        self.object_center = torch.tensor(np.stack([c for c, _ in frames]), dtype=torch.float32, device=self.device)
-        self.object_radius = torch.tensor([r for _, r in frames], dtype=torch.float32, device=self.device)
+        if float(self.cfg.get("force_closure", 0.0)) > 0:
+            # per object: GraspIt's torque frame (centroid, maximum radius), for that term only
+            frames = [object_center_and_radius(b.annotation.vertices, b.annotation.faces) for b in dataset.banks]
+            self.object_center = torch.tensor(np.stack([c for c, _ in frames]), dtype=torch.float32,
+                                              device=self.device)
+            self.object_radius = torch.tensor([r for _, r in frames], dtype=torch.float32, device=self.device)
         self.loss_config = LossConfig(
             beta=float(self.cfg.get("repulsion_margin", 0.01)),
             penetration_approximate_beyond=float(self.cfg.get("penetration_approximate_beyond", 0.0)) or None,

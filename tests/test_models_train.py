@@ -306,3 +306,30 @@ def test_time_budget_flag_overrides_the_config(tmp_path):
     assert ck["planned_epochs"] == 1 and ck["config"]["train"]["time_budget_min"] == 1e-6
     with pytest.raises(SystemExit, match="time_budget_min"):  # checked by train(), for every entry point
         main(["--config", str(cfg), "--out", str(tmp_path / "x"), "--time-budget", "-1"])
+
+
+def test_init_starts_from_a_run_or_weights_file_and_refuses_another_network(tmp_path, objects):
+    from touchgrasp.models import weights
+    from touchgrasp.models.config import ConfigError
+
+    train(tiny_cfg(epochs=1), tmp_path / "a", annotations=objects, quiet=True, device="cpu", seed=1)
+    a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)
+    weights.export(a, tmp_path / "a.safetensors")
+    for src in (tmp_path / "a", tmp_path / "a.safetensors"):
+        # lr 0: AdamW leaves every tensor as it was loaded, so the result is the init network itself,
+        # not a freshly seeded one (a different seed would start elsewhere)
+        out = tmp_path / f"b_{src.suffix or 'run'}"
+        train(tiny_cfg(epochs=1, lr=0.0, init=str(src)), out, annotations=objects, quiet=True, device="cpu", seed=2)
+        b = torch.load(out / "checkpoint.pt", weights_only=True)
+        assert b["epoch"] == 0 and b["meta"]["init"] == str(src)
+        for k in a["model"]:
+            assert torch.equal(a["model"][k], b["model"][k]), (src, k)
+    fresh = build_model(tiny_cfg(), a["meta"]).state_dict()
+    assert any(not torch.equal(fresh[k], a["model"][k]) for k in fresh)
+    other = load_config("grasp_quick", {"model": {"backbone_args": {"widths": [8, 16, 32], "first_dl": 0.015, "max_neighbors": 8},
+                                                   "hypotheses": 3, "hidden": 48},
+                                         "data": {"num_points": 128, "samples_per_epoch": 4},
+                                         "train": {"epochs": 1, "batch_size": 2, "init": str(tmp_path / "a")}})
+    with pytest.raises(ConfigError, match=r"a: train.init holds another network.*parameter"):
+        train(other, tmp_path / "c", annotations=objects, quiet=True, device="cpu")
+    assert not (tmp_path / "c" / "checkpoint.pt").exists()

@@ -18,11 +18,13 @@ from touchgrasp.cli._common import force_option, quiet_option
 @click.option("--epochs", type=int, default=None, help="Override train.epochs.")
 @click.option("--time-budget", "time_budget", type=float, default=None,
               help="Override train.time_budget_min (minutes of training; 0 = run the planned epochs).")
+@click.option("--init", "init", type=click.Path(exists=True), default=None,
+              help="Start from this checkpoint, run folder or weights file (the same model config) with a fresh optimiser and schedule: fine-tuning. Overrides train.init.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
 @click.option("--rerun", "rerun", type=click.Path(dir_okay=False), default=None, help="Also log the curves to this rerun recording (.rrd).")
 @force_option
 @quiet_option
-def command(config, quick, out, data, seed, device, epochs, time_budget, resume, rerun, force, quiet):
+def command(config, quick, out, data, seed, device, epochs, time_budget, init, resume, rerun, force, quiet):
     """Train a network; checkpoints every epoch, metrics per epoch to CSV.
 
     Under torchrun (DDP) the same command trains on every process:
@@ -45,6 +47,8 @@ def command(config, quick, out, data, seed, device, epochs, time_budget, resume,
         over.setdefault("train", {})["time_budget_min"] = time_budget
     if data is not None:
         over["data"] = {"source": str(data)}
+    if init is not None:
+        over.setdefault("train", {})["init"] = str(init)
     cfg = load_config(config, over or None)
     out = out or str(Path("runs") / cfg["name"])
     r = train(cfg, out, seed=seed, device=device, resume=resume, force=force, quiet=quiet, rerun=rerun)

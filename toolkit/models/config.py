@@ -59,6 +59,9 @@ DEFAULTS: dict = {
         "functional_grasps": "",  # folder of <object>__<task>.npz functional GraspSets (before stable)
         "best_of_k_weight": 0.9,  # weight of the best hypothesis; the rest share 1 - this
         "time_budget_min": 0.0,  # > 0: after epoch 1, cut the planned epochs to fit (schedule re-planned)
+        # a checkpoint, run folder or weights file whose network (same model config) this run starts
+        # from, with a fresh optimiser and schedule: fine-tuning; "" = random initialisation
+        "init": "",
     },
     "loss": {
         "attraction": 1.0,

@@ -156,6 +156,23 @@ def model_from_checkpoint(path_or_ck, map_location="cpu") -> tuple[nn.Module, di
     return model, ck
 
 
+def init_checkpoint(cfg: dict, path) -> dict:
+    """The checkpoint ``train.init`` names, checked against ``cfg``: the same network
+    (``model`` section), so that its weights load whole."""
+    ck = load_checkpoint(path)
+    theirs = build_model(ck["config"], ck["meta"]).state_dict()
+    ours = build_model(cfg, ck["meta"]).state_dict()
+    diff = sorted(k for k in set(theirs) | set(ours)
+                  if k not in theirs or k not in ours or theirs[k].shape != ours[k].shape)
+    if ck["config"]["model"]["kind"] != cfg["model"]["kind"] or diff:
+        raise ConfigError(
+            f"{path}: train.init holds another network than this config's model "
+            f"({ck['config']['model']['kind']} {ck['config']['model']['backbone']}, "
+            f"{len(diff)} parameter(s) differ{': ' + ', '.join(diff[:3]) if diff else ''})"
+        )
+    return ck
+
+
 def _save_checkpoint(path: Path, state: dict) -> None:
     buf = io.BytesIO()
     torch.save(state, buf)
@@ -331,12 +348,20 @@ def train(
         start_epoch, history = int(ck["epoch"]) + 1, list(ck["history"])
         planned = int(ck.get("planned_epochs", planned))
 
+    init = None
+    if ck is None and str(tcfg.get("init", "")):
+        init = init_checkpoint(cfg, tcfg["init"])
     torch.manual_seed(seed)
     np.random.seed(seed % (2**32))
-    dataset = make_dataset(cfg, "train", seed, annotations, area_vocab=ck["meta"]["area_vocab"] if ck else None)
-    meta = ck["meta"] if ck else model_meta(cfg, dataset)
+    # a resumed or fine-tuned run keeps the meta (area vocabulary, limits) its network was built on
+    base = ck or init
+    dataset = make_dataset(cfg, "train", seed, annotations, area_vocab=base["meta"]["area_vocab"] if base else None)
+    meta = dict(base["meta"]) if base else model_meta(cfg, dataset)
     meta["data_version"] = data_version(cfg)
     model = build_model(cfg, meta).to(dev)
+    if init is not None:
+        model.load_state_dict(init["model"])
+        meta["init"] = str(tcfg["init"])
     objective = make_objective(cfg, dataset, dev)
     bank = getattr(objective, "bank", None)
     if bank is not None and rank == 0 and not quiet:
@@ -508,6 +533,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--epochs", type=int, default=None)
     ap.add_argument("--time-budget", type=float, default=None, help="override train.time_budget_min (minutes)")
+    ap.add_argument("--init", default=None, help="override train.init: start from this network (fine-tuning)")
     ap.add_argument("--rerun", default=None)
     ap.add_argument("--data", default=None, help="folder of annotations or a cloud bundle .npz")
     a = ap.parse_args(argv)
@@ -518,6 +544,8 @@ def main(argv: list[str] | None = None) -> None:
         over.setdefault("train", {})["time_budget_min"] = a.time_budget
     if a.data:
         over["data"] = {"source": a.data}
+    if a.init:
+        over.setdefault("train", {})["init"] = a.init
     try:
         cfg = load_config(a.config, over or None)
         r = train(cfg, a.out, seed=a.seed, device=a.device, resume=a.resume, force=a.force, quiet=a.quiet, rerun=a.rerun)

@@ -24,11 +24,11 @@ n=0
 # step NAME: prints the header and succeeds when this step is to run (number >= FIRST)
 step() { n=$((n + 1)); [ "$n" -ge "$first" ] || return 1; echo; echo "=== [$(( $(date +%s) - start )) s] $n. $1"; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
-# most wanted first: the time limits add up to ~14 min, more than one 10-minute call
-step "penetration, node grids" && timeout 150 python bench/penetration.py --device cuda --faces 5000,10000,50000 --node-grids 0,32,64 --approximate-beyond 0.005,0.01 2>&1 | quiet
+# most wanted first: the time limits add up to ~14 min, more than one 10-minute call (FIRST)
+step "synthesis" &&        timeout 200 python bench/synthesize.py --device cuda --data "$bundle" --object bottle_000 --batches 64,256,1024,4096,8192 --steps 200 --eval-max 256 2>&1 | quiet
 step "kernels, hand workload, deep samples from the grid" && timeout 150 python bench/kernels.py --device cuda --hand --faces 5000,10000,50000 --approximate-beyond 0.005 2>&1 | quiet | grep -E "term:|losses|breakdown|faces warp|target|near-surface|speed"
 step "kernels, hand workload" && timeout 150 python bench/kernels.py --device cuda --hand --faces 5000,10000,50000 2>&1 | quiet | grep -E "term:|losses|breakdown|faces warp|target|near-surface|speed"
-step "synthesis" &&        timeout 240 python bench/synthesize.py --device cuda --data "$bundle" --object bottle_000 --batches 64,256,1024,4096,8192 --steps 200 --eval-max 256 2>&1 | quiet
+step "penetration, node grids" && timeout 150 python bench/penetration.py --device cuda --faces 5000,10000,50000 --node-grids 0,32,64 --approximate-beyond 0.005,0.01 2>&1 | quiet
 step "hand kinematics" &&  timeout 120 python bench/fk.py --device cuda --batch-sizes 1,1024,65536 --min-time 0.3 2>&1 | quiet
 step "kernels, coherent" && timeout 60 python bench/kernels.py --device cuda --coherent --faces 10000 2>&1 | quiet | tail -6
 step "done"

@@ -330,6 +330,6 @@ def test_init_starts_from_a_run_or_weights_file_and_refuses_another_network(tmp_
                                                    "hypotheses": 3, "hidden": 48},
                                          "data": {"num_points": 128, "samples_per_epoch": 4},
                                          "train": {"epochs": 1, "batch_size": 2, "init": str(tmp_path / "a")}})
-    with pytest.raises(ConfigError, match=r"a: train.init holds another network.*parameter"):
+    with pytest.raises(ConfigError, match=r"a: train.init holds another network .*model.hidden: 32 there, 48 here"):
         train(other, tmp_path / "c", annotations=objects, quiet=True, device="cpu")
     assert not (tmp_path / "c" / "checkpoint.pt").exists()

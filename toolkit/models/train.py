@@ -157,18 +157,19 @@ def model_from_checkpoint(path_or_ck, map_location="cpu") -> tuple[nn.Module, di
 
 
 def init_checkpoint(cfg: dict, path) -> dict:
-    """The checkpoint ``train.init`` names, checked against ``cfg``: the same network
-    (``model`` section), so that its weights load whole."""
+    """The checkpoint ``train.init`` names, checked against ``cfg``: the same ``model`` section
+    (keys a stored config predates take their defaults), so that its weights are the network
+    this config describes, not just tensors of the same shapes."""
+    from touchgrasp.models.config import DEFAULTS
+
     ck = load_checkpoint(path)
-    theirs = build_model(ck["config"], ck["meta"]).state_dict()
-    ours = build_model(cfg, ck["meta"]).state_dict()
-    diff = sorted(k for k in set(theirs) | set(ours)
-                  if k not in theirs or k not in ours or theirs[k].shape != ours[k].shape)
-    if ck["config"]["model"]["kind"] != cfg["model"]["kind"] or diff:
+    theirs = {**DEFAULTS["model"], **ck["config"]["model"]}
+    ours = cfg["model"]
+    diff = [k for k in sorted(set(theirs) | set(ours)) if theirs.get(k) != ours.get(k)]
+    if diff:
         raise ConfigError(
-            f"{path}: train.init holds another network than this config's model "
-            f"({ck['config']['model']['kind']} {ck['config']['model']['backbone']}, "
-            f"{len(diff)} parameter(s) differ{': ' + ', '.join(diff[:3]) if diff else ''})"
+            f"{path}: train.init holds another network than this config's model ("
+            + "; ".join(f"model.{k}: {theirs.get(k)!r} there, {ours.get(k)!r} here" for k in diff) + ")"
         )
     return ck
 

@@ -1,42 +1,32 @@
 #!/usr/bin/env bash
-# One 10-minute GPU call for the grasp network: the 8,192-grasp synthesis row (peak memory), then
-# two runs at once under a time budget, each evaluated on the test split:
+# One 10-minute GPU call for the grasp network: the 8,192-grasp synthesis row (peak memory) beside
+# two runs at once under a time budget (bench/gpu_train.sh), each evaluated on the test split:
 #   - `grasp` from scratch (the full recipe, stage 1 on the banks);
 #   - `grasp_cpu_ft` from the shipped weights (batch 32, 1,024 samples per epoch on the GPU).
-#   BUD=5 bash bench/gpu_train_call.sh [BUNDLE]    # default runs/clouds3.npz
+#   BUDGET=5 bash bench/gpu_train_call.sh [BUNDLE]    # default runs/clouds3.npz
 # Carry .whl (../shared/tools/device-wheels.sh pyyaml tqdm click trimesh), the bundle (3 views:
 # `python -m touchgrasp.models.data runs/clouds3.npz --views 3`, 7.9 MiB, so that the call fits
 # the 64 MiB of a transfer), runs/bottle.npz, runs/functional and runs/stable (docs/models.md).
-# Writes to $OUT: ft.pt and big.pt (the models without optimiser state) and logs.tgz (training
-# logs, metrics.csv of both runs, the Table 1 reports, the synthesis row).
+# Writes to $OUT: ft.pt and grasp.pt (the models without optimiser state) and logs.tgz (training
+# logs, metrics.csv of both runs, the Table 1 reports and grasp sets, the synthesis row).
 set -u
 bundle=${1:-runs/clouds3.npz}
-source .whl/activate.sh && source bench/uninstalled.sh || exit 1
-export PYTHONUNBUFFERED=1
+source .whl/activate.sh && source "$(dirname "$0")/uninstalled.sh" || exit 1
+export PYTHONUNBUFFERED=1 BUDGET=${BUDGET:-5}
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 W=${TMPDIR:-/tmp}/touchgrasp-train; rm -rf "$W"; mkdir -p "$W"
 sed -e 's/samples_per_epoch: 128/samples_per_epoch: 1024/' -e 's/batch_size: 16/batch_size: 32/' \
     -e 's#init: .*#init: toolkit/models/weights/grasp.safetensors#' toolkit/models/configs/grasp_cpu_ft.yaml > "$W/ft.yaml"
-T() { python -m touchgrasp.models.train --data "$bundle" --device cuda --quiet --force --time-budget "${BUD:-5}" "$@"; }
 start=$(date +%s)
 timeout 240 python bench/synthesize.py --device cuda --data runs/bottle.npz --object bottle_000 --batches 8192 \
   --steps 200 --eval-max 256 > "$W/synth.txt" 2>&1 & s=$!
-T --config "$W/ft.yaml" --out "$W/ft" > "$W/ft.log" 2>&1 & a=$!
-T --config grasp --out "$W/big" > "$W/big.log" 2>&1 & b=$!
-wait $a; wait $b; wait $s  # on the PIDs: a bare wait can hang
-echo "trained in $(( $(date +%s) - start )) s"; grep -v -i warn "$W/synth.txt"
-for r in ft big; do
-  tail -n 2 "$W/$r.log"
-  python - "$W/$r/checkpoint.pt" "$OUT/$r.pt" <<'PY'
-import sys, torch
-ck = torch.load(sys.argv[1], map_location="cpu", weights_only=True)
-for k in ("optimizer", "scheduler"):
-    ck.pop(k, None)
-torch.save(ck, sys.argv[2])
-PY
-  timeout 90 python -m touchgrasp.models.evaluate --grasp "$OUT/$r.pt" --splits test --observations full,partial \
+bash "$(dirname "$0")/gpu_train.sh" "$bundle" "$W" "$W/ft.yaml" grasp
+wait $s  # on the PID: a bare wait can hang
+grep -v -i warn "$W/synth.txt"
+for r in ft grasp; do
+  cp "$W/$r.pt" "$OUT/$r.pt"; cp "$W/$r/metrics.csv" "$W/$r.metrics.csv"
+  timeout 90 python -m touchgrasp.models.evaluate --grasp "$W/$r.pt" --splits test --observations full,partial \
     --device cuda --grasps-out "$W/g_$r" -o "$W/$r.test" 2>&1 | grep -v -i warn | tail -n 8
-  cp "$W/$r/metrics.csv" "$W/$r.metrics.csv"
   echo "[$(( $(date +%s) - start )) s]"
 done
-tar -czf "$OUT/logs.tgz" -C "$W" --exclude=ft --exclude=big .
+tar -czf "$OUT/logs.tgz" -C "$W" --exclude=ft --exclude=grasp --exclude='*.pt' .

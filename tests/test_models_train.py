@@ -202,6 +202,17 @@ def test_stage1_regression_is_distance_to_nearest_stable_grasp(tmp_path, objects
     r = train(cfg1, tmp_path / "run", annotations=objects, quiet=True, device="cpu")
     assert r.history[0]["stage"] == 1 and "loss/regression" in r.history[0]
     assert r.history[1]["stage"] == 2 and "loss/regression" not in r.history[1]
+    # loss.regression_stage2 keeps the same distance in stage 2, at its own weight
+    anchored = GraspObjective(ds, {**cfg["loss"], "regression_stage2": 0.25}, "cpu", stable_grasps=str(tmp_path))
+    plain = GraspObjective(ds, cfg["loss"], "cpu", stable_grasps=str(tmp_path))
+    with torch.no_grad():
+        a, p = anchored(out, batch), plain(out, batch)
+    assert "regression" not in p
+    assert torch.allclose(a["regression"], terms["regression"])
+    assert torch.allclose(a["total"] - p["total"], 0.25 * terms["regression"], atol=1e-5)
+    r = train(tiny_cfg(epochs=1, stable_grasps=str(tmp_path)) | {"loss": {**cfg["loss"], "regression_stage2": 0.25}},
+              tmp_path / "run2", annotations=objects, quiet=True, device="cpu")
+    assert r.history[0]["stage"] == 2 and "loss/regression" in r.history[0]
 
 
 def test_functional_bank_targets_its_task_and_falls_back_to_stable(tmp_path):
@@ -264,6 +275,16 @@ def test_training_config_names_a_missing_functional_bank(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     cfg = load_config("grasp_quick", {"train": {"stage1_epochs": 1, "functional_grasps": "runs/functional"}})
     with pytest.raises(ConfigError, match="--mode functional"):
+        make_objective(cfg, None, "cpu")
+
+
+def test_stage2_regression_needs_a_bank(tmp_path, monkeypatch):
+    from touchgrasp.models.config import ConfigError
+    from touchgrasp.models.train import make_objective
+
+    monkeypatch.chdir(tmp_path)
+    cfg = load_config("grasp_quick", {"train": {"stage1_epochs": 0}, "loss": {"regression_stage2": 0.2}})
+    with pytest.raises(ConfigError, match="regression_stage2"):
         make_objective(cfg, None, "cpu")
 
 

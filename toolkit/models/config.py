@@ -73,6 +73,9 @@ DEFAULTS: dict = {
         "force_closure": 0.0,  # DexGraspNet's ||G n|| over those contacts (off: see docs/models.md)
         "score": 0.1,  # score head: cross-entropy of its pick against the lowest-loss hypothesis
         "regression": 1.0,  # stage 1: distance to the nearest grasp of the item's bank
+        # stage 2: weight of that regression kept as an anchor to the banks' on-target grasps
+        # (0 = the seed's losses only); needs train.functional_grasps or train.stable_grasps
+        "regression_stage2": 0.0,
         "repulsion_margin": 0.01,  # metres: non-coded parts kept this far from coded areas
         # metres; > 0: surface samples the node grid proves deeper take its trilinear depth
         # (LossConfig.penetration_approximate_beyond, docs/kernels.md); 0: every depth exact

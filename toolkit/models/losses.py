@@ -137,9 +137,10 @@ class GraspObjective:
             if w_fc > 0:
                 res["force_closure"] = fc
                 total = total + w_fc * fc
-        if self.bank is not None and self.stage == 1:
+        w_reg = float(self.cfg["regression"]) if self.stage == 1 else float(self.cfg.get("regression_stage2", 0.0))
+        if self.bank is not None and w_reg > 0:
             res["regression"] = self.bank.distance(batch["item_index"], q, Rm, Tm)
-            total = total + float(self.cfg["regression"]) * res["regression"]
+            total = total + w_reg * res["regression"]
         if "score" in out:
             # the score head learns which hypothesis came out best (the same on every one of the K,
             # so the best-of-K weighting leaves it whole)

@@ -247,6 +247,9 @@ def make_objective(cfg: dict, dataset, device):
         if stage1_epochs(cfg["train"], 1) > 0 and not (stable or functional):
             raise ConfigError("train.stage1_epochs (or stage1_fraction) > 0 needs train.stable_grasps (a folder of <object>.npz stable "
                               "grasp sets) or train.functional_grasps")
+        if float(cfg["loss"].get("regression_stage2", 0.0)) > 0 and not (stable or functional):
+            raise ConfigError("loss.regression_stage2 > 0 needs train.functional_grasps or train.stable_grasps (the banks "
+                              "it anchors to)")
         for key, folder, mode in (("stable_grasps", stable, ""), ("functional_grasps", functional, " --mode functional")):
             if folder and not Path(folder).is_dir():
                 raise ConfigError(f"train.{key}: {folder}: no such folder (build the bank with "

@@ -97,3 +97,28 @@ def test_training_config_names_the_missing_bank(tmp_path, monkeypatch):
     cfg = load_config("grasp_quick", {"train": {"stage1_epochs": 1, "stable_grasps": "runs/stable"}})
     with pytest.raises(ConfigError, match="stable_bank"):
         make_objective(cfg, None, "cpu")
+
+
+@pytest.mark.slow
+def test_network_bank_starts_from_the_networks_grasps_and_keeps_what_the_metrics_pass(two_objects, tmp_path):
+    from touchgrasp.dataset import load
+    from touchgrasp.models.predict import predict_grasps
+    from touchgrasp.quality.metrics import grasp_metrics
+
+    src, names = two_objects
+    out = tmp_path / "network"
+    kept = build_bank(out, source=str(src), num=4, steps=20, seed=5, mode="network", max_penetration_mm=3.0)
+    anns = {n: load(src / f"{n}.usdc") for n in names}
+    jobs = [(n, t) for n in names for t in sorted(anns[n].tasks)]
+    assert sorted(kept) == sorted(f"{n}__{t}" for n, t in jobs)
+    for i, (n, t) in enumerate(jobs):
+        gs = GraspSet.load(out / f"{n}__{t}.npz")
+        assert gs.object == n and gs.task == t and len(gs) == kept[f"{n}__{t}"] <= 4
+        assert "optimise20" in gs.method
+        # the unfiltered planner run with the job's seed, rescored independently of the stored
+        # metrics: the bank holds exactly its grasps that pass the filter
+        full = predict_grasps(anns[n], t, 4, device="cpu", seed=5 + i, optimise_steps=20)
+        m = grasp_metrics(full.q, full.R, full.T, anns[n], t, device="cpu")
+        good = (m["qm"] > 0) & (m["penetration_mm"] <= 3.0) & (m["code_satisfaction"] >= 0.9 - 1e-9)
+        np.testing.assert_allclose(gs.q, full.q[good], atol=1e-6)
+        np.testing.assert_allclose(gs.T, full.T[good], atol=1e-6)

@@ -11,8 +11,14 @@ the network towards the nearest of them, so an unstable grasp in the bank would 
 ≥ ``min_code_satisfaction``). This is an extension of the seed's recipe (``train.functional_grasps``):
 the optimiser acts as the teacher of stage 1, still without human grasp labels.
 
+``--mode network`` writes the same ``<object>__<task>.npz`` files, filtered the same way, from a
+trained grasp network's hypotheses (``--weights``, default the shipped ones) after ``--steps`` of
+the optimiser started from them (the planner network+optimise): targets near the network's own
+modes, for ``loss.regression_stage2`` to distil the optimiser's refinement into the network.
+
     python -m touchgrasp.models.stable_bank runs/stable --split train --num 32 --steps 150
     python -m touchgrasp.models.stable_bank runs/functional --mode functional --num 24
+    python -m touchgrasp.models.stable_bank runs/distil --mode network --num 16 --steps 100
 
 Files that exist are skipped (a stopped run resumes where it was); ``--shard i/n`` splits the
 objects (or object-task items) between processes. Each is seeded by ``seed`` plus its index in
@@ -26,15 +32,16 @@ from pathlib import Path
 import numpy as np
 
 
-MODES = ("stable", "functional")
+MODES = ("stable", "functional", "network")
 
 
 def build_bank(folder, source: str = "bundled", split: str = "train", num: int = 32, steps: int = 150,
                seed: int = 0, device: str = "cpu", max_penetration_mm: float = 2.0,
                shard: tuple[int, int] = (0, 1), progress: bool = False, mode: str = "stable",
-               min_code_satisfaction: float = 0.9) -> dict[str, int]:
+               min_code_satisfaction: float = 0.9, weights=None) -> dict[str, int]:
     """Synthesise and filter grasps for every object (``mode="stable"``) or every object's task
-    (``"functional"``) of ``split``; {file stem: grasps kept}."""
+    (``"functional"``; ``"network"``: started from the grasp network ``weights``, None = the
+    shipped one) of ``split``; {file stem: grasps kept}."""
     from touchgrasp.models.data import load_bundle, load_objects
     from touchgrasp.synthesis import synthesize
 
@@ -50,7 +57,7 @@ def build_bank(folder, source: str = "bundled", split: str = "train", num: int =
     anns = sorted(anns, key=lambda a: a.name)
     if mode == "stable":
         jobs = [(ann, None, ann.name) for ann in anns]
-    else:
+    else:  # functional, network: one file per task
         jobs = [(ann, t, bank_stem(ann.name, t)) for ann in anns for t in sorted(ann.tasks)]
     kept: dict[str, int] = {}
     for i, (ann, task, stem) in enumerate(jobs):
@@ -59,11 +66,17 @@ def build_bank(folder, source: str = "bundled", split: str = "train", num: int =
         out = folder / f"{stem}.npz"
         if out.exists():
             continue
-        gs = synthesize(ann, task, num=num, seed=seed + i, mode=mode, device=device, steps=steps,
-                        progress=False)
+        if mode == "network":
+            from touchgrasp.models.predict import predict_grasps
+
+            gs = predict_grasps(ann, task, num, checkpoint=weights, device=device, seed=seed + i,
+                                optimise_steps=steps)
+        else:
+            gs = synthesize(ann, task, num=num, seed=seed + i, mode=mode, device=device, steps=steps,
+                            progress=False)
         m = gs.metrics
         good = (np.asarray(m["qm"]) > 0) & (np.asarray(m["penetration_mm"]) <= max_penetration_mm)
-        if mode == "functional":
+        if mode != "stable":
             good &= np.asarray(m["code_satisfaction"]) >= min_code_satisfaction - 1e-9
         kept[stem] = int(good.sum())
         # An object with no stable grasp still gets its (empty) file, so a rerun does not retry it
@@ -86,7 +99,10 @@ def main(argv=None) -> int:
                    help="bundled, a folder of annotations with split.json, or a cloud bundle .npz")
     p.add_argument("--split", default="train", choices=["train", "test", "all"])
     p.add_argument("--mode", default="stable", choices=MODES,
-                   help="stable: force closure per object; functional: each task's codes per object-task")
+                   help="stable: force closure per object; functional: each task's codes per object-task; "
+                        "network: functional, started from the grasp network's hypotheses")
+    p.add_argument("--weights", default=None,
+                   help="network mode: grasp checkpoint, run folder or weights file (default: the shipped weights)")
     p.add_argument("--num", type=int, default=32, help="grasps synthesised per object or task (before filtering)")
     p.add_argument("--steps", type=int, default=150)
     p.add_argument("--seed", type=int, default=0)
@@ -105,7 +121,8 @@ def main(argv=None) -> int:
     except ValueError:
         p.error(f"--shard {a.shard!r}: expected i/n, e.g. 0/2")
     kept = build_bank(a.folder, a.source, a.split, a.num, a.steps, a.seed, a.device, a.max_penetration_mm,
-                      (k, n), progress=True, mode=a.mode, min_code_satisfaction=a.min_code_satisfaction)
+                      (k, n), progress=True, mode=a.mode, min_code_satisfaction=a.min_code_satisfaction,
+                      weights=a.weights)
     total = sum(kept.values())
     print(f"{len(kept)} {'objects' if a.mode == 'stable' else 'tasks'} synthesised, {total} grasps kept ({a.folder})")
     return 0

@@ -122,3 +122,5 @@ def test_network_bank_starts_from_the_networks_grasps_and_keeps_what_the_metrics
         good = (m["qm"] > 0) & (m["penetration_mm"] <= 3.0) & (m["code_satisfaction"] >= 0.9 - 1e-9)
         np.testing.assert_allclose(gs.q, full.q[good], atol=1e-6)
         np.testing.assert_allclose(gs.T, full.T[good], atol=1e-6)
+    with pytest.raises(ValueError, match="only the network mode"):
+        build_bank(tmp_path / "x", source=str(src), mode="functional", weights="some.safetensors")

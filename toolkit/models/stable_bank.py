@@ -52,6 +52,8 @@ def build_bank(folder, source: str = "bundled", split: str = "train", num: int =
         raise ValueError(f"shard {k}/{n}: need 0 <= i < n")
     if mode not in MODES:
         raise ValueError(f"mode {mode!r}: expected one of {', '.join(MODES)}")
+    if weights is not None and mode != "network":
+        raise ValueError(f"weights {weights}: only the network mode starts from a network (mode {mode!r})")
     # a cloud bundle (.npz) carries the meshes and areas: no USD reader needed on a GPU node
     anns = load_bundle(source, split)[0] if str(source).endswith(".npz") else load_objects(source, split)
     anns = sorted(anns, key=lambda a: a.name)

@@ -8,7 +8,9 @@ repulsion (parts away from areas whose code excludes them), joint-angle limits, 
 and penetration of the hand surface samples. Stage 1 adds a set-to-prediction regression term:
 the distance to the nearest grasp of the item's bank (so the target is one grasp, not the
 average of many): the task's functional grasps where a functional bank has them, else the
-object's stable grasps. Every term comes back per grasp, [B,K].
+object's stable grasps. ``loss.regression_stage2`` > 0 keeps that term in stage 2 at its own
+weight, e.g. towards a bank of the network's own grasps refined by the optimiser (distillation,
+``stable_bank --mode network``). Every term comes back per grasp, [B,K].
 """
 from __future__ import annotations
 

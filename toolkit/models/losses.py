@@ -197,7 +197,7 @@ class GraspObjective:
 
 
 class GraspBank:
-    """Regression targets per training item (object, task) for stage 1: the functional bank's
+    """Regression targets per training item (object, task), stage 1 and loss.regression_stage2: the functional bank's
     ``<object>__<task>.npz`` when it holds grasps, else the stable bank's ``<object>.npz``
     (GraspSet files of touchgrasp.models.stable_bank). An item with neither has no target."""
 

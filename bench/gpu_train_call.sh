@@ -2,7 +2,7 @@
 # One 10-minute GPU call for the grasp network: the 8,192-grasp synthesis row (peak memory) beside
 # two runs at once under a time budget (bench/gpu_train.sh), each evaluated on the test split:
 #   - `grasp` from scratch (the full recipe, stage 1 on the banks);
-#   - a third distillation round from the shipped weights (`grasp_cpu_distil3` with batch 32 and
+#   - a fourth distillation round from the shipped weights (`grasp_cpu_distil3` with batch 32 and
 #     1,024 samples per epoch): a `--mode network` bank of the shipped weights built on the card
 #     first (4 shard processes, 100 optimiser steps per task), then the fine-tune towards it.
 #   BUDGET=4 bash bench/gpu_train_call.sh [BUNDLE]    # default runs/clouds3.npz (the bank: up to 2 min first)

@@ -14,7 +14,7 @@
 set -u
 bundle=${1:-runs/clouds3.npz}
 source .whl/activate.sh && source "$(dirname "$0")/uninstalled.sh" || exit 1
-export PYTHONUNBUFFERED=1 BUDGET=${BUDGET:-5}
+export PYTHONUNBUFFERED=1 BUDGET=${BUDGET:-4}
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 W=${TMPDIR:-/tmp}/touchgrasp-train; rm -rf "$W"; mkdir -p "$W"
 sed -e 's/samples_per_epoch: 128/samples_per_epoch: 1024/' -e 's/batch_size: 16/batch_size: 32/' \

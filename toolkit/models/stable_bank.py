@@ -18,7 +18,7 @@ modes, for ``loss.regression_stage2`` to distil the optimiser's refinement into 
 
     python -m touchgrasp.models.stable_bank runs/stable --split train --num 32 --steps 150
     python -m touchgrasp.models.stable_bank runs/functional --mode functional --num 24
-    python -m touchgrasp.models.stable_bank runs/distil --mode network --num 16 --steps 100
+    python -m touchgrasp.models.stable_bank runs/distil --mode network --num 8 --steps 100
 
 Files that exist are skipped (a stopped run resumes where it was); ``--shard i/n`` splits the
 objects (or object-task items) between processes. Each is seeded by ``seed`` plus its index in
@@ -61,6 +61,14 @@ def build_bank(folder, source: str = "bundled", split: str = "train", num: int =
         jobs = [(ann, None, ann.name) for ann in anns]
     else:  # functional, network: one file per task
         jobs = [(ann, t, bank_stem(ann.name, t)) for ann in anns for t in sorted(ann.tasks)]
+    network = None
+    if mode == "network":
+        from touchgrasp.models import weights as shipped_weights
+        from touchgrasp.models.predict import predict_grasps
+        from touchgrasp.models.train import load_checkpoint
+
+        # read once, not once per task (predict_grasps takes the checkpoint dict as it is)
+        network = load_checkpoint(weights if weights is not None else shipped_weights.shipped("grasp"))
     kept: dict[str, int] = {}
     for i, (ann, task, stem) in enumerate(jobs):
         if i % n != k:
@@ -68,10 +76,8 @@ def build_bank(folder, source: str = "bundled", split: str = "train", num: int =
         out = folder / f"{stem}.npz"
         if out.exists():
             continue
-        if mode == "network":
-            from touchgrasp.models.predict import predict_grasps
-
-            gs = predict_grasps(ann, task, num, checkpoint=weights, device=device, seed=seed + i,
+        if network is not None:
+            gs = predict_grasps(ann, task, num, checkpoint=network, device=device, seed=seed + i,
                                 optimise_steps=steps)
         else:
             gs = synthesize(ann, task, num=num, seed=seed + i, mode=mode, device=device, steps=steps,

@@ -329,6 +329,27 @@ def test_time_budget_flag_overrides_the_config(tmp_path):
         main(["--config", str(cfg), "--out", str(tmp_path / "x"), "--time-budget", "-1"])
 
 
+def test_functional_grasps_and_init_flags_override_the_config(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    import touchgrasp.models.train as train_module
+
+    seen = {}
+
+    def record(cfg, out, **kw):  # the CLI's mapping is under test here, not the training
+        seen.update(cfg)
+        return SimpleNamespace(checkpoint=out, samples_per_s=0.0, peak_memory_mb=0.0)
+
+    monkeypatch.setattr(train_module, "train", record)
+    train_module.main(["--config", "grasp_cpu_distil3", "--out", str(tmp_path / "run"), "--init", "runs/round3",
+                       "--functional-grasps", "runs/bank4"])
+    assert seen["train"]["functional_grasps"] == "runs/bank4" and seen["train"]["init"] == "runs/round3"
+    assert seen["loss"]["regression_stage2"] == 1.0  # the rest of the config is kept
+    seen.clear()
+    train_module.main(["--config", "grasp_cpu_distil3", "--out", str(tmp_path / "run")])
+    assert seen["train"]["functional_grasps"] == "runs/distil3"  # no flag: the config's own folder
+
+
 def test_init_starts_from_a_run_or_weights_file_and_refuses_another_network(tmp_path, objects):
     from touchgrasp.models import weights
     from touchgrasp.models.config import ConfigError

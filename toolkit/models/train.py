@@ -538,6 +538,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--epochs", type=int, default=None)
     ap.add_argument("--time-budget", type=float, default=None, help="override train.time_budget_min (minutes)")
     ap.add_argument("--init", default=None, help="override train.init: start from this network (fine-tuning)")
+    ap.add_argument("--functional-grasps", default=None, metavar="FOLDER",
+                    help="override train.functional_grasps: the bank of stage 2's regression (a distillation round)")
     ap.add_argument("--rerun", default=None)
     ap.add_argument("--data", default=None, help="folder of annotations or a cloud bundle .npz")
     a = ap.parse_args(argv)
@@ -550,6 +552,8 @@ def main(argv: list[str] | None = None) -> None:
         over["data"] = {"source": a.data}
     if a.init:
         over.setdefault("train", {})["init"] = a.init
+    if a.functional_grasps:
+        over.setdefault("train", {})["functional_grasps"] = a.functional_grasps
     try:
         cfg = load_config(a.config, over or None)
         r = train(cfg, a.out, seed=a.seed, device=a.device, resume=a.resume, force=a.force, quiet=a.quiet, rerun=a.rerun)

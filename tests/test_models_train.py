@@ -330,24 +330,34 @@ def test_time_budget_flag_overrides_the_config(tmp_path):
 
 
 def test_functional_grasps_and_init_flags_override_the_config(tmp_path, monkeypatch):
+    """Both entry points (python -m touchgrasp.models.train and touchgrasp train) map the flags."""
     from types import SimpleNamespace
 
+    from click.testing import CliRunner
+
     import touchgrasp.models.train as train_module
+    from touchgrasp.cli import cli
 
     seen = {}
 
-    def record(cfg, out, **kw):  # the CLI's mapping is under test here, not the training
+    def record(cfg, out, **kw):  # the flags' mapping is under test here, not the training
         seen.update(cfg)
-        return SimpleNamespace(checkpoint=out, samples_per_s=0.0, peak_memory_mb=0.0)
+        return SimpleNamespace(checkpoint=out, samples_per_s=0.0, peak_memory_mb=0.0, history=[])
 
     monkeypatch.setattr(train_module, "train", record)
-    train_module.main(["--config", "grasp_cpu_distil3", "--out", str(tmp_path / "run"), "--init", "runs/round3",
-                       "--functional-grasps", "runs/bank4"])
-    assert seen["train"]["functional_grasps"] == "runs/bank4" and seen["train"]["init"] == "runs/round3"
-    assert seen["loss"]["regression_stage2"] == 1.0  # the rest of the config is kept
-    seen.clear()
-    train_module.main(["--config", "grasp_cpu_distil3", "--out", str(tmp_path / "run")])
-    assert seen["train"]["functional_grasps"] == "runs/distil3"  # no flag: the config's own folder
+    init, bank = tmp_path / "round3", tmp_path / "bank4"
+    init.mkdir()
+    bank.mkdir()
+    flags = ["--init", str(init), "--functional-grasps", str(bank)]
+    for run in (lambda a: train_module.main(a),
+                lambda a: CliRunner().invoke(cli, ["train", *a], catch_exceptions=False)):
+        seen.clear()
+        run(["--config", "grasp_cpu_distil3", "--out", str(tmp_path / "run"), *flags])
+        assert seen["train"]["functional_grasps"] == str(bank) and seen["train"]["init"] == str(init)
+        assert seen["loss"]["regression_stage2"] == 1.0  # the rest of the config is kept
+        seen.clear()
+        run(["--config", "grasp_cpu_distil3", "--out", str(tmp_path / "run")])
+        assert seen["train"]["functional_grasps"] == "runs/distil3"  # no flag: the config's own folder
 
 
 def test_init_starts_from_a_run_or_weights_file_and_refuses_another_network(tmp_path, objects):

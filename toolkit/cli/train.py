@@ -20,11 +20,13 @@ from touchgrasp.cli._common import force_option, quiet_option
               help="Override train.time_budget_min (minutes of training; 0 = run the planned epochs).")
 @click.option("--init", "init", type=click.Path(exists=True), default=None,
               help="Start from this checkpoint, run folder or weights file (the same model config) with a fresh optimiser and schedule: fine-tuning. Overrides train.init.")
+@click.option("--functional-grasps", "functional_grasps", type=click.Path(exists=True, file_okay=False), default=None,
+              help="Bank of stage 2's regression (loss.regression_stage2), e.g. a `stable_bank --mode network` of the --init weights: one distillation round. Overrides train.functional_grasps.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
 @click.option("--rerun", "rerun", type=click.Path(dir_okay=False), default=None, help="Also log the curves to this rerun recording (.rrd).")
 @force_option
 @quiet_option
-def command(config, quick, out, data, seed, device, epochs, time_budget, init, resume, rerun, force, quiet):
+def command(config, quick, out, data, seed, device, epochs, time_budget, init, functional_grasps, resume, rerun, force, quiet):
     """Train a network; checkpoints every epoch, metrics per epoch to CSV.
 
     Under torchrun (DDP) the same command trains on every process:
@@ -49,6 +51,8 @@ def command(config, quick, out, data, seed, device, epochs, time_budget, init, r
         over["data"] = {"source": str(data)}
     if init is not None:
         over.setdefault("train", {})["init"] = str(init)
+    if functional_grasps is not None:
+        over.setdefault("train", {})["functional_grasps"] = str(functional_grasps)
     cfg = load_config(config, over or None)
     out = out or str(Path("runs") / cfg["name"])
     r = train(cfg, out, seed=seed, device=device, resume=resume, force=force, quiet=quiet, rerun=rerun)

@@ -1,0 +1,96 @@
+"""Distillation rounds: each bank comes from the previous round's weights, each round fine-tunes
+from them towards it, and a rerun goes on where the last one stopped."""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from touchgrasp.grasps import GraspSet
+from touchgrasp.models import weights
+from touchgrasp.models.distil import distil, main, round_dirs
+from touchgrasp.models.stable_bank import build_bank
+from touchgrasp.models.train import load_checkpoint
+
+BUNDLED = Path(__file__).resolve().parents[1] / "annotations" / "objects"
+
+
+@pytest.fixture()
+def setup(tmp_path):
+    src = tmp_path / "objects"
+    src.mkdir()
+    names = ["bottle_003", "banana_001"]
+    for n in names:
+        shutil.copy(BUNDLED / f"{n}.usdc", src / f"{n}.usdc")
+    (src / "split.json").write_text(json.dumps({"version": 1, "seed": 0, "test_fraction": 0.0,
+                                                "train": sorted(names), "test": []}))
+    # the shipped network's model (so that its weights start round 1), trained one short epoch per round
+    model = weights.load(weights.shipped("grasp"))["config"]["model"]
+    cfg = tmp_path / "tiny_distil.yaml"
+    cfg.write_text(yaml.safe_dump({
+        "name": "tiny_distil", "model": model,
+        "data": {"num_points": 128, "observation": "full", "samples_per_epoch": 2},
+        "train": {"epochs": 1, "batch_size": 2, "warmup_epochs": 0, "stage1_epochs": 0},
+        "loss": {"regression_stage2": 1.0},
+    }))
+    return src, cfg
+
+
+def _same_bank(a: Path, b: Path) -> int:
+    files = sorted(p.name for p in a.glob("*.npz"))
+    assert files == sorted(p.name for p in b.glob("*.npz")) and files
+    kept = 0
+    for f in files:
+        ga, gb = GraspSet.load(a / f), GraspSet.load(b / f)
+        np.testing.assert_allclose(ga.q, gb.q, atol=1e-6)
+        np.testing.assert_allclose(ga.T, gb.T, atol=1e-6)
+        kept += len(ga)
+    return kept
+
+
+@pytest.mark.slow
+def test_rounds_chain_banks_and_weights_and_a_rerun_goes_on(setup, tmp_path):
+    src, cfg = setup
+    out = tmp_path / "distil"
+    shipped = str(weights.shipped("grasp"))
+    kw = dict(data=str(src), num=4, steps=20, seed=2, device="cpu", max_penetration_mm=3.0)
+    runs = distil(out, str(cfg), shipped, 2, bank_workers=2, **kw)
+    assert runs == [round_dirs(out, 1)[1], round_dirs(out, 2)[1]]
+    # each bank equals one built independently (one process) from the previous round's weights
+    prev = shipped
+    for k, run in enumerate(runs, start=1):
+        bank = round_dirs(out, k)[0]
+        ref = tmp_path / f"ref{k}"
+        build_bank(ref, str(src), "train", 4, 20, 2, "cpu", 3.0, mode="network", weights=prev)
+        kept = _same_bank(bank, ref)
+        ck = load_checkpoint(run)
+        assert ck["meta"]["init"] == prev and ck["config"]["train"]["functional_grasps"] == str(bank)
+        if kept:  # the round trained towards its bank
+            assert ck["history"][-1]["loss/regression"] > 0
+        prev = str(run)
+    assert sum(len(GraspSet.load(f)) for f in round_dirs(out, 1)[0].glob("*.npz")) > 0, \
+        "the shipped network kept no grasp: the chain above was tested on empty banks only"
+    before = {r: (r / "checkpoint.pt").read_bytes() for r in runs}
+    # a rerun with one more round keeps the finished ones and adds the third from the second
+    runs3 = distil(out, str(cfg), shipped, 3, **kw)
+    assert all((r / "checkpoint.pt").read_bytes() == before[r] for r in runs)
+    assert load_checkpoint(runs3[2])["meta"]["init"] == str(runs[1])
+
+
+def test_a_config_without_the_regression_term_is_refused(setup, tmp_path):
+    src, cfg = setup
+    plain = tmp_path / "plain.yaml"
+    c = yaml.safe_load(cfg.read_text())
+    c["loss"] = {"regression_stage2": 0.0}
+    plain.write_text(yaml.safe_dump(c))
+    with pytest.raises(SystemExit, match="regression_stage2 is 0"):
+        main([str(tmp_path / "x"), "--config", str(plain), "--start", "w.safetensors", "--rounds", "1",
+              "--data", str(src)])
+    with pytest.raises(SystemExit, match="rounds 0"):
+        main([str(tmp_path / "x"), "--config", str(cfg), "--start", "w.safetensors", "--rounds", "0",
+              "--data", str(src)])
+    assert not (tmp_path / "x" / "round1").exists()

@@ -1,7 +1,10 @@
-"""Shared fixtures: paths to ../shared/assets (skip with a reason when absent)."""
+"""Shared fixtures: paths to ../shared/assets (skip with a reason when absent), small datasets."""
 from __future__ import annotations
 
+import json
 import os
+import shutil
+from pathlib import Path
 
 import pytest
 
@@ -39,3 +42,17 @@ def shadow_urdf_reference(shared_assets):
     if not path.is_file():
         pytest.skip("../shared/assets/shadow_hand_urdf is absent")
     return path
+
+
+@pytest.fixture()
+def two_objects(tmp_path):
+    """(folder, names): two bundled objects with a split.json that puts both in train."""
+    bundled = Path(__file__).resolve().parents[1] / "annotations" / "objects"
+    src = tmp_path / "objects"
+    src.mkdir()
+    names = sorted(["bottle_003", "banana_001"])
+    for n in names:
+        shutil.copy(bundled / f"{n}.usdc", src / f"{n}.usdc")
+    (src / "split.json").write_text(json.dumps({"version": 1, "seed": 0, "test_fraction": 0.0,
+                                                "train": names, "test": []}))
+    return src, names

@@ -2,8 +2,6 @@
 from them towards it, and a rerun goes on where the last one stopped."""
 from __future__ import annotations
 
-import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -16,18 +14,10 @@ from touchgrasp.models.distil import distil, main, round_dirs
 from touchgrasp.models.stable_bank import build_bank
 from touchgrasp.models.train import load_checkpoint
 
-BUNDLED = Path(__file__).resolve().parents[1] / "annotations" / "objects"
-
 
 @pytest.fixture()
-def setup(tmp_path):
-    src = tmp_path / "objects"
-    src.mkdir()
-    names = ["bottle_003", "banana_001"]
-    for n in names:
-        shutil.copy(BUNDLED / f"{n}.usdc", src / f"{n}.usdc")
-    (src / "split.json").write_text(json.dumps({"version": 1, "seed": 0, "test_fraction": 0.0,
-                                                "train": sorted(names), "test": []}))
+def setup(two_objects, tmp_path):
+    src, _ = two_objects
     # the shipped network's model (so that its weights start round 1), trained one short epoch per round
     model = weights.load(weights.shipped("grasp"))["config"]["model"]
     cfg = tmp_path / "tiny_distil.yaml"
@@ -58,9 +48,14 @@ def test_rounds_chain_banks_and_weights_and_a_rerun_goes_on(setup, tmp_path):
     out = tmp_path / "distil"
     shipped = str(weights.shipped("grasp"))
     kw = dict(data=str(src), num=4, steps=20, seed=2, device="cpu", max_penetration_mm=3.0)
-    runs = distil(out, str(cfg), shipped, 2, bank_workers=2, **kw)
-    assert runs == [round_dirs(out, 1)[1], round_dirs(out, 2)[1]]
-    # each bank equals one built independently (one process) from the previous round's weights
+    # round 1 (its bank in two shard processes), then a rerun asking for two rounds
+    runs1 = distil(out, str(cfg), shipped, 1, bank_workers=2, **kw)
+    before = (runs1[0] / "checkpoint.pt").read_bytes()
+    runs = distil(out, str(cfg), shipped, 2, **kw)
+    assert runs == [round_dirs(out, 1)[1], round_dirs(out, 2)[1]] and runs[0] == runs1[0]
+    assert (runs[0] / "checkpoint.pt").read_bytes() == before  # the finished round was kept
+    # each bank equals one built independently (one process) from the previous round's weights,
+    # and each round started from those weights and trained towards that bank
     prev = shipped
     for k, run in enumerate(runs, start=1):
         bank = round_dirs(out, k)[0]
@@ -69,16 +64,11 @@ def test_rounds_chain_banks_and_weights_and_a_rerun_goes_on(setup, tmp_path):
         kept = _same_bank(bank, ref)
         ck = load_checkpoint(run)
         assert ck["meta"]["init"] == prev and ck["config"]["train"]["functional_grasps"] == str(bank)
-        if kept:  # the round trained towards its bank
+        if k == 1:
+            assert kept > 0, "the shipped network kept no grasp: the chain would be tested on empty banks"
+        if kept:
             assert ck["history"][-1]["loss/regression"] > 0
         prev = str(run)
-    assert sum(len(GraspSet.load(f)) for f in round_dirs(out, 1)[0].glob("*.npz")) > 0, \
-        "the shipped network kept no grasp: the chain above was tested on empty banks only"
-    before = {r: (r / "checkpoint.pt").read_bytes() for r in runs}
-    # a rerun with one more round keeps the finished ones and adds the third from the second
-    runs3 = distil(out, str(cfg), shipped, 3, **kw)
-    assert all((r / "checkpoint.pt").read_bytes() == before[r] for r in runs)
-    assert load_checkpoint(runs3[2])["meta"]["init"] == str(runs[1])
 
 
 def test_a_config_without_the_regression_term_is_refused(setup, tmp_path):

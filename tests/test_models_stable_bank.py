@@ -1,29 +1,11 @@
 """The stable grasp bank of stage-1 pre-training: filtered, resumable, shardable."""
 from __future__ import annotations
 
-import json
-import shutil
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from touchgrasp.grasps import GraspSet
 from touchgrasp.models.stable_bank import build_bank, main
-
-BUNDLED = Path(__file__).resolve().parents[1] / "annotations" / "objects"
-
-
-@pytest.fixture()
-def two_objects(tmp_path):
-    src = tmp_path / "objects"
-    src.mkdir()
-    names = ["bottle_003", "banana_001"]
-    for n in names:
-        shutil.copy(BUNDLED / f"{n}.usdc", src / f"{n}.usdc")
-    (src / "split.json").write_text(json.dumps({"version": 1, "seed": 0, "test_fraction": 0.0,
-                                                "train": sorted(names), "test": []}))
-    return src, sorted(names)
 
 
 @pytest.mark.slow

@@ -2,9 +2,10 @@
 # One 10-minute GPU call for the grasp network: the 8,192-grasp synthesis row (peak memory) beside
 # two runs at once under a time budget (bench/gpu_train.sh), each evaluated on the test split:
 #   - `grasp` from scratch (the full recipe, stage 1 on the banks);
-#   - a fourth distillation round from the shipped weights (`grasp_cpu_distil3` with batch 32 and
+#   - one more distillation round from the shipped weights (`grasp_cpu_distil3` with batch 32 and
 #     1,024 samples per epoch): a `--mode network` bank of the shipped weights built on the card
-#     first (4 shard processes, 100 optimiser steps per task), then the fine-tune towards it.
+#     first (4 shard processes, 100 optimiser steps per task, penetration <= 1 mm as rounds 4-7),
+#     then the fine-tune towards it.
 #   BUDGET=4 bash bench/gpu_train_call.sh [BUNDLE]    # default runs/clouds3.npz (the bank: up to 2 min first)
 # Carry .whl (../shared/tools/device-wheels.sh pyyaml tqdm click trimesh), the bundle (3 views:
 # `python -m touchgrasp.models.data runs/clouds3.npz --views 3`, 7.9 MiB, so that the call fits
@@ -24,7 +25,7 @@ start=$(date +%s)
 pids=()
 for k in 0 1 2 3; do
   timeout 120 python -m touchgrasp.models.stable_bank "$W/bank" --mode network --num 8 --steps 100 --source "$bundle" \
-    --device cuda --shard $k/4 > "$W/bank.$k.log" 2>&1 & pids+=($!)
+    --max-penetration-mm 1.0 --device cuda --shard $k/4 > "$W/bank.$k.log" 2>&1 & pids+=($!)
 done
 for p in "${pids[@]}"; do wait "$p"; done  # on the PIDs: a bare wait can hang
 echo "[$(( $(date +%s) - start )) s] bank: $(ls "$W/bank" | wc -l) tasks, $(cat "$W"/bank.*.log | grep -c kept) logged"

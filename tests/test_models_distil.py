@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
+from touchgrasp.errors import TouchgraspError
 from touchgrasp.grasps import GraspSet
 from touchgrasp.models import weights
 from touchgrasp.models.distil import distil, main, round_dirs
@@ -69,6 +70,9 @@ def test_rounds_chain_banks_and_weights_and_a_rerun_goes_on(setup, tmp_path):
         if kept:
             assert ck["history"][-1]["loss/regression"] > 0
         prev = str(run)
+    # other flags over the same folder: refused, not chained onto the rounds made before
+    with pytest.raises(TouchgraspError, match=r"round1: made with another config .*train.time_budget_min"):
+        distil(out, str(cfg), shipped, 2, minutes=5, **kw)
 
 
 def test_a_config_without_the_regression_term_is_refused(setup, tmp_path):

@@ -13,7 +13,8 @@ own modes, which is why each round rebuilds them (docs/models.md, "Distilling th
 
 Stopped anywhere, the same command goes on where it was: a bank skips its finished files, a
 round whose checkpoint reached its planned last epoch is kept, an interrupted one is resumed.
-Asking for more rounds later adds them after the last one.
+Asking for more rounds later adds them after the last one; other flags over the same folder are
+refused (a finished round made with another config is not chained onto).
 """
 from __future__ import annotations
 
@@ -30,14 +31,32 @@ def round_dirs(out, k: int) -> tuple[Path, Path]:
     return Path(out) / f"bank{k}", Path(out) / f"round{k}"
 
 
-def round_finished(run: Path) -> bool:
-    """Whether the run in ``run`` trained every epoch it planned (its last checkpoint says so)."""
+def round_finished(run: Path, cfg: dict | None = None) -> bool:
+    """Whether the run in ``run`` trained every epoch it planned (its last checkpoint says so).
+    With ``cfg``, a run made with another config is an error: keeping it would chain the next
+    rounds onto weights this command did not ask for."""
     from touchgrasp.models.train import CHECKPOINT, load_checkpoint
 
     if not (run / CHECKPOINT).is_file():
         return False
     ck = load_checkpoint(run)
+    if cfg is not None and ck["config"] != cfg:
+        raise TouchgraspError(f"{run}: made with another config than this command's "
+                              f"({', '.join(_differing_keys(ck['config'], cfg))} differ); give the same "
+                              "flags, or another output folder")
     return int(ck["epoch"]) + 1 >= int(ck.get("planned_epochs", ck["config"]["train"]["epochs"]))
+
+
+def _differing_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two nested configs."""
+    keys = []
+    for k in sorted(set(a) | set(b)):
+        x, y = a.get(k), b.get(k)
+        if isinstance(x, dict) and isinstance(y, dict):
+            keys += _differing_keys(x, y, f"{prefix}{k}.")
+        elif x != y:
+            keys.append(f"{prefix}{k}")
+    return keys
 
 
 def distil(out, config: str, start: str, rounds: int, *, data: str, minutes: float | None = None,
@@ -71,7 +90,7 @@ def distil(out, config: str, start: str, rounds: int, *, data: str, minutes: flo
         if float(cfg["loss"].get("regression_stage2", 0.0)) <= 0:
             raise TouchgraspError(f"config {config}: loss.regression_stage2 is 0, so the rounds would not "
                                   "distil anything (use a config such as grasp_cpu_distil3)")
-        if not round_finished(run):
+        if not round_finished(run, cfg):
             _build_bank(bank, data, prev, num, steps, seed, bank_device, max_penetration_mm, bank_workers)
             resume = (run / CHECKPOINT).is_file()
             if not quiet:

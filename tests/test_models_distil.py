@@ -73,6 +73,8 @@ def test_rounds_chain_banks_and_weights_and_a_rerun_goes_on(setup, tmp_path):
     # other flags over the same folder: refused, not chained onto the rounds made before
     with pytest.raises(TouchgraspError, match=r"round1: made with another config .*train.time_budget_min"):
         distil(out, str(cfg), shipped, 2, minutes=5, **kw)
+    with pytest.raises(TouchgraspError, match=r"distil.json: .*num: 4 there, 2 here"):  # a bank flag
+        distil(out, str(cfg), shipped, 2, **{**kw, "num": 2})
 
 
 def test_a_config_without_the_regression_term_is_refused(setup, tmp_path):
@@ -87,4 +89,4 @@ def test_a_config_without_the_regression_term_is_refused(setup, tmp_path):
     with pytest.raises(SystemExit, match="rounds 0"):
         main([str(tmp_path / "x"), "--config", str(cfg), "--start", "w.safetensors", "--rounds", "0",
               "--data", str(src)])
-    assert not (tmp_path / "x" / "round1").exists()
+    assert not (tmp_path / "x").exists()  # refused before anything is written

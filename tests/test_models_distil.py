@@ -90,3 +90,24 @@ def test_a_config_without_the_regression_term_is_refused(setup, tmp_path):
         main([str(tmp_path / "x"), "--config", str(cfg), "--start", "w.safetensors", "--rounds", "0",
               "--data", str(src)])
     assert not (tmp_path / "x").exists()  # refused before anything is written
+
+
+@pytest.mark.slow
+def test_an_interrupted_round_is_resumed_not_restarted(setup, tmp_path):
+    from touchgrasp.models.distil import _round_config
+    from touchgrasp.models.train import train
+
+    src, cfg = setup
+    c = yaml.safe_load(cfg.read_text())
+    c["train"]["epochs"] = 2
+    cfg.write_text(yaml.safe_dump(c))
+    out, shipped = tmp_path / "distil", str(weights.shipped("grasp"))
+    bank, run = round_dirs(out, 1)
+    # round 1 as the command would have started it, stopped after its first epoch
+    build_bank(bank, str(src), "train", 2, 5, 0, "cpu", 2.0, mode="network", weights=shipped)
+    train(_round_config(str(cfg), out, 1, shipped, str(src), None), run, device="cpu", quiet=True, max_epochs=1)
+    first = load_checkpoint(run)["history"]
+    assert len(first) == 1
+    distil(out, str(cfg), shipped, 1, data=str(src), num=2, steps=5, seed=0, device="cpu")
+    history = load_checkpoint(run)["history"]
+    assert len(history) == 2 and history[0] == first[0]  # the first epoch kept, the second added

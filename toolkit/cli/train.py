@@ -33,7 +33,7 @@ def command(config, quick, out, data, seed, device, epochs, time_budget, init, f
     torchrun --nproc_per_node=2 -m touchgrasp.models.train --config grasp --out runs/grasp
     """
     from touchgrasp.models.config import ConfigError, bundled_names, load_config
-    from touchgrasp.models.train import train
+    from touchgrasp.models.train import config_overrides, train
 
     if quick:
         name = "grasp" if config is None else Path(config).stem
@@ -42,17 +42,8 @@ def command(config, quick, out, data, seed, device, epochs, time_budget, init, f
             raise ConfigError(f"--quick: no bundled config {config!r}; bundled: {', '.join(bundled_names())}")
     if config is None:
         raise click.UsageError("give --config (a YAML path or a bundled name) or --quick")
-    over: dict = {}
-    if epochs is not None:
-        over.setdefault("train", {})["epochs"] = epochs
-    if time_budget is not None:
-        over.setdefault("train", {})["time_budget_min"] = time_budget
-    if data is not None:
-        over["data"] = {"source": str(data)}
-    if init is not None:
-        over.setdefault("train", {})["init"] = str(init)
-    if functional_grasps is not None:
-        over.setdefault("train", {})["functional_grasps"] = str(functional_grasps)
+    over = config_overrides(epochs=epochs, time_budget=time_budget, data=data, init=init,
+                            functional_grasps=functional_grasps)
     cfg = load_config(config, over or None)
     out = out or str(Path("runs") / cfg["name"])
     r = train(cfg, out, seed=seed, device=device, resume=resume, force=force, quiet=quiet, rerun=rerun)

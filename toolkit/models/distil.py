@@ -121,10 +121,9 @@ def distil(out, config: str, start: str, rounds: int, *, data: str, minutes: flo
 def _round_config(config: str, out: Path, k: int, prev: str, data, minutes) -> dict:
     """Round ``k``'s training config: ``config`` from the weights ``prev`` towards bank ``k``."""
     from touchgrasp.models.config import load_config
+    from touchgrasp.models.train import config_overrides
 
-    over = {"train": {"init": prev, "functional_grasps": str(round_dirs(out, k)[0])}, "data": {"source": str(data)}}
-    if minutes is not None:
-        over["train"]["time_budget_min"] = float(minutes)
+    over = config_overrides(time_budget=minutes, data=data, init=prev, functional_grasps=round_dirs(out, k)[0])
     return load_config(config, over)
 
 

@@ -197,9 +197,10 @@ class GraspObjective:
 
 
 class GraspBank:
-    """Regression targets per training item (object, task), stage 1 and loss.regression_stage2: the functional bank's
-    ``<object>__<task>.npz`` when it holds grasps, else the stable bank's ``<object>.npz``
-    (GraspSet files of touchgrasp.models.stable_bank). An item with neither has no target."""
+    """Regression targets per training item (object, task), of stage 1 and of
+    ``loss.regression_stage2``: the functional bank's ``<object>__<task>.npz`` when it holds
+    grasps, else the stable bank's ``<object>.npz`` (GraspSet files of
+    touchgrasp.models.stable_bank). An item with neither has no target."""
 
     def __init__(self, dataset, device, stable: str | None = None, functional: str | None = None):
         from touchgrasp.grasps import GraspSet

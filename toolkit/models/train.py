@@ -521,6 +521,27 @@ class _RerunLog:
                 self.rr.log(f"train/{k}", self.rr.Scalars(float(v)))
 
 
+def config_overrides(*, epochs=None, time_budget=None, data=None, init=None, functional_grasps=None) -> dict:
+    """The config overrides of the training flags (None: not given), shared by
+    every entry point that trains: this module's CLI, ``touchgrasp train`` and the distillation
+    rounds."""
+    over: dict = {}
+    train_over = {}
+    if epochs is not None:
+        train_over["epochs"] = int(epochs)
+    if time_budget is not None:
+        train_over["time_budget_min"] = float(time_budget)
+    if init is not None:
+        train_over["init"] = str(init)
+    if functional_grasps is not None:
+        train_over["functional_grasps"] = str(functional_grasps)
+    if train_over:
+        over["train"] = train_over
+    if data is not None:
+        over["data"] = {"source": str(data)}
+    return over
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point for ``python -m`` / ``torchrun -m touchgrasp.models.train``."""
     import argparse
@@ -543,17 +564,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--rerun", default=None)
     ap.add_argument("--data", default=None, help="folder of annotations or a cloud bundle .npz")
     a = ap.parse_args(argv)
-    over: dict = {}
-    if a.epochs:
-        over.setdefault("train", {})["epochs"] = a.epochs
-    if a.time_budget is not None:
-        over.setdefault("train", {})["time_budget_min"] = a.time_budget
-    if a.data:
-        over["data"] = {"source": a.data}
-    if a.init:
-        over.setdefault("train", {})["init"] = a.init
-    if a.functional_grasps:
-        over.setdefault("train", {})["functional_grasps"] = a.functional_grasps
+    over = config_overrides(epochs=a.epochs, time_budget=a.time_budget, data=a.data, init=a.init,
+                            functional_grasps=a.functional_grasps)
     try:
         cfg = load_config(a.config, over or None)
         r = train(cfg, a.out, seed=a.seed, device=a.device, resume=a.resume, force=a.force, quiet=a.quiet, rerun=a.rerun)

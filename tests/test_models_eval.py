@@ -132,7 +132,8 @@ def test_eval_report_markdown_and_json(run, objects, tmp_path):
     data = json.loads(js.read_text())
     assert data[0]["metrics"]["mean_doc_cm"] == pytest.approx(m["mean_doc_cm"])
     rows = [l for l in md.read_text().splitlines() if l.startswith("| tiny") or l.startswith("| grasp")]
-    assert len(rows) == 2 and f"{m['mean_doc_cm']:.3f}" in rows[0] and "own top-1" in rows[1]
+    assert len(rows) == 3 and f"{m['mean_doc_cm']:.3f}" in rows[0] and "own top-1" in rows[1]
+    assert "top-1 by cloud attraction" in rows[2]
     with pytest.raises(TouchgraspError, match="exists"):
         write_reports([rep], tmp_path / "report")
     # existing grasp sets are kept unless overwrite is asked for, and refused before any work
@@ -449,6 +450,17 @@ def test_score_head_learns_the_lowest_loss_pick_and_eval_reports_it(tmp_path, ob
         best = int(before[b].argmin())
         want = -torch.log_softmax(out["score"][b].detach(), 0)[best]
         assert torch.allclose(terms["score"][b], want.expand(3), atol=1e-6)
+    # loss.score_target names another loss to take the lowest of
+    cfg_att = tiny_cfg(epochs=1)
+    cfg_att["model"]["score_head"] = True
+    cfg_att["loss"]["score_target"] = "attraction"
+    terms_att = GraspObjective(ds, cfg_att["loss"], "cpu")(out, batch)
+    assert any(int(terms["attraction"][b].argmin()) != int(before[b].argmin()) for b in range(before.shape[0]))
+    for b in range(before.shape[0]):
+        want = -torch.log_softmax(out["score"][b].detach(), 0)[int(terms["attraction"][b].argmin())]
+        assert torch.allclose(terms_att["score"][b], want.expand(3), atol=1e-6)
+    with pytest.raises(TouchgraspError, match="loss.score_target must be one of total, attraction"):
+        load_config("grasp_quick", {"loss": {"score_target": "qm"}})
     # trained, evaluated: one extra row, the network's first pick per item, read back from the files
     run = tmp_path / "run"
     train(cfg, run, annotations=objects, quiet=True, device="cpu")
@@ -597,3 +609,10 @@ def test_cli_eval_model_of_shipped_weights_reads_the_bundled_dataset(tmp_path, m
     assert files
     gs = GraspSet.load(files[0])
     assert Path(gs.annotation).is_file() and Path(gs.annotation).stem == gs.object
+    # --pick orders the written sets by the rule; both top-1 rows are reported either way
+    r = CliRunner().invoke(cli, ["eval-model", str(shipped), "--split", "test", "--observation", "full",
+                                 "--max-objects", "1", "--device", "cpu", "--pick", "attraction", "-q"])
+    assert r.exit_code == 0, r.output
+    assert "own top-1" in r.output and "top-1 by cloud attraction" in r.output
+    r = CliRunner().invoke(cli, ["eval-model", str(shipped), "--pick", "best"])
+    assert r.exit_code != 0 and "'best' is not one of 'score', 'attraction'" in r.output

@@ -72,6 +72,9 @@ DEFAULTS: dict = {
         "contact": 0.0,  # asked parts: nearest contact candidate to the surface (what QM counts)
         "force_closure": 0.0,  # DexGraspNet's ||G n|| over those contacts (off: see docs/models.md)
         "score": 0.1,  # score head: cross-entropy of its pick against the lowest-loss hypothesis
+        # the loss that names that hypothesis: "total" (every weighted term, with the regression)
+        # or one of the seed's terms, e.g. "attraction" (docs/models.md, "Picking a hypothesis")
+        "score_target": "total",
         "regression": 1.0,  # stage 1: distance to the nearest grasp of the item's bank
         # stage 2: weight of that regression kept as an anchor to the banks' on-target grasps
         # (0 = the seed's losses only); needs train.functional_grasps or train.stable_grasps
@@ -83,6 +86,10 @@ DEFAULTS: dict = {
         "diversity": 0.0,
     },
 }
+
+
+# the losses the score head's target can be the lowest of (every one is computed in every stage)
+SCORE_TARGETS = ("total", "attraction", "repulsion", "angle", "self_collision", "penetration")
 
 
 def _merge(base: dict, over: dict, where: str) -> dict:
@@ -132,6 +139,12 @@ def load_config(name_or_path: str | os.PathLike, overrides: dict | None = None) 
     return cfg
 
 
+def with_defaults(cfg: dict) -> dict:
+    """A stored (complete) config with the keys added since at their defaults; not validated
+    again, so a stored run loads as it was made."""
+    return _merge(DEFAULTS, cfg, "stored config")
+
+
 def from_dict(raw: dict, where: str = "config") -> dict:
     cfg = _merge(DEFAULTS, raw, where)
     validate(cfg, where)
@@ -151,5 +164,8 @@ def validate(cfg: dict, where: str) -> None:
             raise ConfigError(f"{where}: train.{key} must be >= 1")
     if int(m["hypotheses"]) < 1:
         raise ConfigError(f"{where}: model.hypotheses must be >= 1")
+    if cfg["loss"]["score_target"] not in SCORE_TARGETS:
+        raise ConfigError(f"{where}: loss.score_target must be one of {', '.join(SCORE_TARGETS)}, "
+                          f"found {cfg['loss']['score_target']!r}")
     if float(cfg["loss"]["penetration_approximate_beyond"]) < 0:
         raise ConfigError(f"{where}: loss.penetration_approximate_beyond must be >= 0 (metres; 0 = exact)")

@@ -1,7 +1,8 @@
 """Evaluation of trained networks: the seed's Table 1 and the functional metrics, as markdown + JSON.
 
-Grasp network (per (object, task) of a split, K grasps each, all K counted; a network with a
-score head also gets a ``top1`` summary, the one hypothesis per item it ranks first): the per-grasp
+Grasp network (per (object, task) of a split, K grasps each, all K counted; ``top1_by`` adds the
+one hypothesis per item that each pick rule of touchgrasp.models.pick puts first, ``top1`` that of
+the rule that orders the grasps, by default the network's own score head): the per-grasp
 metrics are those every stage reports, ``touchgrasp.quality.metrics.grasp_metrics`` (``METRICS``:
 ``doc_cm``, ``qm``, ``penetration_mm``, ``code_satisfaction``, ``wrong_contact``, ...), and the
 aggregates are its ``summarize`` (``mean_doc_cm``, ``mean_qm`` with −1 counted as is,
@@ -61,23 +62,39 @@ def _eval_dataset(ck: dict, split: str, observation: str | None, seed: int, anno
     return ds, cfg
 
 
-def predict_batch(model, batch: dict, touch: torch.Tensor | None = None, refine=None):
-    """K grasps per item in the annotation's mesh frame: q [B,K,22], R [B,K,3,3], T [B,K,3]; the
-    network's own pick first when it has a score head.
+def predict_batch(model, batch: dict, touch: torch.Tensor | None = None, refine=None, pick="score"):
+    """K grasps per item in the annotation's mesh frame: q [B,K,22], R [B,K,3,3], T [B,K,3],
+    ordered by the ``pick`` rule (touchgrasp.models.pick: ``score``, the network's own score head,
+    or ``attraction``, the lowest attraction on the input cloud), best first.
 
     ``refine`` = (objective, steps): refine the network's grasps on the semantic losses first.
+    ``pick``: a rule name or a HypothesisPicker (to build its hand model once).
     """
-    from touchgrasp.models.grasp_net import rank_hypotheses
-    from touchgrasp.models.losses import to_mesh_frame
+    q, R, T, _ = predict_hypotheses(model, batch, touch, refine, pick)
+    return q, R, T
 
+
+def predict_hypotheses(model, batch: dict, touch=None, refine=None, pick="score", also=()):
+    """``predict_batch``'s (q, R, T) and {rule: [B,K] value} of the rule ``pick`` and of the
+    pickers ``also`` (HypothesisPicker), lower first, in the order returned."""
+    from touchgrasp.models.losses import to_mesh_frame
+    from touchgrasp.models.pick import HypothesisPicker, reorder
+
+    picker = pick if isinstance(pick, HypothesisPicker) else HypothesisPicker(pick, batch["points"].device)
+    touch = batch["touch"] if touch is None else touch
     with torch.no_grad():
-        out = rank_hypotheses(model(batch["points"], batch["normals"], batch["touch"] if touch is None else touch))
+        out = model(batch["points"], batch["normals"], touch)
     if refine is not None and refine[1] > 0:
         from touchgrasp.models.refine import refine_grasps
 
         out = refine_grasps(refine[0], batch, out, steps=refine[1])
+    with torch.no_grad():
+        values = {p.rule: p.values(out, batch["points"], touch) for p in (picker, *also)}
+    order = torch.sort(values[picker.rule], dim=1, stable=True).indices
+    out = reorder(out, order)
+    values = {k: v.gather(1, order) for k, v in values.items()}
     R, T = to_mesh_frame(out["R"].float(), out["T"].float(), batch["rotation_z"], batch["centre"])
-    return out["q"].float(), R, T
+    return out["q"].float(), R, T, values
 
 
 class GraspScorer:
@@ -154,13 +171,16 @@ def evaluate_grasp(
     grasps_out=None,
     overwrite: bool = False,
     source=None,
+    pick: str = "score",
 ) -> dict:
     """Table-1 metrics of a grasp checkpoint on a split (optionally with predicted codes, and
     with ``refine_steps`` of test-time refinement on the losses, or handed to the synthesis
     optimiser for ``optimise_steps`` as its starts: the planner "network+optimise", whose first
     grasp per item is then the optimiser's first, valid ones by energy). Data: ``annotations`` when
     given, else ``source`` ("bundled", a folder, a cloud bundle), else the training run's
-    source. ``grasps_out``: a folder that
+    source. ``pick``: the rule that orders each item's K grasps (touchgrasp.models.pick); the
+    report's ``top1`` is that rule's first grasp per item, and ``top1_by`` holds the first grasp of
+    every rule that applies (``score`` only with a score head). ``grasps_out``: a folder that
     receives one grasp set per item, ``<object>__<task>.npz``, for the simulation toolkit
     (``touchgrasp evaluate``) to measure SAPIEN success on; existing ones are replaced only
     with ``overwrite``."""
@@ -186,8 +206,19 @@ def evaluate_grasp(
         from touchgrasp.models.losses import GraspObjective
 
         refine = (GraspObjective(ds, ck["config"]["loss"], dev), int(refine_steps))
+    from touchgrasp.models.pick import PICK_RULES, HypothesisPicker
+
+    has_score = getattr(model, "scorer", None) is not None
+    if pick == "score" and not has_score:
+        pick_rules = ["attraction"]  # the order stays the network's; no score head to rank by
+    else:
+        pick_rules = [r for r in PICK_RULES if r != "score" or has_score]
+    picker = HypothesisPicker(pick, dev)
+    also = [HypothesisPicker(r, dev) for r in pick_rules if r != pick]
     per: dict[str, list] = {}
-    top: dict[str, list] = {}  # the network's own pick per item (score head only)
+    if optimise_steps > 0:
+        pick_rules = ["optimiser"]  # its own order (valid first, then by energy) decides
+    top: dict[str, dict[str, list]] = {r: {} for r in pick_rules}  # each rule's first grasp per item
     div: list[dict] = []
     item = 0
     for batch in tqdm(list(_loader(ds, batch_size)), desc=f"eval {split}", disable=quiet, leave=False):
@@ -195,15 +226,19 @@ def evaluate_grasp(
         touch = None
         if seg is not None:
             touch = predicted_touch(seg, batch)
-        q, R, T = predict_batch(model, batch, touch, refine)
+        q, R, T, values = predict_hypotheses(model, batch, touch, refine, picker, also)
         if optimise_steps > 0:
             q, R, T = _optimise_batch(ds, batch, q, R, T, int(optimise_steps), seed, dev)
+            values = {"optimiser": torch.arange(q.shape[1], device=q.device).expand(q.shape[:2])}
         for b in range(q.shape[0]):
             ii = int(batch["item_index"][b])
             m = scorer.score(ii, q[b], R[b], T[b])
             for k, v in m.items():
                 per.setdefault(k, []).append(v)
-                top.setdefault(k, []).append(np.asarray(v)[:1])
+            for r in top:
+                j = int(values[r][b].argmin())  # the first index at ties, as the order's sort
+                for k, v in m.items():
+                    top[r].setdefault(k, []).append(np.asarray(v)[j : j + 1])
             if grasps_out is not None:
                 _write_item_grasps(grasps_out, ds, ii, q[b], R[b], T[b], m, overwrite, "network" + ("+seg" if seg is not None else "")
                                    + (f"+refine{refine_steps}" if refine_steps else "")
@@ -220,9 +255,12 @@ def evaluate_grasp(
         "items": item,
         "hypotheses": int(q.shape[1]), "config": ck["config"]["name"], "metrics": summary,
     }
-    if getattr(model, "scorer", None) is not None:
-        # one grasp per item, as the seed's Table 1: the hypothesis the network itself ranks first
-        report["top1"] = summarise(top)
+    # one grasp per item, as the seed's Table 1: the first hypothesis by each pick rule
+    report["top1_by"] = {r: summarise(t) for r, t in top.items()}
+    first = "optimiser" if optimise_steps > 0 else pick
+    if first in report["top1_by"]:
+        report["pick"] = first
+        report["top1"] = report["top1_by"][first]
     return report
 
 
@@ -313,6 +351,10 @@ def evaluate_seg(checkpoint, split: str = "test", *, observation=None, device="c
     }
 
 
+# the rows of each pick rule's first grasp per item
+PICK_LABELS = {"score": "own top-1", "attraction": "top-1 by cloud attraction", "optimiser": "optimiser's top-1"}
+
+
 def report_markdown(reports: list[dict]) -> str:
     """One markdown table per kind of report (grasp: Table 1 + functional metrics; seg)."""
     lines: list[str] = []
@@ -325,8 +367,9 @@ def report_markdown(reports: list[dict]) -> str:
         ]
         for r in grasp:
             rows = [(r["codes"], r["metrics"])]
-            if "top1" in r:
-                rows.append((f"{r['codes']}, own top-1", r["top1"]))
+            # reports written before the pick rules have ``top1`` (the score head's) only
+            for rule, m in r.get("top1_by", {"score": r["top1"]} if "top1" in r else {}).items():
+                rows.append((f"{r['codes']}, {PICK_LABELS[rule]}", m))
             for codes, m in rows:
                 div = (f"{m['diversity_rot_deg']:.1f} | {m['diversity_trans_cm']:.2f}"
                        if "diversity_rot_deg" in m else "— | —")
@@ -389,6 +432,8 @@ def main(argv: list[str] | None = None) -> None:
                          "with --grasps-out its sets go to GRASPS_OUT/optimiseN")
     ap.add_argument("--grasps-out", default=None, help="write the test-split grasps (full clouds, ground-truth codes) as grasp sets here")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--pick", default="score", choices=["score", "attraction"],
+                    help="how each item's K grasps are ordered (and --grasps-out written); both top-1 rows are reported")
     ap.add_argument("--data", default=None,
                     help="data source: bundled, a folder of annotations or a cloud bundle (default: the run's own)")
     ap.add_argument("-o", "--out", required=True)
@@ -402,18 +447,18 @@ def main(argv: list[str] | None = None) -> None:
                 gout = a.grasps_out if (a.grasps_out and split == splits[-1] and o == obs[0]) else None
                 reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
                                               max_objects=a.max_objects, quiet=True, grasps_out=gout,
-                                              overwrite=a.force, source=a.data))
+                                              overwrite=a.force, source=a.data, pick=a.pick))
                 print(report_markdown(reports[-1:]), flush=True)
                 if a.refine:
                     reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
                                                   max_objects=a.max_objects, quiet=True, refine_steps=a.refine,
-                                                  source=a.data))
+                                                  source=a.data, pick=a.pick))
                     print(report_markdown(reports[-1:]), flush=True)
                 if a.optimise:
                     reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
                                                   max_objects=a.max_objects, quiet=True, optimise_steps=a.optimise,
                                                   grasps_out=gout and Path(gout) / f"optimise{a.optimise}",
-                                                  overwrite=a.force, source=a.data))
+                                                  overwrite=a.force, source=a.data, pick=a.pick))
                     print(report_markdown(reports[-1:]), flush=True)
         if a.seg:
             for o in obs:
@@ -421,7 +466,7 @@ def main(argv: list[str] | None = None) -> None:
                                             max_objects=a.max_objects, quiet=True, source=a.data))
                 reports.append(evaluate_grasp(a.grasp, splits[-1], observation=o, seg_checkpoint=a.seg,
                                               device=a.device, seed=a.seed, max_objects=a.max_objects, quiet=True,
-                                              source=a.data))
+                                              source=a.data, pick=a.pick))
                 print(report_markdown(reports[-2:]), flush=True)
         md, js = write_reports(reports, a.out, overwrite=a.force)
     except TouchgraspError as e:

@@ -163,12 +163,9 @@ class GraspNet(nn.Module):
 
 def rank_hypotheses(out: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """The K hypotheses of each item ordered by the network's own score, best first (unchanged
-    for a network without a score head)."""
+    for a network without a score head). The other pick rules: touchgrasp.models.pick."""
     if "score" not in out:
         return out
-    order = out["score"].argsort(1, descending=True)
-    res = {}
-    for k, v in out.items():
-        idx = order.reshape(*order.shape, *([1] * (v.dim() - 2))).expand(*order.shape, *v.shape[2:])
-        res[k] = v.gather(1, idx)
-    return res
+    from touchgrasp.models.pick import reorder
+
+    return reorder(out, out["score"].argsort(1, descending=True))

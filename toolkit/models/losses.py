@@ -144,9 +144,10 @@ class GraspObjective:
             res["regression"] = self.bank.distance(batch["item_index"], q, Rm, Tm)
             total = total + w_reg * res["regression"]
         if "score" in out:
-            # the score head learns which hypothesis came out best (the same on every one of the K,
-            # so the best-of-K weighting leaves it whole)
-            best = total.detach().argmin(1)
+            # the score head learns which hypothesis came out best by loss.score_target (the same
+            # term on every one of the K, so the best-of-K weighting leaves it whole)
+            target = str(self.cfg.get("score_target", "total"))
+            best = (total if target == "total" else res[target]).detach().argmin(1)
             ce = F.cross_entropy(out["score"].float(), best, reduction="none")
             res["score"] = ce[:, None].expand(B, K)
             total = total + float(self.cfg["score"]) * res["score"]

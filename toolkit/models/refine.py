@@ -12,7 +12,7 @@ from touchgrasp.models.rotation import rotation_from_6d
 
 
 def refine_grasps(objective, batch: dict, out: dict, steps: int = 50, lr: float = 3e-3) -> dict:
-    """``out`` (q [B,K,22], rot6d, T in the item frame) -> refined copy, same layout."""
+    """``out`` (q [B,K,22], rot6d, T in the item frame, score) -> refined copy, same layout."""
     if steps <= 0:
         return out
     lo, hi = objective.q_lower, objective.q_upper
@@ -30,4 +30,7 @@ def refine_grasps(objective, batch: dict, out: dict, steps: int = 50, lr: float 
             opt.step()
     with torch.no_grad():
         q = lo + (hi - lo) * torch.sigmoid(raw)
-        return {"q": q, "rot6d": r6.detach(), "R": rotation_from_6d(r6.detach()), "T": T.detach()}
+        res = {"q": q, "rot6d": r6.detach(), "R": rotation_from_6d(r6.detach()), "T": T.detach()}
+    if "score" in out:
+        res["score"] = out["score"]  # the network's own ranking stays a pick rule after refinement
+    return res

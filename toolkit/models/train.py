@@ -135,7 +135,7 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     if path.suffix == ".safetensors":
         from touchgrasp.models import weights
 
-        return weights.load(path, map_location)
+        return _config_defaults(weights.load(path, map_location), path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
     try:
@@ -144,6 +144,18 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
         raise CheckpointError(f"{path}: not a readable touchgrasp checkpoint ({e})") from None
     if not isinstance(ck, dict) or ck.get("version") != CHECKPOINT_VERSION or "model" not in ck:
         raise CheckpointError(f"{path}: not a touchgrasp checkpoint of version {CHECKPOINT_VERSION}")
+    return _config_defaults(ck, path)
+
+
+def _config_defaults(ck: dict, path) -> dict:
+    """The stored config with the keys it predates at their defaults (each default keeps the
+    behaviour from before its key), so that resuming and the config checks compare like with like."""
+    from touchgrasp.models.config import ConfigError, with_defaults
+
+    try:
+        ck["config"] = with_defaults(ck["config"])
+    except ConfigError as e:
+        raise CheckpointError(f"{path}: its stored config does not load here ({e})") from None
     return ck
 
 

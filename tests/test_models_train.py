@@ -358,6 +358,30 @@ def test_functional_grasps_and_init_flags_override_the_config(tmp_path, monkeypa
         seen.clear()
         run(["--config", "grasp_cpu_distil3", "--out", str(tmp_path / "run")])
         assert seen["train"]["functional_grasps"] == "runs/distil3"  # no flag: the config's own folder
+        # --set: any key, the value read as YAML, after the named flags
+        seen.clear()
+        run(["--config", "grasp_cpu_distil3", "--out", str(tmp_path / "run"), "--time-budget", "5",
+             "--set", "loss.score_target=attraction", "--set", "train.time_budget_min=7.5",
+             "--set", "model.backbone_args={widths: [8, 16], first_dl: 0.02}"])
+        assert seen["loss"]["score_target"] == "attraction" and seen["train"]["time_budget_min"] == 7.5
+        assert seen["model"]["backbone_args"] == {"widths": [8, 16], "first_dl": 0.02}
+        assert seen["loss"]["contact"] == 1.0 and seen["model"]["hypotheses"] == 8
+
+
+def test_set_overrides_refuse_what_is_not_a_config_key():
+    from touchgrasp.models.config import ConfigError, load_config
+    from touchgrasp.models.train import config_overrides
+
+    assert config_overrides(sets=["train.lr=3e-4", "data.observation=partial", "train.amp=false"]) == {
+        "train": {"lr": 3e-4, "amp": False}, "data": {"observation": "partial"}}
+    for bad, match in (("lr=1", "expected SECTION.KEY=VALUE"), ("train.lr", "expected SECTION.KEY=VALUE"),
+                       ("train..lr=1", "expected SECTION.KEY=VALUE"), ("train.lr=[1", "not valid YAML")):
+        with pytest.raises(ConfigError, match=match):
+            config_overrides(sets=[bad])
+    with pytest.raises(ConfigError, match="unknown key 'learning_rate'"):
+        load_config("grasp_quick", config_overrides(sets=["train.learning_rate=1"]))
+    with pytest.raises(ConfigError, match="'lr' is a value, not a section"):
+        load_config("grasp_quick", config_overrides(sets=["train.lr.x=1"]))
 
 
 def test_init_starts_from_a_run_or_weights_file_and_refuses_another_network(tmp_path, objects):

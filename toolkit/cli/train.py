@@ -22,11 +22,14 @@ from touchgrasp.cli._common import force_option, quiet_option
               help="Start from this checkpoint, run folder or weights file (the same model config) with a fresh optimiser and schedule: fine-tuning. Overrides train.init.")
 @click.option("--functional-grasps", "functional_grasps", type=click.Path(exists=True, file_okay=False), default=None,
               help="Bank of stage 2's regression (loss.regression_stage2), e.g. a `stable_bank --mode network` of the --init weights: one distillation round. Overrides train.functional_grasps.")
+@click.option("--set", "sets", multiple=True, metavar="SECTION.KEY=VALUE",
+              help="Override one config key (the value read as YAML), e.g. --set loss.score_target=attraction; repeatable, applied after the flags above.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
 @click.option("--rerun", "rerun", type=click.Path(dir_okay=False), default=None, help="Also log the curves to this rerun recording (.rrd).")
 @force_option
 @quiet_option
-def command(config, quick, out, data, seed, device, epochs, time_budget, init, functional_grasps, resume, rerun, force, quiet):
+def command(config, quick, out, data, seed, device, epochs, time_budget, init, functional_grasps, sets, resume, rerun, force,
+            quiet):
     """Train a network; checkpoints every epoch, metrics per epoch to CSV.
 
     Under torchrun (DDP) the same command trains on every process:
@@ -43,7 +46,7 @@ def command(config, quick, out, data, seed, device, epochs, time_budget, init, f
     if config is None:
         raise click.UsageError("give --config (a YAML path or a bundled name) or --quick")
     over = config_overrides(epochs=epochs, time_budget=time_budget, data=data, init=init,
-                            functional_grasps=functional_grasps)
+                            functional_grasps=functional_grasps, sets=sets)
     cfg = load_config(config, over or None)
     out = out or str(Path("runs") / cfg["name"])
     r = train(cfg, out, seed=seed, device=device, resume=resume, force=force, quiet=quiet, rerun=rerun)

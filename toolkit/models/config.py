@@ -101,6 +101,8 @@ def _merge(base: dict, over: dict, where: str) -> dict:
             if not isinstance(v, dict):
                 raise ConfigError(f"{where}: {k!r} must be a mapping")
             out[k] = _merge(base[k], v, f"{where}.{k}")
+        elif isinstance(v, dict) and k != "backbone_args":
+            raise ConfigError(f"{where}: {k!r} is a value, not a section")
         else:
             out[k] = copy.deepcopy(v)
     return out

@@ -63,10 +63,11 @@ def _differing_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
 
 def distil(out, config: str, start: str, rounds: int, *, data: str, minutes: float | None = None,
            num: int = 8, steps: int = 100, max_penetration_mm: float = 2.0, seed: int = 0,
-           device: str = "auto", bank_workers: int = 1, quiet: bool = True) -> list[Path]:
+           device: str = "auto", bank_workers: int = 1, quiet: bool = True, sets=()) -> list[Path]:
     """Run rounds 1 … ``rounds`` into ``out``; the run folder of each round. ``data`` (a cloud
     bundle .npz or a folder of annotations with split.json) is both the training data and, by
-    its train split, the banks' tasks."""
+    its train split, the banks' tasks. ``sets``: ``SECTION.KEY=VALUE`` config overrides of every
+    round (as ``touchgrasp train --set``)."""
     from touchgrasp.io import write_text_atomic
     from touchgrasp.models.train import CHECKPOINT, init_checkpoint, train
 
@@ -75,7 +76,7 @@ def distil(out, config: str, start: str, rounds: int, *, data: str, minutes: flo
     if bank_workers < 1:
         raise ValueError(f"bank_workers {bank_workers}: need at least one")
     out = Path(out)
-    first = _round_config(config, out, 1, str(start), data, minutes)
+    first = _round_config(config, out, 1, str(start), data, minutes, sets)
     if float(first["loss"].get("regression_stage2", 0.0)) <= 0:
         raise TouchgraspError(f"config {config}: loss.regression_stage2 is 0, so the rounds would not "
                               "distil anything (use a config such as grasp_cpu_distil3)")
@@ -103,7 +104,7 @@ def distil(out, config: str, start: str, rounds: int, *, data: str, minutes: flo
     prev = str(start)
     for k in range(1, rounds + 1):
         bank, run = round_dirs(out, k)
-        cfg = _round_config(config, out, k, prev, data, minutes)
+        cfg = _round_config(config, out, k, prev, data, minutes, sets)
         if not round_finished(run, cfg):
             _build_bank(bank, data, prev, num, steps, seed, bank_device, max_penetration_mm, bank_workers,
                         progress=not quiet)
@@ -118,12 +119,13 @@ def distil(out, config: str, start: str, rounds: int, *, data: str, minutes: flo
     return runs
 
 
-def _round_config(config: str, out: Path, k: int, prev: str, data, minutes) -> dict:
+def _round_config(config: str, out: Path, k: int, prev: str, data, minutes, sets=()) -> dict:
     """Round ``k``'s training config: ``config`` from the weights ``prev`` towards bank ``k``."""
     from touchgrasp.models.config import load_config
     from touchgrasp.models.train import config_overrides
 
-    over = config_overrides(time_budget=minutes, data=data, init=prev, functional_grasps=round_dirs(out, k)[0])
+    over = config_overrides(time_budget=minutes, data=data, init=prev, functional_grasps=round_dirs(out, k)[0],
+                            sets=sets)
     return load_config(config, over)
 
 
@@ -172,12 +174,14 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the banks")
     p.add_argument("--device", default="auto")
     p.add_argument("--bank-workers", type=int, default=1, help="processes per bank (its --shard)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override one key of every round's config (value as YAML), as touchgrasp train --set")
     p.add_argument("--quiet", action="store_true")
     a = p.parse_args(argv)
     try:
         runs = distil(a.out, a.config, a.start, a.rounds, data=a.data, minutes=a.time_budget, num=a.num,
                       steps=a.steps, max_penetration_mm=a.max_penetration_mm, seed=a.seed, device=a.device,
-                      bank_workers=a.bank_workers, quiet=a.quiet)
+                      bank_workers=a.bank_workers, quiet=a.quiet, sets=a.sets)
     except (TouchgraspError, ValueError) as e:
         raise SystemExit(f"error: {e}") from None
     print(f"last round: {runs[-1]} (export: python -m touchgrasp.models.weights {runs[-1]}/checkpoint.pt OUT.safetensors)")

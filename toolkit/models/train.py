@@ -533,10 +533,16 @@ class _RerunLog:
                 self.rr.log(f"train/{k}", self.rr.Scalars(float(v)))
 
 
-def config_overrides(*, epochs=None, time_budget=None, data=None, init=None, functional_grasps=None) -> dict:
+def config_overrides(*, epochs=None, time_budget=None, data=None, init=None, functional_grasps=None,
+                     sets=()) -> dict:
     """The config overrides of the training flags (None: not given), shared by
     every entry point that trains: this module's CLI, ``touchgrasp train`` and the distillation
-    rounds."""
+    rounds. ``sets``: ``--set SECTION.KEY=VALUE`` items (the value read as YAML), applied after
+    the named flags."""
+    import yaml
+
+    from touchgrasp.models.config import ConfigError
+
     over: dict = {}
     train_over = {}
     if epochs is not None:
@@ -551,6 +557,26 @@ def config_overrides(*, epochs=None, time_budget=None, data=None, init=None, fun
         over["train"] = train_over
     if data is not None:
         over["data"] = {"source": str(data)}
+    for item in sets:
+        key, eq, text = str(item).partition("=")
+        path = key.strip().split(".")
+        if not eq or len(path) < 2 or not all(path):
+            raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE, e.g. loss.score_target=attraction")
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            raise ConfigError(f"--set {item!r}: the value is not valid YAML ({e})") from None
+        if isinstance(value, str):
+            try:  # YAML 1.1 reads 3e-4 (no dot) as text; on a command line it is a number
+                value = float(value)
+            except ValueError:
+                pass
+        node = over
+        for p in path[:-1]:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"--set {item!r}: {p!r} is set to a value above")
+        node[path[-1]] = value
     return over
 
 
@@ -575,10 +601,12 @@ def main(argv: list[str] | None = None) -> None:
                     help="override train.functional_grasps: the bank of stage 2's regression (a distillation round)")
     ap.add_argument("--rerun", default=None)
     ap.add_argument("--data", default=None, help="folder of annotations or a cloud bundle .npz")
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="override one config key (value as YAML), e.g. loss.score_target=attraction; repeatable")
     a = ap.parse_args(argv)
-    over = config_overrides(epochs=a.epochs, time_budget=a.time_budget, data=a.data, init=a.init,
-                            functional_grasps=a.functional_grasps)
     try:
+        over = config_overrides(epochs=a.epochs, time_budget=a.time_budget, data=a.data, init=a.init,
+                                functional_grasps=a.functional_grasps, sets=a.sets)
         cfg = load_config(a.config, over or None)
         r = train(cfg, a.out, seed=a.seed, device=a.device, resume=a.resume, force=a.force, quiet=a.quiet, rerun=a.rerun)
     except TouchgraspError as e:

@@ -21,6 +21,7 @@ def main() -> None:
     ap = split_parser(__doc__.split("\n\n")[0])
     ap.add_argument("--weights", nargs="+", default=["shipped"], help="checkpoints, run folders or weights files; 'shipped'")
     ap.add_argument("-n", "--num", type=int, default=8)
+    ap.add_argument("--rank-by", nargs="+", default=["total"], help="predict's ranking terms to compare (RANK_TERMS)")
     a = parse(ap)
 
     from touchgrasp.models.predict import predict_grasps
@@ -28,21 +29,23 @@ def main() -> None:
 
     items = split_items(a.split, a.max_items)
     print(f"# {len(items)} items of the {a.split} split, predict -n {a.num}; {machine(a.device)}", flush=True)
-    print("\n| weights | rows | grasps | s per item | Mean DoC (cm) | QM>0 | code sat. | pen. ≤ 1 mm |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| weights | rank by | rows | grasps | s per item | Mean DoC (cm) | QM>0 | mean QM (≥ 0) | code sat. | pen. ≤ 1 mm |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for w in a.weights:
         ck = None if w == "shipped" else w
-        per, t = [], 0.0
-        for ann, task in items:
-            t0 = time.perf_counter()
-            gs = predict_grasps(ann, task, a.num, checkpoint=ck, device=a.device, seed=0)
-            t += time.perf_counter() - t0
-            per.append(grasp_metrics(gs.q, gs.R, gs.T, ann, task))
-        for rows, sl in ((f"all {a.num}", slice(None)), ("first", slice(0, 1))):
-            m = {k: np.concatenate([x[k][sl] for x in per]) for k in ("doc_cm", "qm", "code_satisfaction", "penetration_mm")}
-            print(f"| {w} | {rows} | {len(m['qm'])} | {t / len(items):.2f} | {np.nanmean(m['doc_cm']):.3f} | "
-                  f"{(m['qm'] > 0).mean():.1%} | {np.nanmean(m['code_satisfaction']):.1%} | "
-                  f"{(m['penetration_mm'] <= 1.0).mean():.1%} |", flush=True)
+        for by in a.rank_by:
+            per, t = [], 0.0
+            for ann, task in items:
+                t0 = time.perf_counter()
+                gs = predict_grasps(ann, task, a.num, checkpoint=ck, device=a.device, seed=0, rank_by=by)
+                t += time.perf_counter() - t0
+                per.append(grasp_metrics(gs.q, gs.R, gs.T, ann, task))
+            for rows, sl in ((f"all {a.num}", slice(None)), ("first", slice(0, 1))):
+                m = {k: np.concatenate([x[k][sl] for x in per]) for k in ("doc_cm", "qm", "code_satisfaction", "penetration_mm")}
+                qm = np.clip(np.nan_to_num(m["qm"], nan=-1.0), 0, None)
+                print(f"| {w} | {by} | {rows} | {len(m['qm'])} | {t / len(items):.2f} | {np.nanmean(m['doc_cm']):.3f} | "
+                      f"{(m['qm'] > 0).mean():.1%} | {qm.mean():.4f} | {np.nanmean(m['code_satisfaction']):.1%} | "
+                      f"{(m['penetration_mm'] <= 1.0).mean():.1%} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -192,6 +192,37 @@ def test_predict_cli_writes_a_ranked_grasp_set(run, object_file, tmp_path):
     assert r.exit_code == 2 and "exists" in r.output
 
 
+def test_predict_rank_by_attraction_orders_by_the_areas_distance(run, object_file, objects, tmp_path):
+    """--rank-by attraction: the grasps come in the order of the seed's attraction on the
+    annotation, here by trimesh (each asked part's keypoint to the nearest point of its areas)."""
+    from touchgrasp.codes import touch_bits_matrix
+    from touchgrasp.hand.model import HandModel
+
+    out = tmp_path / "g.npz"
+    r = CliRunner().invoke(cli, ["predict", str(object_file), "--task", "hold", "-n", "6", "-o", str(out),
+                                 "--checkpoint", str(run), "--device", "cpu", "--rank-by", "attraction"])
+    assert r.exit_code == 0, r.output
+    gs = GraspSet.load(out)
+    ann = objects[0]
+    t = ann.tasks["hold"]
+    bits = np.asarray(touch_bits_matrix(t.codes), dtype=bool)  # [areas, 16]
+    kp = HandModel.shadow().forward(torch.as_tensor(gs.q), torch.as_tensor(gs.R), torch.as_tensor(gs.T)).keypoints
+    kp = kp.double().numpy()
+    ref = np.zeros(len(gs))
+    for j in np.flatnonzero(bits.any(0)):
+        d = np.full(len(gs), np.inf)
+        for a, area in enumerate(t.areas):
+            if bits[a, j]:
+                sub = trimesh.Trimesh(ann.vertices, ann.faces[area.faces], process=False)
+                d = np.minimum(d, trimesh.proximity.closest_point(sub, kp[:, j])[1])
+        ref += d
+    np.testing.assert_allclose(gs.metrics["loss_attraction"], ref, rtol=1e-4, atol=1e-6)
+    assert np.all(np.diff(ref) >= -1e-6)
+    r = CliRunner().invoke(cli, ["predict", str(object_file), "-n", "2", "-o", str(tmp_path / "h.npz"),
+                                 "--checkpoint", str(run), "--rank-by", "qm"])
+    assert r.exit_code == 2 and "'qm' is not one of" in r.output
+
+
 def test_predict_optimise_runs_the_optimiser_from_the_network(run, object_file, tmp_path):
     """--optimise N: the network's grasps refined by the synthesis optimiser, a planner of its
     own (method network+optimiseN) whose set carries the shared metrics and is no worse than

@@ -17,11 +17,14 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
 @click.option("--refine", type=int, default=0, show_default=True, help="Refine the network's grasps for N steps on the semantic losses.")
 @click.option("--optimise", "optimise", type=click.IntRange(min=0), default=0, show_default=True,
               help="Then run the synthesis optimiser's late schedule (contact settling, repair) for N steps from them.")
+@click.option("--rank-by", "rank_by", type=click.Choice(["total", "attraction", "repulsion", "self_collision", "penetration", "angle"]),
+              default="total", show_default=True, help="The semantic loss term on the annotation that orders the grasps (best first).")
 @click.option("--device", default="auto", show_default=True)
 @seed_option
 @force_option
 @quiet_option
-def command(object_path, task, num, out, checkpoint, seg, observation, refine, optimise, device, seed, force, quiet):
+def command(object_path, task, num, out, checkpoint, seg, observation, refine, optimise, rank_by, device, seed, force,
+            quiet):
     """Predict N grasps for OBJECT.usda and TASK; write them as a grasp set."""
     from touchgrasp.dataset import load
     from touchgrasp.io import check_writable
@@ -32,7 +35,7 @@ def command(object_path, task, num, out, checkpoint, seg, observation, refine, o
     ann = load(object_path)
     gs = predict_grasps(ann, task, num, checkpoint=checkpoint, seg_checkpoint=seg, observation=observation,
                         device=device, seed=seed, annotation_path=str(object_path), refine_steps=refine,
-                        optimise_steps=optimise)  # fmt: skip
+                        optimise_steps=optimise, rank_by=rank_by)  # fmt: skip
     gs.save(out, overwrite=force)
     if not quiet:
         click.echo(f"{out}: {len(gs)} grasps of {gs.object} / {gs.task} ({gs.method})")

@@ -4,8 +4,9 @@ The object's cloud (full, or a rendered single view) is fed with its task's code
 codes a segmentation network predicts from the bare cloud) under several rotations about
 gravity; each pass gives the network's K hypotheses, mapped back to the object frame (with
 ``refine_steps``, refined on the losses first: touchgrasp.models.refine). The grasps are ranked
-by the semantic loss on the annotation (attraction, repulsion, self-collision,
-penetration), best first; that loss and its terms are stored as metrics.
+by a semantic loss on the annotation (``rank_by``: the weighted total of attraction, repulsion,
+joint angle, self-collision and penetration, or one of them), best first; that loss and its
+terms are stored as metrics.
 """
 from __future__ import annotations
 
@@ -18,6 +19,10 @@ from touchgrasp import planners
 from touchgrasp.dataset.annotation import ObjectAnnotation
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.grasps import GraspSet
+
+
+# the semantic loss terms predict can rank by (each computed for every grasp)
+RANK_TERMS = ("total", "attraction", "repulsion", "self_collision", "penetration", "angle")
 
 
 def _load(checkpoint, name: str):
@@ -41,7 +46,11 @@ def predict_grasps(
     rank: bool = True,
     refine_steps: int = 0,
     optimise_steps: int = 0,
+    rank_by: str = "total",
 ) -> GraspSet:
+    """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by the semantic loss term
+    ``rank_by`` on the annotation (RANK_TERMS: ``total``, the weighted sum, or one term), best
+    first; every term is stored as the metric ``loss_<term>``."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.models.evaluate import predict_batch, predicted_touch
@@ -50,6 +59,8 @@ def predict_grasps(
 
     if num < 1:
         raise TouchgraspError(f"-n must be at least 1, found {num}")
+    if rank_by not in RANK_TERMS:
+        raise TouchgraspError(f"rank_by {rank_by!r}: choose one of {', '.join(RANK_TERMS)}")
     t = ann.task(task)
     if all(a.code.is_empty for a in t.areas):
         raise TouchgraspError(f"object {ann.name!r}: task {t.name!r} has no coded area to grasp")
@@ -87,7 +98,7 @@ def predict_grasps(
         with torch.no_grad():
             terms = objective({"q": q[:, None], "R": R[:, None], "T": T[:, None]}, b)
         metrics = {f"loss_{k}": v[:, 0].double().cpu().numpy() for k, v in terms.items()}
-        order = np.argsort(metrics["loss_total"], kind="stable")
+        order = np.argsort(metrics[f"loss_{rank_by}"], kind="stable")
     order = order[:num]
     method = "network" + ("+seg" if seg is not None else "") + (f"+refine{int(refine_steps)}" if refine_steps else "")
     if optimise_steps > 0:

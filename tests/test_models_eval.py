@@ -647,3 +647,34 @@ def test_cli_eval_model_of_shipped_weights_reads_the_bundled_dataset(tmp_path, m
     assert "own top-1" in r.output and "top-1 by cloud attraction" in r.output
     r = CliRunner().invoke(cli, ["eval-model", str(shipped), "--pick", "best"])
     assert r.exit_code != 0 and "'best' is not one of 'score', 'attraction'" in r.output
+
+
+def test_eval_draws_pool_fresh_inputs_of_each_item(run, objects):
+    """draws=2: draw 0 is the single-draw evaluation, draw 1 the dataset's epoch 1 (a new rotation
+    and sample), scored here with quality.metrics; the report pools both."""
+    from touchgrasp.models.evaluate import _eval_dataset, evaluate_grasp, predict_batch
+    from touchgrasp.models.data import collate
+    from touchgrasp.models.train import model_from_checkpoint
+    from touchgrasp.quality.metrics import grasp_metrics
+
+    one = evaluate_grasp(run, "all", annotations=objects, quiet=True)
+    two = evaluate_grasp(run, "all", annotations=objects, quiet=True, draws=2)
+    assert two["draws"] == 2 and two["items"] == one["items"] == len(objects)
+    assert two["top1"]["grasps"] == 2 * one["top1"]["grasps"]
+    model, ck = model_from_checkpoint(run)
+    ds, _ = _eval_dataset(ck, "all", None, 0, objects, 0)
+    ds.set_epoch(1)
+    batch = collate([ds[i] for i in range(len(ds))])
+    q, R, T = predict_batch(model, batch)
+    first, allk = [], []
+    for b in range(len(ds)):
+        bi, task = ds.items[int(batch["item_index"][b])]
+        m = grasp_metrics(q[b].numpy(), R[b].numpy(), T[b].numpy(), ds.banks[bi].annotation, task)
+        first.append(m["doc_cm"][0])
+        allk.append(m["doc_cm"])
+    assert not np.isclose(np.mean(first), one["top1"]["mean_doc_cm"])  # a different input
+    assert two["top1"]["mean_doc_cm"] == pytest.approx((np.mean(first) + one["top1"]["mean_doc_cm"]) / 2, rel=1e-5)
+    assert two["metrics"]["mean_doc_cm"] == pytest.approx(
+        (np.concatenate(allk).mean() + one["metrics"]["mean_doc_cm"]) / 2, rel=1e-5)
+    with pytest.raises(TouchgraspError, match="draws must be at least 1"):
+        evaluate_grasp(run, "all", annotations=objects, quiet=True, draws=0)

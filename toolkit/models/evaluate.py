@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from touchgrasp.errors import TouchgraspError
 from touchgrasp.io import check_writable, write_text_atomic
 from touchgrasp.models.data import collate
 
@@ -40,6 +41,18 @@ from touchgrasp.models.data import collate
 def _loader(dataset, batch_size):
     for s in range(0, len(dataset), batch_size):
         yield collate([dataset[i] for i in range(s, min(len(dataset), s + batch_size))])
+
+
+def _draws(dataset, batch_size: int, draws: int):
+    """(draw, batch) over ``draws`` passes of ``dataset``, pass d at epoch d (fresh rotations and
+    samples of the same objects); the dataset is left at epoch 0."""
+    try:
+        for d in range(draws):
+            dataset.set_epoch(d)
+            for batch in _loader(dataset, batch_size):
+                yield d, batch
+    finally:
+        dataset.set_epoch(0)
 
 
 def _eval_dataset(ck: dict, split: str, observation: str | None, seed: int, annotations, max_objects: int, views=None,
@@ -172,6 +185,7 @@ def evaluate_grasp(
     overwrite: bool = False,
     source=None,
     pick: str = "score",
+    draws: int = 1,
 ) -> dict:
     """Table-1 metrics of a grasp checkpoint on a split (optionally with predicted codes, and
     with ``refine_steps`` of test-time refinement on the losses, or handed to the synthesis
@@ -180,7 +194,10 @@ def evaluate_grasp(
     given, else ``source`` ("bundled", a folder, a cloud bundle), else the training run's
     source. ``pick``: the rule that orders each item's K grasps (touchgrasp.models.pick); the
     report's ``top1`` is that rule's first grasp per item, and ``top1_by`` holds the first grasp of
-    every rule that applies (``score`` only with a score head). ``grasps_out``: a folder that
+    every rule that applies (``score`` only with a score head). ``draws``: inputs per item, each
+    a fresh rotation about gravity, point sample (and view) of the same object (the dataset's
+    epochs 0 … draws-1; draw 0 is the single-draw evaluation), all pooled, so that the top-1
+    rates rest on items x draws grasps. ``grasps_out``: a folder that
     receives one grasp set per item, ``<object>__<task>.npz``, for the simulation toolkit
     (``touchgrasp evaluate``) to measure SAPIEN success on; existing ones are replaced only
     with ``overwrite``."""
@@ -188,6 +205,8 @@ def evaluate_grasp(
 
     from touchgrasp.models.train import model_from_checkpoint, pick_device
 
+    if int(draws) < 1:
+        raise TouchgraspError(f"draws must be at least 1, found {draws}")
     dev = pick_device(device)
     model, ck = model_from_checkpoint(checkpoint)
     model.to(dev)
@@ -221,7 +240,8 @@ def evaluate_grasp(
     top: dict[str, dict[str, list]] = {r: {} for r in pick_rules}  # each rule's first grasp per item
     div: list[dict] = []
     item = 0
-    for batch in tqdm(list(_loader(ds, batch_size)), desc=f"eval {split}", disable=quiet, leave=False):
+    for draw, batch in tqdm(list(_draws(ds, batch_size, int(draws))), desc=f"eval {split}", disable=quiet,
+                            leave=False):
         batch = {k: v.to(dev) for k, v in batch.items()}
         touch = None
         if seg is not None:
@@ -239,7 +259,7 @@ def evaluate_grasp(
                 j = int(values[r][b].argmin())  # the first index at ties, as the order's sort
                 for k, v in m.items():
                     top[r].setdefault(k, []).append(np.asarray(v)[j : j + 1])
-            if grasps_out is not None:
+            if grasps_out is not None and draw == 0:
                 _write_item_grasps(grasps_out, ds, ii, q[b], R[b], T[b], m, overwrite, "network" + ("+seg" if seg is not None else "")
                                    + (f"+refine{refine_steps}" if refine_steps else "")
                                    + (f"+optimise{optimise_steps}" if optimise_steps else ""), seed,
@@ -252,7 +272,7 @@ def evaluate_grasp(
         "checkpoint": str(checkpoint), "split": split, "observation": cfg["data"]["observation"],
         "codes": ("predicted" if seg is not None else "ground truth") + (f" +refine {refine_steps}" if refine_steps else "")
         + (f" +optimise {optimise_steps}" if optimise_steps else ""),
-        "items": item,
+        "items": item // int(draws), "draws": int(draws),
         "hypotheses": int(q.shape[1]), "config": ck["config"]["name"], "metrics": summary,
     }
     # one grasp per item, as the seed's Table 1: the first hypothesis by each pick rule
@@ -373,8 +393,9 @@ def report_markdown(reports: list[dict]) -> str:
             for codes, m in rows:
                 div = (f"{m['diversity_rot_deg']:.1f} | {m['diversity_trans_cm']:.2f}"
                        if "diversity_rot_deg" in m else "— | —")
+                obs = r["observation"] + (f" x{r['draws']} draws" if r.get("draws", 1) > 1 else "")
                 lines.append(
-                    f"| {r['config']} | {r['split']} | {r['observation']} | {codes} | {m['grasps']} | "
+                    f"| {r['config']} | {r['split']} | {obs} | {codes} | {m['grasps']} | "
                     f"{m['mean_doc_cm']:.3f} | {100 * m['qm_positive_rate']:.1f}% | {m['mean_qm']:.4f} | "
                     f"{m['mean_qm_clipped']:.4f} | {100 * m['mean_code_satisfaction']:.1f}% | "
                     f"{100 * m['wrong_contact_rate']:.1f}% | "
@@ -417,8 +438,6 @@ def main(argv: list[str] | None = None) -> None:
     """
     import argparse
 
-    from touchgrasp.errors import TouchgraspError
-
     ap = argparse.ArgumentParser(description="Evaluate the grasp (and segmentation) networks; markdown + JSON.")
     ap.add_argument("--grasp", required=True, help="grasp checkpoint, run folder or weights file")
     ap.add_argument("--seg", default=None, help="segmentation checkpoint, run folder or weights file")
@@ -434,6 +453,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--pick", default="score", choices=["score", "attraction"],
                     help="how each item's K grasps are ordered (and --grasps-out written); both top-1 rows are reported")
+    ap.add_argument("--draws", type=int, default=1,
+                    help="inputs per item (fresh rotation and sample each), pooled: steadier top-1 rates")
     ap.add_argument("--data", default=None,
                     help="data source: bundled, a folder of annotations or a cloud bundle (default: the run's own)")
     ap.add_argument("-o", "--out", required=True)
@@ -447,18 +468,18 @@ def main(argv: list[str] | None = None) -> None:
                 gout = a.grasps_out if (a.grasps_out and split == splits[-1] and o == obs[0]) else None
                 reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
                                               max_objects=a.max_objects, quiet=True, grasps_out=gout,
-                                              overwrite=a.force, source=a.data, pick=a.pick))
+                                              overwrite=a.force, source=a.data, pick=a.pick, draws=a.draws))
                 print(report_markdown(reports[-1:]), flush=True)
                 if a.refine:
                     reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
                                                   max_objects=a.max_objects, quiet=True, refine_steps=a.refine,
-                                                  source=a.data, pick=a.pick))
+                                                  source=a.data, pick=a.pick, draws=a.draws))
                     print(report_markdown(reports[-1:]), flush=True)
                 if a.optimise:
                     reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
                                                   max_objects=a.max_objects, quiet=True, optimise_steps=a.optimise,
                                                   grasps_out=gout and Path(gout) / f"optimise{a.optimise}",
-                                                  overwrite=a.force, source=a.data, pick=a.pick))
+                                                  overwrite=a.force, source=a.data, pick=a.pick, draws=a.draws))
                     print(report_markdown(reports[-1:]), flush=True)
         if a.seg:
             for o in obs:
@@ -466,7 +487,7 @@ def main(argv: list[str] | None = None) -> None:
                                             max_objects=a.max_objects, quiet=True, source=a.data))
                 reports.append(evaluate_grasp(a.grasp, splits[-1], observation=o, seg_checkpoint=a.seg,
                                               device=a.device, seed=a.seed, max_objects=a.max_objects, quiet=True,
-                                              source=a.data, pick=a.pick))
+                                              source=a.data, pick=a.pick, draws=a.draws))
                 print(report_markdown(reports[-2:]), flush=True)
         md, js = write_reports(reports, a.out, overwrite=a.force)
     except TouchgraspError as e:

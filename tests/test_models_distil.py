@@ -75,6 +75,8 @@ def test_rounds_chain_banks_and_weights_and_a_rerun_goes_on(setup, tmp_path):
         distil(out, str(cfg), shipped, 2, minutes=5, **kw)
     with pytest.raises(TouchgraspError, match=r"distil.json: .*num: 4 there, 2 here"):  # a bank flag
         distil(out, str(cfg), shipped, 2, **{**kw, "num": 2})
+    with pytest.raises(TouchgraspError, match=r"loss.score_target: 'total' there, 'attraction' here"):
+        distil(out, str(cfg), shipped, 2, sets=["loss.score_target=attraction"], **kw)
 
 
 def test_a_config_without_the_regression_term_is_refused(setup, tmp_path):
@@ -86,6 +88,9 @@ def test_a_config_without_the_regression_term_is_refused(setup, tmp_path):
     with pytest.raises(SystemExit, match="regression_stage2 is 0"):
         main([str(tmp_path / "x"), "--config", str(plain), "--start", "w.safetensors", "--rounds", "1",
               "--data", str(src)])
+    with pytest.raises(SystemExit, match="regression_stage2 is 0"):  # --set reaches every round's config
+        main([str(tmp_path / "x"), "--config", str(cfg), "--start", "w.safetensors", "--rounds", "1",
+              "--data", str(src), "--set", "loss.regression_stage2=0"])
     with pytest.raises(SystemExit, match="rounds 0"):
         main([str(tmp_path / "x"), "--config", str(cfg), "--start", "w.safetensors", "--rounds", "0",
               "--data", str(src)])

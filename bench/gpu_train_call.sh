@@ -2,10 +2,11 @@
 # One 10-minute GPU call for the grasp network: the 8,192-grasp synthesis row (peak memory) beside
 # two runs at once under a time budget (bench/gpu_train.sh), each evaluated on the test split:
 #   - `grasp` from scratch (the full recipe, stage 1 on the banks);
-#   - one more distillation round from the shipped weights (`grasp_cpu_distil3` with batch 32 and
-#     1,024 samples per epoch): a `--mode network` bank of the shipped weights built on the card
-#     first (4 shard processes, 100 optimiser steps per task, penetration <= 1 mm as rounds 4-7),
-#     then the fine-tune towards it.
+#   - one more distillation round from the shipped weights (`grasp_cpu_distil3` with batch 32,
+#     1,024 samples per epoch and the score head towards attraction, as rounds 8-11): a
+#     `--mode network` bank of the shipped weights built on the card first (4 shard processes,
+#     100 optimiser steps per task, penetration <= 1 mm as rounds 4-11), then the fine-tune
+#     towards it.
 #   BUDGET=4 bash bench/gpu_train_call.sh [BUNDLE]    # default runs/clouds3.npz (the bank: up to 2 min first)
 # Carry .whl (../shared/tools/device-wheels.sh pyyaml tqdm click trimesh), the bundle (3 views:
 # `python -m touchgrasp.models.data runs/clouds3.npz --views 3`, 7.9 MiB, so that the call fits
@@ -21,6 +22,7 @@ W=${TMPDIR:-/tmp}/touchgrasp-train; rm -rf "$W"; mkdir -p "$W"
 sed -e 's/samples_per_epoch: 128/samples_per_epoch: 1024/' -e 's/batch_size: 16/batch_size: 32/' \
     -e 's#init: .*#init: toolkit/models/weights/grasp.safetensors#' -e "s#functional_grasps: .*#functional_grasps: $W/bank#" \
     toolkit/models/configs/grasp_cpu_distil3.yaml > "$W/distil.yaml"
+echo "  score_target: attraction" >> "$W/distil.yaml"  # the loss section ends the file; as rounds 8-11
 start=$(date +%s)
 pids=()
 for k in 0 1 2 3; do

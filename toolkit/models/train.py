@@ -22,6 +22,7 @@ import csv
 import io
 import math
 import os
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -566,11 +567,8 @@ def config_overrides(*, epochs=None, time_budget=None, data=None, init=None, fun
             value = yaml.safe_load(text)
         except yaml.YAMLError as e:
             raise ConfigError(f"--set {item!r}: the value is not valid YAML ({e})") from None
-        if isinstance(value, str):
-            try:  # YAML 1.1 reads 3e-4 (no dot) as text; on a command line it is a number
-                value = float(value)
-            except ValueError:
-                pass
+        if isinstance(value, str) and re.fullmatch(r"[+-]?(\d+\.?\d*|\.\d+)[eE][+-]?\d+", value.strip()):
+            value = float(value)  # YAML 1.1 reads 3e-4 (no dot) as text; on a command line it is a number
         node = over
         for p in path[:-1]:
             node = node.setdefault(p, {})

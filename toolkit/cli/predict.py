@@ -4,6 +4,7 @@ from __future__ import annotations
 import click
 
 from touchgrasp.cli._common import force_option, quiet_option, seed_option
+from touchgrasp.models.config import LOSS_TERMS
 
 
 @click.command("predict")
@@ -17,7 +18,7 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
 @click.option("--refine", type=int, default=0, show_default=True, help="Refine the network's grasps for N steps on the semantic losses.")
 @click.option("--optimise", "optimise", type=click.IntRange(min=0), default=0, show_default=True,
               help="Then run the synthesis optimiser's late schedule (contact settling, repair) for N steps from them.")
-@click.option("--rank-by", "rank_by", type=click.Choice(["total", "attraction", "repulsion", "self_collision", "penetration", "angle"]),
+@click.option("--rank-by", "rank_by", type=click.Choice(LOSS_TERMS),
               default="total", show_default=True, help="The semantic loss term on the annotation that orders the grasps (best first).")
 @click.option("--device", default="auto", show_default=True)
 @seed_option

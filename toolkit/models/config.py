@@ -88,8 +88,9 @@ DEFAULTS: dict = {
 }
 
 
-# the losses the score head's target can be the lowest of (every one is computed in every stage)
-SCORE_TARGETS = ("total", "attraction", "repulsion", "angle", "self_collision", "penetration")
+# the semantic loss terms computed for every grasp in every stage (and their weighted total):
+# what the score head's target (loss.score_target) and predict's ranking (--rank-by) can use
+LOSS_TERMS = ("total", "attraction", "repulsion", "angle", "self_collision", "penetration")
 
 
 def _merge(base: dict, over: dict, where: str) -> dict:
@@ -166,8 +167,8 @@ def validate(cfg: dict, where: str) -> None:
             raise ConfigError(f"{where}: train.{key} must be >= 1")
     if int(m["hypotheses"]) < 1:
         raise ConfigError(f"{where}: model.hypotheses must be >= 1")
-    if cfg["loss"]["score_target"] not in SCORE_TARGETS:
-        raise ConfigError(f"{where}: loss.score_target must be one of {', '.join(SCORE_TARGETS)}, "
+    if cfg["loss"]["score_target"] not in LOSS_TERMS:
+        raise ConfigError(f"{where}: loss.score_target must be one of {', '.join(LOSS_TERMS)}, "
                           f"found {cfg['loss']['score_target']!r}")
     if float(cfg["loss"]["penetration_approximate_beyond"]) < 0:
         raise ConfigError(f"{where}: loss.penetration_approximate_beyond must be >= 0 (metres; 0 = exact)")

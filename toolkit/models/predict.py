@@ -21,10 +21,6 @@ from touchgrasp.errors import TouchgraspError
 from touchgrasp.grasps import GraspSet
 
 
-# the semantic loss terms predict can rank by (each computed for every grasp)
-RANK_TERMS = ("total", "attraction", "repulsion", "self_collision", "penetration", "angle")
-
-
 def _load(checkpoint, name: str):
     from touchgrasp.models import weights
     from touchgrasp.models.train import model_from_checkpoint
@@ -49,7 +45,7 @@ def predict_grasps(
     rank_by: str = "total",
 ) -> GraspSet:
     """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by the semantic loss term
-    ``rank_by`` on the annotation (RANK_TERMS: ``total``, the weighted sum, or one term), best
+    ``rank_by`` on the annotation (config.LOSS_TERMS: ``total``, the weighted sum, or one term), best
     first; every term is stored as the metric ``loss_<term>``."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
@@ -59,8 +55,10 @@ def predict_grasps(
 
     if num < 1:
         raise TouchgraspError(f"-n must be at least 1, found {num}")
-    if rank_by not in RANK_TERMS:
-        raise TouchgraspError(f"rank_by {rank_by!r}: choose one of {', '.join(RANK_TERMS)}")
+    from touchgrasp.models.config import LOSS_TERMS
+
+    if rank_by not in LOSS_TERMS:
+        raise TouchgraspError(f"rank_by {rank_by!r}: choose one of {', '.join(LOSS_TERMS)}")
     t = ann.task(task)
     if all(a.code.is_empty for a in t.areas):
         raise TouchgraspError(f"object {ann.name!r}: task {t.name!r} has no coded area to grasp")

@@ -171,12 +171,10 @@ def model_from_checkpoint(path_or_ck, map_location="cpu") -> tuple[nn.Module, di
 
 def init_checkpoint(cfg: dict, path) -> dict:
     """The checkpoint ``train.init`` names, checked against ``cfg``: the same ``model`` section
-    (keys a stored config predates take their defaults), so that its weights are the network
-    this config describes, not just tensors of the same shapes."""
-    from touchgrasp.models.config import DEFAULTS
-
+    (keys a stored config predates take their defaults, by ``load_checkpoint``), so that its
+    weights are the network this config describes, not just tensors of the same shapes."""
     ck = load_checkpoint(path)
-    theirs = {**DEFAULTS["model"], **ck["config"]["model"]}
+    theirs = ck["config"]["model"]
     ours = cfg["model"]
     diff = [k for k in sorted(set(theirs) | set(ours)) if theirs.get(k) != ours.get(k)]
     if diff:

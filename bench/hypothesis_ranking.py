@@ -12,6 +12,7 @@ of inputs, the QM>0 rate and Mean DoC of one pick per item by each rule:
 - ``cloud attraction``: the lowest attraction on the network's own input cloud
   (touchgrasp.models.pick, ``predict_batch(pick="attraction")``), the one rule here that needs
   no mesh;
+- ``cloud QM``: the highest force-closure ε on the input cloud (``pick="qm"``), also mesh-free;
 - ``learned (...)``: a classifier of QM > 0 (scikit-learn logistic regression or gradient
   boosting) fitted on the training split's hypotheses (``--fit-split``) from the network's
   pooled features + the hypothesis's pose, from the loss terms, or from both.
@@ -35,9 +36,10 @@ def collect(model, ck, split: str, inputs: int, observation: str) -> dict[str, n
 
     captured = {}
     hook = model.scorer.register_forward_hook(lambda m, i, o: captured.__setitem__("g", i[0].detach()))
-    rows: dict[str, list] = {k: [] for k in ("item", "input", "logp", "qm", "doc", "terms", "features", "cloud")}
+    rows: dict[str, list] = {k: [] for k in ("item", "input", "logp", "qm", "doc", "terms", "features", "cloud",
+                                             "cloud_qm")}
     scorer = objective = None
-    picker = HypothesisPicker("attraction")
+    picker, qm_picker = HypothesisPicker("attraction"), HypothesisPicker("qm")
     for s in range(inputs):
         ds, _ = _eval_dataset(ck, split, observation, s, None, 0)
         if scorer is None:
@@ -50,6 +52,7 @@ def collect(model, ck, split: str, inputs: int, observation: str) -> dict[str, n
                 out = model(batch["points"], batch["normals"], batch["touch"])
                 res = objective(out, batch)
                 cloud = picker.values(out, batch["points"], batch["touch"])
+                cqm = -qm_picker.values(out, batch["points"], batch["touch"], batch["normals"])
             R, T = to_mesh_frame(out["R"].float(), out["T"].float(), batch["rotation_z"], batch["centre"])
             logp = torch.log_softmax(out["score"].float(), -1)
             for b in range(R.shape[0]):
@@ -62,6 +65,7 @@ def collect(model, ck, split: str, inputs: int, observation: str) -> dict[str, n
                     rows["qm"].append(float(m["qm"][k]))
                     rows["doc"].append(float(m["doc_cm"][k]))
                     rows["cloud"].append(float(cloud[b, k]))
+                    rows["cloud_qm"].append(float(cqm[b, k]))
                     rows["terms"].append([float(res[t][b, k]) for t in TERMS])
                     pose = torch.cat([out["q"][b, k], out["rot6d"][b, k], out["T"][b, k] * 10]).numpy()
                     rows["features"].append(np.concatenate([captured["g"][b].numpy(), pose]))
@@ -112,10 +116,11 @@ def main() -> None:
     for i, t in enumerate(TERMS):
         rules[f"lowest {t}"] = test["terms"][:, i]
     rules["lowest cloud attraction"] = test["cloud"]
+    rules["highest cloud QM"] = -test["cloud_qm"]
     if a.report_fit:
         print(f"fixed rules on the fit split ({a.fit_split}, {len(np.unique(fit['item']))} items):")
         fixed = {"score head": -fit["logp"], **{f"lowest {t}": fit["terms"][:, i] for i, t in enumerate(TERMS)},
-                 "lowest cloud attraction": fit["cloud"]}
+                 "lowest cloud attraction": fit["cloud"], "highest cloud QM": -fit["cloud_qm"]}
         for name, v in fixed.items():
             rate, doc, qm = pick_rate(fit, v, 1)
             print(f"  {name}: QM>0 {100 * rate:.1f} %, Mean DoC {doc:.3f} cm, mean QM {qm:.3f}")

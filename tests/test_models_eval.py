@@ -132,8 +132,8 @@ def test_eval_report_markdown_and_json(run, objects, tmp_path):
     data = json.loads(js.read_text())
     assert data[0]["metrics"]["mean_doc_cm"] == pytest.approx(m["mean_doc_cm"])
     rows = [l for l in md.read_text().splitlines() if l.startswith("| tiny") or l.startswith("| grasp")]
-    assert len(rows) == 3 and f"{m['mean_doc_cm']:.3f}" in rows[0] and "own top-1" in rows[1]
-    assert "top-1 by cloud attraction" in rows[2]
+    assert len(rows) == 4 and f"{m['mean_doc_cm']:.3f}" in rows[0] and "own top-1" in rows[1]
+    assert "top-1 by cloud attraction" in rows[2] and "top-1 by cloud QM" in rows[3]
     with pytest.raises(TouchgraspError, match="exists"):
         write_reports([rep], tmp_path / "report")
     # existing grasp sets are kept unless overwrite is asked for, and refused before any work
@@ -676,5 +676,45 @@ def test_eval_draws_pool_fresh_inputs_of_each_item(run, objects):
     assert two["top1"]["mean_doc_cm"] == pytest.approx((np.mean(first) + one["top1"]["mean_doc_cm"]) / 2, rel=1e-5)
     assert two["metrics"]["mean_doc_cm"] == pytest.approx(
         (np.concatenate(allk).mean() + one["metrics"]["mean_doc_cm"]) / 2, rel=1e-5)
-    with pytest.raises(TouchgraspError, match="draws must be at least 1"):
+    with pytest.raises(TouchgraspError, match="draws and inputs must be at least 1"):
         evaluate_grasp(run, "all", annotations=objects, quiet=True, draws=0)
+
+
+def test_eval_inputs_pool_the_hypotheses_of_several_inputs(run, objects):
+    """inputs=2: each item's 2 x K hypotheses are those of its inputs at epochs 0 and 1, pooled;
+    the score rule's first is the highest log-softmax score over both, the report's top-1 its
+    metrics (quality.metrics)."""
+    from touchgrasp.models.data import collate
+    from touchgrasp.models.evaluate import _eval_dataset, evaluate_grasp, predict_batch
+    from touchgrasp.models.train import model_from_checkpoint
+    from touchgrasp.quality.metrics import grasp_metrics
+
+    rep = evaluate_grasp(run, "all", annotations=objects, quiet=True, inputs=2)
+    model, ck = model_from_checkpoint(run)
+    ds, _ = _eval_dataset(ck, "all", None, 0, objects, 0)
+    batches = []
+    for epoch in (0, 1):
+        ds.set_epoch(epoch)
+        batches.append(collate([ds[i] for i in range(len(ds))]))
+    K = model.K
+    assert rep["inputs"] == 2 and rep["metrics"]["grasps"] == len(ds) * 2 * K
+    assert rep["top1"]["grasps"] == len(ds)
+    q, R, T = predict_batch(model, batches)
+    assert q.shape[1] == 2 * K
+    with torch.no_grad():
+        logp = torch.cat([torch.log_softmax(model(b["points"], b["normals"], b["touch"])["score"], 1) for b in batches], 1)
+    parts = [predict_batch(model, b, pick="score")[0] for b in batches]
+    docs = []
+    for b in range(len(ds)):
+        # the same 2K grasps, the best-scored one first
+        got = sorted(map(tuple, q[b].numpy().round(5).tolist()))
+        want = sorted(map(tuple, torch.cat([p[b] for p in parts]).numpy().round(5).tolist()))
+        assert got == want
+        j = int(logp[b].argmax())  # input j // K; its own best-scored hypothesis comes first there
+        assert torch.allclose(q[b, 0], parts[j // K][b][0], atol=1e-6)
+        bi, task = ds.items[int(batches[0]["item_index"][b])]
+        docs.append(grasp_metrics(q[b, :1].numpy(), R[b, :1].numpy(), T[b, :1].numpy(), ds.banks[bi].annotation,
+                                  task)["doc_cm"][0])
+    assert rep["top1"]["mean_doc_cm"] == pytest.approx(np.mean(docs), rel=1e-5)
+    with pytest.raises(TouchgraspError, match="draws and inputs must be at least 1"):
+        evaluate_grasp(run, "all", annotations=objects, quiet=True, inputs=0)

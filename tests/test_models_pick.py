@@ -92,7 +92,7 @@ def test_eval_attraction_pick_puts_the_lowest_cloud_attraction_first(tmp_path):
     run = tmp_path / "run"
     train(tiny_cfg(epochs=1), run, annotations=objects, quiet=True, device="cpu")
     rep = evaluate_grasp(run, "all", annotations=objects, quiet=True, grasps_out=tmp_path / "gs", pick="attraction")
-    assert rep["pick"] == "attraction" and sorted(rep["top1_by"]) == ["attraction", "score"]
+    assert rep["pick"] == "attraction" and sorted(rep["top1_by"]) == ["attraction", "qm", "score"]
     assert rep["top1"] is rep["top1_by"]["attraction"]
     ds, _ = _eval_dataset(load_checkpoint(run), "all", None, 0, objects, 0)
     hand = HandModel.shadow()
@@ -111,3 +111,65 @@ def test_eval_attraction_pick_puts_the_lowest_cloud_attraction_first(tmp_path):
     assert rep["top1"]["mean_doc_cm"] == pytest.approx(np.mean(docs), rel=1e-6)
     rows = report_markdown([rep]).splitlines()
     assert sum("own top-1" in r for r in rows) == 1 and sum("top-1 by cloud attraction" in r for r in rows) == 1
+
+
+def _sphere_cloud(n: int, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """n Fibonacci points on a sphere of radius r about the origin, with their outward normals."""
+    i = np.arange(n) + 0.5
+    z = 1 - 2 * i / n
+    phi = i * np.pi * (3 - np.sqrt(5))
+    nrm = np.stack([np.sqrt(1 - z * z) * np.cos(phi), np.sqrt(1 - z * z) * np.sin(phi), z], 1)
+    return nrm * r, nrm
+
+
+def test_cloud_qm_on_a_sphere_is_the_epsilon_of_the_true_contacts():
+    """A sphere cloud: candidates just outside (or just inside) the surface along a point's normal
+    give the ε of those points (the cloud's centroid and radius as the object's); beyond 5 mm
+    they are no contacts; of two candidates of one part the deeper one counts."""
+    from touchgrasp.models.pick import cloud_qm
+    from touchgrasp.quality.epsilon import epsilon, object_center_and_radius
+
+    r = 0.05
+    # six directions near ±x, ±y, ±z, off the symmetric grasp (whose ε moves by 2 % with a 1e-7 m
+    # shift of the centre), and a seventh, slanted one
+    dirs = np.array([[1, 0.2, 0.1], [-1, 0.1, -0.2], [0.1, 1, 0.3], [-0.2, -1, 0.1], [0.3, -0.1, 1], [0.1, 0.2, -1],
+                     [-1, 0.6, 0.2]], float)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    pts, nrm = _sphere_cloud(4000, r)
+    pts, nrm = np.concatenate([pts, dirs * r]), np.concatenate([nrm, dirs])  # the points under the candidates
+    centre, radius = object_center_and_radius(pts)
+    parts = [0, 1, 2, 3, 4, 5, 0, 6]  # column 6 is a second candidate of part 0
+    far = np.array([0.2, 0.2, 0.2])
+    cand = np.zeros((1, 3, 8, 3))
+    cand[0, 0, :6] = dirs[:6] * (r + 0.002)  # six contacts, 2 mm off the surface
+    cand[0, 0, 6:] = far
+    cand[0, 1, :6] = dirs[:6] * (r + 0.008)  # beyond the 5 mm contact distance
+    cand[0, 1, 6:] = far
+    cand[0, 2, :6] = dirs[:6] * (r + 0.003)
+    cand[0, 2, 1] = far  # part 1 touches nothing
+    cand[0, 2, 6] = dirs[6] * (r - 0.001)  # part 0's deeper candidate: 1 mm inside
+    cand[0, 2, 7] = far
+    got = cloud_qm(torch.from_numpy(cand), parts, torch.from_numpy(pts[None]), torch.from_numpy(nrm[None]))
+    assert got.shape == (1, 3)
+
+    def eps(i):
+        return epsilon(dirs[i] * r, -dirs[i], mu=0.5, num_edges=8, torque_scale=radius, center=centre)
+
+    assert eps([0, 1, 2, 3, 4, 5]) > 0.1
+    assert got[0, 0] == pytest.approx(eps([0, 1, 2, 3, 4, 5]), rel=1e-6)
+    assert got[0, 1] == -1.0
+    want = eps([6, 2, 3, 4, 5])
+    assert want > 0 and abs(want - eps([0, 2, 3, 4, 5])) > 0.01  # the shallower candidate would differ
+    assert got[0, 2] == pytest.approx(want, rel=1e-6)
+
+
+def test_qm_pick_puts_closing_hypotheses_first_then_the_score_order():
+    from touchgrasp.models.pick import HypothesisPicker
+
+    eps = torch.tensor([[0.1, -1.0, 0.3, -1.0]])
+    score = torch.tensor([[0.5, 0.2, 0.9, 0.1]])  # the score rule's values: lower first
+    assert HypothesisPicker("qm").order(-eps, score).tolist() == [[2, 0, 3, 1]]
+    assert HypothesisPicker("score").order(score, score).tolist() == [[3, 1, 0, 2]]
+    with pytest.raises(TouchgraspError, match="needs the input cloud's normals"):
+        HypothesisPicker("qm").values({"q": torch.zeros(1, 1, 22), "R": torch.eye(3).expand(1, 1, 3, 3),
+                                       "T": torch.zeros(1, 1, 3)}, torch.zeros(1, 4, 3), torch.zeros(1, 4, 16))

@@ -17,18 +17,20 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
 @click.option("--max-objects", type=int, default=0, help="Evaluate the first N objects only (0 = all).")
 @click.option("--refine", type=int, default=0, show_default=True, help="Refine the network's grasps for N steps on the losses first (reported as such).")
 @click.option("--optimise", type=int, default=0, show_default=True, help="Hand the network's grasps to the synthesis optimiser for N steps (planner network+optimise, reported as such).")
-@click.option("--pick", type=click.Choice(["score", "attraction"]), default="score", show_default=True,
-              help="How each item's K grasps are ordered (and --grasps-out written): the network's score head, or the lowest attraction on the input cloud. Both top-1 rows are reported.")
+@click.option("--pick", type=click.Choice(["score", "attraction", "qm"]), default="score", show_default=True,
+              help="How each item's K grasps are ordered (and --grasps-out written): the network's score head, the lowest attraction on the input cloud, or the highest force-closure QM on it. Every rule's top-1 row is reported.")
 @click.option("--draws", type=click.IntRange(min=1), default=1, show_default=True,
               help="Inputs per item (a fresh rotation about gravity and point sample each), pooled: top-1 rates on items x draws grasps.")
+@click.option("--inputs", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Test-time augmentation: each draw of an item is N inputs (other rotations and samples) whose hypotheses are pooled before the pick.")
 @click.option("--grasps-out", type=click.Path(file_okay=False), default=None, help="Write each item's grasps as <object>__<task>.npz here (for `touchgrasp evaluate`: SAPIEN success).")
 @click.option("--device", default="auto", show_default=True)
 @click.option("--out", "-o", type=click.Path(dir_okay=False), default=None, help="Write OUT.md and OUT.json.")
 @seed_option
 @force_option
 @quiet_option
-def command(checkpoint, split, observation, seg, data, max_objects, refine, optimise, pick, draws, grasps_out, device, out,
-            seed, force, quiet):
+def command(checkpoint, split, observation, seg, data, max_objects, refine, optimise, pick, draws, inputs, grasps_out, device,
+            out, seed, force, quiet):
     """Evaluate CHECKPOINT (a checkpoint.pt, its run folder, or shipped weights) on a split."""
     from touchgrasp.models import evaluate as ev
     from touchgrasp.models.train import load_checkpoint
@@ -42,7 +44,7 @@ def command(checkpoint, split, observation, seg, data, max_objects, refine, opti
         rep = ev.evaluate_grasp(ck_path(checkpoint), split, observation=observation, seg_checkpoint=seg, device=device,
                                 seed=seed, source=source, max_objects=max_objects, quiet=quiet,
                                 refine_steps=refine, optimise_steps=optimise, grasps_out=grasps_out, overwrite=force,
-                                pick=pick, draws=draws)
+                                pick=pick, draws=draws, inputs=inputs)
     else:
         rep = ev.evaluate_seg(ck_path(checkpoint), split, observation=observation, device=device, seed=seed,
                               source=source, max_objects=max_objects, quiet=quiet)

@@ -43,14 +43,18 @@ def _loader(dataset, batch_size):
         yield collate([dataset[i] for i in range(s, min(len(dataset), s + batch_size))])
 
 
-def _draws(dataset, batch_size: int, draws: int):
-    """(draw, batch) over ``draws`` passes of ``dataset``, pass d at epoch d (fresh rotations and
-    samples of the same objects); the dataset is left at epoch 0."""
+def _draws(dataset, batch_size: int, draws: int, inputs: int = 1):
+    """(draw, [batch per input]) over ``draws`` passes of ``dataset``: pass d's items seen as
+    ``inputs`` inputs each, input j at epoch d·inputs + j (fresh rotations and samples of the same
+    objects, so with one input pass d is epoch d); the dataset is left at epoch 0."""
     try:
         for d in range(draws):
-            dataset.set_epoch(d)
-            for batch in _loader(dataset, batch_size):
-                yield d, batch
+            for s in range(0, len(dataset), batch_size):
+                group = []
+                for j in range(inputs):
+                    dataset.set_epoch(d * inputs + j)
+                    group.append(collate([dataset[i] for i in range(s, min(len(dataset), s + batch_size))]))
+                yield d, group
     finally:
         dataset.set_epoch(0)
 
@@ -75,39 +79,57 @@ def _eval_dataset(ck: dict, split: str, observation: str | None, seed: int, anno
     return ds, cfg
 
 
-def predict_batch(model, batch: dict, touch: torch.Tensor | None = None, refine=None, pick="score"):
+def predict_batch(model, batch, touch=None, refine=None, pick="score"):
     """K grasps per item in the annotation's mesh frame: q [B,K,22], R [B,K,3,3], T [B,K,3],
     ordered by the ``pick`` rule (touchgrasp.models.pick: ``score``, the network's own score head,
-    or ``attraction``, the lowest attraction on the input cloud), best first.
+    ``attraction``, the lowest attraction on the input cloud, or ``qm``, the highest force-closure
+    ε on it), best first.
 
-    ``refine`` = (objective, steps): refine the network's grasps on the semantic losses first.
-    ``pick``: a rule name or a HypothesisPicker (to build its hand model once).
+    ``batch`` may be a list of batches of the same items (several inputs of each: other rotations
+    and samples); their hypotheses are pooled, K per input. ``touch``: the touch bits to feed
+    instead of the batch's (one tensor, or a list with one per batch). ``refine`` = (objective,
+    steps): refine the network's grasps on the semantic losses first. ``pick``: a rule name or a
+    HypothesisPicker (to build its hand model once).
     """
     q, R, T, _ = predict_hypotheses(model, batch, touch, refine, pick)
     return q, R, T
 
 
-def predict_hypotheses(model, batch: dict, touch=None, refine=None, pick="score", also=()):
-    """``predict_batch``'s (q, R, T) and {rule: [B,K] value} of the rule ``pick`` and of the
-    pickers ``also`` (HypothesisPicker), lower first, in the order returned."""
+def predict_hypotheses(model, batch, touch=None, refine=None, pick="score", also=()):
+    """``predict_batch``'s (q, R, T) and {rule: [B,K] value} of the rule ``pick``, of the pickers
+    ``also`` (HypothesisPicker) and of ``score`` (the order of ties), lower first, in the order
+    returned."""
     from touchgrasp.models.losses import to_mesh_frame
-    from touchgrasp.models.pick import HypothesisPicker, reorder
+    from touchgrasp.models.pick import HypothesisPicker, reorder, score_values
 
-    picker = pick if isinstance(pick, HypothesisPicker) else HypothesisPicker(pick, batch["points"].device)
-    touch = batch["touch"] if touch is None else touch
-    with torch.no_grad():
-        out = model(batch["points"], batch["normals"], touch)
-    if refine is not None and refine[1] > 0:
-        from touchgrasp.models.refine import refine_grasps
+    batches = list(batch) if isinstance(batch, (list, tuple)) else [batch]
+    touches = list(touch) if isinstance(touch, (list, tuple)) else [touch] * len(batches)
+    if len(touches) != len(batches):
+        raise TouchgraspError(f"{len(touches)} touch tensors for {len(batches)} input batches")
+    picker = pick if isinstance(pick, HypothesisPicker) else HypothesisPicker(pick, batches[0]["points"].device)
+    pooled, values = {}, {}
+    for b, t in zip(batches, touches):
+        t = b["touch"] if t is None else t
+        with torch.no_grad():
+            out = model(b["points"], b["normals"], t)
+        if refine is not None and refine[1] > 0:
+            from touchgrasp.models.refine import refine_grasps
 
-        out = refine_grasps(refine[0], batch, out, steps=refine[1])
-    with torch.no_grad():
-        values = {p.rule: p.values(out, batch["points"], touch) for p in (picker, *also)}
-    order = torch.sort(values[picker.rule], dim=1, stable=True).indices
+            out = refine_grasps(refine[0], b, out, steps=refine[1])
+        with torch.no_grad():
+            v = {p.rule: p.values(out, b["points"], t, b["normals"]) for p in (picker, *also)}
+            v["score"] = score_values(out)
+        R, T = to_mesh_frame(out["R"].float(), out["T"].float(), b["rotation_z"], b["centre"])
+        for k, x in (("q", out["q"].float()), ("R", R), ("T", T)):
+            pooled.setdefault(k, []).append(x)
+        for k, x in v.items():
+            values.setdefault(k, []).append(x)
+    out = {k: torch.cat(x, 1) for k, x in pooled.items()}
+    values = {k: torch.cat(x, 1) for k, x in values.items()}
+    order = picker.order(values[picker.rule], values["score"])
     out = reorder(out, order)
     values = {k: v.gather(1, order) for k, v in values.items()}
-    R, T = to_mesh_frame(out["R"].float(), out["T"].float(), batch["rotation_z"], batch["centre"])
-    return out["q"].float(), R, T, values
+    return out["q"], out["R"], out["T"], values
 
 
 class GraspScorer:
@@ -186,6 +208,7 @@ def evaluate_grasp(
     source=None,
     pick: str = "score",
     draws: int = 1,
+    inputs: int = 1,
 ) -> dict:
     """Table-1 metrics of a grasp checkpoint on a split (optionally with predicted codes, and
     with ``refine_steps`` of test-time refinement on the losses, or handed to the synthesis
@@ -197,7 +220,9 @@ def evaluate_grasp(
     every rule that applies (``score`` only with a score head). ``draws``: inputs per item, each
     a fresh rotation about gravity, point sample (and view) of the same object (the dataset's
     epochs 0 … draws-1; draw 0 is the single-draw evaluation), all pooled, so that the top-1
-    rates rest on items x draws grasps. ``grasps_out``: a folder that
+    rates rest on items x draws grasps. ``inputs``: each draw of an item is that many inputs
+    (the epochs d·inputs … d·inputs + inputs-1) whose hypotheses are pooled before the pick, K
+    per input (test-time augmentation: each rule picks among inputs x K). ``grasps_out``: a folder that
     receives one grasp set per item, ``<object>__<task>.npz``, for the simulation toolkit
     (``touchgrasp evaluate``) to measure SAPIEN success on; existing ones are replaced only
     with ``overwrite``."""
@@ -205,8 +230,8 @@ def evaluate_grasp(
 
     from touchgrasp.models.train import model_from_checkpoint, pick_device
 
-    if int(draws) < 1:
-        raise TouchgraspError(f"draws must be at least 1, found {draws}")
+    if int(draws) < 1 or int(inputs) < 1:
+        raise TouchgraspError(f"draws and inputs must be at least 1, found {draws} and {inputs}")
     dev = pick_device(device)
     model, ck = model_from_checkpoint(checkpoint)
     model.to(dev)
@@ -229,7 +254,7 @@ def evaluate_grasp(
 
     has_score = getattr(model, "scorer", None) is not None
     if pick == "score" and not has_score:
-        pick_rules = ["attraction"]  # the order stays the network's; no score head to rank by
+        pick_rules = [r for r in PICK_RULES if r != "score"]  # the order stays the network's: no head
     else:
         pick_rules = [r for r in PICK_RULES if r != "score" or has_score]
     picker = HypothesisPicker(pick, dev)
@@ -240,23 +265,26 @@ def evaluate_grasp(
     top: dict[str, dict[str, list]] = {r: {} for r in pick_rules}  # each rule's first grasp per item
     div: list[dict] = []
     item = 0
-    for draw, batch in tqdm(list(_draws(ds, batch_size, int(draws))), desc=f"eval {split}", disable=quiet,
-                            leave=False):
-        batch = {k: v.to(dev) for k, v in batch.items()}
+    for draw, group in tqdm(list(_draws(ds, batch_size, int(draws), int(inputs))), desc=f"eval {split}",
+                            disable=quiet, leave=False):
+        group = [{k: v.to(dev) for k, v in b.items()} for b in group]
+        batch = group[0]
         touch = None
         if seg is not None:
-            touch = predicted_touch(seg, batch)
-        q, R, T, values = predict_hypotheses(model, batch, touch, refine, picker, also)
+            touch = [predicted_touch(seg, b) for b in group]
+        q, R, T, values = predict_hypotheses(model, group, touch, refine, picker, also)
         if optimise_steps > 0:
             q, R, T = _optimise_batch(ds, batch, q, R, T, int(optimise_steps), seed, dev)
             values = {"optimiser": torch.arange(q.shape[1], device=q.device).expand(q.shape[:2])}
+            values["score"] = values["optimiser"]
         for b in range(q.shape[0]):
             ii = int(batch["item_index"][b])
             m = scorer.score(ii, q[b], R[b], T[b])
             for k, v in m.items():
                 per.setdefault(k, []).append(v)
             for r in top:
-                j = int(values[r][b].argmin())  # the first index at ties, as the order's sort
+                # the rule's first, ties in the score head's order (as the order returned)
+                j = int(picker.order(values[r][b : b + 1], values["score"][b : b + 1])[0, 0])
                 for k, v in m.items():
                     top[r].setdefault(k, []).append(np.asarray(v)[j : j + 1])
             if grasps_out is not None and draw == 0:
@@ -272,7 +300,7 @@ def evaluate_grasp(
         "checkpoint": str(checkpoint), "split": split, "observation": cfg["data"]["observation"],
         "codes": ("predicted" if seg is not None else "ground truth") + (f" +refine {refine_steps}" if refine_steps else "")
         + (f" +optimise {optimise_steps}" if optimise_steps else ""),
-        "items": item // int(draws), "draws": int(draws),
+        "items": item // int(draws), "draws": int(draws), "inputs": int(inputs),
         "hypotheses": int(q.shape[1]), "config": ck["config"]["name"], "metrics": summary,
     }
     # one grasp per item, as the seed's Table 1: the first hypothesis by each pick rule
@@ -372,7 +400,8 @@ def evaluate_seg(checkpoint, split: str = "test", *, observation=None, device="c
 
 
 # the rows of each pick rule's first grasp per item
-PICK_LABELS = {"score": "own top-1", "attraction": "top-1 by cloud attraction", "optimiser": "optimiser's top-1"}
+PICK_LABELS = {"score": "own top-1", "attraction": "top-1 by cloud attraction", "qm": "top-1 by cloud QM",
+               "optimiser": "optimiser's top-1"}
 
 
 def report_markdown(reports: list[dict]) -> str:
@@ -394,6 +423,7 @@ def report_markdown(reports: list[dict]) -> str:
                 div = (f"{m['diversity_rot_deg']:.1f} | {m['diversity_trans_cm']:.2f}"
                        if "diversity_rot_deg" in m else "— | —")
                 obs = r["observation"] + (f" x{r['draws']} draws" if r.get("draws", 1) > 1 else "")
+                obs += f", {r['inputs']} inputs pooled" if r.get("inputs", 1) > 1 else ""
                 lines.append(
                     f"| {r['config']} | {r['split']} | {obs} | {codes} | {m['grasps']} | "
                     f"{m['mean_doc_cm']:.3f} | {100 * m['qm_positive_rate']:.1f}% | {m['mean_qm']:.4f} | "
@@ -451,10 +481,12 @@ def main(argv: list[str] | None = None) -> None:
                          "with --grasps-out its sets go to GRASPS_OUT/optimiseN")
     ap.add_argument("--grasps-out", default=None, help="write the test-split grasps (full clouds, ground-truth codes) as grasp sets here")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--pick", default="score", choices=["score", "attraction"],
-                    help="how each item's K grasps are ordered (and --grasps-out written); both top-1 rows are reported")
+    ap.add_argument("--pick", default="score", choices=["score", "attraction", "qm"],
+                    help="how each item's K grasps are ordered (and --grasps-out written); every rule's top-1 row is reported")
     ap.add_argument("--draws", type=int, default=1,
                     help="inputs per item (fresh rotation and sample each), pooled: steadier top-1 rates")
+    ap.add_argument("--inputs", type=int, default=1,
+                    help="test-time augmentation: each draw of an item is N inputs whose hypotheses are pooled before the pick")
     ap.add_argument("--data", default=None,
                     help="data source: bundled, a folder of annotations or a cloud bundle (default: the run's own)")
     ap.add_argument("-o", "--out", required=True)
@@ -468,18 +500,18 @@ def main(argv: list[str] | None = None) -> None:
                 gout = a.grasps_out if (a.grasps_out and split == splits[-1] and o == obs[0]) else None
                 reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
                                               max_objects=a.max_objects, quiet=True, grasps_out=gout,
-                                              overwrite=a.force, source=a.data, pick=a.pick, draws=a.draws))
+                                              overwrite=a.force, source=a.data, pick=a.pick, draws=a.draws, inputs=a.inputs))
                 print(report_markdown(reports[-1:]), flush=True)
                 if a.refine:
                     reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
                                                   max_objects=a.max_objects, quiet=True, refine_steps=a.refine,
-                                                  source=a.data, pick=a.pick, draws=a.draws))
+                                                  source=a.data, pick=a.pick, draws=a.draws, inputs=a.inputs))
                     print(report_markdown(reports[-1:]), flush=True)
                 if a.optimise:
                     reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
                                                   max_objects=a.max_objects, quiet=True, optimise_steps=a.optimise,
                                                   grasps_out=gout and Path(gout) / f"optimise{a.optimise}",
-                                                  overwrite=a.force, source=a.data, pick=a.pick, draws=a.draws))
+                                                  overwrite=a.force, source=a.data, pick=a.pick, draws=a.draws, inputs=a.inputs))
                     print(report_markdown(reports[-1:]), flush=True)
         if a.seg:
             for o in obs:
@@ -487,7 +519,7 @@ def main(argv: list[str] | None = None) -> None:
                                             max_objects=a.max_objects, quiet=True, source=a.data))
                 reports.append(evaluate_grasp(a.grasp, splits[-1], observation=o, seg_checkpoint=a.seg,
                                               device=a.device, seed=a.seed, max_objects=a.max_objects, quiet=True,
-                                              source=a.data, pick=a.pick, draws=a.draws))
+                                              source=a.data, pick=a.pick, draws=a.draws, inputs=a.inputs))
                 print(report_markdown(reports[-2:]), flush=True)
         md, js = write_reports(reports, a.out, overwrite=a.force)
     except TouchgraspError as e:

@@ -7,14 +7,27 @@
   It needs nothing the network did not get (no mesh, no annotation), so it is a pick of the raw
   network, on partial clouds as on full ones; the score head learns an estimate of the same kind
   of thing from the pooled features, this measures it.
+- ``qm``: the highest force-closure ε (GraspIt's QM, touchgrasp.quality.epsilon) measured on the
+  input cloud (``cloud_qm``), also mesh-free. Hypotheses without closure follow the closing ones
+  in the score head's order. A qhull per hypothesis (~20 ms) makes it the slowest rule, and a
+  partial view hides the far side a closing grasp holds, so it is a rule for full clouds.
+
+``predict_hypotheses`` pools the hypotheses of several inputs of an item (``inputs``); the score
+head's logits are then compared as log-softmax within each input.
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from touchgrasp.errors import TouchgraspError
 
-PICK_RULES = ("score", "attraction")
+PICK_RULES = ("score", "attraction", "qm")
+# a hand candidate touches the cloud where it is within the protocol's 5 mm of the tangent plane of
+# its nearest point (at most CLOUD_INSIDE behind it: a partial view says nothing of what lies far
+# behind its points) and at most CLOUD_LATERAL off that point sideways (point spacing)
+CLOUD_INSIDE = 0.02  # metres
+CLOUD_LATERAL = 0.005  # metres
 
 
 def cloud_attraction(keypoints: torch.Tensor, points: torch.Tensor, touch: torch.Tensor) -> torch.Tensor:
@@ -27,6 +40,42 @@ def cloud_attraction(keypoints: torch.Tensor, points: torch.Tensor, touch: torch
     d = d.masked_fill(~named[:, None], float("inf")).amin(-1)  # [B,K,P]
     asked = named.any(-1)[:, None].expand_as(d)
     return torch.where(asked, d, torch.zeros_like(d)).sum(-1)
+
+
+def cloud_qm(candidates: torch.Tensor, parts, points: torch.Tensor, normals: torch.Tensor) -> np.ndarray:
+    """[B,K] ε of each hypothesis on its input cloud, −1 without force closure.
+
+    The evaluation protocol's contacts (quality.contacts.hand_contacts: the hand's candidates within
+    5 mm of the surface, the deepest one per part), found against the cloud instead of the mesh:
+    each candidate's signed distance is the one to the tangent plane of its nearest point (see
+    CLOUD_INSIDE, CLOUD_LATERAL), the contact its foot on that plane with the point's normal turned
+    inward; ε with the protocol's friction (μ 0.5, 8 cone edges) and the cloud's centroid and
+    maximum radius for the object's. candidates [B,K,C,3] (quality.contacts.candidate_points),
+    parts [C] their part, points/normals [B,N,3] (outward normals)."""
+    from touchgrasp.quality.contacts import CONTACT_THRESHOLD
+    from touchgrasp.quality.epsilon import epsilon, object_center_and_radius
+    from touchgrasp.quality.metrics import DEFAULT_EDGES, DEFAULT_MU
+
+    B, K, C, _ = candidates.shape
+    onehot = torch.as_tensor(np.asarray(parts), dtype=torch.long)[:, None] == torch.arange(16)  # [C,16]
+    res = np.full((B, K), -1.0)
+    for b in range(B):  # one item at a time: [K·C, N] distances are ~15 MB at C = 228, N = 2,048
+        p, n = points[b].detach().cpu().double(), normals[b].detach().cpu().double()
+        c = candidates[b].detach().cpu().double().reshape(K * C, 3)
+        dist, idx = torch.cdist(c, p).min(-1)
+        side = ((c - p[idx]) * n[idx]).sum(-1)
+        lateral = (dist.square() - side.square()).clamp_min(0).sqrt()
+        touching = (side <= CONTACT_THRESHOLD) & (side >= -CLOUD_INSIDE) & (lateral <= CLOUD_LATERAL)
+        sig = side.masked_fill(~touching, float("inf")).view(K, C, 1).expand(K, C, 16)
+        best, which = sig.masked_fill(~onehot, float("inf")).min(1)  # [K,16]: each part's deepest
+        centre, radius = object_center_and_radius(p.numpy())
+        for k in range(K):
+            j = which[k][torch.isfinite(best[k])] + k * C
+            if len(j) >= 2:  # one contact cannot close; epsilon would say −1 after the work
+                foot = c[j] - side[j, None] * n[idx[j]]
+                res[b, k] = epsilon(foot.numpy(), -n[idx[j]].numpy(), mu=DEFAULT_MU, num_edges=DEFAULT_EDGES,
+                                    torque_scale=radius, center=centre)  # fmt: skip
+    return res
 
 
 def reorder(out: dict[str, torch.Tensor], order: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -46,25 +95,49 @@ class HypothesisPicker:
             raise TouchgraspError(f"pick rule {rule!r}: choose one of {', '.join(PICK_RULES)}")
         self.rule = rule
         self.hand = None
-        if rule == "attraction":
+        if rule in ("attraction", "qm"):
             from touchgrasp.hand.model import HandModel
 
             self.hand = HandModel.shadow(device=torch.device(device))
 
-    def values(self, out: dict[str, torch.Tensor], points: torch.Tensor, touch: torch.Tensor) -> torch.Tensor:
-        """[B,K]: the rule's value per hypothesis, lower first (the negated score for ``score``)."""
+    def values(self, out: dict[str, torch.Tensor], points: torch.Tensor, touch: torch.Tensor,
+               normals: torch.Tensor | None = None) -> torch.Tensor:
+        """[B,K]: the rule's value per hypothesis, lower first: the negated score (log-softmax over
+        K) for ``score``, −ε for ``qm`` (which needs the cloud's ``normals``)."""
         if self.rule == "score":
-            if "score" not in out:
-                B, K = out["q"].shape[:2]
-                return torch.arange(K, dtype=torch.float32, device=out["q"].device).expand(B, K)
-            return -out["score"].float()
+            return score_values(out)
         q, R, T = out["q"].float(), out["R"].float(), out["T"].float()
         B, K = q.shape[:2]
         st = self.hand.forward(q.reshape(B * K, -1), R.reshape(B * K, 3, 3), T.reshape(B * K, 3))
-        return cloud_attraction(st.keypoints.reshape(B, K, -1, 3), points, touch)
+        if self.rule == "attraction":
+            return cloud_attraction(st.keypoints.reshape(B, K, -1, 3), points, touch)
+        if normals is None:
+            raise TouchgraspError("pick rule 'qm' needs the input cloud's normals")
+        from touchgrasp.quality.contacts import candidate_points
 
-    def __call__(self, out: dict[str, torch.Tensor], points: torch.Tensor, touch: torch.Tensor) -> dict:
-        """``out`` with its K hypotheses in pick order, best first (ties keep the network's order)."""
+        cand, part = candidate_points(self.hand, st)
+        eps = cloud_qm(cand.reshape(B, K, -1, 3), part, points, normals)
+        return -torch.as_tensor(eps, dtype=torch.float32, device=q.device)
+
+    def order(self, v: torch.Tensor, score: torch.Tensor) -> torch.Tensor:
+        """[B,K] indices that put the hypotheses in pick order from this rule's ``values`` ``v``:
+        ascending; ties (for ``qm`` all the hypotheses without closure) in the order of ``score``
+        (the ``score`` rule's values, lower first)."""
+        first = torch.sort(score, dim=1, stable=True).indices
+        return first.gather(1, torch.sort(v.gather(1, first), dim=1, stable=True).indices)
+
+    def __call__(self, out: dict[str, torch.Tensor], points: torch.Tensor, touch: torch.Tensor,
+                 normals: torch.Tensor | None = None) -> dict:
+        """``out`` with its K hypotheses in pick order, best first (ties in the score head's order)."""
         with torch.no_grad():
-            v = self.values(out, points, touch)
-        return reorder(out, torch.sort(v, dim=1, stable=True).indices)
+            v = self.values(out, points, touch, normals)
+        return reorder(out, self.order(v, score_values(out)))
+
+
+def score_values(out: dict[str, torch.Tensor]) -> torch.Tensor:
+    """[B,K] the ``score`` rule's values: the negated log-softmax of the score head's logits (so
+    that the hypotheses of several inputs compare), or the hypotheses' index without a head."""
+    if "score" not in out:
+        B, K = out["q"].shape[:2]
+        return torch.arange(K, dtype=torch.float32, device=out["q"].device).expand(B, K)
+    return -torch.log_softmax(out["score"].float(), dim=1)

@@ -44,7 +44,7 @@ def object_sdf(vertices, faces, device="cpu", max_dist: float = 1.0):
                    max_dist=max_dist, sign="normal")  # fmt: skip
 
 
-def _candidate_points(model, state) -> tuple[torch.Tensor, np.ndarray]:
+def candidate_points(model, state) -> tuple[torch.Tensor, np.ndarray]:
     """[B,C+16,3] contact candidates then keypoints, and the part of each column."""
     pts = torch.cat([state.contact_points, state.keypoints], dim=1)
     part = np.concatenate([_np(model.contact_part).astype(np.int64), np.arange(state.keypoints.shape[1])])
@@ -72,7 +72,7 @@ def hand_contacts(
             state = model.forward(torch.as_tensor(q, dtype=model.dtype, device=model.device),
                                   torch.as_tensor(R, dtype=model.dtype, device=model.device),
                                   torch.as_tensor(T, dtype=model.dtype, device=model.device))  # fmt: skip
-        pts, part = _candidate_points(model, state)
+        pts, part = candidate_points(model, state)
         b, c = pts.shape[:2]
         r = sdf.query(pts.reshape(-1, 3).float())
         dist = _np(r.distance).reshape(b, c).astype(np.float64)

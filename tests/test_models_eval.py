@@ -642,9 +642,10 @@ def test_cli_eval_model_of_shipped_weights_reads_the_bundled_dataset(tmp_path, m
     assert Path(gs.annotation).is_file() and Path(gs.annotation).stem == gs.object
     # --pick orders the written sets by the rule; both top-1 rows are reported either way
     r = CliRunner().invoke(cli, ["eval-model", str(shipped), "--split", "test", "--observation", "full",
-                                 "--max-objects", "1", "--device", "cpu", "--pick", "attraction", "-q"])
+                                 "--max-objects", "1", "--device", "cpu", "--pick", "attraction", "--inputs", "2", "-q"])
     assert r.exit_code == 0, r.output
-    assert "own top-1" in r.output and "top-1 by cloud attraction" in r.output
+    assert "own top-1" in r.output and "top-1 by cloud attraction" in r.output and "top-1 by cloud QM" in r.output
+    assert "full, 2 inputs pooled" in r.output
     r = CliRunner().invoke(cli, ["eval-model", str(shipped), "--pick", "best"])
     assert r.exit_code != 0 and "'best' is not one of 'score', 'attraction'" in r.output
 

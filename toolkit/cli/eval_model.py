@@ -20,7 +20,7 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
 @click.option("--pick", type=click.Choice(["score", "attraction", "qm"]), default="score", show_default=True,
               help="How each item's K grasps are ordered (and --grasps-out written): the network's score head, the lowest attraction on the input cloud, or the highest force-closure QM on it. Every rule's top-1 row is reported.")
 @click.option("--draws", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Inputs per item (a fresh rotation about gravity and point sample each), pooled: top-1 rates on items x draws grasps.")
+              help="Separate inputs per item (a fresh rotation about gravity and point sample each), each picked from on its own: top-1 rates on items x draws grasps.")
 @click.option("--inputs", type=click.IntRange(min=1), default=1, show_default=True,
               help="Test-time augmentation: each draw of an item is N inputs (other rotations and samples) whose hypotheses are pooled before the pick.")
 @click.option("--grasps-out", type=click.Path(file_okay=False), default=None, help="Write each item's grasps as <object>__<task>.npz here (for `touchgrasp evaluate`: SAPIEN success).")

@@ -217,7 +217,7 @@ def evaluate_grasp(
     given, else ``source`` ("bundled", a folder, a cloud bundle), else the training run's
     source. ``pick``: the rule that orders each item's K grasps (touchgrasp.models.pick); the
     report's ``top1`` is that rule's first grasp per item, and ``top1_by`` holds the first grasp of
-    every rule that applies (``score`` only with a score head). ``draws``: inputs per item, each
+    every rule that applies (``score`` only with a score head). ``draws``: separate inputs per item, each
     a fresh rotation about gravity, point sample (and view) of the same object (the dataset's
     epochs 0 … draws-1; draw 0 is the single-draw evaluation), all pooled, so that the top-1
     rates rest on items x draws grasps. ``inputs``: each draw of an item is that many inputs
@@ -484,7 +484,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--pick", default="score", choices=["score", "attraction", "qm"],
                     help="how each item's K grasps are ordered (and --grasps-out written); every rule's top-1 row is reported")
     ap.add_argument("--draws", type=int, default=1,
-                    help="inputs per item (fresh rotation and sample each), pooled: steadier top-1 rates")
+                    help="separate inputs per item (fresh rotation and sample each), each picked from on its own, their rates pooled: steadier top-1 rates")
     ap.add_argument("--inputs", type=int, default=1,
                     help="test-time augmentation: each draw of an item is N inputs whose hypotheses are pooled before the pick")
     ap.add_argument("--data", default=None,

@@ -219,8 +219,33 @@ def test_predict_rank_by_attraction_orders_by_the_areas_distance(run, object_fil
     np.testing.assert_allclose(gs.metrics["loss_attraction"], ref, rtol=1e-4, atol=1e-6)
     assert np.all(np.diff(ref) >= -1e-6)
     r = CliRunner().invoke(cli, ["predict", str(object_file), "-n", "2", "-o", str(tmp_path / "h.npz"),
-                                 "--checkpoint", str(run), "--rank-by", "qm"])
-    assert r.exit_code == 2 and "'qm' is not one of" in r.output
+                                 "--checkpoint", str(run), "--rank-by", "best"])
+    assert r.exit_code == 2 and "'best' is not one of" in r.output
+
+
+def test_predict_rank_by_qm_puts_the_highest_epsilon_first(run, object_file, objects, tmp_path):
+    """--rank-by qm: the set carries the shared metrics (quality.metrics, recomputed here) and comes
+    closing grasps first by ε, highest first, then the others by the total loss."""
+    from touchgrasp.quality.metrics import METRICS, grasp_metrics
+
+    out = tmp_path / "g.npz"
+    r = CliRunner().invoke(cli, ["predict", str(object_file), "--task", "hold", "-n", "6", "-o", str(out),
+                                 "--checkpoint", str(run), "--device", "cpu", "--rank-by", "qm"])
+    assert r.exit_code == 0, r.output
+    gs = GraspSet.load(out)
+    ref = grasp_metrics(gs.q, gs.R, gs.T, objects[0], "hold")
+    for k in METRICS:
+        np.testing.assert_allclose(gs.metrics[k], ref[k], rtol=1e-6, atol=1e-9, err_msg=k)
+    eps, total = ref["qm"], gs.metrics["loss_total"]
+    closing = eps > 0
+    n = int(closing.sum())
+    assert closing[:n].all() and not closing[n:].any()
+    assert np.all(np.diff(eps[:n]) <= 0) and np.all(np.diff(total[n:]) >= -1e-12)
+    # the order itself, on values where both parts are there
+    from touchgrasp.models.predict import qm_order
+
+    got = qm_order(np.array([-1.0, 0.2, np.nan, 0.05, -1.0]), np.array([0.3, 0.9, 0.1, 0.5, 0.2]))
+    assert got.tolist() == [1, 3, 2, 4, 0]
 
 
 def test_predict_optimise_runs_the_optimiser_from_the_network(run, object_file, tmp_path):

@@ -4,7 +4,7 @@ from __future__ import annotations
 import click
 
 from touchgrasp.cli._common import force_option, quiet_option, seed_option
-from touchgrasp.models.config import LOSS_TERMS
+from touchgrasp.models.config import RANK_TERMS
 
 
 @click.command("predict")
@@ -18,8 +18,9 @@ from touchgrasp.models.config import LOSS_TERMS
 @click.option("--refine", type=int, default=0, show_default=True, help="Refine the network's grasps for N steps on the semantic losses.")
 @click.option("--optimise", "optimise", type=click.IntRange(min=0), default=0, show_default=True,
               help="Then run the synthesis optimiser's late schedule (contact settling, repair) for N steps from them.")
-@click.option("--rank-by", "rank_by", type=click.Choice(LOSS_TERMS),
-              default="total", show_default=True, help="The semantic loss term on the annotation that orders the grasps (best first).")
+@click.option("--rank-by", "rank_by", type=click.Choice(RANK_TERMS),
+              default="total", show_default=True,
+              help="What orders the grasps on the annotation, best first: a semantic loss term (lowest first), or qm, the force-closure ε (highest first; grasps without closure after, by the total loss).")
 @click.option("--device", default="auto", show_default=True)
 @seed_option
 @force_option

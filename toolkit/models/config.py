@@ -91,6 +91,8 @@ DEFAULTS: dict = {
 # the semantic loss terms computed for every grasp in every stage (and their weighted total):
 # what the score head's target (loss.score_target) and predict's ranking (--rank-by) can use
 LOSS_TERMS = ("total", "attraction", "repulsion", "angle", "self_collision", "penetration")
+# predict's orders (--rank-by): a loss term, or ``qm``, the force-closure ε on the annotation's mesh
+RANK_TERMS = (*LOSS_TERMS, "qm")
 
 
 def _merge(base: dict, over: dict, where: str) -> dict:

@@ -6,7 +6,9 @@ gravity; each pass gives the network's K hypotheses, mapped back to the object f
 ``refine_steps``, refined on the losses first: touchgrasp.models.refine). The grasps are ranked
 by a semantic loss on the annotation (``rank_by``: the weighted total of attraction, repulsion,
 joint angle, self-collision and penetration, or one of them), best first; that loss and its
-terms are stored as metrics.
+terms are stored as metrics. ``rank_by="qm"`` orders by the evaluation's force-closure ε on the
+annotation's mesh instead (highest first, the grasps without closure after them by the total
+loss) and stores the shared metrics of touchgrasp.quality.metrics as well.
 """
 from __future__ import annotations
 
@@ -44,9 +46,10 @@ def predict_grasps(
     optimise_steps: int = 0,
     rank_by: str = "total",
 ) -> GraspSet:
-    """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by the semantic loss term
-    ``rank_by`` on the annotation (config.LOSS_TERMS: ``total``, the weighted sum, or one term), best
-    first; every term is stored as the metric ``loss_<term>``."""
+    """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by ``rank_by`` on the
+    annotation (config.RANK_TERMS: ``total``, the weighted sum of the semantic losses, one of its
+    terms, or ``qm``, the force-closure ε), best first; every term is stored as the metric
+    ``loss_<term>`` (with ``qm``, the shared metrics of quality.metrics too)."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.models.evaluate import predict_batch, predicted_touch
@@ -55,10 +58,10 @@ def predict_grasps(
 
     if num < 1:
         raise TouchgraspError(f"-n must be at least 1, found {num}")
-    from touchgrasp.models.config import LOSS_TERMS
+    from touchgrasp.models.config import RANK_TERMS
 
-    if rank_by not in LOSS_TERMS:
-        raise TouchgraspError(f"rank_by {rank_by!r}: choose one of {', '.join(LOSS_TERMS)}")
+    if rank_by not in RANK_TERMS:
+        raise TouchgraspError(f"rank_by {rank_by!r}: choose one of {', '.join(RANK_TERMS)}")
     t = ann.task(task)
     if all(a.code.is_empty for a in t.areas):
         raise TouchgraspError(f"object {ann.name!r}: task {t.name!r} has no coded area to grasp")
@@ -96,7 +99,13 @@ def predict_grasps(
         with torch.no_grad():
             terms = objective({"q": q[:, None], "R": R[:, None], "T": T[:, None]}, b)
         metrics = {f"loss_{k}": v[:, 0].double().cpu().numpy() for k, v in terms.items()}
-        order = np.argsort(metrics[f"loss_{rank_by}"], kind="stable")
+        if rank_by == "qm":
+            from touchgrasp.quality.metrics import grasp_metrics
+
+            metrics.update(grasp_metrics(q.cpu().numpy(), R.cpu().numpy(), T.cpu().numpy(), single, t.name))
+            order = qm_order(metrics["qm"], metrics["loss_total"])
+        else:
+            order = np.argsort(metrics[f"loss_{rank_by}"], kind="stable")
     order = order[:num]
     method = "network" + ("+seg" if seg is not None else "") + (f"+refine{int(refine_steps)}" if refine_steps else "")
     if optimise_steps > 0:
@@ -115,6 +124,12 @@ def predict_grasps(
         seed=seed,
         metrics={k: v[order] for k, v in metrics.items()},
     )
+
+
+def qm_order(eps: np.ndarray, total: np.ndarray) -> np.ndarray:
+    """Indices of ``--rank-by qm``: the closing grasps (ε > 0) by ε, highest first, then the
+    others (ε −1 or NaN) by the total loss, lowest first."""
+    return np.lexsort((np.asarray(total), np.where(np.asarray(eps) > 0, -np.asarray(eps), np.inf)))
 
 
 @planners.register("network")

@@ -21,7 +21,7 @@ def main() -> None:
     ap = split_parser(__doc__.split("\n\n")[0])
     ap.add_argument("--weights", nargs="+", default=["shipped"], help="checkpoints, run folders or weights files; 'shipped'")
     ap.add_argument("-n", "--num", type=int, default=8)
-    ap.add_argument("--rank-by", nargs="+", default=["total"], help="predict's ranking terms to compare (models.config.LOSS_TERMS)")
+    ap.add_argument("--rank-by", nargs="+", default=["total"], help="predict's orders to compare (models.config.RANK_TERMS)")
     a = parse(ap)
 
     from touchgrasp.models.predict import predict_grasps

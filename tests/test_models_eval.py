@@ -671,6 +671,11 @@ def test_cli_eval_model_of_shipped_weights_reads_the_bundled_dataset(tmp_path, m
     assert r.exit_code == 0, r.output
     assert "own top-1" in r.output and "top-1 by cloud attraction" in r.output and "top-1 by cloud QM" in r.output
     assert "full, 2 inputs pooled" in r.output
+    from touchgrasp.cli.eval_model import command
+    from touchgrasp.models.pick import PICK_RULES
+
+    pick = next(o for o in command.params if o.name == "pick")
+    assert tuple(pick.type.choices) == PICK_RULES  # the CLI's spelled-out list follows the rules
     r = CliRunner().invoke(cli, ["eval-model", str(shipped), "--pick", "best"])
     assert r.exit_code != 0 and "'best' is not one of 'score', 'attraction'" in r.output
 

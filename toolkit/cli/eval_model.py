@@ -17,6 +17,7 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
 @click.option("--max-objects", type=int, default=0, help="Evaluate the first N objects only (0 = all).")
 @click.option("--refine", type=int, default=0, show_default=True, help="Refine the network's grasps for N steps on the losses first (reported as such).")
 @click.option("--optimise", type=int, default=0, show_default=True, help="Hand the network's grasps to the synthesis optimiser for N steps (planner network+optimise, reported as such).")
+# the rules of touchgrasp.models.pick.PICK_RULES, spelled out: importing it loads torch at start-up
 @click.option("--pick", type=click.Choice(["score", "attraction", "qm"]), default="score", show_default=True,
               help="How each item's K grasps are ordered (and --grasps-out written): the network's score head, the lowest attraction on the input cloud, or the highest force-closure QM on it. Every rule's top-1 row is reported.")
 @click.option("--draws", type=click.IntRange(min=1), default=1, show_default=True,

@@ -468,6 +468,8 @@ def main(argv: list[str] | None = None) -> None:
     """
     import argparse
 
+    from touchgrasp.models.pick import PICK_RULES
+
     ap = argparse.ArgumentParser(description="Evaluate the grasp (and segmentation) networks; markdown + JSON.")
     ap.add_argument("--grasp", required=True, help="grasp checkpoint, run folder or weights file")
     ap.add_argument("--seg", default=None, help="segmentation checkpoint, run folder or weights file")
@@ -481,7 +483,7 @@ def main(argv: list[str] | None = None) -> None:
                          "with --grasps-out its sets go to GRASPS_OUT/optimiseN")
     ap.add_argument("--grasps-out", default=None, help="write the test-split grasps (full clouds, ground-truth codes) as grasp sets here")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--pick", default="score", choices=["score", "attraction", "qm"],
+    ap.add_argument("--pick", default="score", choices=PICK_RULES,
                     help="how each item's K grasps are ordered (and --grasps-out written); every rule's top-1 row is reported")
     ap.add_argument("--draws", type=int, default=1,
                     help="separate inputs per item (fresh rotation and sample each), each picked from on its own, their rates pooled: steadier top-1 rates")

@@ -299,6 +299,36 @@ def test_an_existing_rerun_recording_is_not_overwritten_without_force(tmp_path, 
     assert not (tmp_path / "run").exists()
 
 
+def test_replan_epochs_fits_the_remaining_time():
+    from touchgrasp.models.train import replan_epochs
+
+    assert replan_epochs(1, 100, 60.0, 10.0) == 7  # 6 more epochs of 10 s fit in 60 s
+    assert replan_epochs(4, 100, 25.0, 10.0) == 6  # a part of an epoch does not count
+    assert replan_epochs(3, 5, 1e6, 1.0) == 5  # the config's epochs bound it
+    assert replan_epochs(3, 100, -5.0, 1.0) == 3  # over budget: stop after the epoch done
+    assert replan_epochs(2, 100, 10.0, 0.0) == 100  # a zero estimate cannot divide by zero
+
+
+def test_time_budget_replans_after_every_epoch(tmp_path, objects, monkeypatch):
+    import touchgrasp.models.train as tr
+
+    calls = []
+    real = tr.replan_epochs
+
+    def spy(done, cap, remaining_s, per_epoch_s, world=1, dev=None):
+        calls.append((done, cap, remaining_s, per_epoch_s))
+        return real(done, cap, remaining_s, per_epoch_s, world, dev)
+
+    monkeypatch.setattr(tr, "replan_epochs", spy)
+    cfg = tiny_cfg(epochs=3, time_budget_min=1e3)  # a budget that holds all 3
+    r = train(cfg, tmp_path / "t", annotations=objects, quiet=True, device="cpu")
+    assert len(r.history) == 3 and [c[0] for c in calls] == [1, 2, 3]
+    assert all(c[1] == 3 and c[3] > 0 for c in calls)
+    assert calls[0][2] > calls[1][2] > calls[2][2]  # the remaining time only falls
+    ck = torch.load(tmp_path / "t" / "checkpoint.pt", weights_only=True)
+    assert ck["planned_epochs"] == 3 and ck["stage1_epochs"] == 0
+
+
 def test_stage1_fraction_follows_the_planned_epochs():
     from touchgrasp.models.config import ConfigError
     from touchgrasp.models.train import stage1_epochs

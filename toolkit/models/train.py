@@ -269,6 +269,9 @@ def make_objective(cfg: dict, dataset, device):
     return SegObjective(cfg["loss"])
 
 
+REPLAN_WINDOW = 3  # epochs whose mean wall time plans the rest of a time-budgeted run
+
+
 def stage1_epochs(tcfg: dict, planned_epochs: int) -> int:
     """Epochs of stage 1: ``stage1_fraction`` of the planned epochs when it is set (so a time
     budget that re-plans the run keeps the same split), else ``stage1_epochs``."""
@@ -408,13 +411,18 @@ def train(
         torch.cuda.reset_peak_memory_stats(dev)
     sps = 0.0
     budget_s = float(tcfg["time_budget_min"]) * 60.0
+    # a time-budgeted run re-plans its epochs after every epoch (a shared machine's speed drifts);
+    # its stage-1 share is fixed by the first plan, so that a later re-plan never reopens stage 1
+    s1_fixed = int(ck["stage1_epochs"]) if ck is not None and ck.get("stage1_epochs") is not None else None
+    spent_before = sum(float(r.get("epoch_s", 0.0)) for r in history)  # a resumed run's earlier epochs
     t_run = time.perf_counter()
+    marks = [t_run]  # when each epoch of this process was done with
     epoch = start_epoch
     while epoch < (epochs if max_epochs is None else min(epochs, start_epoch + int(max_epochs))):
         sampler.set_epoch(epoch)
         dataset.set_epoch(epoch)
         # stage 1: pre-training on the grasp banks (regression + losses), then stage 2: losses only
-        objective.stage = 1 if epoch < stage1_epochs(tcfg, epochs) else 2
+        objective.stage = 1 if epoch < (s1_fixed if s1_fixed is not None else stage1_epochs(tcfg, epochs)) else 2
         model.train()
         sums: dict[str, float] = {}
         t0, n_seen = time.perf_counter(), 0
@@ -441,9 +449,18 @@ def train(
             torch.cuda.synchronize(dev)
         dt = time.perf_counter() - t0
         sps = n_seen / max(dt, 1e-9)
-        if budget_s > 0 and epoch == 0 and start_epoch == 0:
-            epochs = _fit_epochs(epochs, budget_s, time.perf_counter() - t_run, t_warm, steps_per_epoch, world, dev)
+        if budget_s > 0:
+            marks.append(time.perf_counter())
+            if len(marks) == 2:  # epoch 1 of this process: its steady-state steps (no kernel compilation)
+                per_epoch = (marks[1] - t_warm) / max(1, steps_per_epoch - 2) * steps_per_epoch if t_warm else dt
+            else:  # the recent epochs' wall time, checkpoint writes included
+                w = min(REPLAN_WINDOW, len(marks) - 2)
+                per_epoch = (marks[-1] - marks[-1 - w]) / w
+            spent = spent_before + marks[-1] - t_run
+            epochs = replan_epochs(epoch + 1, int(tcfg["epochs"]), budget_s - spent, per_epoch, world, dev)
             plan["total"] = epochs * steps_per_epoch
+            if s1_fixed is None:
+                s1_fixed = stage1_epochs(tcfg, epochs)
         row = {"epoch": epoch + 1, "stage": objective.stage, "lr": float(sched.get_last_lr()[0])}
         row.update({f"loss/{k}": v / steps_per_epoch for k, v in sums.items()})
         if world > 1:
@@ -457,7 +474,7 @@ def train(
             state = {
                 "version": CHECKPOINT_VERSION, "config": cfg, "meta": meta, "seed": seed, "epoch": epoch,
                 "model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                "history": history, "world_size": world, "planned_epochs": epochs,
+                "history": history, "world_size": world, "planned_epochs": epochs, "stage1_epochs": s1_fixed,
             }
             _save_checkpoint(ck_path, state)
             _write_csv(out / METRICS, history)
@@ -473,13 +490,12 @@ def train(
     return TrainResult(out, ck_path, history, sps, peak)
 
 
-def _fit_epochs(epochs, budget_s, elapsed_s, t_warm, steps_per_epoch, world, dev) -> int:
-    """Epochs that fit the time budget, from the steady-state step time of epoch 1 (the first
-    two steps compile kernels and are left out). Every process must agree: rank 0 decides."""
-    now = time.perf_counter()
-    per_step = (now - t_warm) / max(1, steps_per_epoch - 2) if t_warm is not None else elapsed_s / steps_per_epoch
-    fit = 1 + int(max(0.0, budget_s - elapsed_s) / max(per_step * steps_per_epoch, 1e-9))
-    n = max(1, min(epochs, fit))
+def replan_epochs(done: int, cap: int, remaining_s: float, per_epoch_s: float, world: int = 1, dev=None) -> int:
+    """Epochs of a time-budgeted run after ``done`` of them: as many more as ``remaining_s`` holds
+    at ``per_epoch_s`` each, at most ``cap`` (the config's epochs) and never fewer than ``done``
+    (the run then stops). Every process must agree: rank 0 decides."""
+    more = int(max(0.0, remaining_s) / max(per_epoch_s, 1e-9))
+    n = max(done, min(cap, done + more))
     if world > 1:
         t = torch.tensor([n], device=dev)
         torch.distributed.broadcast(t, 0)

@@ -6,7 +6,7 @@
 # stable grasps where a task has none (`... runs/stable`); then the seed's losses alone. The
 # functional bank is touchgrasp's extension of the seed's recipe (no human grasp labels either).
 # The time budget keeps the run within ~6 min of training on one GPU (the schedule is re-planned
-# after epoch 1); < 8 GB of memory. grasp_stable.yaml pre-trains on stable grasps only (as the
+# after every epoch); < 8 GB of memory. grasp_stable.yaml pre-trains on stable grasps only (as the
 # seed), grasp_nopretrain.yaml not at all (the seed's "without pre-training" row).
 name: grasp
 model:

@@ -161,3 +161,4 @@ except ModuleNotFoundError as _e:
         raise
 else:
     command.add_command(_build.build)
+    command.add_command(_build.extend)

@@ -44,3 +44,33 @@ def build(check: bool, manifest: Path | None, out: Path | None, split_file: Path
     click.echo(f"{len(report.written)} written, {len(report.unchanged)} unchanged, {len(report.differing)} differing, {len(report.extra)} extra")
     if not report.ok:
         sys.exit(1)
+
+
+@click.command("extend")
+@click.argument("out", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--seeds", required=True, help="Generator seeds, e.g. 100-115 or 100,104,120-121 (0-7 are the bundled objects').")
+@click.option("--category", "categories", multiple=True, help="Only this category (repeatable; default: all 18).")
+@click.option("--as", "role", type=click.Choice(["train", "test"]), default="train", show_default=True,
+              help="The split the new objects join.")
+@click.option("--bundled/--no-bundled", default=True, show_default=True,
+              help="Copy the bundled objects beside them and keep their split.")
+@force_option
+@quiet_option
+def extend(out: Path, seeds: str, categories: tuple[str, ...], role: str, bundled: bool, force: bool, quiet: bool) -> None:
+    """More procedural objects of the bundled categories in OUT, with a split.json.
+
+    `--as train` (with the bundled objects) makes a larger training set whose test split is still
+    the bundled 25; `--as test --no-bundled` a held-out set no bundled model saw (a validation
+    set: evaluate its test split)."""
+    from tqdm import tqdm
+
+    from touchgrasp.objects.extend import extend as run_extend
+    from touchgrasp.objects.extend import parse_seeds
+
+    report = run_extend(out, parse_seeds(seeds), categories=list(categories) or None, role=role, with_bundled=bundled,
+                        overwrite=force, progress=partial(tqdm, desc="generating", unit="object", disable=quiet, leave=False))
+    import json
+
+    split = json.loads((out / "split.json").read_text())
+    click.echo(f"{out}: {len(report.written)} written, {len(report.unchanged)} unchanged; "
+               f"split {len(split['train'])} train / {len(split['test'])} test")

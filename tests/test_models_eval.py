@@ -132,8 +132,9 @@ def test_eval_report_markdown_and_json(run, objects, tmp_path):
     data = json.loads(js.read_text())
     assert data[0]["metrics"]["mean_doc_cm"] == pytest.approx(m["mean_doc_cm"])
     rows = [l for l in md.read_text().splitlines() if l.startswith("| tiny") or l.startswith("| grasp")]
-    assert len(rows) == 4 and f"{m['mean_doc_cm']:.3f}" in rows[0] and "own top-1" in rows[1]
+    assert len(rows) == 5 and f"{m['mean_doc_cm']:.3f}" in rows[0] and "own top-1" in rows[1]
     assert "top-1 by cloud attraction" in rows[2] and "top-1 by cloud QM" in rows[3]
+    assert "top-1 by cloud closure, then attraction" in rows[4]
     with pytest.raises(TouchgraspError, match="exists"):
         write_reports([rep], tmp_path / "report")
     # existing grasp sets are kept unless overwrite is asked for, and refused before any work

@@ -92,7 +92,7 @@ def test_eval_attraction_pick_puts_the_lowest_cloud_attraction_first(tmp_path):
     run = tmp_path / "run"
     train(tiny_cfg(epochs=1), run, annotations=objects, quiet=True, device="cpu")
     rep = evaluate_grasp(run, "all", annotations=objects, quiet=True, grasps_out=tmp_path / "gs", pick="attraction")
-    assert rep["pick"] == "attraction" and sorted(rep["top1_by"]) == ["attraction", "qm", "score"]
+    assert rep["pick"] == "attraction" and sorted(rep["top1_by"]) == ["attraction", "closing", "qm", "score"]
     assert rep["top1"] is rep["top1_by"]["attraction"]
     ds, _ = _eval_dataset(load_checkpoint(run), "all", None, 0, objects, 0)
     hand = HandModel.shadow()
@@ -173,3 +173,36 @@ def test_qm_pick_puts_closing_hypotheses_first_then_the_score_order():
     with pytest.raises(TouchgraspError, match="needs the input cloud's normals"):
         HypothesisPicker("qm").values({"q": torch.zeros(1, 1, 22), "R": torch.eye(3).expand(1, 1, 3, 3),
                                        "T": torch.zeros(1, 1, 3)}, torch.zeros(1, 4, 3), torch.zeros(1, 4, 16))
+
+
+def test_closing_pick_takes_closing_hypotheses_by_attraction_then_the_score_order():
+    from touchgrasp.models.pick import HypothesisPicker
+
+    qm = torch.tensor([[-0.1, 1.0, -0.3, 1.0, -0.05]])  # the qm rule's values, −ε (1.0: no closure)
+    att = torch.tensor([[0.5, 0.01, 0.7, 0.02, 0.2]])  # the non-closing ones are the closest
+    score = torch.tensor([[0.5, 0.2, 0.9, 0.1, 0.3]])
+    picker = HypothesisPicker("closing")
+    v = picker.values({}, None, None, None, known={"qm": qm, "attraction": att})
+    assert picker.order(v, score).tolist() == [[4, 0, 2, 3, 1]]
+
+
+def test_closing_pick_computes_what_it_is_not_given():
+    """Without known values the rule computes both of its parts itself, and agrees with them."""
+    from touchgrasp.models.data import CloudDataset, collate
+    from touchgrasp.models.pick import HypothesisPicker
+    from touchgrasp.models.train import build_model, model_meta
+
+    objects = toy_objects(2)
+    cfg = tiny_cfg()
+    ds = CloudDataset(objects, num_points=512, seed=0, jitter=0.0)
+    batch = collate([ds[i] for i in range(len(ds))])
+    torch.manual_seed(0)
+    model = build_model(cfg, model_meta(cfg, ds))
+    with torch.no_grad():
+        out = model(batch["points"], batch["normals"], batch["touch"])
+    args = (out, batch["points"], batch["touch"], batch["normals"])
+    known = {r: HypothesisPicker(r).values(*args) for r in ("attraction", "qm")}
+    got = HypothesisPicker("closing").values(*args)
+    want = torch.where(known["qm"] < 0, known["attraction"], torch.full_like(got, float("inf")))
+    assert torch.equal(got, want)
+    assert torch.equal(HypothesisPicker("closing").values(*args, known=known), want)

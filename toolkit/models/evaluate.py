@@ -117,7 +117,10 @@ def predict_hypotheses(model, batch, touch=None, refine=None, pick="score", also
 
             out = refine_grasps(refine[0], b, out, steps=refine[1])
         with torch.no_grad():
-            v = {p.rule: p.values(out, b["points"], t, b["normals"]) for p in (picker, *also)}
+            v = {}
+            # the combined rule last, so that it reuses the values it is made of
+            for p in sorted((picker, *also), key=lambda p: p.rule == "closing"):
+                v[p.rule] = p.values(out, b["points"], t, b["normals"], known=v)
             v["score"] = score_values(out)
         R, T = to_mesh_frame(out["R"].float(), out["T"].float(), b["rotation_z"], b["centre"])
         for k, x in (("q", out["q"].float()), ("R", R), ("T", T)):
@@ -401,6 +404,7 @@ def evaluate_seg(checkpoint, split: str = "test", *, observation=None, device="c
 
 # the rows of each pick rule's first grasp per item
 PICK_LABELS = {"score": "own top-1", "attraction": "top-1 by cloud attraction", "qm": "top-1 by cloud QM",
+               "closing": "top-1 by cloud closure, then attraction",
                "optimiser": "optimiser's top-1"}
 
 

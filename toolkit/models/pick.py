@@ -11,6 +11,10 @@
   input cloud (``cloud_qm``), also mesh-free. Hypotheses without closure follow the closing ones
   in the score head's order. A qhull per hypothesis (~20 ms) makes it the slowest rule, and a
   partial view hides the far side a closing grasp holds, so it is a rule for full clouds.
+- ``closing``: the hypotheses that close on the input cloud (``cloud_qm`` > 0) first, among them
+  the lowest cloud attraction first; the others follow in the score head's order. Closure decides
+  whether, attraction which: the rule chosen on a held-out set of new objects, not on the test
+  split (docs/benchmarks.md, "Choosing a pick rule on held-out objects").
 
 ``predict_hypotheses`` pools the hypotheses of several inputs of an item (``inputs``); the score
 head's logits are then compared as log-softmax within each input.
@@ -22,7 +26,7 @@ import torch
 
 from touchgrasp.errors import TouchgraspError
 
-PICK_RULES = ("score", "attraction", "qm")
+PICK_RULES = ("score", "attraction", "qm", "closing")
 # a hand candidate touches the cloud where it is within the protocol's 5 mm of the tangent plane of
 # its nearest point (at most CLOUD_INSIDE behind it: a partial view says nothing of what lies far
 # behind its points) and at most CLOUD_LATERAL off that point sideways (point spacing)
@@ -95,17 +99,24 @@ class HypothesisPicker:
             raise TouchgraspError(f"pick rule {rule!r}: choose one of {', '.join(PICK_RULES)}")
         self.rule = rule
         self.hand = None
-        if rule in ("attraction", "qm"):
+        if rule in ("attraction", "qm", "closing"):
             from touchgrasp.hand.model import HandModel
 
             self.hand = HandModel.shadow(device=torch.device(device))
 
     def values(self, out: dict[str, torch.Tensor], points: torch.Tensor, touch: torch.Tensor,
-               normals: torch.Tensor | None = None) -> torch.Tensor:
+               normals: torch.Tensor | None = None, known: dict | None = None) -> torch.Tensor:
         """[B,K]: the rule's value per hypothesis, lower first: the negated score (log-softmax over
-        K) for ``score``, −ε for ``qm`` (which needs the cloud's ``normals``)."""
+        K) for ``score``, −ε for ``qm`` (which needs the cloud's ``normals``), the cloud attraction
+        of closing hypotheses and +inf for the others for ``closing``. ``known``: values of other
+        rules already computed for ``out`` ({rule: [B,K]}), which ``closing`` reuses."""
         if self.rule == "score":
             return score_values(out)
+        if self.rule == "closing":
+            known = known or {}
+            att = known["attraction"] if "attraction" in known else _sharing(self, "attraction").values(out, points, touch)
+            qm = known["qm"] if "qm" in known else _sharing(self, "qm").values(out, points, touch, normals)
+            return torch.where(qm < 0, att, torch.full_like(att, float("inf")))
         q, R, T = out["q"].float(), out["R"].float(), out["T"].float()
         B, K = q.shape[:2]
         st = self.hand.forward(q.reshape(B * K, -1), R.reshape(B * K, 3, 3), T.reshape(B * K, 3))
@@ -132,6 +143,13 @@ class HypothesisPicker:
         with torch.no_grad():
             v = self.values(out, points, touch, normals)
         return reorder(out, self.order(v, score_values(out)))
+
+
+def _sharing(picker: HypothesisPicker, rule: str) -> HypothesisPicker:
+    """A picker of ``rule`` sharing ``picker``'s hand model (no second one built)."""
+    other = HypothesisPicker.__new__(HypothesisPicker)
+    other.rule, other.hand = rule, picker.hand
+    return other
 
 
 def score_values(out: dict[str, torch.Tensor]) -> torch.Tensor:

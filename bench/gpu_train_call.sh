@@ -19,10 +19,12 @@ source .whl/activate.sh && source "$(dirname "$0")/uninstalled.sh" || exit 1
 export PYTHONUNBUFFERED=1 BUDGET=${BUDGET:-4}
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 W=${TMPDIR:-/tmp}/touchgrasp-train; rm -rf "$W"; mkdir -p "$W"
-sed -e 's/samples_per_epoch: 128/samples_per_epoch: 1024/' -e 's/batch_size: 16/batch_size: 32/' \
-    -e 's#init: .*#init: toolkit/models/weights/grasp.safetensors#' -e "s#functional_grasps: .*#functional_grasps: $W/bank#" \
-    toolkit/models/configs/grasp_cpu_distil3.yaml > "$W/distil.yaml"
-echo "  score_target: attraction" >> "$W/distil.yaml"  # the loss section ends the file; as rounds 8-11
+cat > "$W/distil.yaml" <<CFG
+base: grasp_cpu_distil3
+data: {samples_per_epoch: 1024}
+train: {batch_size: 32, init: toolkit/models/weights/grasp.safetensors, functional_grasps: $W/bank}
+loss: {score_target: attraction}  # as rounds 8-11
+CFG
 start=$(date +%s)
 pids=()
 for k in 0 1 2 3; do

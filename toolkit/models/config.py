@@ -1,7 +1,10 @@
 """Training configurations: YAML files, bundled by name (toolkit/models/configs/) or given by path.
 
 A config is a nested dict merged over DEFAULTS, so a file only states what it changes. Unknown
-keys are errors (a typo must not silently train the wrong model).
+keys are errors (a typo must not silently train the wrong model). ``base: NAME`` lays another
+config (a file beside this one, else a bundled name) under the file, so a variant states only
+what it changes from its recipe: sections merge key by key, values and ``backbone_args``
+replace; the loaded config is the resolved dict, without ``base``.
 """
 from __future__ import annotations
 
@@ -58,7 +61,7 @@ DEFAULTS: dict = {
         "stable_grasps": "",  # folder of <object>.npz stable GraspSets for stage 1
         "functional_grasps": "",  # folder of <object>__<task>.npz functional GraspSets (before stable)
         "best_of_k_weight": 0.9,  # weight of the best hypothesis; the rest share 1 - this
-        "time_budget_min": 0.0,  # > 0: after epoch 1, cut the planned epochs to fit (schedule re-planned)
+        "time_budget_min": 0.0,  # > 0: plan the epochs to fit, re-planned after every epoch (and the schedule)
         # a checkpoint, run folder or weights file whose network (same model config) this run starts
         # from, with a fresh optimiser and schedule: fine-tuning; "" = random initialisation
         "init": "",
@@ -129,14 +132,45 @@ def resolve(name_or_path: str | os.PathLike) -> Path:
     )
 
 
-def load_config(name_or_path: str | os.PathLike, overrides: dict | None = None) -> dict:
-    path = resolve(name_or_path)
+def _overlay(base: dict, over: dict) -> dict:
+    """``over`` on ``base`` as written in files: sections merge key by key, values (and
+    ``backbone_args``, whose keys belong to one backbone) replace."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict) and k != "backbone_args":
+            out[k] = _overlay(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _read_raw(path: Path, chain: tuple[Path, ...] = ()) -> dict:
+    """A config file's mapping with its ``base`` (a config it changes: a file beside it or a
+    bundled name) laid under it, recursively."""
     try:
         raw = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as e:
         raise ConfigError(f"{path}: not valid YAML ({e})") from None
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: a config is a YAML mapping")
+    base = raw.pop("base", None)
+    if base is None:
+        return raw
+    if not isinstance(base, str) or not base:
+        raise ConfigError(f"{path}: base must be a config name or file, found {base!r}")
+    beside = path.parent / (base if base.endswith(".yaml") else base + ".yaml")
+    try:
+        bpath = (beside if beside.is_file() else resolve(base)).resolve()
+    except ConfigError as e:
+        raise ConfigError(f"{path}: base {base!r}: {e}") from None
+    if bpath in chain or bpath == path.resolve():
+        raise ConfigError(f"{path}: base {base!r} leads back to itself ({' -> '.join(p.name for p in (*chain, path.resolve(), bpath))})")
+    return _overlay(_read_raw(bpath, (*chain, path.resolve())), raw)
+
+
+def load_config(name_or_path: str | os.PathLike, overrides: dict | None = None) -> dict:
+    path = resolve(name_or_path)
+    raw = _read_raw(path)
     cfg = _merge(DEFAULTS, raw, str(path))
     if overrides:
         cfg = _merge(cfg, overrides, f"{path} (overrides)")

@@ -6,28 +6,14 @@
 #       --num 8 --steps 100 --source runs/clouds.npz
 #   touchgrasp train --config grasp_cpu_distil --data runs/clouds.npz --out runs/grasp_cpu_distil
 # Round 2 (grasp_cpu_distil2) repeats it from this run's weights.
+base: grasp_cpu
 name: grasp_cpu_distil
-model:
-  kind: grasp
-  backbone: kpconv
-  backbone_args: {widths: [32, 64, 128], first_dl: 0.012, max_neighbors: 12}
-  canonical_z: true
-  score_head: true
-  hypotheses: 8
-  hidden: 128
-data:
-  num_points: 768
-  observation: mixed
-  partial_views: 6
-  samples_per_epoch: 128
 train:
-  epochs: 1000
-  batch_size: 16
   lr: 1.0e-3
-  warmup_epochs: 1
   time_budget_min: 45.0
+  stage1_fraction: 0.0
   init: runs/grasp_cpu_ft
   functional_grasps: runs/distil
+  stable_grasps: ""
 loss:
-  contact: 1.0
   regression_stage2: 1.0

@@ -6,28 +6,6 @@
 #       --num 8 --steps 100 --source runs/clouds.npz
 #   touchgrasp train --config grasp_cpu_distil2 --data runs/clouds.npz --out runs/grasp_cpu_distil2
 # (the bank rebuilt from round 1, so the targets follow the network)
+base: grasp_cpu_distil
 name: grasp_cpu_distil2
-model:
-  kind: grasp
-  backbone: kpconv
-  backbone_args: {widths: [32, 64, 128], first_dl: 0.012, max_neighbors: 12}
-  canonical_z: true
-  score_head: true
-  hypotheses: 8
-  hidden: 128
-data:
-  num_points: 768
-  observation: mixed
-  partial_views: 6
-  samples_per_epoch: 128
-train:
-  epochs: 1000
-  batch_size: 16
-  lr: 1.0e-3
-  warmup_epochs: 1
-  time_budget_min: 40.0
-  init: runs/grasp_cpu_distil
-  functional_grasps: runs/distil2
-loss:
-  contact: 1.0
-  regression_stage2: 1.0
+train: {time_budget_min: 40.0, init: runs/grasp_cpu_distil, functional_grasps: runs/distil2}

@@ -1,27 +1,5 @@
 # grasp.yaml with the seed's pre-training: stage 1 = 5 epochs on the stable grasp bank only
 # (`python -m touchgrasp.models.stable_bank runs/stable`), then the losses alone.
+base: grasp
 name: grasp_stable
-model:
-  kind: grasp
-  backbone: kpconv
-  backbone_args: {widths: [64, 128, 256, 512], first_dl: 0.008, max_neighbors: 20, blocks_per_level: 1}
-  canonical_z: true
-  score_head: true
-  hypotheses: 8
-  hidden: 512
-data:
-  num_points: 2048
-  observation: mixed
-  partial_views: 6
-  samples_per_epoch: 2048
-  workers: 4
-train:
-  epochs: 60
-  batch_size: 32
-  lr: 1.0e-3
-  warmup_epochs: 1
-  time_budget_min: 6.0
-  stage1_epochs: 5
-  stable_grasps: runs/stable
-loss:
-  contact: 1.0  # as grasp.yaml
+train: {stage1_fraction: 0.0, stage1_epochs: 5, functional_grasps: ""}

@@ -86,6 +86,12 @@ def pick_rate(d: dict, value: np.ndarray, inputs: int) -> tuple[float, float, fl
     return float(np.mean(hits)), float(np.mean(docs)), float(np.mean(qms))
 
 
+def closing_value(d: dict) -> np.ndarray:
+    """The ``closing`` pick rule's order as one value: closing hypotheses by cloud attraction,
+    then the rest by the score head (pick.HypothesisPicker("closing"))."""
+    return np.where(d["cloud_qm"] > 0, d["cloud"], 1e6 - d["logp"])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", default="toolkit/models/weights/grasp.safetensors",
@@ -117,10 +123,12 @@ def main() -> None:
         rules[f"lowest {t}"] = test["terms"][:, i]
     rules["lowest cloud attraction"] = test["cloud"]
     rules["highest cloud QM"] = -test["cloud_qm"]
+    rules["cloud closure, then cloud attraction"] = closing_value(test)
     if a.report_fit:
         print(f"fixed rules on the fit split ({a.fit_split}, {len(np.unique(fit['item']))} items):")
         fixed = {"score head": -fit["logp"], **{f"lowest {t}": fit["terms"][:, i] for i, t in enumerate(TERMS)},
-                 "lowest cloud attraction": fit["cloud"], "highest cloud QM": -fit["cloud_qm"]}
+                 "lowest cloud attraction": fit["cloud"], "highest cloud QM": -fit["cloud_qm"],
+                 "cloud closure, then cloud attraction": closing_value(fit)}
         for name, v in fixed.items():
             rate, doc, qm = pick_rate(fit, v, 1)
             print(f"  {name}: QM>0 {100 * rate:.1f} %, Mean DoC {doc:.3f} cm, mean QM {qm:.3f}")

@@ -70,6 +70,8 @@ def test_refusals_name_the_problem_and_write_nothing(tmp_path):
     assert not (tmp_path / "a").exists()
     with pytest.raises(Exception, match="nope"):
         extend(tmp_path / "a", [100], categories=["nope"])
+    with pytest.raises(BundleError, match="named twice"):
+        extend(tmp_path / "a", [100], categories=["bottle", "bottle"])
     with pytest.raises(BundleError, match="role"):
         extend(tmp_path / "a", [100], role="val")
     out = tmp_path / "b"

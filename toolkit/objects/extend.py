@@ -75,6 +75,8 @@ def extend(
     cats = list(SEED_CATEGORIES if categories is None else categories)
     for c in cats:
         spec(c)  # an unknown category: ObjectError naming it
+    if len(set(cats)) != len(cats):
+        raise BundleError(f"extend: a category is named twice ({', '.join(cats)})")
     seeds = list(seeds)
     if not seeds or not cats:
         raise BundleError("extend: no objects asked for (give seeds and at least one category)")

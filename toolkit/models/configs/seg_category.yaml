@@ -1,20 +1,6 @@
 # Functional-area segmentation (area class + 20-bit code per point), category given as input;
 # full and single-view clouds (mixed). ~2 min of training on an H100.
+base: seg
 name: seg_category
-model:
-  kind: seg
-  backbone: kpconv
-  backbone_args: {widths: [64, 128, 256, 512], first_dl: 0.008, max_neighbors: 20}
-  hidden: 128
-  category_input: true
-data:
-  num_points: 2048
-  observation: mixed
-  partial_views: 6
-  samples_per_epoch: 2048
-  workers: 4
-train:
-  epochs: 30
-  batch_size: 32
-  lr: 1.0e-3
-  time_budget_min: 2
+model: {category_input: true}
+train: {time_budget_min: 2}

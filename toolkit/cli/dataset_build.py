@@ -48,7 +48,7 @@ def build(check: bool, manifest: Path | None, out: Path | None, split_file: Path
 
 @click.command("extend")
 @click.argument("out", type=click.Path(file_okay=False, path_type=Path))
-@click.option("--seeds", required=True, help="Generator seeds, e.g. 100-115 or 100,104,120-121 (0-7 are the bundled objects').")
+@click.option("--seeds", required=True, help="Generator seeds, e.g. 100-115 or 100,104,120-121 (names the bundled dataset has are refused).")
 @click.option("--category", "categories", multiple=True, help="Only this category (repeatable; default: all 18).")
 @click.option("--as", "role", type=click.Choice(["train", "test"]), default="train", show_default=True,
               help="The split the new objects join.")

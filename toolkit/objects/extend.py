@@ -86,7 +86,7 @@ def extend(
     clash = sorted(e.name for e in new if e.name in taken)
     if clash:
         raise BundleError(f"extend: {', '.join(clash[:4])}{' ...' if len(clash) > 4 else ''} already bundled "
-                          "(seeds 0-7 are taken); choose other seeds")
+                          "(its seeds 0-6, 0-7 for three categories, are taken); choose other seeds")
     out = Path(out_dir)
     # every file's bytes first, then one check of them all, then the writes: a refused call
     # leaves the folder as it was

@@ -62,3 +62,20 @@ def test_base_errors_name_the_file(tmp_path):
     (tmp_path / "e.yaml").write_text("base: [grasp]\n")
     with pytest.raises(ConfigError, match="base must be a config name"):
         load_config(tmp_path / "e.yaml")
+
+
+def test_the_gpu_fine_tune_config_of_bench_loads(tmp_path):
+    """bench/gpu_train_call.sh writes its fine-tune config as a heredoc on a bundled base: the
+    text, with its folder filled in, must load to that base plus the four changes."""
+    from pathlib import Path
+
+    script = (Path(__file__).resolve().parent.parent / "bench" / "gpu_train_call.sh").read_text()
+    body = script.split('cat > "$W/distil.yaml" <<CFG\n', 1)[1].split("\nCFG\n", 1)[0]
+    (tmp_path / "distil.yaml").write_text(body.replace("$W", str(tmp_path)) + "\n")
+    got = load_config(tmp_path / "distil.yaml")
+    want = load_config("grasp_cpu_distil3")
+    want["data"]["samples_per_epoch"], want["train"]["batch_size"] = 1024, 32
+    want["train"]["init"] = "toolkit/models/weights/grasp.safetensors"
+    want["train"]["functional_grasps"] = f"{tmp_path}/bank"
+    want["loss"]["score_target"] = "attraction"
+    assert got == want

@@ -24,6 +24,23 @@ def _brute_cloud_attraction(kp: np.ndarray, pts: np.ndarray, touch: np.ndarray) 
     return total
 
 
+def _toy_network(num_points: int, model_points: int):
+    """(cfg, dataset, batch, out): an untrained tiny grasp network on the two toy objects' full
+    clouds of ``num_points``, fed their first ``model_points``."""
+    from touchgrasp.models.data import CloudDataset, collate
+    from touchgrasp.models.train import build_model, model_meta
+
+    cfg = tiny_cfg()
+    ds = CloudDataset(toy_objects(2), num_points=num_points, seed=0, jitter=0.0)
+    batch = collate([ds[i] for i in range(len(ds))])
+    torch.manual_seed(0)
+    model = build_model(cfg, model_meta(cfg, ds))
+    n = model_points
+    with torch.no_grad():
+        out = model(batch["points"][:, :n], batch["normals"][:, :n], batch["touch"][:, :n])
+    return cfg, ds, batch, out
+
+
 def test_cloud_attraction_matches_loops():
     from touchgrasp.models.pick import cloud_attraction
 
@@ -44,19 +61,10 @@ def test_cloud_attraction_matches_loops():
 def test_cloud_attraction_bounds_the_mesh_attraction_from_above():
     """On a dense full cloud the input-cloud attraction is the seed's attraction on the areas: never
     below it (the points lie on the areas) and within the sampling spacing above it."""
-    from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.models.losses import GraspObjective
     from touchgrasp.models.pick import HypothesisPicker
-    from touchgrasp.models.train import build_model, model_meta
 
-    objects = toy_objects(2)
-    cfg = tiny_cfg()
-    ds = CloudDataset(objects, num_points=20000, seed=0, jitter=0.0)
-    batch = collate([ds[i] for i in range(len(ds))])
-    torch.manual_seed(0)
-    model = build_model(cfg, model_meta(cfg, ds))
-    with torch.no_grad():
-        out = model(batch["points"][:, :2048], batch["normals"][:, :2048], batch["touch"][:, :2048])
+    cfg, ds, batch, out = _toy_network(20000, 2048)
     mesh = GraspObjective(ds, cfg["loss"], "cpu")(out, batch)["attraction"]
     cloud = HypothesisPicker("attraction").values(out, batch["points"], batch["touch"])
     parts = (batch["touch"] > 0.5).any(1).sum(-1, keepdim=True).float()  # [B,1] parts asked
@@ -188,18 +196,9 @@ def test_closing_pick_takes_closing_hypotheses_by_attraction_then_the_score_orde
 
 def test_closing_pick_computes_what_it_is_not_given():
     """Without known values the rule computes both of its parts itself, and agrees with them."""
-    from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.models.pick import HypothesisPicker
-    from touchgrasp.models.train import build_model, model_meta
 
-    objects = toy_objects(2)
-    cfg = tiny_cfg()
-    ds = CloudDataset(objects, num_points=512, seed=0, jitter=0.0)
-    batch = collate([ds[i] for i in range(len(ds))])
-    torch.manual_seed(0)
-    model = build_model(cfg, model_meta(cfg, ds))
-    with torch.no_grad():
-        out = model(batch["points"], batch["normals"], batch["touch"])
+    _, _, batch, out = _toy_network(512, 512)
     args = (out, batch["points"], batch["touch"], batch["normals"])
     known = {r: HypothesisPicker(r).values(*args) for r in ("attraction", "qm")}
     got = HypothesisPicker("closing").values(*args)

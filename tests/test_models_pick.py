@@ -203,5 +203,6 @@ def test_closing_pick_computes_what_it_is_not_given():
     known = {r: HypothesisPicker(r).values(*args) for r in ("attraction", "qm")}
     got = HypothesisPicker("closing").values(*args)
     want = torch.where(known["qm"] < 0, known["attraction"], torch.full_like(got, float("inf")))
+    assert torch.isfinite(want).any() and torch.isinf(want).any()  # both kinds of hypothesis occur
     assert torch.equal(got, want)
     assert torch.equal(HypothesisPicker("closing").values(*args, known=known), want)

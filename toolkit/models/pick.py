@@ -94,7 +94,8 @@ def reorder(out: dict[str, torch.Tensor], order: torch.Tensor) -> dict[str, torc
 class HypothesisPicker:
     """Orders the network's hypotheses by one of PICK_RULES (the hand model is built once)."""
 
-    def __init__(self, rule: str = "score", device="cpu"):
+    def __init__(self, rule: str = "score", device="cpu", hand=None):
+        """``hand``: a HandModel to use instead of building one (the rules that pose the hand)."""
         if rule not in PICK_RULES:
             raise TouchgraspError(f"pick rule {rule!r}: choose one of {', '.join(PICK_RULES)}")
         self.rule = rule
@@ -102,7 +103,7 @@ class HypothesisPicker:
         if rule in ("attraction", "qm", "closing"):
             from touchgrasp.hand.model import HandModel
 
-            self.hand = HandModel.shadow(device=torch.device(device))
+            self.hand = hand if hand is not None else HandModel.shadow(device=torch.device(device))
 
     def values(self, out: dict[str, torch.Tensor], points: torch.Tensor, touch: torch.Tensor,
                normals: torch.Tensor | None = None, known: dict | None = None) -> torch.Tensor:
@@ -113,9 +114,11 @@ class HypothesisPicker:
         if self.rule == "score":
             return score_values(out)
         if self.rule == "closing":
-            known = known or {}
-            att = known["attraction"] if "attraction" in known else _sharing(self, "attraction").values(out, points, touch)
-            qm = known["qm"] if "qm" in known else _sharing(self, "qm").values(out, points, touch, normals)
+            known = dict(known or {})
+            for part in ("attraction", "qm"):  # the parts not given, with this picker's hand model
+                if part not in known:
+                    known[part] = HypothesisPicker(part, hand=self.hand).values(out, points, touch, normals)
+            att, qm = known["attraction"], known["qm"]
             return torch.where(qm < 0, att, torch.full_like(att, float("inf")))
         q, R, T = out["q"].float(), out["R"].float(), out["T"].float()
         B, K = q.shape[:2]
@@ -143,13 +146,6 @@ class HypothesisPicker:
         with torch.no_grad():
             v = self.values(out, points, touch, normals)
         return reorder(out, self.order(v, score_values(out)))
-
-
-def _sharing(picker: HypothesisPicker, rule: str) -> HypothesisPicker:
-    """A picker of ``rule`` sharing ``picker``'s hand model (no second one built)."""
-    other = HypothesisPicker.__new__(HypothesisPicker)
-    other.rule, other.hand = rule, picker.hand
-    return other
 
 
 def score_values(out: dict[str, torch.Tensor]) -> torch.Tensor:

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 from touchgrasp.dataset.categories import SEED_CATEGORIES
-from touchgrasp.dataset.split import SPLIT_VERSION, load_split
+from touchgrasp.dataset.split import Split, load_split
 from touchgrasp.io import write_bytes_atomic
 from touchgrasp.objects.bundle import BuildReport, BundleError, Entry, Manifest, object_bytes
 from touchgrasp.objects import spec
@@ -104,10 +104,10 @@ def extend(
         train, test = list(bs.train), list(bs.test)
         entries = list(base.entries) + entries
     (train if role == "train" else test).extend(e.name for e in new)
-    split = {"version": SPLIT_VERSION, "seed": base.split_seed, "test_fraction": len(test) / (len(train) + len(test)),
-             "train": sorted(train), "test": sorted(test)}  # fmt: skip
+    split = Split(tuple(sorted(train)), tuple(sorted(test)), seed=base.split_seed,
+                  test_fraction=len(test) / (len(train) + len(test)))
     manifest = Manifest(tuple(entries), base.format, base.split_seed, base.test_fraction, base.generator_version)
-    files += [(out / "manifest.json", manifest.to_json().encode()), (out / "split.json", (json.dumps(split, indent=1) + "\n").encode())]
+    files += [(out / "manifest.json", manifest.to_json().encode()), (out / "split.json", (json.dumps(split.to_dict(), indent=1) + "\n").encode())]
     report = BuildReport()
     blocked = []
     for path, data in files:

@@ -111,6 +111,34 @@ def test_attraction_matches_bruteforce_distance_to_area(setup):
             assert abs(total - float(terms["attraction"][b, k])) < 2e-4
 
 
+@pytest.mark.parametrize("per_epoch", [3, 4, 11])
+def test_epochs_shorter_or_longer_than_the_items_draw_every_item_equally(per_epoch):
+    """Counted through the training loop's own sampler: over whole passes every (object, task)
+    item is drawn equally often, each sample carries the item it was drawn from, and evaluation's
+    one-sample-per-item epoch is the items in order. (Indices modulo the item count drew only the
+    first ``samples_per_epoch`` items, ever.)"""
+    from touchgrasp.models.train import EpochSampler
+
+    ds = CloudDataset(toy_objects(6), num_points=32, seed=3, samples_per_epoch=per_epoch)
+    n = len(ds.items)
+    assert n == 6 and per_epoch != n
+    epochs = n  # epochs x per_epoch samples = per_epoch whole passes
+    sampler = EpochSampler(len(ds), seed=3)
+    counts = np.zeros(n, dtype=int)
+    for e in range(epochs):
+        sampler.set_epoch(e)
+        ds.set_epoch(e)
+        for i in sampler:
+            item = ds[i]
+            k = int(item["item_index"])
+            counts[k] += 1
+            assert ds.items[k][0] == int(item["object_index"])
+            assert ds.describe(i) == (ds.banks[ds.items[k][0]].name, ds.items[k][1])
+    assert counts.tolist() == [per_epoch] * n
+    one_pass = CloudDataset(toy_objects(6), num_points=32, seed=3)
+    assert [int(one_pass[i]["item_index"]) for i in range(len(one_pass))] == list(range(n))
+
+
 def test_quick_training_lowers_loss_and_writes_loadable_checkpoint(tmp_path, objects, setup):
     _, ds, meta, obj, batch = setup
     cfg = tiny_cfg(epochs=3)

@@ -7,6 +7,11 @@ observation). Each item then draws ``num_points`` points from a bank, rotates th
 random angle about gravity (Z) and adds jitter. An item is a deterministic function of
 (seed, epoch, index), so a resumed run sees the same batches as an uninterrupted one.
 
+When an epoch holds another number of samples than there are items (``samples_per_epoch``), the
+epochs walk on through the items, each pass over all of them in its own seeded order
+(``CloudDataset.item_of``): every item is drawn equally often across epochs. (Indices taken
+modulo the item count instead would draw only the first ``samples_per_epoch`` items, ever.)
+
 Every item also carries what maps it back to the annotation (``item_index``, ``object_index``,
 ``rotation_z``, ``centre``): the losses measure distances on the exact mesh of the whole object,
 so a partial observation is still trained against the object, not against what the camera saw.
@@ -168,12 +173,29 @@ class CloudDataset(Dataset):
         if not self.items:
             raise DataError("none of the objects has a task with a coded (functional) area")
         self.samples_per_epoch = int(samples_per_epoch) or len(self.items)
+        self._order: tuple[int, np.ndarray | None] = (-1, None)
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
 
     def __len__(self) -> int:
         return self.samples_per_epoch
+
+    def item_of(self, i: int) -> int:
+        """The item that sample ``i`` of the current epoch draws. With one sample per item an epoch
+        (evaluation; the sampler shuffles) it is item ``i``. Otherwise sample ``i`` of epoch ``e``
+        is step ``e * samples_per_epoch + i`` of a walk through passes over all items, each pass
+        in an order seeded by (seed, pass)."""
+        n = len(self.items)
+        if self.samples_per_epoch == n:
+            return int(i) % n
+        step = self.epoch * self.samples_per_epoch + int(i) % self.samples_per_epoch
+        return int(self._pass_order(step // n)[step % n])
+
+    def _pass_order(self, p: int) -> np.ndarray:
+        if self._order[0] != p:  # an epoch spans at most a few passes: keep the latest
+            self._order = (p, np.random.default_rng([self.seed, p, 0x1A5]).permutation(len(self.items)))
+        return self._order[1]
 
     def _draw(self, bank_cloud, n, rng):
         pts, nrm, face = bank_cloud
@@ -182,7 +204,8 @@ class CloudDataset(Dataset):
 
     def __getitem__(self, i: int) -> dict:
         rng = np.random.default_rng([self.seed, self.epoch, int(i)])
-        bi, task = self.items[int(i) % len(self.items)]
+        item = self.item_of(i)
+        bi, task = self.items[item]
         bank = self.banks[bi]
         use_partial = self.observation == "partial" or (self.observation == "mixed" and rng.random() < 0.5)
         src = bank.views[rng.integers(len(bank.views))] if use_partial else bank.full
@@ -205,13 +228,13 @@ class CloudDataset(Dataset):
             "task_code": torch.tensor(task_code, dtype=torch.int64),
             "category": torch.tensor(bank.category, dtype=torch.int64),
             "object_index": torch.tensor(bi, dtype=torch.int64),
-            "item_index": torch.tensor(int(i) % len(self.items), dtype=torch.int64),
+            "item_index": torch.tensor(item, dtype=torch.int64),
             "rotation_z": torch.from_numpy(Rz.astype(np.float32)),
             "centre": torch.from_numpy(bank.centre.astype(np.float32)),
         }
 
     def describe(self, i: int) -> tuple[str, str]:
-        bi, task = self.items[int(i) % len(self.items)]
+        bi, task = self.items[self.item_of(i)]
         return self.banks[bi].name, task
 
 

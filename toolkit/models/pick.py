@@ -109,29 +109,31 @@ class HypothesisPicker:
                normals: torch.Tensor | None = None, known: dict | None = None) -> torch.Tensor:
         """[B,K]: the rule's value per hypothesis, lower first: the negated score (log-softmax over
         K) for ``score``, −ε for ``qm`` (which needs the cloud's ``normals``), the cloud attraction
-        of closing hypotheses and +inf for the others for ``closing``. ``known``: values of other
-        rules already computed for ``out`` ({rule: [B,K]}), which ``closing`` reuses."""
+        of closing hypotheses and +inf for the others for ``closing``. ``known``: values of the
+        rules already computed for ``out`` ({rule: [B,K]}), used instead of computing them again
+        (``closing`` is made of ``attraction`` and ``qm``)."""
         if self.rule == "score":
             return score_values(out)
+        known = dict(known or {})
+        missing = [r for r in (("attraction", "qm") if self.rule == "closing" else (self.rule,)) if r not in known]
+        if "qm" in missing and normals is None:
+            raise TouchgraspError(f"pick rule {self.rule!r} needs the input cloud's normals")
+        if missing:  # one FK pass serves both parts of ``closing``
+            q, R, T = out["q"].float(), out["R"].float(), out["T"].float()
+            B, K = q.shape[:2]
+            st = self.hand.forward(q.reshape(B * K, -1), R.reshape(B * K, 3, 3), T.reshape(B * K, 3))
+            if "attraction" in missing:
+                known["attraction"] = cloud_attraction(st.keypoints.reshape(B, K, -1, 3), points, touch)
+            if "qm" in missing:
+                from touchgrasp.quality.contacts import candidate_points
+
+                cand, part = candidate_points(self.hand, st)
+                eps = cloud_qm(cand.reshape(B, K, -1, 3), part, points, normals)
+                known["qm"] = -torch.as_tensor(eps, dtype=torch.float32, device=q.device)
         if self.rule == "closing":
-            known = dict(known or {})
-            for part in ("attraction", "qm"):  # the parts not given, with this picker's hand model
-                if part not in known:
-                    known[part] = HypothesisPicker(part, hand=self.hand).values(out, points, touch, normals)
             att, qm = known["attraction"], known["qm"]
             return torch.where(qm < 0, att, torch.full_like(att, float("inf")))
-        q, R, T = out["q"].float(), out["R"].float(), out["T"].float()
-        B, K = q.shape[:2]
-        st = self.hand.forward(q.reshape(B * K, -1), R.reshape(B * K, 3, 3), T.reshape(B * K, 3))
-        if self.rule == "attraction":
-            return cloud_attraction(st.keypoints.reshape(B, K, -1, 3), points, touch)
-        if normals is None:
-            raise TouchgraspError("pick rule 'qm' needs the input cloud's normals")
-        from touchgrasp.quality.contacts import candidate_points
-
-        cand, part = candidate_points(self.hand, st)
-        eps = cloud_qm(cand.reshape(B, K, -1, 3), part, points, normals)
-        return -torch.as_tensor(eps, dtype=torch.float32, device=q.device)
+        return known[self.rule]
 
     def order(self, v: torch.Tensor, score: torch.Tensor) -> torch.Tensor:
         """[B,K] indices that put the hypotheses in pick order from this rule's ``values`` ``v``:

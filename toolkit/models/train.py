@@ -381,6 +381,10 @@ def train(
         model.load_state_dict(init["model"])
         meta["init"] = str(tcfg["init"])
     objective = make_objective(cfg, dataset, dev)
+    if rank == 0 and not quiet:
+        n, per = len(dataset.items), len(dataset)
+        rate = f"every {n / per:.3g} epochs" if per < n else f"{per / n:.3g} times an epoch"
+        print(f"data: {n} (object, task) items, {per} samples an epoch: each item drawn {rate}", flush=True)
     bank = getattr(objective, "bank", None)
     if bank is not None and rank == 0 and not quiet:
         # the stage-1 targets per item: worth seeing before minutes of training on them

@@ -201,7 +201,12 @@ def test_closing_pick_computes_what_it_is_not_given():
     _, _, batch, out = _toy_network(512, 512)
     args = (out, batch["points"], batch["touch"], batch["normals"])
     known = {r: HypothesisPicker(r).values(*args) for r in ("attraction", "qm")}
-    got = HypothesisPicker("closing").values(*args)
+    picker = HypothesisPicker("closing")
+    poses = []
+    forward = picker.hand.forward
+    picker.hand.forward = lambda *a, **k: poses.append(1) or forward(*a, **k)
+    got = picker.values(*args)
+    assert len(poses) == 1  # one FK pass serves both parts
     want = torch.where(known["qm"] < 0, known["attraction"], torch.full_like(got, float("inf")))
     assert torch.isfinite(want).any() and torch.isinf(want).any()  # both kinds of hypothesis occur
     assert torch.equal(got, want)

@@ -193,7 +193,7 @@ class CloudDataset(Dataset):
         return int(self._pass_order(step // n)[step % n])
 
     def _pass_order(self, p: int) -> np.ndarray:
-        if self._order[0] != p:  # an epoch spans at most a few passes: keep the latest
+        if self._order[0] != p:  # the latest pass kept; another is a permutation of n away (microseconds)
             self._order = (p, np.random.default_rng([self.seed, p, 0x1A5]).permutation(len(self.items)))
         return self._order[1]
 

@@ -132,21 +132,9 @@ def resolve(name_or_path: str | os.PathLike) -> Path:
     )
 
 
-def _overlay(base: dict, over: dict) -> dict:
-    """``over`` on ``base`` as written in files: sections merge key by key, values (and
-    ``backbone_args``, whose keys belong to one backbone) replace."""
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict) and k != "backbone_args":
-            out[k] = _overlay(out[k], v)
-        else:
-            out[k] = copy.deepcopy(v)
-    return out
-
-
-def _read_raw(path: Path, chain: tuple[Path, ...] = ()) -> dict:
-    """A config file's mapping with its ``base`` (a config it changes: a file beside it or a
-    bundled name) laid under it, recursively."""
+def _read(path: Path, chain: tuple[Path, ...] = ()) -> dict:
+    """A config file merged over DEFAULTS, or over its ``base`` (a config it changes: a file
+    beside it or a bundled name, itself read this way), not yet validated."""
     try:
         raw = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as e:
@@ -155,7 +143,7 @@ def _read_raw(path: Path, chain: tuple[Path, ...] = ()) -> dict:
         raise ConfigError(f"{path}: a config is a YAML mapping")
     base = raw.pop("base", None)
     if base is None:
-        return raw
+        return _merge(DEFAULTS, raw, str(path))
     if not isinstance(base, str) or not base:
         raise ConfigError(f"{path}: base must be a config name or file, found {base!r}")
     beside = path.parent / (base if base.endswith(".yaml") else base + ".yaml")
@@ -165,13 +153,12 @@ def _read_raw(path: Path, chain: tuple[Path, ...] = ()) -> dict:
         raise ConfigError(f"{path}: base {base!r}: {e}") from None
     if bpath in chain or bpath == path.resolve():
         raise ConfigError(f"{path}: base {base!r} leads back to itself ({' -> '.join(p.name for p in (*chain, path.resolve(), bpath))})")
-    return _overlay(_read_raw(bpath, (*chain, path.resolve())), raw)
+    return _merge(_read(bpath, (*chain, path.resolve())), raw, str(path))
 
 
 def load_config(name_or_path: str | os.PathLike, overrides: dict | None = None) -> dict:
     path = resolve(name_or_path)
-    raw = _read_raw(path)
-    cfg = _merge(DEFAULTS, raw, str(path))
+    cfg = _read(path)
     if overrides:
         cfg = _merge(cfg, overrides, f"{path} (overrides)")
     validate(cfg, str(path))

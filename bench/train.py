@@ -94,7 +94,10 @@ def main() -> None:
         torch.set_num_threads(a.threads)
     dev = torch.device(a.device)
     machine = torch.cuda.get_device_name(dev) if dev.type == "cuda" else f"{torch.get_num_threads()}-thread {platform.machine()} CPU"
-    cfg = load_config(a.config, {"data": {"max_objects": a.objects, "source": a.data}, "train": {"stage1_epochs": 0}})
+    # stage-2 steps (the four losses + penetration), with no bank to load: a benchmark needs none
+    no_banks = {"stage1_epochs": 0, "stage1_fraction": 0.0, "stable_grasps": "", "functional_grasps": ""}
+    cfg = load_config(a.config, {"data": {"max_objects": a.objects, "source": a.data}, "train": no_banks,
+                                 "loss": {"regression_stage2": 0.0}})
     ds = make_dataset(cfg, "train", 0)
     tb = a.train_batch or int(cfg["train"]["batch_size"])
     print(f"# grasp network benchmark on {machine}; config {cfg['name']}, N={cfg['data']['num_points']} points, "

@@ -401,6 +401,48 @@ def test_train_cli_on_a_folder_then_resume(tmp_path, objects):
     assert len((out / "metrics.csv").read_text().splitlines()) == 2
 
 
+def test_weight_average_is_the_mean_of_each_tensor_and_refuses_other_networks(run, tmp_path):
+    import copy
+
+    from safetensors.numpy import load_file
+
+    from touchgrasp.models import weights
+    from touchgrasp.models.train import load_checkpoint, model_from_checkpoint
+
+    a = load_checkpoint(run)
+    b = copy.deepcopy(a)
+    g = torch.Generator().manual_seed(3)
+    b["model"] = {k: v + torch.randn(v.shape, generator=g).to(v.dtype) if v.is_floating_point() else v.clone()
+                  for k, v in a["model"].items()}
+    weights.export(b, tmp_path / "b.safetensors")
+    out = tmp_path / "mean.safetensors"
+    weights.main([str(run), str(tmp_path / "b.safetensors"), str(out)])
+    raw = load_file(str(out))
+    for k, v in a["model"].items():  # the reference: numpy's mean of the two float32 tensors
+        want = (v.double().numpy() + b["model"][k].float().double().numpy()) / 2
+        np.testing.assert_allclose(raw[k], want, rtol=1e-6, atol=1e-7)
+    m, ck = model_from_checkpoint(out)
+    assert ck["meta"]["init"] == f"mean of {run}, {tmp_path / 'b.safetensors'}" and ck["config"] == a["config"]
+    with torch.no_grad():
+        y = m(torch.rand(1, 64, 3) * 0.05, torch.nn.functional.normalize(torch.randn(1, 64, 3), dim=-1), torch.zeros(1, 64, 16))
+    assert torch.isfinite(y["q"]).all()
+    # another architecture, other tensors, a differing counter, a single network: refused by name
+    other = copy.deepcopy(a)
+    other["config"]["model"]["hidden"] = int(other["config"]["model"]["hidden"]) + 1
+    with pytest.raises(weights.WeightsError, match=r"^other: another network than a \(model keys differ: hidden\)"):
+        weights.average([a, other], ["a", "other"])
+    fewer = copy.deepcopy(a)
+    fewer["model"].pop(next(iter(fewer["model"])))
+    with pytest.raises(weights.WeightsError, match=r"^fewer: other tensors than a"):
+        weights.average([a, fewer], ["a", "fewer"])
+    c1, c2 = copy.deepcopy(a), copy.deepcopy(a)
+    c1["model"]["counter"], c2["model"]["counter"] = torch.tensor(1), torch.tensor(2)
+    with pytest.raises(weights.WeightsError, match=r"^c2: integer tensor counter differs"):
+        weights.average([c1, c2], ["c1", "c2"])
+    with pytest.raises(weights.WeightsError, match="two or more"):
+        weights.average([a], ["a"])
+
+
 def test_shipped_grasp_weights_load_into_a_working_network():
     """The committed weights file: touchgrasp's format (read with plain safetensors), every
     tensor of the network it describes, and a forward pass whose rotations are rotations."""

@@ -75,20 +75,56 @@ def load(path: str | os.PathLike, map_location="cpu") -> dict:
     }
 
 
+def average(checkpoints: list[dict], sources: list[str]) -> dict:
+    """The key-by-key mean of networks of one architecture (a weight average, "model soup").
+
+    Meant for fine-tunes of one start (e.g. a distillation round and the weights it started
+    from), which lie in one basin of the loss; networks trained apart average to nonsense.
+    Float tensors are averaged in float64 and cast back; integer tensors (counters) must agree.
+    Returns the first checkpoint's config and meta, ``meta.init`` naming ``sources``."""
+    if len(checkpoints) < 2 or len(checkpoints) != len(sources):
+        raise WeightsError(f"averaging needs two or more networks with their sources, found {len(checkpoints)}")
+    first, name0 = checkpoints[0], sources[0]
+    for ck, name in zip(checkpoints[1:], sources[1:]):
+        if ck["config"]["model"] != first["config"]["model"]:
+            diff = sorted(k for k in set(ck["config"]["model"]) | set(first["config"]["model"])
+                          if ck["config"]["model"].get(k) != first["config"]["model"].get(k))
+            raise WeightsError(f"{name}: another network than {name0} (model keys differ: {', '.join(diff)})")
+        if ck["model"].keys() != first["model"].keys():
+            raise WeightsError(f"{name}: other tensors than {name0}")
+        for k, v in ck["model"].items():
+            if v.shape != first["model"][k].shape:
+                raise WeightsError(f"{name}: tensor {k} is {tuple(v.shape)}, {tuple(first['model'][k].shape)} in {name0}")
+            if not v.is_floating_point() and not torch.equal(v, first["model"][k]):
+                raise WeightsError(f"{name}: integer tensor {k} differs from {name0}'s, which a mean cannot keep")
+    model = {}
+    for k, v in first["model"].items():
+        if v.is_floating_point():
+            total = sum(ck["model"][k].detach().to("cpu", torch.float64) for ck in checkpoints)
+            model[k] = (total / len(checkpoints)).to(v.dtype)
+        else:
+            model[k] = v.detach().clone()
+    meta = dict(first["meta"], init="mean of " + ", ".join(str(s) for s in sources))
+    return {"config": first["config"], "meta": meta, "model": model, "history": [], "epoch": -1}
+
+
 def main(argv: list[str] | None = None) -> None:
-    """``python -m touchgrasp.models.weights CHECKPOINT OUT.safetensors [--metrics REPORT.json]``."""
+    """``python -m touchgrasp.models.weights CHECKPOINT [CHECKPOINT ...] OUT.safetensors [--metrics REPORT.json]``:
+    one checkpoint is exported as it is; several, as their weight average (:func:`average`)."""
     import argparse
 
     from touchgrasp.models.train import load_checkpoint
 
-    ap = argparse.ArgumentParser(description="Export a training checkpoint as a shipped weights file.")
-    ap.add_argument("checkpoint")
+    ap = argparse.ArgumentParser(description="Export a training checkpoint (or the weight average of several "
+                                             "fine-tunes of one start) as a shipped weights file.")
+    ap.add_argument("checkpoint", nargs="+", help="checkpoint, run folder or weights file; several: their mean")
     ap.add_argument("out")
     ap.add_argument("--metrics", default=None, help="evaluation JSON (touchgrasp eval-model -o) to store with it")
     ap.add_argument("--force", action="store_true")
     a = ap.parse_args(argv)
     try:
-        ck = load_checkpoint(a.checkpoint)
+        cks = [load_checkpoint(c) for c in a.checkpoint]
+        ck = cks[0] if len(cks) == 1 else average(cks, a.checkpoint)
         metrics = json.loads(Path(a.metrics).read_text()) if a.metrics else {}
         path = export(ck, a.out, metrics, overwrite=a.force)
     except TouchgraspError as e:

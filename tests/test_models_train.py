@@ -187,6 +187,27 @@ def test_time_budget_cuts_planned_epochs_and_resume_keeps_them(tmp_path, objects
     assert len(again.history) == 1
 
 
+def test_a_resumed_budget_run_counts_the_wall_time_already_spent(tmp_path, objects):
+    """The budget left after a resume is the budget less the run's recorded elapsed_s, which
+    holds more than the epochs' step times (checkpoint writes, bookkeeping)."""
+    from touchgrasp.io import atomic_path
+
+    cfg = tiny_cfg(epochs=6, time_budget_min=1.0)
+    train(cfg, tmp_path / "t", annotations=objects, quiet=True, device="cpu", max_epochs=2)
+    path = tmp_path / "t" / "checkpoint.pt"
+    ck = torch.load(path, weights_only=True)
+    rows = ck["history"]
+    assert [r["epoch"] for r in rows] == [1, 2] and rows[1]["elapsed_s"] >= rows[0]["epoch_s"] + rows[1]["epoch_s"]
+    # as if the two epochs had taken 59.9 of the 60 s (slow checkpoint writes): one more epoch
+    # cannot fit, so the resumed run stops after the epoch it starts
+    rows[-1]["elapsed_s"] = 59.9
+    with atomic_path(path, overwrite=True) as tmp:
+        torch.save(ck, tmp)
+    again = train(cfg, tmp_path / "t", annotations=objects, quiet=True, device="cpu", resume=True)
+    assert [r["epoch"] for r in again.history] == [1, 2, 3]
+    assert torch.load(path, weights_only=True)["planned_epochs"] == 3
+
+
 def _stage1_terms(obj, cfg, meta, batch):
     """A fresh network's grasps on ``batch``, their stage-1 terms and their mesh-frame R, T."""
     from touchgrasp.models.losses import to_mesh_frame

@@ -418,7 +418,10 @@ def train(
     # a time-budgeted run re-plans its epochs after every epoch (a shared machine's speed drifts);
     # its stage-1 share is fixed by the first plan, so that a later re-plan never reopens stage 1
     s1_fixed = int(ck["stage1_epochs"]) if ck is not None and ck.get("stage1_epochs") is not None else None
-    spent_before = sum(float(r.get("epoch_s", 0.0)) for r in history)  # a resumed run's earlier epochs
+    # a resumed run's earlier wall time: the last row's elapsed_s (checkpoint writes and epoch
+    # bookkeeping included); rows of runs that predate it hold only each epoch's steps (epoch_s)
+    spent_before = (float(history[-1]["elapsed_s"]) if history and "elapsed_s" in history[-1]
+                    else sum(float(r.get("epoch_s", 0.0)) for r in history))
     t_run = time.perf_counter()
     marks = [t_run]  # when each epoch of this process was done with
     epoch = start_epoch
@@ -471,6 +474,7 @@ def train(
             row = _all_reduce_mean(row, dev)
         row["samples_per_s"] = sps
         row["epoch_s"] = dt
+        row["elapsed_s"] = spent_before + time.perf_counter() - t_run  # of the run, over its resumes
         if dev.type == "cuda":
             row["peak_memory_mb"] = torch.cuda.max_memory_allocated(dev) / 2**20
         history.append(row)

@@ -1,15 +1,19 @@
 #!/usr/bin/env bash
 # Every GPU benchmark of docs/benchmarks.md in one go, for a bare GPU node (torch, numpy, scipy
 # installed; the rest from wheels), each step under its own time limit and printing as it goes:
-#   bash bench/gpu.sh [WHEEL_DIR] [BUNDLE] [FIRST]   # default .whl, runs/bottle.npz, 1
+#   bash bench/gpu.sh [WHEEL_DIR] [BUNDLE] [FIRST] [TRAIN_BUNDLE]
+#   # default .whl, runs/bottle.npz, 1, runs/clouds2b.npz
 # WHEEL_DIR: ../shared/tools/device-wheels.sh output (warp-slim.tar.xz + pyyaml tqdm click
 # trimesh wheels). BUNDLE: a cloud bundle with bottle_000 (`python -m touchgrasp.models.data
 # runs/bottle.npz --source DIR --views 1`, DIR holding bottle_000.usdc and a split.json).
 # FIRST: the number of the first step to run, so that two 10-minute calls can share the list.
+# TRAIN_BUNDLE: training objects for the grasp network's bench (`python -m touchgrasp.models.data
+# runs/clouds2b.npz --views 2 --splits train`, 4.8 MiB: it fits one call beside the wheels).
 set -u
 wheels=${1:-.whl}
 bundle=${2:-runs/bottle.npz}
 first=${3:-1}
+train_bundle=${4:-runs/clouds2b.npz}
 site=${TMPDIR:-/tmp}/touchgrasp-site
 mkdir -p "$site"
 if [ -f "$wheels/warp-slim.tar.xz" ] && [ ! -d "$site/warp" ]; then tar -xJf "$wheels/warp-slim.tar.xz" -C "$site"; fi
@@ -24,7 +28,10 @@ n=0
 # step NAME: prints the header and succeeds when this step is to run (number >= FIRST)
 step() { n=$((n + 1)); [ "$n" -ge "$first" ] || return 1; echo; echo "=== [$(( $(date +%s) - start )) s] $n. $1"; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
-# most wanted first: the time limits add up to ~14 min, more than one 10-minute call (FIRST)
+# most wanted first: the time limits add up to ~18 min, more than one 10-minute call (FIRST)
+step "grasp network: training and inference" && for c in grasp grasp_cpu_distil3; do
+  [ -f "$train_bundle" ] || { echo "no $train_bundle: skipped"; break; }
+  timeout 120 python bench/train.py --device cuda --config $c --data "$train_bundle" --objects 16 2>&1 | quiet; done
 step "synthesis" &&        timeout 200 python bench/synthesize.py --device cuda --data "$bundle" --object bottle_000 --batches 64,256,1024,4096,8192 --steps 200 --eval-max 256 2>&1 | quiet
 step "kernels, hand workload, deep samples from the grid" && timeout 150 python bench/kernels.py --device cuda --hand --faces 5000,10000,50000 --approximate-beyond 0.005 2>&1 | quiet | grep -E "term:|losses|breakdown|faces warp|target|near-surface|speed"
 step "kernels, hand workload" && timeout 150 python bench/kernels.py --device cuda --hand --faces 5000,10000,50000 2>&1 | quiet | grep -E "term:|losses|breakdown|faces warp|target|near-surface|speed"

@@ -5,8 +5,9 @@
 
 Training: full optimisation steps (network, hand FK, Warp losses, AdamW) of a config's stage 2
 without its bank regression (so no grasp bank is needed) on the first ``--objects`` training
-objects; the PointNet++ ablation is the baseline of the ratio column. Inference: network forward passes for B objects (chunks of ``--chunk``), grasps/s
-= B x K / time; B = 1 is the baseline of the ratio column. Peak GPU memory is reported on CUDA.
+objects; the PointNet++ ablation is the baseline of the ratio column. Inference: network
+forward passes for B objects (chunks of ``--chunk``), grasps/s = B x K / time; B = 1 is the
+baseline of the ratio column. Peak GPU memory is reported on CUDA.
 """
 from __future__ import annotations
 

@@ -177,6 +177,13 @@ def from_dict(raw: dict, where: str = "config") -> dict:
     return cfg
 
 
+def model_differences(theirs: dict, ours: dict) -> list[str]:
+    """The keys in which two configs' ``model`` sections differ (sorted): where a checkpoint's
+    weights are another network than a config (or another checkpoint) describes."""
+    a, b = theirs["model"], ours["model"]
+    return [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+
+
 def validate(cfg: dict, where: str) -> None:
     m, d, t = cfg["model"], cfg["data"], cfg["train"]
     if m["kind"] not in ("grasp", "seg"):

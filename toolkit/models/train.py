@@ -34,7 +34,7 @@ from torch.utils.data import DataLoader, Sampler
 
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.io import atomic_path, check_writable, write_text_atomic
-from touchgrasp.models.config import ConfigError
+from touchgrasp.models.config import ConfigError, model_differences
 
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.csv"
@@ -176,7 +176,7 @@ def init_checkpoint(cfg: dict, path) -> dict:
     ck = load_checkpoint(path)
     theirs = ck["config"]["model"]
     ours = cfg["model"]
-    diff = [k for k in sorted(set(theirs) | set(ours)) if theirs.get(k) != ours.get(k)]
+    diff = model_differences(ck["config"], cfg)
     if diff:
         raise ConfigError(
             f"{path}: train.init holds another network than this config's model ("

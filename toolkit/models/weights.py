@@ -84,17 +84,17 @@ def average(checkpoints: list[dict], sources: list[str]) -> dict:
     Returns the first checkpoint's config and meta, ``meta.init`` naming ``sources``."""
     if len(checkpoints) < 2 or len(checkpoints) != len(sources):
         raise WeightsError(f"averaging needs two or more networks with their sources, found {len(checkpoints)}")
+    from touchgrasp.models.config import model_differences
+
     first, name0 = checkpoints[0], sources[0]
     for ck, name in zip(checkpoints[1:], sources[1:]):
-        if ck["config"]["model"] != first["config"]["model"]:
-            diff = sorted(k for k in set(ck["config"]["model"]) | set(first["config"]["model"])
-                          if ck["config"]["model"].get(k) != first["config"]["model"].get(k))
+        diff = model_differences(ck["config"], first["config"])
+        if diff:
             raise WeightsError(f"{name}: another network than {name0} (model keys differ: {', '.join(diff)})")
+        # one model section gives one set of shapes; the keys guard against a foreign state dict
         if ck["model"].keys() != first["model"].keys():
             raise WeightsError(f"{name}: other tensors than {name0}")
         for k, v in ck["model"].items():
-            if v.shape != first["model"][k].shape:
-                raise WeightsError(f"{name}: tensor {k} is {tuple(v.shape)}, {tuple(first['model'][k].shape)} in {name0}")
             if not v.is_floating_point() and not torch.equal(v, first["model"][k]):
                 raise WeightsError(f"{name}: integer tensor {k} differs from {name0}'s, which a mean cannot keep")
     model = {}

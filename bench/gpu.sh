@@ -10,6 +10,8 @@
 # TRAIN_BUNDLE: training objects for the grasp network's bench (`python -m touchgrasp.models.data
 # runs/clouds2b.npz --views 2 --splits train`, 4.8 MiB: it fits one call beside the wheels).
 set -u
+# on the device machine the reply keeps only the output's tail: the whole log goes to $OUT too
+if [ -n "${OUT:-}" ] && [ -d "$OUT" ]; then exec > >(tee "$OUT/gpu.log") 2>&1; fi
 wheels=${1:-.whl}
 bundle=${2:-runs/bottle.npz}
 first=${3:-1}

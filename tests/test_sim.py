@@ -211,18 +211,74 @@ def test_link_parts_cover_every_code_part(scene):
 
 
 def test_convex_decomposition_is_cached(bottle, monkeypatch):
-    import coacd
-
+    import touchgrasp.sim.object as sim_object_module
     from touchgrasp.sim import convex_decomposition
 
     def boom(*a, **k):
         raise AssertionError("CoACD ran although the parts are cached")
 
-    monkeypatch.setattr(coacd, "run_coacd", boom)
+    monkeypatch.setattr(sim_object_module, "_run_coacd", boom)
     again = convex_decomposition(bottle.vertices, bottle.faces)
     assert len(again) == len(bottle.hulls)
     for a, b in zip(again, bottle.hulls):
         np.testing.assert_array_equal(a, b)
+
+
+def _box_with_sliver():
+    """A closed 4 cm box plus one sliver triangle: two box corners and a point 1e-12 m off the
+    midpoint of their edge (zero area for any purpose, as the slivers of procedural meshes)."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
+    v = np.asarray(box.vertices, dtype=np.float64)
+    f = np.asarray(box.faces, dtype=np.int64)
+    i, j = int(f[0, 0]), int(f[0, 1])
+    mid = 0.5 * (v[i] + v[j]) + np.array([0.0, 0.0, 1e-12])
+    v2 = np.vstack([v, mid])
+    f2 = np.vstack([f, [i, j, len(v)]])
+    return v2, f2, len(f)
+
+
+def test_sliver_faces_are_dropped_from_coacd_input_only():
+    import trimesh
+
+    from touchgrasp.sim.object import without_slivers
+
+    v, f, n_box = _box_with_sliver()
+    kept = without_slivers(v, f)
+    # the reference: trimesh's face areas of the same mesh; only the zero-area face goes
+    areas = trimesh.Trimesh(v, f, process=False).area_faces
+    assert areas[-1] < 1e-12 and areas[:-1].min() > 1e-4
+    np.testing.assert_array_equal(kept, f[:n_box])
+    # a mesh without slivers is passed through as it is (so its cache key does not change)
+    np.testing.assert_array_equal(without_slivers(v, f[:n_box]), f[:n_box])
+
+
+def test_procedural_pliers_that_made_coacd_abort_now_decompose(sim_cache):
+    """objects.generate("pliers", seed=300) has two sliver faces; CoACD given them aborted the
+    whole process (a failed C++ assertion). Without them it decomposes."""
+    from touchgrasp.sim import sim_object
+
+    ann = objects.generate("pliers", seed=300)
+    obj = sim_object(ann.name, ann.vertices, ann.faces)
+    assert len(obj.hulls) >= 2
+    lo, hi = ann.vertices.min(axis=0), ann.vertices.max(axis=0)
+    pts = np.concatenate(obj.hulls)
+    assert np.all(pts >= lo - 0.01) and np.all(pts <= hi + 0.01)
+
+
+def test_a_coacd_crash_is_an_error_naming_the_object(sim_cache, monkeypatch):
+    import touchgrasp.sim.object as sim_object_module
+    from touchgrasp.sim import SimulationError, sim_object
+
+    v, f, _ = _box_with_sliver()
+    v = v * 1.2345  # a mesh no cache holds
+    monkeypatch.setattr(sim_object_module, "_COACD_CHILD", "import os; os.abort()")
+    with pytest.raises(SimulationError, match=r"object 'crate': CoACD failed on this mesh \(killed by signal 6"):
+        sim_object("crate", v, f)
+    monkeypatch.setattr(sim_object_module, "_COACD_CHILD", "raise ValueError('bad mesh here')")
+    with pytest.raises(SimulationError, match=r"exit status 1: ValueError: bad mesh here"):
+        sim_object("crate", v, f)
 
 
 def test_rest_exit_keeps_outcomes_and_stops_early(bottle, good):

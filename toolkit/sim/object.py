@@ -3,7 +3,10 @@
 - Collision: CoACD (the ``coacd`` package) splits the mesh into convex parts; the parts are
   cached by a hash of the mesh, the CoACD parameters and the seed under
   ``touchgrasp.paths.cache_dir("coacd")`` (never beside the read-only data), so the slow
-  decomposition runs once per object.
+  decomposition runs once per object. CoACD runs in a child interpreter: on some meshes its
+  C++ code fails an assertion and aborts the process (seen on procedural pliers with sliver
+  faces), which must end as an error naming the object, not as the end of a batch. Faces with
+  (near) zero area are dropped from CoACD's input first, which is what those meshes need.
 - Mass: the annotation's ``mass_kg`` (ObjectAnnotation.metadata, or a YCB folder's meta.json)
   when stated, else density (SimConfig.density, default 500 kg/m^3) x the mesh volume (the
   convex parts' volume when the mesh is not watertight). The parts get the uniform density that
@@ -16,6 +19,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import subprocess
+import sys
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,14 +41,69 @@ def mesh_hash(vertices: np.ndarray, faces: np.ndarray) -> str:
     return h.hexdigest()
 
 
+# A face is a sliver when its smallest altitude (2 x area / longest edge) is below this fraction
+# of the mesh's bounding-box diagonal: ~20 nm on a 20 cm object, far below any contact scale.
+SLIVER_ALTITUDE = 1e-7
+
+
+def without_slivers(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """``faces`` without the sliver (near zero-area) triangles, which make CoACD abort."""
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    twice_area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    longest = np.max([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1), np.linalg.norm(a - c, axis=1)], axis=0)
+    diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0))) if len(v) else 0.0
+    keep = twice_area > SLIVER_ALTITUDE * diag * np.maximum(longest, np.finfo(float).tiny)
+    return f[keep]
+
+
+# The child's whole program: numpy and coacd only, so it starts in a fraction of a second.
+_COACD_CHILD = r"""
+import json, sys
+import numpy as np, coacd
+src, dst, params, seed = sys.argv[1], sys.argv[2], json.loads(sys.argv[3]), int(sys.argv[4])
+with np.load(src) as z:
+    v, f = z["vertices"], z["faces"]
+coacd.set_log_level("error")
+parts = coacd.run_coacd(coacd.Mesh(v, f), seed=seed, **params)
+hulls = [np.asarray(p, dtype=np.float64).reshape(-1, 3) for p, _ in parts if len(p) >= 4]
+offsets = np.cumsum([0] + [len(h) for h in hulls]).astype(np.int64)
+points = np.concatenate(hulls) if hulls else np.zeros((0, 3))
+np.savez(dst, points=points, offsets=offsets)
+"""
+
+
+def _run_coacd(vertices: np.ndarray, faces: np.ndarray, params: dict, seed: int) -> list[np.ndarray]:
+    """CoACD's parts of the mesh, computed in a child interpreter (see the module docstring)."""
+    with tempfile.TemporaryDirectory(prefix="touchgrasp-coacd-") as tmp:
+        src, dst = Path(tmp) / "mesh.npz", Path(tmp) / "parts.npz"
+        np.savez(src, vertices=vertices, faces=faces)
+        run = subprocess.run([sys.executable, "-c", _COACD_CHILD, str(src), str(dst), json.dumps(params), str(int(seed))],
+                             capture_output=True, text=True)
+        if run.returncode != 0 or not dst.is_file():
+            lines = [ln.strip() for ln in (run.stderr or "").splitlines() if ln.strip()]
+            how = f"killed by signal {-run.returncode}" if run.returncode < 0 else f"exit status {run.returncode}"
+            last = lines[-1] if lines else "no message"
+            # a C++ assertion's line leads with the whole template signature: keep what failed
+            last = last[last.index("Assertion"):] if "Assertion" in last else last
+            raise SimulationError(f"CoACD failed on this mesh ({how}: {last[:300]})")
+        with np.load(dst, allow_pickle=False) as z:
+            pts, offsets = z["points"], z["offsets"]
+    return [pts[offsets[i]:offsets[i + 1]] for i in range(len(offsets) - 1)]
+
+
 def convex_decomposition(
     vertices: np.ndarray, faces: np.ndarray, params: dict | None = None, seed: int = 0,
     cache: bool = True,
 ) -> list[np.ndarray]:
-    """CoACD convex parts of a mesh, each [K,3] float64 hull vertices; cached by mesh hash."""
+    """CoACD convex parts of a mesh, each [K,3] float64 hull vertices; cached by mesh hash.
+
+    CoACD sees the mesh without its sliver faces (:func:`without_slivers`); the cache key hashes
+    that input, so a mesh without slivers keeps the key it always had."""
     params = dict(params or SimConfig().coacd_params)
     vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
-    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    faces = without_slivers(vertices, faces)
     key_src = json.dumps(
         {"mesh": mesh_hash(vertices, faces), "params": params, "seed": int(seed), "v": COACD_CACHE_VERSION},
         sort_keys=True,
@@ -57,15 +118,10 @@ def convex_decomposition(
         except Exception:  # a damaged cache entry is recomputed, never trusted
             pass
     try:
-        import coacd
+        import coacd  # noqa: F401  (checked here for the message; it runs in the child)
     except ImportError as e:  # pragma: no cover - coacd is in the [sim] extra
         raise SimulationError(f"convex decomposition needs coacd (pip install 'touchgrasp[sim]'): {e}") from None
-    coacd.set_log_level("error")
-    try:
-        parts = coacd.run_coacd(coacd.Mesh(vertices, faces), seed=int(seed), **params)
-    except Exception as e:
-        raise SimulationError(f"CoACD failed on this mesh ({e})") from None
-    hulls = [np.asarray(v, dtype=np.float64).reshape(-1, 3) for v, _ in parts if len(v) >= 4]
+    hulls = _run_coacd(vertices, faces, params, seed)
     if not hulls:
         raise SimulationError("CoACD returned no convex part for this mesh")
     if cache:

@@ -188,3 +188,93 @@ def test_cli_full_duration_runs_every_direction_for_2s(ann, tmp_path):
     for name, d in full["grasps"][0]["directions"].items():
         assert d["held_s"] == pytest.approx(2.0) and early["grasps"][0]["directions"][name]["held_s"] == pytest.approx(2.0)
         assert early["grasps"][0]["directions"][name]["drift_m"] <= d["drift_m"] + 1e-9
+
+
+def _folder_fixture(ann, tmp_path):
+    """objects/ with the bottle; grasps/ with two sets of the bottle: a = (good, away),
+    b = (away, good), so their top-1 rows are a success and a failure (test_cli_evaluate)."""
+    from touchgrasp.dataset import store
+
+    objects_dir = tmp_path / "objects"
+    objects_dir.mkdir()
+    store.save(ann, objects_dir / f"{ann.name}.usda")
+    grasps_dir = tmp_path / "grasps"
+    grasps_dir.mkdir()
+    grasp_set(ann).subset([0, 1]).save(grasps_dir / "a.npz")
+    grasp_set(ann).subset([1, 0]).save(grasps_dir / "b.npz")
+    return objects_dir, grasps_dir
+
+
+def test_cli_evaluate_folder_top1_summary_and_resume(ann, tmp_path):
+    from click.testing import CliRunner
+
+    from touchgrasp.cli import cli
+
+    objects_dir, grasps_dir = _folder_fixture(ann, tmp_path)
+    out = tmp_path / "sim"
+    args = ["evaluate", str(grasps_dir), "--objects", str(objects_dir), "-o", str(out), "--first", "1",
+            "--workers", "0", "--quiet"]
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 0, res.output
+    # each set's report holds its first grasp only, read back with json and csv
+    a, b = (json.loads((out / f"{n}.json").read_text()) for n in "ab")
+    assert [g["success"] for g in a["grasps"]] == [True] and [g["success"] for g in b["grasps"]] == [False]
+    for n in "ab":
+        with open(out / f"{n}.csv", newline="") as f:
+            assert len(list(csv.DictReader(f))) == 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["schema"] == "touchgrasp.sim.folder/1" and summary["first"] == 1
+    assert summary["summary"] == {"num_sets": 2, "num_failed_sets": 0, "num_grasps": 2, "num_success": 1,
+                                  "success_rate": 0.5, "top1_success": 1, "top1_success_rate": 0.5}
+    assert [(s["name"], s["top1_success"]) for s in summary["sets"]] == [("a", True), ("b", False)]
+    assert "1 of 2 (50.0%)" in res.output
+    # an existing report is refused unless resumed or forced
+    again = CliRunner().invoke(cli, args)
+    assert again.exit_code == 2 and "exists" in again.output
+    # interrupted after set a: resume keeps a's report as it is and runs b again
+    a_bytes, a_mtime = (out / "a.json").read_bytes(), (out / "a.json").stat().st_mtime_ns
+    (out / "b.json").unlink()
+    (out / "b.csv").unlink()
+    resumed = CliRunner().invoke(cli, args + ["--resume"])
+    assert resumed.exit_code == 0, resumed.output
+    assert (out / "a.json").read_bytes() == a_bytes and (out / "a.json").stat().st_mtime_ns == a_mtime
+    assert json.loads((out / "b.json").read_text())["grasps"][0]["success"] is False
+    assert json.loads((out / "summary.json").read_text())["summary"] == summary["summary"]
+    # a report made with another selection is not taken for this one
+    other = CliRunner().invoke(cli, args[:7] + ["2"] + args[8:] + ["--resume"])
+    assert other.exit_code == 2 and "a.json" in other.output and "--first" in other.output
+
+
+def test_cli_evaluate_folder_refuses_bad_input_before_work_and_records_a_crash(ann, tmp_path, monkeypatch):
+    from click.testing import CliRunner
+
+    import touchgrasp.sim.object as sim_object_module
+    from touchgrasp.cli import cli
+    from touchgrasp.dataset import store
+    from touchgrasp.dataset.annotation import ObjectAnnotation
+
+    objects_dir, grasps_dir = _folder_fixture(ann, tmp_path)
+    # a set whose object is nowhere: refused up front, nothing written
+    lost = grasp_set(ann).subset([0])
+    lost.object = "no_such_object"
+    lost.save(grasps_dir / "c.npz")
+    out = tmp_path / "sim"
+    args = ["evaluate", str(grasps_dir), "--objects", str(objects_dir), "-o", str(out), "--workers", "0", "--quiet"]
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 2 and "no_such_object" in res.output and "not found" in res.output
+    assert not out.exists()
+    # a set whose decomposition crashes at run time: recorded, counted as failures, the others run
+    big = ObjectAnnotation("big_bottle", ann.category, ann.vertices * 1.1, ann.faces, ann.tasks, ann.source, ann.license)
+    store.save(big, objects_dir / "big_bottle.usda")
+    crashing = grasp_set(ann).subset([0, 1])
+    crashing.object = "big_bottle"
+    crashing.annotation = ""
+    crashing.save(grasps_dir / "c.npz", overwrite=True)
+    monkeypatch.setattr(sim_object_module, "_COACD_CHILD", "import os; os.abort()")
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 1 and "could not be run (counted as failures): c" in res.output
+    summary = json.loads((out / "summary.json").read_text())
+    c = summary["sets"][2]
+    assert c["name"] == "c" and "CoACD failed" in c["error"] and c["num_grasps"] == 2 and c["num_success"] == 0
+    assert summary["summary"]["num_failed_sets"] == 1 and summary["summary"]["num_grasps"] == 6
+    assert summary["summary"]["num_success"] == 2 and not (out / "c.json").exists()

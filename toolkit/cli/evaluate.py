@@ -1,4 +1,5 @@
-"""`touchgrasp evaluate`: execute a grasp set in SAPIEN and write the report (JSON + CSV)."""
+"""`touchgrasp evaluate`: execute a grasp set (or a folder of them) in SAPIEN and write the report
+(JSON + CSV; for a folder, one report per set and summary.json)."""
 from __future__ import annotations
 
 import os
@@ -10,11 +11,12 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
 
 
 @click.command("evaluate")
-@click.argument("grasps", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("grasps", type=click.Path(path_type=Path))
 @click.option("--objects", "objects_dir", type=click.Path(file_okay=False, path_type=Path),
               help="Folder of objects (annotation USD, mesh, or YCB-style folders) named as the grasp set's object.")
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
-              help="Report JSON; a CSV with one row per grasp is written beside it.")
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
+              help="Report JSON; a CSV with one row per grasp is written beside it. For a folder of "
+                   "grasp sets: a folder, receiving <set>.json/.csv per set and summary.json.")
 @click.option("--csv", "csv_path", type=click.Path(dir_okay=False, path_type=Path),
               help="Where to write the CSV instead (default: the report's name with .csv).")
 @click.option("--workers", type=int, default=None,
@@ -25,23 +27,41 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
               help="Stop a held direction once the object is at rest under the load and cannot leave "
                    "the bounds before the end (the default), or run every direction for the full 2 s "
                    "(see docs/evaluation.md).")
+@click.option("--first", type=int, default=None,
+              help="Evaluate only the first N grasps of each set (a set is ordered best first: "
+                   "--first 1 gives the top-1's success).")
+@click.option("--resume", is_flag=True,
+              help="For a folder: keep the reports already in the output folder (same protocol, "
+                   "seed and --first) and run the other sets.")
 @seed_option
 @force_option
 @quiet_option
-def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, rest_exit, seed, force, quiet):
-    """Execute every grasp of GRASPS (.npz) in SAPIEN: close, squeeze, six external forces.
+def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, rest_exit, first, resume, seed, force, quiet):
+    """Execute every grasp of GRASPS (.npz, or a folder of them) in SAPIEN: close, squeeze, six
+    external forces.
 
     Success: the object stays within 2 cm and 15 degrees of its grasped pose under a force of
     10 x mass along each of +-x, +-y, +-z (docs/evaluation.md states the protocol).
     """
     from touchgrasp.grasps import GraspSet
     from touchgrasp.io import check_writable
-    from touchgrasp.sim import SimConfig, evaluate_grasps, find_object, load_sim_object, write_report
+    from touchgrasp.sim import SimConfig, SimulationError, evaluate_grasps, find_object, load_sim_object, write_report
 
+    config = SimConfig(rest_exit=bool(rest_exit))
+    if first is not None and first < 1:
+        raise SimulationError(f"--first must be at least 1, found {first}")
+    if grasps.is_dir():
+        if csv_path is not None:
+            raise SimulationError("--csv names one file: for a folder of grasp sets each CSV is written beside its report")
+        _folder(grasps, objects_dir, output, workers, hand_urdf, config, first, resume, seed, force, quiet)
+        return
+    if resume:
+        raise SimulationError("--resume is for a folder of grasp sets; one set is rerun with --force")
     check_writable(output, force)
     check_writable(csv_path or output.with_suffix(".csv"), force)
     gs = GraspSet.load(grasps)
-    config = SimConfig(rest_exit=bool(rest_exit))
+    if first is not None and first < len(gs):
+        gs = gs.subset(list(range(first)))
     path = find_object(gs.object, gs.annotation, objects_dir, base=grasps.parent)
     if not quiet:
         click.echo(f"object {gs.object}: {path}", err=True)
@@ -64,3 +84,25 @@ def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, rest_exit
         click.echo(f"analytic: QM>0 {pct(s['qm_positive_rate'])}, mean QM {s['mean_qm']}")
     for p in written:
         click.echo(f"wrote {p}")
+
+
+def _folder(grasps_dir, objects_dir, out_dir, workers, hand_urdf, config, first, resume, seed, force, quiet):
+    from touchgrasp.sim.folder import evaluate_folder
+
+    def on_set(name, entry):
+        if entry["error"]:
+            click.echo(f"{name}: FAILED ({entry['error']})", err=True)
+        elif not quiet:
+            click.echo(f"{name}: {entry['num_success']} of {entry['num_grasps']} succeed, "
+                       f"top-1 {'succeeds' if entry['top1_success'] else 'fails'}", err=True)
+
+    result = evaluate_folder(grasps_dir, out_dir, objects_dir, config, workers=workers, seed=seed, hand_urdf=hand_urdf,
+                             first=first, resume=resume, overwrite=force, on_set=on_set)
+    s = result["summary"]
+    rate = "n/a" if s["success_rate"] is None else f"{100 * s['success_rate']:.1f}%"
+    click.echo(f"{s['num_sets']} sets, {s['num_grasps']} grasps: success {s['num_success']} ({rate}), "
+               f"top-1 {s['top1_success']} of {s['num_sets']} ({100 * s['top1_success_rate']:.1f}%)")
+    click.echo(f"wrote {out_dir / 'summary.json'}")
+    if s["num_failed_sets"]:
+        failed = [x["name"] for x in result["sets"] if x["error"]]
+        raise click.ClickException(f"{len(failed)} set(s) could not be run (counted as failures): {', '.join(failed)}")

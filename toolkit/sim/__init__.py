@@ -9,18 +9,20 @@ Modules: ``scene`` (SimConfig, the hand, the SAPIEN scene), ``object`` (CoACD, m
 ``closing`` (default pre-grasp and squeeze from the hand's kinematics), ``protocol`` (one
 grasp: placement, close + squeeze, six external forces), ``contacts``
 (simulated contacts by part, ε, code satisfaction, penetration), ``batch`` (the crash-tolerant
-process pool, the report and its JSON/CSV files), ``worker`` (the pool's worker process).
+process pool, the report and its JSON/CSV files), ``folder`` (a folder of grasp sets: a report
+per set and a summary, resumable), ``worker`` (the pool's worker process).
 SAPIEN is imported only when a scene is built.
 """
 from __future__ import annotations
 
 from touchgrasp.sim.batch import REPORT_SCHEMA, evaluate_grasps, report_csv, write_report
+from touchgrasp.sim.folder import FOLDER_SCHEMA, evaluate_folder
 from touchgrasp.sim.object import SimObject, convex_decomposition, find_object, load_sim_object, sim_object
 from touchgrasp.sim.protocol import DIRECTIONS, execute_grasp
 from touchgrasp.sim.scene import SimConfig, SimScene, SimulationError, default_hand_urdf
 
 __all__ = [
-    "DIRECTIONS", "REPORT_SCHEMA", "SimConfig", "SimObject", "SimScene", "SimulationError",
-    "convex_decomposition", "default_hand_urdf", "evaluate_grasps", "execute_grasp", "find_object",
+    "DIRECTIONS", "FOLDER_SCHEMA", "REPORT_SCHEMA", "SimConfig", "SimObject", "SimScene", "SimulationError",
+    "convex_decomposition", "default_hand_urdf", "evaluate_folder", "evaluate_grasps", "execute_grasp", "find_object",
     "load_sim_object", "report_csv", "sim_object", "write_report",
 ]

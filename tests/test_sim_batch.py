@@ -228,6 +228,12 @@ def test_cli_evaluate_folder_top1_summary_and_resume(ann, tmp_path):
                                   "success_rate": 0.5, "top1_success": 1, "top1_success_rate": 0.5}
     assert [(s["name"], s["top1_success"]) for s in summary["sets"]] == [("a", True), ("b", False)]
     assert "1 of 2 (50.0%)" in res.output
+    # one file with --first 1 gives the same record as the folder run
+    single = tmp_path / "single.json"
+    one = CliRunner().invoke(cli, ["evaluate", str(grasps_dir / "a.npz"), "--objects", str(objects_dir), "-o",
+                                   str(single), "--first", "1", "--workers", "0", "--quiet"])
+    assert one.exit_code == 0, one.output
+    assert json.loads(single.read_text())["grasps"] == a["grasps"]
     # an existing report is refused unless resumed or forced
     again = CliRunner().invoke(cli, args)
     assert again.exit_code == 2 and "exists" in again.output

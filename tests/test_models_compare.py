@@ -62,3 +62,5 @@ def test_compare_pairs_the_items_of_a_fresh_set(tmp_path, monkeypatch):
     again = compare(shipped, noisy, out, seeds=[900, 901], categories=["bottle", "spray_can"], resume=True)
     assert again["sapien_success"] == r["sapien_success"] and again["qm_positive"] == r["qm_positive"]
     assert (out / "sim_b" / f"{names[0]}.json").stat().st_mtime_ns == stamp
+    with pytest.raises(Exception, match="seeds"):
+        compare(shipped, noisy, out, seeds=[900, 902], categories=["bottle", "spray_can"], resume=True)

@@ -79,6 +79,17 @@ def compare(
             raise TouchgraspError(f"{ck}: no such checkpoint, run folder or weights file")
     if out.exists() and any(out.iterdir()) and not resume:
         raise TouchgraspError(f"{out}: exists and is not empty; pass --resume to continue the run there")
+    # what the run compares; a resumed run must be the same comparison
+    spec = {"a": str(a), "b": str(b), "seeds": list(map(int, seeds)), "categories": categories, "views": int(views),
+            "seed": int(seed)}
+    spec_path = out / "run.json"
+    if resume and spec_path.is_file():
+        before = json.loads(spec_path.read_text(encoding="utf-8"))
+        if before != spec:
+            changed = ", ".join(k for k in spec if before.get(k) != spec[k])
+            raise TouchgraspError(f"{spec_path}: that run compared other settings ({changed}); use another folder")
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(spec_path, json.dumps(spec, indent=1) + "\n", overwrite=True)
     objects, bundle = out / "objects", out / "clouds.npz"
     if not (objects / "split.json").is_file():
         extend(objects, seeds, categories, role="test", with_bundled=False, overwrite=resume)
@@ -98,8 +109,7 @@ def compare(
     names = sorted(result_items["a"])
     if names != sorted(result_items["b"]):
         raise TouchgraspError(f"{out}: the two networks' items differ (an interrupted run of another set?)")
-    result = {"schema": COMPARE_SCHEMA, "a": str(a), "b": str(b), "seeds": list(map(int, seeds)),
-              "categories": categories, "views": int(views), "seed": int(seed), "items": len(names)}
+    result = {"schema": COMPARE_SCHEMA, **spec, "items": len(names)}
     for key in ("qm_positive", "sapien_success"):
         ra = [result_items["a"][n][key] for n in names]
         rb = [result_items["b"][n][key] for n in names]

@@ -246,6 +246,11 @@ def test_cli_evaluate_folder_top1_summary_and_resume(ann, tmp_path):
     assert (out / "a.json").read_bytes() == a_bytes and (out / "a.json").stat().st_mtime_ns == a_mtime
     assert json.loads((out / "b.json").read_text())["grasps"][0]["success"] is False
     assert json.loads((out / "summary.json").read_text())["summary"] == summary["summary"]
+    # a report of an older version of its grasp set is not taken for it either
+    grasp_set(ann).subset([0, 1, 2]).subset([2, 1]).save(grasps_dir / "b.npz", overwrite=True)
+    stale = CliRunner().invoke(cli, args + ["--resume"])
+    assert stale.exit_code == 2 and "b.json" in stale.output and "another version" in stale.output
+    grasp_set(ann).subset([1, 0]).save(grasps_dir / "b.npz", overwrite=True)
     # a report made with another selection is not taken for this one
     other = CliRunner().invoke(cli, args[:7] + ["2"] + args[8:] + ["--resume"])
     assert other.exit_code == 2 and "a.json" in other.output and "--first" in other.output

@@ -32,7 +32,7 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
                    "--first 1 gives the top-1's success).")
 @click.option("--resume", is_flag=True,
               help="For a folder: keep the reports already in the output folder (same protocol, "
-                   "seed and --first) and run the other sets.")
+                   "seed, --first and grasp file) and run the other sets.")
 @seed_option
 @force_option
 @quiet_option

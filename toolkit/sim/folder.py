@@ -14,6 +14,7 @@ grasps counting as failures, and the others go on.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -33,8 +34,13 @@ def _selection(n: int, first: int | None) -> list[int]:
     return list(range(n if first is None else min(int(first), n)))
 
 
-def _reusable(report_path: Path, config: SimConfig, seed: int, expected: list[int]) -> dict:
-    """The report at ``report_path`` if it was made as this run would make it, else an error."""
+def _file_sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _reusable(report_path: Path, config: SimConfig, seed: int, expected: list[int], grasps_sha256: str) -> dict:
+    """The report at ``report_path`` if it was made as this run would make it (same protocol, seed,
+    selection and grasp file), else an error."""
     try:
         report = json.loads(report_path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as e:
@@ -43,6 +49,8 @@ def _reusable(report_path: Path, config: SimConfig, seed: int, expected: list[in
             and [g.get("index") for g in report.get("grasps", [])] == expected)
     if not same:
         raise SimulationError(f"{report_path}: made with another protocol, seed or --first; pass --force to replace it")
+    if report.get("grasps_sha256") != grasps_sha256:
+        raise SimulationError(f"{report_path}: made from another version of its grasp set; pass --force to replace it")
     return report
 
 
@@ -94,7 +102,7 @@ def evaluate_folder(
         report_path = out_dir / f"{f.stem}.json"
         entry: dict = {"name": f.stem, "object": gs.object, "task": gs.task}
         if resume and report_path.exists():
-            report = _reusable(report_path, config, seed, chosen)
+            report = _reusable(report_path, config, seed, chosen, _file_sha256(f))
         else:
             try:
                 obj = load_sim_object(object_path, config, seed=seed)
@@ -106,6 +114,8 @@ def evaluate_folder(
                 entry.update(num_grasps=len(chosen), num_success=0, top1_success=False, num_errors=len(chosen),
                              error=str(e))
             if report is not None:
+                # which grasp file the report is of, so that a resume never reuses a stale one
+                report["grasps_sha256"] = _file_sha256(f)
                 write_report(report, report_path, overwrite=True)
         if report is not None:
             ok = [bool(g["success"]) for g in report["grasps"]]

@@ -289,3 +289,22 @@ def test_cli_evaluate_folder_refuses_bad_input_before_work_and_records_a_crash(a
     assert c["name"] == "c" and "CoACD failed" in c["error"] and c["num_grasps"] == 2 and c["num_success"] == 0
     assert summary["summary"]["num_failed_sets"] == 1 and summary["summary"]["num_grasps"] == 6
     assert summary["summary"]["num_success"] == 2 and not (out / "c.json").exists()
+
+
+def test_grasp_sets_through_one_pool_give_each_sets_own_report(ann, bottle):
+    """evaluate_grasp_sets (one pool, workers switching objects between tasks) against
+    evaluate_grasps run set by set in this process: the same reports, key for key."""
+    from touchgrasp.sim import evaluate_grasps, sim_object
+    from touchgrasp.sim.batch import evaluate_grasp_sets
+
+    big = sim_object("big_bottle", ann.vertices * 1.1, ann.faces, annotation=ann)
+    gs = grasp_set(ann)
+    jobs = [(gs.subset([0, 1]), bottle), (gs.subset([2]), big), (gs.subset([3, 0]), bottle)]
+    seen = []
+    pooled = evaluate_grasp_sets(jobs, workers=2, seed=3, directions=FAST_DIRECTIONS,
+                                 on_report=lambda j, r: seen.append(j))
+    alone = [evaluate_grasps(g, o, workers=0, seed=3, directions=FAST_DIRECTIONS) for g, o in jobs]
+    assert sorted(seen) == [0, 1, 2]
+    for p, a in zip(pooled, alone):
+        assert p == a
+    assert pooled[1]["object"]["name"] == "big_bottle" and pooled[0]["object"]["name"] == ann.name

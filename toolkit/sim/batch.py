@@ -1,7 +1,8 @@
 """Batch evaluation of a grasp set: a crash-tolerant process pool, the report and its files.
 
 Owns :func:`evaluate_grasps` (one scene per worker process; the object's convex parts computed
-once, before the workers start, and shared through the CoACD cache), the report's shape
+once, before the workers start, and shared through the CoACD cache), :func:`evaluate_grasp_sets`
+(several sets through one pool, each task bringing its set's scene), the report's shape
 (:data:`REPORT_SCHEMA`, JSON and CSV writers) and its summary.
 
 Robustness: each worker runs one grasp at a time. When a worker dies (SAPIEN can segfault on
@@ -212,27 +213,7 @@ def evaluate_grasps(
     itself (fault injection for tests). Returns the report dict (:data:`REPORT_SCHEMA`).
     """
     config = config or SimConfig()
-    directions = list(directions) if directions is not None else list(DIRECTIONS)
-    bad = [d for d in directions if d not in DIRECTIONS]
-    if bad:
-        raise SimulationError(f"unknown force directions {bad}; known: {', '.join(DIRECTIONS)}")
-    if hand_urdf is None:
-        from touchgrasp.sim.scene import default_hand_urdf
-
-        wrist = [j for j, n in enumerate(grasps.joint_names) if n.upper().endswith(("WRJ1", "WRJ2"))]
-        moves_wrist = bool(wrist) and bool(np.any(np.abs(grasps.q[:, wrist]) > 1e-6))
-        hand_urdf = default_hand_urdf(wrist=moves_wrist)
-    index_list = list(range(len(grasps))) if indices is None else [int(i) for i in indices]
-    closing = _closing(grasps, index_list)
-    tasks = [_grasp_task(grasps, i, closing) for i in index_list]
-    from touchgrasp.sim.scene import link_parts, urdf_link_names
-
-    init = {
-        "config": config, "hand_urdf": str(hand_urdf),
-        "part_of_link": link_parts(urdf_link_names(hand_urdf)), "sim_object": sim_object,
-        "joint_names": list(grasps.joint_names), "code": int(grasps.code),
-        "task": grasps.task or None, "directions": directions,
-    }
+    index_list, tasks, init = _prepare(grasps, sim_object, config, hand_urdf, directions, indices)
     results: dict[int, dict] = {}
     bar = None
     if progress:
@@ -260,7 +241,90 @@ def evaluate_grasps(
             bar.close()
     per_grasp = [_normalise(results.get(i, {"index": i, "success": False, "error": "not evaluated"}))
                  for i in index_list]
-    return build_report(grasps, sim_object, config, seed, Path(hand_urdf).name, directions, per_grasp)
+    return build_report(grasps, sim_object, config, seed, Path(init["hand_urdf"]).name, init["directions"], per_grasp)
+
+
+def _prepare(grasps: GraspSet, sim_object, config: SimConfig, hand_urdf, directions, indices):
+    """(index list, one task per grasp, the worker's scene init) of one grasp set."""
+    directions = list(directions) if directions is not None else list(DIRECTIONS)
+    bad = [d for d in directions if d not in DIRECTIONS]
+    if bad:
+        raise SimulationError(f"unknown force directions {bad}; known: {', '.join(DIRECTIONS)}")
+    if hand_urdf is None:
+        from touchgrasp.sim.scene import default_hand_urdf
+
+        wrist = [j for j, n in enumerate(grasps.joint_names) if n.upper().endswith(("WRJ1", "WRJ2"))]
+        moves_wrist = bool(wrist) and bool(np.any(np.abs(grasps.q[:, wrist]) > 1e-6))
+        hand_urdf = default_hand_urdf(wrist=moves_wrist)
+    index_list = list(range(len(grasps))) if indices is None else [int(i) for i in indices]
+    closing = _closing(grasps, index_list)
+    tasks = [_grasp_task(grasps, i, closing) for i in index_list]
+    from touchgrasp.sim.scene import link_parts, urdf_link_names
+
+    init = {
+        "config": config, "hand_urdf": str(hand_urdf),
+        "part_of_link": link_parts(urdf_link_names(hand_urdf)), "sim_object": sim_object,
+        "joint_names": list(grasps.joint_names), "code": int(grasps.code),
+        "task": grasps.task or None, "directions": directions,
+    }
+    return index_list, tasks, init
+
+
+def evaluate_grasp_sets(
+    jobs: list[tuple[GraspSet, object]],
+    config: SimConfig | None = None,
+    workers: int = 1,
+    seed: int = 0,
+    hand_urdf: str | os.PathLike | None = None,
+    directions: Iterable[str] | None = None,
+    grasp_timeout: float = DEFAULT_GRASP_TIMEOUT,
+    on_report: Callable[[int, dict], None] | None = None,
+) -> list[dict]:
+    """Several (grasp set, SimObject) pairs through one pool of workers: the report of each, as
+    :func:`evaluate_grasps` would give it, with no worker start-up per set (~1.4 s each: most of
+    the time of a set of one grasp). Each task carries its set's scene; a worker rebuilds only
+    when the set changes. ``on_report(j, report)`` is called as set ``j``'s last grasp comes in."""
+    config = config or SimConfig()
+    prepared = [_prepare(gs, obj, config, hand_urdf, directions, None) for gs, obj in jobs]
+    tasks, owner = [], []  # one global index per grasp; owner: (set, index in the set)
+    for j, (index_list, set_tasks, init) in enumerate(prepared):
+        for i, t in zip(index_list, set_tasks):
+            owner.append((j, i))
+            tasks.append({**t, "index": len(owner) - 1, "scene": (j, init)})
+    results: list[dict[int, dict]] = [{} for _ in jobs]
+    reports: list[dict | None] = [None] * len(jobs)
+
+    def finish(j: int) -> None:
+        index_list, _, init = prepared[j]
+        per = [_normalise(results[j].get(i, {"index": i, "success": False, "error": "not evaluated"})) for i in index_list]
+        gs, obj = jobs[j]
+        reports[j] = build_report(gs, obj, config, seed, Path(init["hand_urdf"]).name, init["directions"], per)
+        if on_report is not None:
+            on_report(j, reports[j])
+
+    def on_result(r: dict) -> None:
+        j, i = owner[int(r["index"])]
+        results[j][i] = {**r, "index": i}
+        if len(results[j]) == len(prepared[j][0]):
+            finish(j)
+
+    if tasks:
+        if workers <= 0:
+            from touchgrasp.sim.worker import Runner
+
+            current, runner = None, None
+            for t in tasks:
+                key, init = t.pop("scene")
+                if key != current:
+                    runner, current = Runner(**init), key
+                on_result(runner.run(t))
+        else:
+            first = {**prepared[owner[0][0]][2], "scene_key": owner[0][0]}
+            _run_pool(tasks, first, int(workers), frozenset(), float(grasp_timeout), on_result)
+    for j in range(len(jobs)):
+        if reports[j] is None:  # a set without grasps, or one whose grasps never all came back
+            finish(j)
+    return reports  # type: ignore[return-value]
 
 
 def _normalise(r: dict) -> dict:

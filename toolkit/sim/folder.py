@@ -22,7 +22,7 @@ from typing import Callable
 
 from touchgrasp.grasps import GraspSet
 from touchgrasp.io import check_writable, write_text_atomic
-from touchgrasp.sim.batch import evaluate_grasps, write_report
+from touchgrasp.sim.batch import evaluate_grasp_sets, write_report
 from touchgrasp.sim.object import find_object, load_sim_object
 from touchgrasp.sim.scene import SimConfig, SimulationError
 
@@ -52,6 +52,12 @@ def _reusable(report_path: Path, config: SimConfig, seed: int, expected: list[in
     if report.get("grasps_sha256") != grasps_sha256:
         raise SimulationError(f"{report_path}: made from another version of its grasp set; pass --force to replace it")
     return report
+
+
+def _count(entry: dict, report: dict) -> None:
+    ok = [bool(g["success"]) for g in report["grasps"]]
+    entry.update(num_grasps=len(ok), num_success=sum(ok), top1_success=bool(ok and ok[0]),
+                 num_errors=sum(1 for g in report["grasps"] if g.get("error")), error=None)
 
 
 def evaluate_folder(
@@ -97,33 +103,42 @@ def evaluate_folder(
     if not resume:
         check_writable(summary_path, overwrite)
     out_dir.mkdir(parents=True, exist_ok=True)
-    sets = []
+    entries: list[dict] = []
+    to_run: list[tuple[int, GraspSet, object]] = []  # (entry, the set's selection, its SimObject)
     for f, gs, object_path, chosen in jobs:
         report_path = out_dir / f"{f.stem}.json"
         entry: dict = {"name": f.stem, "object": gs.object, "task": gs.task}
+        entries.append(entry)
         if resume and report_path.exists():
-            report = _reusable(report_path, config, seed, chosen, _file_sha256(f))
-        else:
-            try:
-                obj = load_sim_object(object_path, config, seed=seed)
-                sub = gs if len(chosen) == len(gs) else gs.subset(chosen)
-                n_workers = max(1, min(os.cpu_count() or 1, len(sub))) if workers is None else int(workers)
-                report = evaluate_grasps(sub, obj, config, workers=n_workers, seed=seed, hand_urdf=hand_urdf)
-            except SimulationError as e:
-                report = None
-                entry.update(num_grasps=len(chosen), num_success=0, top1_success=False, num_errors=len(chosen),
-                             error=str(e))
-            if report is not None:
-                # which grasp file the report is of, so that a resume never reuses a stale one
-                report["grasps_sha256"] = _file_sha256(f)
-                write_report(report, report_path, overwrite=True)
-        if report is not None:
-            ok = [bool(g["success"]) for g in report["grasps"]]
-            entry.update(num_grasps=len(ok), num_success=sum(ok), top1_success=bool(ok and ok[0]),
-                         num_errors=sum(1 for g in report["grasps"] if g.get("error")), error=None)
-        sets.append(entry)
+            _count(entry, _reusable(report_path, config, seed, chosen, _file_sha256(f)))
+            continue
+        try:
+            obj = load_sim_object(object_path, config, seed=seed)
+        except SimulationError as e:  # CoACD failed on this object: the set is recorded, the rest run
+            entry.update(num_grasps=len(chosen), num_success=0, top1_success=False, num_errors=len(chosen), error=str(e))
+            continue
+        to_run.append((len(entries) - 1, gs if len(chosen) == len(gs) else gs.subset(chosen), obj))
+
+    def done(j: int, report: dict) -> None:
+        k = to_run[j][0]
+        f = jobs[k][0]
+        # which grasp file the report is of, so that a resume never reuses a stale one
+        report["grasps_sha256"] = _file_sha256(f)
+        write_report(report, out_dir / f"{f.stem}.json", overwrite=True)
+        _count(entries[k], report)
         if on_set is not None:
-            on_set(f.stem, entry)
+            on_set(f.stem, entries[k])
+
+    for entry in entries:  # the sets already settled (resumed, or failed to load) first
+        if "error" in entry and on_set is not None:
+            on_set(entry["name"], entry)
+    if to_run:
+        total = sum(len(gs) for _, gs, _ in to_run)
+        n_workers = max(1, min(os.cpu_count() or 1, total)) if workers is None else int(workers)
+        # one pool for every set: a worker's start-up (~1.4 s) is paid once, not per set
+        evaluate_grasp_sets([(gs, obj) for _, gs, obj in to_run], config, workers=n_workers, seed=seed,
+                            hand_urdf=hand_urdf, on_report=done)
+    sets = entries
     n_grasps = sum(s["num_grasps"] for s in sets)
     n_ok = sum(s["num_success"] for s in sets)
     n_top = sum(bool(s["top1_success"]) for s in sets)

@@ -41,8 +41,14 @@ class Runner:
 
 
 def worker_main(conn, init: dict, crash_indices: frozenset) -> None:
-    """Worker process: build the scene, then answer one task at a time until told to stop."""
+    """Worker process: build the scene, then answer one task at a time until told to stop.
+
+    A task may bring its own scene, ``task["scene"] = (key, init)`` (several grasp sets through
+    one pool, touchgrasp.sim.batch.evaluate_grasp_sets): the worker rebuilds its Runner when the
+    key differs from the one it holds. ``init["scene_key"]`` names the start-up scene's key."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    init = dict(init)
+    current = init.pop("scene_key", None)
     try:
         runner = Runner(**init)
     except Exception as e:  # the scene cannot be built: every grasp would fail the same way
@@ -59,4 +65,13 @@ def worker_main(conn, init: dict, crash_indices: frozenset) -> None:
             return
         if task["index"] in crash_indices:  # fault injection for the tests of the pool
             os.kill(os.getpid(), signal.SIGSEGV)
+        scene = task.pop("scene", None)
+        if scene is not None and scene[0] != current:
+            try:
+                runner, current = Runner(**scene[1]), scene[0]
+            except Exception as e:  # this set's scene cannot be built: its grasps say so
+                conn.send(("result", {"index": task["index"], "success": False,
+                                      "error": f"the simulation scene cannot be built: {type(e).__name__}: {e}"}))
+                current = None
+                continue
         conn.send(("result", runner.run(task)))

@@ -25,6 +25,7 @@ def test_sign_test_matches_scipy():
 def test_compare_pairs_the_items_of_a_fresh_set(tmp_path, monkeypatch):
     import torch
 
+    from touchgrasp.errors import TouchgraspError
     from touchgrasp.grasps import GraspSet
     from touchgrasp.models import weights
     from touchgrasp.models.compare import compare
@@ -56,11 +57,11 @@ def test_compare_pairs_the_items_of_a_fresh_set(tmp_path, monkeypatch):
         assert r[key]["b_won"] == (per["b"] & ~per["a"]).sum() and r[key]["b_lost"] == (per["a"] & ~per["b"]).sum()
     assert (out / "compare.md").read_text().count("|") > 10
     # a run folder is not reused silently; --resume continues it and recomputes nothing
-    with pytest.raises(Exception, match="--resume"):
+    with pytest.raises(TouchgraspError, match="--resume"):
         compare(shipped, noisy, out, seeds=[900, 901], categories=["bottle", "spray_can"])
     stamp = (out / "sim_b" / f"{names[0]}.json").stat().st_mtime_ns
     again = compare(shipped, noisy, out, seeds=[900, 901], categories=["bottle", "spray_can"], resume=True)
     assert again["sapien_success"] == r["sapien_success"] and again["qm_positive"] == r["qm_positive"]
     assert (out / "sim_b" / f"{names[0]}.json").stat().st_mtime_ns == stamp
-    with pytest.raises(Exception, match="seeds"):
+    with pytest.raises(TouchgraspError, match="seeds"):
         compare(shipped, noisy, out, seeds=[900, 902], categories=["bottle", "spray_can"], resume=True)

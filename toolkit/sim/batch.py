@@ -212,36 +212,19 @@ def evaluate_grasps(
     ``indices``: evaluate only these grasps. ``_crash_indices``: grasps whose worker kills
     itself (fault injection for tests). Returns the report dict (:data:`REPORT_SCHEMA`).
     """
-    config = config or SimConfig()
-    index_list, tasks, init = _prepare(grasps, sim_object, config, hand_urdf, directions, indices)
-    results: dict[int, dict] = {}
+    index_list = list(range(len(grasps))) if indices is None else [int(i) for i in indices]
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(tasks), unit="grasp", desc=f"evaluate {grasps.object}")
-
-    def on_result(r: dict) -> None:
-        results[int(r["index"])] = r
-        if bar is not None:
-            bar.update(1)
-
+        bar = tqdm(total=len(index_list), unit="grasp", desc=f"evaluate {grasps.object}")
     try:
-        if workers <= 0:
-            from touchgrasp.sim.worker import Runner
-
-            runner = Runner(**init)
-            for t in tasks:
-                on_result(runner.run(t))
-        else:
-            _run_pool(tasks, init, int(workers), frozenset(int(i) for i in _crash_indices),
-                      float(grasp_timeout), on_result)
+        return evaluate_grasp_sets([(grasps, sim_object)], config, workers, seed, hand_urdf, directions, grasp_timeout,
+                                   _indices=[index_list], _crash=[(0, int(i)) for i in _crash_indices],
+                                   _on_grasp=None if bar is None else (lambda: bar.update(1)))[0]
     finally:
         if bar is not None:
             bar.close()
-    per_grasp = [_normalise(results.get(i, {"index": i, "success": False, "error": "not evaluated"}))
-                 for i in index_list]
-    return build_report(grasps, sim_object, config, seed, Path(init["hand_urdf"]).name, init["directions"], per_grasp)
 
 
 def _prepare(grasps: GraspSet, sim_object, config: SimConfig, hand_urdf, directions, indices):
@@ -279,18 +262,26 @@ def evaluate_grasp_sets(
     directions: Iterable[str] | None = None,
     grasp_timeout: float = DEFAULT_GRASP_TIMEOUT,
     on_report: Callable[[int, dict], None] | None = None,
+    _indices: list[list[int] | None] | None = None,
+    _crash: Iterable[tuple[int, int]] = (),
+    _on_grasp: Callable[[], None] | None = None,
 ) -> list[dict]:
     """Several (grasp set, SimObject) pairs through one pool of workers: the report of each, as
     :func:`evaluate_grasps` would give it, with no worker start-up per set (~1.4 s each: most of
     the time of a set of one grasp). Each task carries its set's scene; a worker rebuilds only
-    when the set changes. ``on_report(j, report)`` is called as set ``j``'s last grasp comes in."""
+    when the set changes. ``on_report(j, report)`` is called as set ``j``'s last grasp comes in.
+    (:func:`evaluate_grasps` is the one-set case: ``_indices`` per set, ``_crash`` (set, grasp)
+    pairs for its fault injection, ``_on_grasp`` for its progress bar.)"""
     config = config or SimConfig()
-    prepared = [_prepare(gs, obj, config, hand_urdf, directions, None) for gs, obj in jobs]
+    subsets = _indices if _indices is not None else [None] * len(jobs)
+    prepared = [_prepare(gs, obj, config, hand_urdf, directions, ix) for (gs, obj), ix in zip(jobs, subsets)]
+    crash = set(_crash)
     tasks, owner = [], []  # one global index per grasp; owner: (set, index in the set)
     for j, (index_list, set_tasks, init) in enumerate(prepared):
         for i, t in zip(index_list, set_tasks):
             owner.append((j, i))
-            tasks.append({**t, "index": len(owner) - 1, "scene": (j, init)})
+            # one set needs no scene per task: every worker starts with it
+            tasks.append({**t, "index": len(owner) - 1, **({"scene": (j, init)} if len(jobs) > 1 else {})})
     results: list[dict[int, dict]] = [{} for _ in jobs]
     reports: list[dict | None] = [None] * len(jobs)
 
@@ -305,6 +296,8 @@ def evaluate_grasp_sets(
     def on_result(r: dict) -> None:
         j, i = owner[int(r["index"])]
         results[j][i] = {**r, "index": i}
+        if _on_grasp is not None:
+            _on_grasp()
         if len(results[j]) == len(prepared[j][0]):
             finish(j)
 
@@ -313,14 +306,15 @@ def evaluate_grasp_sets(
             from touchgrasp.sim.worker import Runner
 
             current, runner = None, None
-            for t in tasks:
-                key, init = t.pop("scene")
-                if key != current:
-                    runner, current = Runner(**init), key
+            for t, (j, _) in zip(tasks, owner):
+                t.pop("scene", None)
+                if j != current:
+                    runner, current = Runner(**prepared[j][2]), j
                 on_result(runner.run(t))
         else:
             first = {**prepared[owner[0][0]][2], "scene_key": owner[0][0]}
-            _run_pool(tasks, first, int(workers), frozenset(), float(grasp_timeout), on_result)
+            crash_global = frozenset(g for g, pair in enumerate(owner) if pair in crash)
+            _run_pool(tasks, first, int(workers), crash_global, float(grasp_timeout), on_result)
     for j in range(len(jobs)):
         if reports[j] is None:  # a set without grasps, or one whose grasps never all came back
             finish(j)

@@ -81,3 +81,10 @@ def test_bad_files_name_the_file(tmp_path):
     np.savez(partial, schema_version=np.array(SCHEMA_VERSION), q=np.zeros((1, 3)))
     with pytest.raises(GraspFileError, match="partial.npz: missing keys"):
         GraspSet.load(partial)
+
+
+def test_an_empty_subset_is_an_empty_set(tmp_path):
+    gs = grasp_set()
+    empty = gs.subset([])
+    assert len(empty) == 0 and empty.q.shape == (0, len(JOINTS)) and empty.metrics["qm"].shape == (0,)
+    assert len(GraspSet.load(empty.save(tmp_path / "e.npz"))) == 0

@@ -211,3 +211,29 @@ def test_closing_pick_computes_what_it_is_not_given():
     assert torch.isfinite(want).any() and torch.isinf(want).any()  # both kinds of hypothesis occur
     assert torch.equal(got, want)
     assert torch.equal(HypothesisPicker("closing").values(*args, known=known), want)
+
+
+def test_cloud_penetration_on_a_sphere_is_the_depth_below_the_surface():
+    """A sphere cloud: a hand sample 3 mm inside along a point's normal is 3 mm deep (to a
+    tangent plane, within a point spacing of the sphere's depth); samples outside, deeper than
+    CLOUD_INSIDE behind the plane, or off the cloud sideways count as none; the deepest sample
+    of a hypothesis is its value."""
+    from touchgrasp.models.pick import CLOUD_INSIDE, cloud_penetration
+
+    r = 0.05
+    pts, nrm = _sphere_cloud(4000, r)
+    d = np.array([0.3, -0.5, 0.8])
+    d /= np.linalg.norm(d)
+    pts, nrm = np.concatenate([pts, d[None] * r]), np.concatenate([nrm, d[None]])  # a point under the samples
+    far = np.array([0.3, 0.3, 0.3])
+    surf = np.tile(far, (1, 4, 3, 1))
+    surf[0, 0, 0] = d * (r - 0.003)  # 3 mm inside
+    surf[0, 0, 1] = d * (r - 0.001)  # 1 mm inside: the shallower one
+    surf[0, 1, 0] = d * (r + 0.004)  # outside
+    surf[0, 2, 0] = d * (r - CLOUD_INSIDE - 0.005)  # deeper than a view's points say anything about
+    got = cloud_penetration(torch.from_numpy(surf).float(), torch.from_numpy(pts[None]).float(),
+                            torch.from_numpy(nrm[None]).float())
+    assert got.shape == (1, 4)
+    assert float(got[0, 0]) == pytest.approx(0.003, abs=2e-5)
+    assert float(got[0, 1]) == 0.0 and float(got[0, 3]) == 0.0
+    assert float(got[0, 2]) == 0.0

@@ -103,6 +103,8 @@ class GraspSet:
 
     def subset(self, index) -> "GraspSet":
         idx = np.asarray(index)
+        if idx.size == 0:  # np.asarray([]) is float: an empty selection must still index
+            idx = idx.astype(np.int64)
         return GraspSet(
             object=self.object, task=self.task, code=self.code, joint_names=self.joint_names,
             q=self.q[idx], R=self.R[idx], T=self.T[idx], annotation=self.annotation,

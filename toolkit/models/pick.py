@@ -82,6 +82,25 @@ def cloud_qm(candidates: torch.Tensor, parts, points: torch.Tensor, normals: tor
     return res
 
 
+def cloud_penetration(surface: torch.Tensor, points: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+    """[B,K] the deepest hand surface sample behind the input cloud (metres, 0 for none): each
+    sample's depth is the one behind the tangent plane of its nearest point, counted where it lies
+    at most CLOUD_INSIDE behind that plane and at most CLOUD_LATERAL off the point sideways (the
+    contact test of ``cloud_qm``, on the inside). The evaluation's ``penetration_mm`` measures the
+    same samples against the mesh. surface [B,K,S,3], points/normals [B,N,3] (outward normals)."""
+    B, K, S, _ = surface.shape
+    res = torch.zeros(B, K, device=surface.device)
+    for b in range(B):  # [K·S, N] distances: 8 x 1,024 x 2,048 floats are 64 MB
+        p, n = points[b].float(), normals[b].float()
+        c = surface[b].float().reshape(K * S, 3)
+        dist, idx = torch.cdist(c, p).min(-1)
+        side = ((c - p[idx]) * n[idx]).sum(-1)
+        lateral = (dist.square() - side.square()).clamp_min(0).sqrt()
+        inside = (side < 0) & (side >= -CLOUD_INSIDE) & (lateral <= CLOUD_LATERAL)
+        res[b] = torch.where(inside, -side, torch.zeros_like(side)).view(K, S).amax(-1)
+    return res
+
+
 def reorder(out: dict[str, torch.Tensor], order: torch.Tensor) -> dict[str, torch.Tensor]:
     """Every [B,K,...] entry of ``out`` in the order [B,K] (indices into K)."""
     res = {}

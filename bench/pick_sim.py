@@ -127,6 +127,14 @@ def main() -> None:
     for rule, rows in table.items():
         r = 100 * np.mean(np.asarray(rows, dtype=float), 0)
         print(f"| {rule} | {r[0]:.1f} % | {r[1]:.1f} % | {r[2]:.1f} % | {r[3]:.1f} % |")
+    from scipy.stats import spearmanr
+
+    sim_pen = np.concatenate([sim[n]["sim_penetration"] for n in names])
+    ok = np.isfinite(sim_pen)
+    for label, v in (("cloud", np.concatenate([items[n]["penetration"] for n in names])),
+                     ("mesh (analytic)", np.concatenate([sim[n]["mesh_penetration"] for n in names]))):
+        print(f"Spearman rank correlation of the {label} penetration with the simulated one: "
+              f"{spearmanr(v[ok], sim_pen[ok])[0]:.2f} ({int(ok.sum())} grasps)")
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ def hypotheses(weights: str, data: str) -> dict[str, dict[str, np.ndarray]]:
     cloud pick values (``score`` the negated log-softmax, ``attraction``, ``qm`` as −ε,
     ``penetration`` in mm)."""
     from touchgrasp.models.evaluate import _draws, _eval_dataset, predict_hypotheses
-    from touchgrasp.models.pick import HypothesisPicker, cloud_penetration
+    from touchgrasp.models.pick import HypothesisPicker, cloud_inside_hand, cloud_penetration
     from touchgrasp.models.train import model_from_checkpoint
 
     model, ck = model_from_checkpoint(weights)
@@ -47,12 +47,15 @@ def hypotheses(weights: str, data: str) -> dict[str, dict[str, np.ndarray]]:
         B, K = q.shape[:2]
         with torch.no_grad():
             st = hand.forward(q.reshape(B * K, -1), R.reshape(B * K, 3, 3), T.reshape(B * K, 3))
-            pen = cloud_penetration(st.surface_points.reshape(B, K, -1, 3), points, normals)
+            surf = st.surface_points.reshape(B, K, -1, 3)
+            pen = cloud_penetration(surf, points, normals)
+            swallowed = cloud_inside_hand(surf, st.surface_normals.reshape(B, K, -1, 3), points)
         for i in range(B):
             bi, task = ds.items[int(b["item_index"][i])]
             items[f"{ds.banks[bi].annotation.name}__{task}"] = {
                 "q": q[i].numpy(), "score": values["score"][i].numpy(), "attraction": values["attraction"][i].numpy(),
-                "qm": values["qm"][i].numpy(), "penetration": pen[i].numpy() * 1000.0}
+                "qm": values["qm"][i].numpy(), "penetration": pen[i].numpy() * 1000.0,
+                "inside_hand": swallowed[i].numpy() * 1000.0}
     return items
 
 
@@ -92,6 +95,11 @@ def rules(h: dict, s: dict) -> dict[str, list[np.ndarray]]:
         out[f"cloud penetration <= {t:g} mm first"] = [h["penetration"] > t]
         out[f"closing with cloud penetration <= {t:g} mm first"] = [~(closes & (h["penetration"] <= t)), ~closes,
                                                                      h["attraction"]]
+    deep = np.maximum(h["penetration"], h["inside_hand"])
+    out["least cloud depth inside the hand"] = [h["inside_hand"]]
+    for t in (3.0, 5.0):
+        out[f"cloud points <= {t:g} mm inside the hand first"] = [h["inside_hand"] > t]
+        out[f"the deeper side <= {t:g} mm first"] = [deep > t]
     out["[mesh] highest QM"] = [-np.nan_to_num(s["mesh_qm"], nan=-1.0)]
     out["[mesh] penetration <= 5 mm first"] = [s["mesh_penetration"] > 5.0]
     return out
@@ -132,8 +140,9 @@ def main() -> None:
     sim_pen = np.concatenate([sim[n]["sim_penetration"] for n in names])
     ok = np.isfinite(sim_pen)
     for label, v in (("cloud", np.concatenate([items[n]["penetration"] for n in names])),
+                     ("cloud inside the hand", np.concatenate([items[n]["inside_hand"] for n in names])),
                      ("mesh (analytic)", np.concatenate([sim[n]["mesh_penetration"] for n in names]))):
-        print(f"Spearman rank correlation of the {label} penetration with the simulated one: "
+        print(f"Spearman rank correlation of the {label} depth with the simulated one: "
               f"{spearmanr(v[ok], sim_pen[ok])[0]:.2f} ({int(ok.sum())} grasps)")
 
 

@@ -9,8 +9,8 @@ placement penetration of a ``touchgrasp evaluate`` run:
 
 - hand in object: the set's ``penetration_mm`` metric;
 - object in hand: the deepest of SAMPLES object surface points behind the tangent plane of the
-  nearest hand surface sample (the hand model's 1,024, with their outward normals), counted where
-  it lies within LATERAL of that sample sideways (about the samples' spacing);
+  nearest hand surface sample (the metric ``object_penetration_mm``, which uses 2,048; grasp sets
+  written before it have no such metric, so it is computed here);
 
 and prints them per category with their rank correlation with the simulated depth.
 
@@ -26,27 +26,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
-LATERAL = 0.004  # metres: a hand sample stands for the skin within about this of it
 
-
-def object_in_hand(hand, gs, vertices, faces, samples: int, seed: int = 0) -> float:
-    """Deepest object surface sample inside the hand of grasp 0 of ``gs`` (mm)."""
-    import trimesh
-
+def object_in_hand(hand, gs, vertices, faces, samples: int) -> float:
+    """Deepest object surface sample inside the hand of grasp 0 of ``gs`` (mm): the metric
+    ``object_penetration_mm`` with ``samples`` object samples."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
+    from touchgrasp.quality.contacts import depth_inside_hand
+    from touchgrasp.quality.metrics import object_surface_samples
 
-    mesh = trimesh.Trimesh(np.asarray(vertices), np.asarray(faces), process=False)
-    p, _ = trimesh.sample.sample_surface(mesh, samples, seed=seed)
+    pts = object_surface_samples(vertices, faces, samples)
     cols = [gs.joint_names.index(n) for n in FINGER_JOINT_NAMES]
     st = hand.forward(torch.tensor(gs.q[:1, cols], dtype=torch.float32), torch.tensor(gs.R[:1], dtype=torch.float32),
                       torch.tensor(gs.T[:1], dtype=torch.float32))
-    s, n = st.surface_points[0], st.surface_normals[0]
-    pts = torch.tensor(p, dtype=torch.float32)
-    dist, idx = torch.cdist(pts, s).min(-1)
-    side = ((pts - s[idx]) * n[idx]).sum(-1)
-    lateral = (dist.square() - side.square()).clamp_min(0).sqrt()
-    inside = (side < 0) & (lateral <= LATERAL)
-    return float((-side[inside]).max()) * 1000.0 if bool(inside.any()) else 0.0
+    return float(depth_inside_hand(st.surface_points[None], st.surface_normals[None], pts[None])[0, 0]) * 1000.0
 
 
 def main() -> None:

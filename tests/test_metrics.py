@@ -161,3 +161,26 @@ def test_report_json_csv_roundtrip_and_compare(tmp_path):
 def test_parts_order_is_the_code_order():
     # the metrics index parts by touch bit; the hand's keypoints follow the same order
     assert THUMB_INDEX.touch_bits.nonzero()[0].tolist() == [PARTS.index("thumb_distal"), PARTS.index("index_distal")]
+
+
+def test_object_penetration_sees_a_thin_part_inside_a_finger(model, poses):
+    """A 4 x 4 x 0.5 mm plate in the middle of the thumb's distal phalanx lies inside the phalanx with every
+    hand sample outside it: penetration_mm (hand in object) reads 0, object_penetration_mm reads
+    the plate's depth under the skin, bounded by its distance to the nearest hand sample; moved
+    3 cm off the hand, neither reads anything."""
+    q, R, T = (x[:1] for x in poses)
+    st = model.forward(torch.tensor(q, dtype=torch.float32), torch.tensor(R, dtype=torch.float32),
+                       torch.tensor(T, dtype=torch.float32))
+    skin = st.surface_points[0].double().numpy()
+    kp = skin[model.surface_part.numpy() == 0].mean(0)  # the middle of the thumb's distal phalanx
+    plates = []
+    for offset in (np.zeros(3), np.array([0.0, 0.0, 0.03])):
+        m = trimesh.creation.box(extents=(0.004, 0.004, 0.0005))
+        m.apply_translation(kp + offset)
+        plates.append(ObjectAnnotation("plate", "bottle", m.vertices, m.faces))
+    inside = grasp_metrics(q, R, T, plates[0], None, model=model)
+    off = grasp_metrics(q, R, T, plates[1], None, model=model)
+    assert inside["penetration_mm"][0] == 0.0
+    nearest = np.linalg.norm(plates[0].vertices[:, None] - skin[None], axis=-1).min(1)  # corners to the skin
+    assert 4.0 < inside["object_penetration_mm"][0] <= 1000 * nearest.max() + 0.5
+    assert off["object_penetration_mm"][0] == 0.0 and off["penetration_mm"][0] == 0.0

@@ -102,24 +102,14 @@ def cloud_penetration(surface: torch.Tensor, points: torch.Tensor, normals: torc
 
 
 def cloud_inside_hand(surface: torch.Tensor, surface_normals: torch.Tensor, points: torch.Tensor,
-                      lateral: float = 0.004) -> torch.Tensor:
-    """[B,K] the deepest input point inside the hand (metres, 0 for none): each point's depth is
-    the one behind the tangent plane of its nearest hand surface sample, counted where it lies
-    within ``lateral`` of that sample sideways (about the samples' spacing). The other side of
-    ``cloud_penetration``: a part thinner than a finger can lie inside it with every hand sample
-    outside the object (docs/benchmarks.md, "a blind side of the penetration metric").
-    surface/surface_normals [B,K,S,3] (outward normals), points [B,N,3]."""
-    B, K, S, _ = surface.shape
-    res = torch.zeros(B, K, device=surface.device)
-    for b in range(B):
-        for k in range(K):  # [N, S] distances per hypothesis
-            s, n, p = surface[b, k].float(), surface_normals[b, k].float(), points[b].float()
-            dist, idx = torch.cdist(p, s).min(-1)
-            side = ((p - s[idx]) * n[idx]).sum(-1)
-            off = (dist.square() - side.square()).clamp_min(0).sqrt()
-            inside = (side < 0) & (off <= lateral)
-            res[b, k] = (-side).masked_fill(~inside, 0.0).max()
-    return res
+                      lateral: float | None = None) -> torch.Tensor:
+    """[B,K] the deepest input point inside the hand (metres, 0 for none): the other side of
+    ``cloud_penetration`` (touchgrasp.quality.contacts.depth_inside_hand on the input cloud;
+    docs/benchmarks.md, "a blind side of the penetration metric"). surface/surface_normals
+    [B,K,S,3] (outward normals), points [B,N,3]."""
+    from touchgrasp.quality.contacts import INSIDE_HAND_LATERAL, depth_inside_hand
+
+    return depth_inside_hand(surface, surface_normals, points, INSIDE_HAND_LATERAL if lateral is None else lateral)
 
 
 def reorder(out: dict[str, torch.Tensor], order: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -44,6 +44,32 @@ def object_sdf(vertices, faces, device="cpu", max_dist: float = 1.0):
                    max_dist=max_dist, sign="normal")  # fmt: skip
 
 
+# a hand surface sample stands for the skin within about this of it sideways (the samples' spacing)
+INSIDE_HAND_LATERAL = 0.004  # metres
+
+
+def depth_inside_hand(surface: torch.Tensor, surface_normals: torch.Tensor, points: torch.Tensor,
+                      lateral: float = INSIDE_HAND_LATERAL) -> torch.Tensor:
+    """[B,K] the deepest of ``points`` inside each posed hand (metres, 0 for none): a point's
+    depth is the one behind the tangent plane of its nearest hand surface sample, counted where
+    it lies within ``lateral`` of that sample sideways. The other side of a penetration measured
+    with hand samples against the object: a part thinner than a finger can lie inside it with
+    every hand sample outside the object. surface/surface_normals [B,K,S,3] (outward normals),
+    points [B,N,3]."""
+    B, K, S, _ = surface.shape
+    res = torch.zeros(B, K, device=surface.device)
+    for b in range(B):
+        p = points[b].float()
+        for k in range(K):  # [N, S] distances per hand: 2,048 x 1,024 floats are 8 MB
+            s, n = surface[b, k].float(), surface_normals[b, k].float()
+            dist, idx = torch.cdist(p, s).min(-1)
+            side = ((p - s[idx]) * n[idx]).sum(-1)
+            off = (dist.square() - side.square()).clamp_min(0).sqrt()
+            inside = (side < 0) & (off <= lateral)
+            res[b, k] = (-side).masked_fill(~inside, 0.0).max()
+    return res
+
+
 def candidate_points(model, state) -> tuple[torch.Tensor, np.ndarray]:
     """[B,C+16,3] contact candidates then keypoints, and the part of each column."""
     pts = torch.cat([state.contact_points, state.keypoints], dim=1)

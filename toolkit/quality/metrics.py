@@ -8,6 +8,10 @@ Per grasp (``METRICS``, the keys of ``GraspSet.metrics`` and of a ``GraspReport`
   5 mm (``touchgrasp.quality.contacts``, the nearest candidate of each part); −1 without force
   closure.
 - ``penetration_mm``: deepest hand surface sample inside the object.
+- ``object_penetration_mm``: the other side, deepest object surface sample inside the hand
+  (``contacts.depth_inside_hand``, OBJECT_SAMPLES samples of the mesh): a part thinner than a
+  finger can lie inside it with every hand sample outside the object, where ``penetration_mm``
+  reads ~0 and the simulation the finger's half-thickness (docs/evaluation.md).
 - ``self_penetration_mm``: deepest overlap of the hand's self-collision sphere pairs.
 - ``joint_violation_rad``: sum over joints of the distance outside the joint limits.
 - ``code_satisfaction``: fraction of the code bits (area, part) whose part lies within 5 mm of
@@ -26,13 +30,14 @@ import numpy as np
 import torch
 
 from touchgrasp.codes import NUM_TOUCH_BITS, touch_bits_matrix
-from touchgrasp.quality.contacts import CONTACT_THRESHOLD, hand_contacts, object_sdf
+from touchgrasp.quality.contacts import CONTACT_THRESHOLD, depth_inside_hand, hand_contacts, object_sdf
 from touchgrasp.quality.epsilon import epsilon, object_center_and_radius
 
 METRICS: tuple[str, ...] = (
     "doc_cm",
     "qm",
     "penetration_mm",
+    "object_penetration_mm",
     "self_penetration_mm",
     "joint_violation_rad",
     "code_satisfaction",
@@ -40,6 +45,7 @@ METRICS: tuple[str, ...] = (
     "num_contacts",
 )
 DIVERSITY_COMPONENTS = (1, 2, 3)
+OBJECT_SAMPLES = 2048  # object surface samples of object_penetration_mm (seed 0: the same every call)
 DEFAULT_MU = 0.5
 DEFAULT_EDGES = 8
 
@@ -134,6 +140,7 @@ def grasp_metrics(
     sdf = sdf or object_sdf(annotation.vertices, annotation.faces, device=model.device)
     geom = _TaskGeometry(annotation, task, model.device) if annotation.tasks else None
     center, radius = object_center_and_radius(annotation.vertices, annotation.faces)
+    obj_pts = object_surface_samples(annotation.vertices, annotation.faces).to(model.device)
     out = {k: np.full(n, np.nan) for k in METRICS}
     lo, hi = (x.cpu().numpy() for x in model.limits(q.shape[1]))
     for s in range(0, n, chunk):
@@ -142,6 +149,8 @@ def grasp_metrics(
             st = model.forward(q[sl].to(model.device), R[sl].to(model.device), T[sl].to(model.device))
             depth = sdf.penetration_depth(st.surface_points.float())
             out["penetration_mm"][sl] = depth.max(dim=1).values.cpu().numpy() * 1000.0
+            inside = depth_inside_hand(st.surface_points.float()[None], st.surface_normals.float()[None], obj_pts[None])
+            out["object_penetration_mm"][sl] = inside[0].cpu().numpy() * 1000.0
             c = st.sphere_centers
             pairs = model.self_collision_pairs
             i, j = pairs[:, 0], pairs[:, 1]
@@ -172,6 +181,15 @@ def grasp_metrics(
                 wrong = ((part_d <= threshold) & forbidden[None]).any(axis=1)  # [b,16]
                 out["wrong_contact"][sl] = wrong.sum(axis=1)
     return out
+
+
+def object_surface_samples(vertices, faces, n: int = OBJECT_SAMPLES) -> torch.Tensor:
+    """[n,3] area-uniform samples of the mesh surface, the same for the same mesh (seed 0)."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=False)
+    pts, _ = trimesh.sample.sample_surface(mesh, int(n), seed=0)
+    return torch.as_tensor(np.asarray(pts), dtype=torch.float32)
 
 
 def summarize(per_grasp: dict[str, np.ndarray], q=None) -> dict[str, float]:

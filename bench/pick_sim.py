@@ -29,14 +29,15 @@ def hypotheses(weights: str, data: str) -> dict[str, dict[str, np.ndarray]]:
     cloud pick values (``score`` the negated log-softmax, ``attraction``, ``qm`` as −ε,
     ``penetration`` in mm)."""
     from touchgrasp.models.evaluate import _draws, _eval_dataset, predict_hypotheses
-    from touchgrasp.models.pick import HypothesisPicker, cloud_inside_hand, cloud_penetration
+    from touchgrasp.models.pick import HypothesisPicker, cloud_penetration
+    from touchgrasp.quality.contacts import depth_inside_hand
     from touchgrasp.models.train import model_from_checkpoint
 
     model, ck = model_from_checkpoint(weights)
     ds, _ = _eval_dataset(ck, "test", "full", 0, None, 0, None, data)
     picker = HypothesisPicker("score")  # the evaluation's default order (index order without a head)
-    also = [HypothesisPicker("attraction"), HypothesisPicker("qm")]
-    hand = also[0].hand
+    hand = HypothesisPicker("attraction").hand
+    also = [HypothesisPicker("attraction", hand=hand), HypothesisPicker("qm", hand=hand)]  # one hand model
     items = {}
     for _, group in _draws(ds, 16, 1, 1):
         b = group[0]
@@ -49,7 +50,7 @@ def hypotheses(weights: str, data: str) -> dict[str, dict[str, np.ndarray]]:
             st = hand.forward(q.reshape(B * K, -1), R.reshape(B * K, 3, 3), T.reshape(B * K, 3))
             surf = st.surface_points.reshape(B, K, -1, 3)
             pen = cloud_penetration(surf, points, normals)
-            swallowed = cloud_inside_hand(surf, st.surface_normals.reshape(B, K, -1, 3), points)
+            swallowed = depth_inside_hand(surf, st.surface_normals.reshape(B, K, -1, 3), points)
         for i in range(B):
             bi, task = ds.items[int(b["item_index"][i])]
             items[f"{ds.banks[bi].annotation.name}__{task}"] = {

@@ -184,3 +184,24 @@ def test_object_penetration_sees_a_thin_part_inside_a_finger(model, poses):
     nearest = np.linalg.norm(plates[0].vertices[:, None] - skin[None], axis=-1).min(1)  # corners to the skin
     assert 4.0 < inside["object_penetration_mm"][0] <= 1000 * nearest.max() + 0.5
     assert off["object_penetration_mm"][0] == 0.0 and off["penetration_mm"][0] == 0.0
+
+
+def test_depth_inside_hand_is_the_depth_of_points_within_a_spherical_finger():
+    """A 'finger' of hand samples on a 1 cm sphere (outward normals): a cloud point 3 mm from its
+    centre lies 7 mm inside, one outside or off to the side of the samples counts as none, and the
+    deepest point of the cloud is the hypothesis's value."""
+    from touchgrasp.quality.contacts import depth_inside_hand
+
+    r = 0.01
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=r)  # 2,562 samples, ~0.4 mm apart
+    skin = np.asarray(ball.vertices)
+    nrm = skin / r
+    surf = torch.from_numpy(np.stack([skin, skin + 1.0]))[None].float()  # hypothesis 1 is far away
+    normals = torch.from_numpy(np.stack([nrm, nrm]))[None].float()
+    pts = torch.tensor([[[0.003, 0.0, 0.0], [0.0, 0.0, 0.008], [0.0, 0.02, 0.0]]])
+    got = depth_inside_hand(surf, normals, pts)
+    assert got.shape == (1, 2)
+    assert float(got[0, 0]) == pytest.approx(0.007, abs=2e-4)
+    assert float(got[0, 1]) == 0.0
+    alone = depth_inside_hand(surf[:, :1], normals[:, :1], pts[:, 2:])  # only the point outside
+    assert float(alone[0, 0]) == 0.0

@@ -238,21 +238,3 @@ def test_cloud_penetration_on_a_sphere_is_the_depth_below_the_surface():
     assert float(got[0, 1]) == 0.0 and float(got[0, 3]) == 0.0
     assert float(got[0, 2]) == 0.0
 
-
-def test_cloud_inside_hand_is_the_depth_of_points_within_a_spherical_finger():
-    """A 'finger' of hand samples on a 1 cm sphere (outward normals): a cloud point 3 mm from its
-    centre lies 7 mm inside, one outside or off to the side of the samples counts as none, and the
-    deepest point of the cloud is the hypothesis's value."""
-    from touchgrasp.models.pick import cloud_inside_hand
-
-    r = 0.01
-    skin, nrm = _sphere_cloud(2000, r)
-    surf = torch.from_numpy(np.stack([skin, skin + 1.0]))[None].float()  # hypothesis 1 is far away
-    normals = torch.from_numpy(np.stack([nrm, nrm]))[None].float()
-    pts = torch.tensor([[[0.003, 0.0, 0.0], [0.0, 0.0, 0.008], [0.0, 0.02, 0.0]]])
-    got = cloud_inside_hand(surf, normals, pts)
-    assert got.shape == (1, 2)
-    assert float(got[0, 0]) == pytest.approx(0.007, abs=2e-4)
-    assert float(got[0, 1]) == 0.0
-    alone = cloud_inside_hand(surf[:, :1], normals[:, :1], pts[:, 2:])  # only the point outside
-    assert float(alone[0, 0]) == 0.0

@@ -101,17 +101,6 @@ def cloud_penetration(surface: torch.Tensor, points: torch.Tensor, normals: torc
     return res
 
 
-def cloud_inside_hand(surface: torch.Tensor, surface_normals: torch.Tensor, points: torch.Tensor,
-                      lateral: float | None = None) -> torch.Tensor:
-    """[B,K] the deepest input point inside the hand (metres, 0 for none): the other side of
-    ``cloud_penetration`` (touchgrasp.quality.contacts.depth_inside_hand on the input cloud;
-    docs/benchmarks.md, "a blind side of the penetration metric"). surface/surface_normals
-    [B,K,S,3] (outward normals), points [B,N,3]."""
-    from touchgrasp.quality.contacts import INSIDE_HAND_LATERAL, depth_inside_hand
-
-    return depth_inside_hand(surface, surface_normals, points, INSIDE_HAND_LATERAL if lateral is None else lateral)
-
-
 def reorder(out: dict[str, torch.Tensor], order: torch.Tensor) -> dict[str, torch.Tensor]:
     """Every [B,K,...] entry of ``out`` in the order [B,K] (indices into K)."""
     res = {}

@@ -1,0 +1,98 @@
+"""The posed hand as a solid: how deep given points lie inside its collision primitives.
+
+The hand's collision geometry is a union of primitives (capsules on the phalanges, boxes on the
+palm, a cylinder and boxes on the forearm): the same shapes the simulator collides. A point's
+depth inside the hand is the largest depth inside any of them, ``max_p relu(-sdf_p(x))``, exact
+for these shapes (no surface samples, no tangent planes). This is the penetration's other side:
+the hand's surface samples tested against the object miss a part thinner than a finger that lies
+inside it; the object's surface samples tested against this solid do not.
+
+``HandSolid.depth(state, points)`` is differentiable w.r.t. the hand's pose (through the link
+frames of ``HandModel.forward``). It finds each point's deepest primitive without a graph, in
+chunks, and recomputes only the points found inside with one, so memory follows the points
+that are inside, not points x primitives x grasps.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+_KINDS = ("sphere", "capsule", "cylinder", "box")
+# grasps x primitives x points evaluated at once in the search without a graph (~64 MB of floats)
+_CHUNK_ENTRIES = 1 << 22
+
+
+class HandSolid:
+    """The union of a HandModel's collision primitives, moved by its link frames."""
+
+    def __init__(self, model, links: "tuple[str, ...] | None" = None):
+        prims = [p for p in model.collision_geometry() if links is None or p.link in links]
+        if not prims:
+            raise ValueError(f"HandSolid: no collision primitive on the links {links}")
+        dev, dt = model.device, model.dtype
+        self.model = model
+        self.link = torch.as_tensor([model.link_index(p.link) for p in prims], device=dev)
+        self.kind = torch.as_tensor([_KINDS.index(p.kind) for p in prims], device=dev)
+        size = np.zeros((len(prims), 3))
+        for i, p in enumerate(prims):
+            size[i, : len(p.size)] = p.size
+        self.size = torch.as_tensor(size, dtype=dt, device=dev)
+        tf = np.stack([p.transform for p in prims])
+        self.rot = torch.as_tensor(tf[:, :3, :3], dtype=dt, device=dev)  # primitive in its link frame
+        self.pos = torch.as_tensor(tf[:, :3, 3], dtype=dt, device=dev)
+
+    @property
+    def num_primitives(self) -> int:
+        return int(self.link.shape[0])
+
+    def frames(self, state) -> tuple[torch.Tensor, torch.Tensor]:
+        """([B,P,3,3], [B,P,3]) each primitive's frame in the object frame."""
+        lr, lp = state.link_rot[:, self.link], state.link_pos[:, self.link]
+        return lr @ self.rot, (lr @ self.pos[..., None])[..., 0] + lp
+
+    def depth(self, state, points: torch.Tensor) -> torch.Tensor:
+        """[B,N] depth (metres, >= 0) of ``points`` [B,N,3] (or [N,3] for every grasp) inside the
+        hands of ``state`` (a HandState of B grasps); 0 outside."""
+        rot, pos = self.frames(state)
+        B = rot.shape[0]
+        pts = points.to(rot.dtype)
+        if pts.ndim == 2:
+            pts = pts[None].expand(B, -1, -1)
+        if pts.ndim != 3 or pts.shape[0] != B or pts.shape[-1] != 3:
+            raise ValueError(f"HandSolid.depth: points must be [N,3] or [{B},N,3], got {tuple(points.shape)}")
+        N, P = pts.shape[1], self.num_primitives
+        best = torch.empty(B, N, dtype=rot.dtype, device=rot.device)
+        which = torch.empty(B, N, dtype=torch.long, device=rot.device)
+        step = max(1, _CHUNK_ENTRIES // max(1, P * N))
+        with torch.no_grad():
+            for s in range(0, B, step):
+                e = min(B, s + step)
+                # [b,P,N,3] the points in each primitive's frame
+                local = (pts[s:e, None] - pos[s:e, :, None]) @ rot[s:e]
+                sdf = _primitive_sdf(self.kind[None, :, None], self.size[None, :, None], local)
+                best[s:e], which[s:e] = sdf.min(1)
+        out = torch.zeros(B, N, dtype=rot.dtype, device=rot.device)
+        bi, ni = torch.nonzero(best < 0, as_tuple=True)
+        if bi.numel() == 0:
+            return out + 0.0 * pos.sum()  # keeps the graph: a zero gradient, not none
+        pi = which[bi, ni]
+        local = ((pts[bi, ni] - pos[bi, pi])[:, None] @ rot[bi, pi])[:, 0]
+        sdf = _primitive_sdf(self.kind[pi], self.size[pi], local)
+        return out.index_put((bi, ni), torch.relu(-sdf))
+
+
+def _primitive_sdf(kind: torch.Tensor, size: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """Signed distance (negative inside) of points ``p`` [...,3] in their primitive's frame;
+    ``kind`` (index in _KINDS) and ``size`` [...,3] broadcast against p's leading dims. The
+    formulas of touchgrasp.hand.geometry.primitive_sdf, every kind at once and chosen per entry."""
+    r, half = size[..., 0], 0.5 * size[..., 1]
+    sphere = p.norm(dim=-1) - r
+    z = torch.maximum(torch.minimum(p[..., 2], half), -half)
+    capsule = torch.cat((p[..., :2], (p[..., 2] - z)[..., None]), -1).norm(dim=-1) - r
+    # cylinder and box: the distance outside plus the (negative) largest inside, per axis
+    dc = torch.stack((p[..., :2].norm(dim=-1) - r, p[..., 2].abs() - half), -1)
+    cylinder = dc.max(-1).values.clamp_max(0) + dc.clamp_min(0).norm(dim=-1)
+    db = p.abs() - 0.5 * size
+    box = db.max(-1).values.clamp_max(0) + db.clamp_min(0).norm(dim=-1)
+    return torch.where(kind == 0, sphere, torch.where(kind == 1, capsule, torch.where(kind == 2, cylinder, box)))
+

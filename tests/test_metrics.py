@@ -14,6 +14,7 @@ from touchgrasp.dataset.annotation import Area, ObjectAnnotation
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.hand import HandModel
 from touchgrasp.quality import GraspReport, diversity, grasp_metrics, hand_contacts, object_sdf, valid_mask
+from touchgrasp.quality.metrics import object_surface_samples
 
 THUMB_INDEX = SemanticCode.from_parts(["thumb_distal", "index_distal"], ["press"])
 
@@ -166,8 +167,9 @@ def test_parts_order_is_the_code_order():
 def test_object_penetration_sees_a_thin_part_inside_a_finger(model, poses):
     """A 4 x 4 x 0.5 mm plate in the middle of the thumb's distal phalanx lies inside the phalanx with every
     hand sample outside it: penetration_mm (hand in object) reads 0, object_penetration_mm reads
-    the plate's depth under the skin, bounded by its distance to the nearest hand sample; moved
-    3 cm off the hand, neither reads anything."""
+    the plate's depth under the skin: the deepest of the metric's plate samples by trimesh's
+    signed distance to the posed phalanx's mesh (within the facets' error), deeper than the
+    plate's corners; moved 3 cm off the hand, neither reads anything."""
     q, R, T = (x[:1] for x in poses)
     st = model.forward(torch.tensor(q, dtype=torch.float32), torch.tensor(R, dtype=torch.float32),
                        torch.tensor(T, dtype=torch.float32))
@@ -181,8 +183,17 @@ def test_object_penetration_sees_a_thin_part_inside_a_finger(model, poses):
     inside = grasp_metrics(q, R, T, plates[0], None, model=model)
     off = grasp_metrics(q, R, T, plates[1], None, model=model)
     assert inside["penetration_mm"][0] == 0.0
-    nearest = np.linalg.norm(plates[0].vertices[:, None] - skin[None], axis=-1).min(1)  # corners to the skin
-    assert 4.0 < inside["object_penetration_mm"][0] <= 1000 * nearest.max() + 0.5
+    from touchgrasp.hand.geometry import primitive_trimesh
+
+    prim = next(p for p in model.collision_geometry() if p.link == "thdistal")
+    phalanx = primitive_trimesh(prim, sections=96)
+    phalanx.apply_transform(st.link_poses[0, model.link_index("thdistal")].double().numpy())
+    corners = trimesh.proximity.signed_distance(phalanx, plates[0].vertices)  # + inside
+    samples = object_surface_samples(plates[0].vertices, plates[0].faces).double().numpy()
+    deepest = trimesh.proximity.signed_distance(phalanx, samples).max()
+    assert corners.min() > 0.004
+    assert inside["object_penetration_mm"][0] == pytest.approx(1000 * deepest, abs=0.02)
+    assert inside["object_penetration_mm"][0] > 1000 * corners.max()
     assert off["object_penetration_mm"][0] == 0.0 and off["penetration_mm"][0] == 0.0
 
 

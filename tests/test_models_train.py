@@ -65,6 +65,48 @@ def test_each_loss_term_goes_down_in_one_step(setup):
         assert after < before, f"{term}: {float(before)} -> {float(after)}"
 
 
+def test_object_penetration_term_goes_down_in_one_step_and_sums_the_objects_samples(setup):
+    """loss.object_penetration: Σ over the object's own surface samples (seed 11) of their depth
+    inside the posed hand (HandSolid), weighted into the total; one normalised step lowers it."""
+    from touchgrasp.hand.solid import HandSolid
+    from touchgrasp.models.losses import GraspObjective, to_mesh_frame
+    from touchgrasp.quality.metrics import LOSS_SAMPLE_SEED, object_surface_samples
+
+    cfg, ds, meta, _, batch = setup
+    loss = {**cfg["loss"], "object_penetration": 2.0, "object_penetration_samples": 256}
+    obj = GraspObjective(ds, loss, "cpu")
+    torch.manual_seed(1)
+    model = build_model(cfg, meta)
+    with torch.no_grad():
+        model.head[-1].bias.view(model.K, -1)[:, -3:] *= 0.2
+    out = obj.predict(model, batch)
+    res = obj(out, batch)
+    before = res["object_penetration"].mean()
+    assert before > 0, "no object sample inside a hand on the fixed batch: the step cannot be tested"
+    plain = GraspObjective(ds, cfg["loss"], "cpu")(out, batch)
+    assert "object_penetration" not in plain
+    # the score head's term follows the total's best hypothesis, which the new term may move
+    bare = lambda r: r["total"] - float(cfg["loss"]["score"]) * r.get("score", torch.zeros_like(r["total"]))  # noqa: E731
+    torch.testing.assert_close(bare(res) - bare(plain), 2.0 * res["object_penetration"])
+    # the term of item 0, hypothesis 1, from its samples and the hand posed in the mesh frame
+    R, T = to_mesh_frame(out["R"], out["T"], batch["rotation_z"], batch["centre"])
+    st = obj.hand.model.forward(out["q"][0, 1:2], R[0, 1:2], T[0, 1:2])
+    bank = ds.banks[int(batch["object_index"][0])]
+    pts = object_surface_samples(bank.annotation.vertices, bank.annotation.faces, 256, seed=LOSS_SAMPLE_SEED)
+    torch.testing.assert_close(res["object_penetration"][0, 1], HandSolid(obj.hand.model).depth(st, pts).sum(), rtol=1e-4, atol=1e-7)
+    opt = torch.optim.SGD(model.parameters(), lr=1e-3)
+    opt.zero_grad()
+    before.backward()
+    gnorm = torch.sqrt(sum((p.grad**2).sum() for p in model.parameters() if p.grad is not None))
+    for p in model.parameters():
+        if p.grad is not None:
+            p.grad /= gnorm
+    opt.step()
+    with torch.no_grad():
+        after = obj(obj.predict(model, batch), batch)["object_penetration"].mean()
+    assert after < before
+
+
 def test_joint_angles_stay_within_limits_so_angle_loss_is_zero(setup):
     cfg, ds, meta, obj, batch = setup
     model = build_model(cfg, meta)

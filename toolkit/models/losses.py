@@ -5,7 +5,10 @@ GraspObjective maps the network's grasps (in the rotated, centred frame of the i
 object's mesh frame, runs the batched hand forward kinematics, and evaluates the seed's losses
 with touchgrasp.kernels on the exact meshes: attraction (each coded part's keypoint to its area),
 repulsion (parts away from areas whose code excludes them), joint-angle limits, self-collision
-and penetration of the hand surface samples. Stage 1 adds a set-to-prediction regression term:
+and penetration of the hand surface samples; optionally (``loss.object_penetration`` > 0) the
+other side of penetration, object surface samples inside the hand's collision primitives
+(touchgrasp.hand.solid), which the hand's samples miss where a part thinner than a finger lies
+inside it. Stage 1 adds a set-to-prediction regression term:
 the distance to the nearest grasp of the item's bank (so the target is one grasp, not the
 average of many): the task's functional grasps where a functional bank has them, else the
 object's stable grasps. ``loss.regression_stage2`` > 0 keeps that term in stage 2 at its own
@@ -60,6 +63,7 @@ class HandAdapter:
             "sphere_radii": self.model.sphere_radii,
             "sphere_pairs": self.model.self_collision_pairs,
             "contact_points": st.contact_points,
+            "state": st,
         }
 
 
@@ -104,6 +108,17 @@ class GraspObjective:
             lambda_attraction=1.0, lambda_repulsion=1.0, lambda_angle=1.0, lambda_self=1.0,
             lambda_penetration=1.0,
         )
+        if float(self.cfg.get("object_penetration", 0.0)) > 0:
+            from touchgrasp.hand.solid import HandSolid
+            from touchgrasp.quality.metrics import LOSS_SAMPLE_SEED, object_surface_samples
+
+            # per object: surface samples of a seed of their own (the metric's are seed 0), so
+            # training does not hide depth between the points the evaluation measures
+            n = int(self.cfg.get("object_penetration_samples", 512))
+            self.solid = HandSolid(self.hand.model)
+            self.object_points = torch.stack([
+                object_surface_samples(b.annotation.vertices, b.annotation.faces, n, seed=LOSS_SAMPLE_SEED)
+                for b in dataset.banks]).to(self.device)  # fmt: skip
         self.bank = (GraspBank(dataset, self.device, stable_grasps, functional_grasps)
                      if (stable_grasps or functional_grasps) else None)
         self.stage = 2
@@ -129,6 +144,12 @@ class GraspObjective:
         )
         res = {k: terms[k].reshape(B, K) for k in _WEIGHT_KEYS}
         total = sum(float(self.cfg[k]) * res[k] for k in _WEIGHT_KEYS)
+        w_obj = float(self.cfg.get("object_penetration", 0.0))
+        if w_obj > 0:
+            # Σ over the object's samples of their depth inside the hand (metres), as penetration
+            pts = self.object_points[batch["object_index"]].repeat_interleave(K, dim=0)
+            res["object_penetration"] = self.solid.depth(h["state"], pts).sum(-1).reshape(B, K)
+            total = total + w_obj * res["object_penetration"]
         w_contact, w_fc = float(self.cfg.get("contact", 0.0)), float(self.cfg.get("force_closure", 0.0))
         if w_contact > 0 or w_fc > 0:
             contact, fc = self.contact(h["contact_points"], batch["item_index"], batch["object_index"], K,

@@ -8,10 +8,11 @@ Per grasp (``METRICS``, the keys of ``GraspSet.metrics`` and of a ``GraspReport`
   5 mm (``touchgrasp.quality.contacts``, the nearest candidate of each part); −1 without force
   closure.
 - ``penetration_mm``: deepest hand surface sample inside the object.
-- ``object_penetration_mm``: the other side, deepest object surface sample inside the hand
-  (``contacts.depth_inside_hand``, OBJECT_SAMPLES samples of the mesh): a part thinner than a
-  finger can lie inside it with every hand sample outside the object, where ``penetration_mm``
-  reads ~0 and the simulation the finger's half-thickness (docs/evaluation.md).
+- ``object_penetration_mm``: the other side, deepest of OBJECT_SAMPLES object surface samples
+  inside the hand's collision primitives (``touchgrasp.hand.solid.HandSolid``, the solid the
+  simulator collides): a part thinner than a finger can lie inside it with every hand sample
+  outside the object, where ``penetration_mm`` reads ~0 and the simulation the finger's
+  half-thickness (docs/evaluation.md).
 - ``self_penetration_mm``: deepest overlap of the hand's self-collision sphere pairs.
 - ``joint_violation_rad``: sum over joints of the distance outside the joint limits.
 - ``code_satisfaction``: fraction of the code bits (area, part) whose part lies within 5 mm of
@@ -30,7 +31,7 @@ import numpy as np
 import torch
 
 from touchgrasp.codes import NUM_TOUCH_BITS, touch_bits_matrix
-from touchgrasp.quality.contacts import CONTACT_THRESHOLD, depth_inside_hand, hand_contacts, object_sdf
+from touchgrasp.quality.contacts import CONTACT_THRESHOLD, hand_contacts, object_sdf
 from touchgrasp.quality.epsilon import epsilon, object_center_and_radius
 
 METRICS: tuple[str, ...] = (
@@ -46,6 +47,9 @@ METRICS: tuple[str, ...] = (
 )
 DIVERSITY_COMPONENTS = (1, 2, 3)
 OBJECT_SAMPLES = 2048  # object surface samples of object_penetration_mm (seed 0: the same every call)
+# Seed of the object samples the losses and the optimiser push out of the hand: not the metric's,
+# so that optimising does not hide depth between the very points the metric measures.
+LOSS_SAMPLE_SEED = 11
 DEFAULT_MU = 0.5
 DEFAULT_EDGES = 8
 
@@ -130,6 +134,7 @@ def grasp_metrics(
     pass the cheaper checks.
     """
     from touchgrasp.hand import HandModel
+    from touchgrasp.hand.solid import HandSolid
 
     q = torch.as_tensor(np.asarray(q, np.float32))
     R = torch.as_tensor(np.asarray(R, np.float32))
@@ -140,7 +145,8 @@ def grasp_metrics(
     sdf = sdf or object_sdf(annotation.vertices, annotation.faces, device=model.device)
     geom = _TaskGeometry(annotation, task, model.device) if annotation.tasks else None
     center, radius = object_center_and_radius(annotation.vertices, annotation.faces)
-    obj_pts = object_surface_samples(annotation.vertices, annotation.faces).to(model.device)
+    obj_pts = object_surface_samples(annotation.vertices, annotation.faces).to(model.device, model.dtype)
+    solid = HandSolid(model)
     out = {k: np.full(n, np.nan) for k in METRICS}
     lo, hi = (x.cpu().numpy() for x in model.limits(q.shape[1]))
     for s in range(0, n, chunk):
@@ -149,8 +155,8 @@ def grasp_metrics(
             st = model.forward(q[sl].to(model.device), R[sl].to(model.device), T[sl].to(model.device))
             depth = sdf.penetration_depth(st.surface_points.float())
             out["penetration_mm"][sl] = depth.max(dim=1).values.cpu().numpy() * 1000.0
-            inside = depth_inside_hand(st.surface_points.float()[None], st.surface_normals.float()[None], obj_pts[None])
-            out["object_penetration_mm"][sl] = inside[0].cpu().numpy() * 1000.0
+            inside = solid.depth(st, obj_pts).max(dim=1).values
+            out["object_penetration_mm"][sl] = inside.cpu().numpy() * 1000.0
             c = st.sphere_centers
             pairs = model.self_collision_pairs
             i, j = pairs[:, 0], pairs[:, 1]
@@ -183,12 +189,13 @@ def grasp_metrics(
     return out
 
 
-def object_surface_samples(vertices, faces, n: int = OBJECT_SAMPLES) -> torch.Tensor:
-    """[n,3] area-uniform samples of the mesh surface, the same for the same mesh (seed 0)."""
+def object_surface_samples(vertices, faces, n: int = OBJECT_SAMPLES, seed: int = 0) -> torch.Tensor:
+    """[n,3] area-uniform samples of the mesh surface, the same for the same mesh and seed (the
+    metrics' are seed 0)."""
     import trimesh
 
     mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=False)
-    pts, _ = trimesh.sample.sample_surface(mesh, int(n), seed=0)
+    pts, _ = trimesh.sample.sample_surface(mesh, int(n), seed=int(seed))
     return torch.as_tensor(np.asarray(pts), dtype=torch.float32)
 
 

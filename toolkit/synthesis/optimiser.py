@@ -116,6 +116,11 @@ class SynthesisConfig:
     repair_lr_q: float = 0.005
     repair_lr_rot: float = 0.002
     repair_lr_T: float = 0.0002
+    # Object surface samples inside the hand's collision primitives (touchgrasp.hand.solid), on
+    # the penetration's schedule and in the repair phase: the hand's samples miss a part thinner
+    # than a finger that lies inside it (scissors, staplers). 0 = off.
+    w_object_penetration: float = 0.0
+    object_penetration_samples: int = 1024
     w_self: float = 10.0
     w_limits: float = 10.0
     w_fc: float = 1.0  # stable mode
@@ -201,6 +206,14 @@ class _Problem:
         # the settling
         self.part_candidates, self.part_has_candidates = model.part_candidate_table()
         self._dense = None
+        self.solid = self.object_points = None
+        if config.w_object_penetration > 0:
+            from touchgrasp.hand.solid import HandSolid
+            from touchgrasp.quality.metrics import LOSS_SAMPLE_SEED, object_surface_samples
+
+            self.solid = HandSolid(model)
+            self.object_points = object_surface_samples(v, f, config.object_penetration_samples,
+                                                        seed=LOSS_SAMPLE_SEED).to(dev, model.dtype)
 
     def dense_model(self):
         """The hand sampled densely for the repair phase: same kinematics and contact
@@ -385,6 +398,9 @@ def _losses(problem: _Problem, q_red, r6, T, contact_idx=None, progress: float =
         sphere_pairs=model.self_collision_pairs, config=lc,
     )  # fmt: skip
     total = terms["total"]
+    if problem.solid is not None:
+        terms["object_penetration"] = problem.solid.depth(st, problem.object_points).sum(-1)
+        total = total + cfg.w_object_penetration * _ramp(cfg, progress) * terms["object_penetration"]
     if problem.areas is not None and cfg.w_settle > 0 and progress >= cfg.settle_start:
         terms["settle"] = _settle_term(problem, st)
         total = total + cfg.w_settle * terms["settle"]
@@ -445,6 +461,8 @@ def _repair(problem: _Problem, q_red, r6, T, lo_red, hi_red) -> None:
         # phase's cost on objects that are already clear
         st = dense.forward(model.expand_coupled(q_red), r6, T)
         depth = problem.sdf.penetration_depth(st.surface_points, max_dist=cfg.penetration_max_dist)
+        if problem.solid is not None:
+            depth = torch.cat((depth, problem.solid.depth(st, problem.object_points)), dim=1)
         todo = torch.nonzero((depth > cfg.repair_target).any(-1)).flatten()
         if todo.numel() == 0:
             return
@@ -460,6 +478,9 @@ def _repair(problem: _Problem, q_red, r6, T, lo_red, hi_red) -> None:
         opt.zero_grad(set_to_none=True)
         st = dense.forward(model.expand_coupled(qs), rs, ts)
         depth = problem.sdf.penetration_depth(st.surface_points, max_dist=cfg.penetration_max_dist)
+        if problem.solid is not None:
+            # the object's samples inside the hand count as the hand's inside the object
+            depth = torch.cat((depth, problem.solid.depth(st, problem.object_points)), dim=1)
         pen = torch.relu(depth - cfg.repair_target).square().sum(-1)
         # the same link poses carry the optimised model's contact candidates (the ones settled
         # on; the dense model's seed placed its own): one FK serves both

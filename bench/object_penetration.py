@@ -27,6 +27,7 @@ def main() -> None:
                     help="bundled object names (annotations/objects), comma-separated")
     ap.add_argument("--weights", default="0,30", help="values of w_object_penetration, comma-separated; the "
                     "first is the baseline of the time ratio")
+    ap.add_argument("--margin", type=float, default=0.0, help="object_penetration_margin (metres) of the runs with a weight")
     ap.add_argument("--num", type=int, default=16, help="grasps per object and weight")
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
@@ -45,7 +46,7 @@ def main() -> None:
     weights = [float(w) for w in a.weights.split(",")]
     model = HandModel.shadow(num_surface_points=SynthesisConfig().num_surface_points)
     print(f"{platform.machine()} CPU, {torch.get_num_threads()} threads; {a.num} grasps per object and weight, "
-          f"{a.steps} steps, seed {a.seed}")
+          f"{a.steps} steps, seed {a.seed}, margin {1000 * a.margin:g} mm")
     print("| object | w | synth s | x w0 | valid | hand in object mm | object in hand mm | code sat | QM>0 "
           "| placed > 5 mm | SAPIEN success |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
@@ -59,7 +60,7 @@ def main() -> None:
             synthesize(ann, task, num=2, seed=a.seed, config=replace(SynthesisConfig(steps=2), w_object_penetration=w),
                        model=model, with_metrics=False)
         for w in weights:
-            cfg = replace(SynthesisConfig(steps=a.steps), w_object_penetration=w)
+            cfg = replace(SynthesisConfig(steps=a.steps), w_object_penetration=w, object_penetration_margin=a.margin)
             t0 = time.perf_counter()
             gs = synthesize(ann, task, num=a.num, seed=a.seed, config=cfg, model=model)
             dt = time.perf_counter() - t0

@@ -40,6 +40,10 @@ class HandSolid:
         tf = np.stack([p.transform for p in prims])
         self.rot = torch.as_tensor(tf[:, :3, :3], dtype=dt, device=dev)  # primitive in its link frame
         self.pos = torch.as_tensor(tf[:, :3, 3], dtype=dt, device=dev)
+        # the search evaluates each kind's own formula on its own primitives (one formula for
+        # all, chosen per entry, costs every formula on every entry: ~10x on the CPU)
+        self._groups = [(k, torch.as_tensor(np.flatnonzero(self.kind.cpu().numpy() == k), device=dev))
+                        for k in range(len(_KINDS)) if (self.kind == k).any()]
 
     @property
     def num_primitives(self) -> int:
@@ -67,9 +71,11 @@ class HandSolid:
         with torch.no_grad():
             for s in range(0, B, step):
                 e = min(B, s + step)
-                # [b,P,N,3] the points in each primitive's frame
-                local = (pts[s:e, None] - pos[s:e, :, None]) @ rot[s:e]
-                sdf = _primitive_sdf(self.kind[None, :, None], self.size[None, :, None], local)
+                sdf = torch.empty(e - s, P, N, dtype=rot.dtype, device=rot.device)
+                for k, idx in self._groups:
+                    # [b,Pk,N,3] the points in each primitive's frame
+                    local = (pts[s:e, None] - pos[s:e, idx, None]) @ rot[s:e, idx]
+                    sdf[:, idx] = _kind_sdf(k, self.size[idx][None, :, None], local)
                 best[s:e], which[s:e] = sdf.min(1)
         out = torch.zeros(B, N, dtype=rot.dtype, device=rot.device)
         bi, ni = torch.nonzero(best < 0, as_tuple=True)
@@ -79,6 +85,25 @@ class HandSolid:
         local = ((pts[bi, ni] - pos[bi, pi])[:, None] @ rot[bi, pi])[:, 0]
         sdf = _primitive_sdf(self.kind[pi], self.size[pi], local)
         return out.index_put((bi, ni), torch.relu(-sdf))
+
+
+def _kind_sdf(kind: int, size: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """Signed distance of points ``p`` [...,3] to primitives of one kind (index in _KINDS),
+    ``size`` [...,3] broadcasting against p's leading dims: the formulas of
+    touchgrasp.hand.geometry.primitive_sdf, component by component (no stacked temporaries)."""
+    x, y, z = p.unbind(-1)
+    r, half = size[..., 0], 0.5 * size[..., 1]
+    if _KINDS[kind] == "sphere":
+        return (x * x + y * y + z * z).sqrt() - r
+    if _KINDS[kind] == "capsule":
+        dz = z - torch.maximum(torch.minimum(z, half), -half)
+        return (x * x + y * y + dz * dz).sqrt() - r
+    if _KINDS[kind] == "cylinder":
+        a, b = (x * x + y * y).sqrt() - r, z.abs() - half
+        return torch.maximum(a, b).clamp_max(0) + (a.clamp_min(0).square() + b.clamp_min(0).square()).sqrt()
+    a, b, c = x.abs() - 0.5 * size[..., 0], y.abs() - 0.5 * size[..., 1], z.abs() - 0.5 * size[..., 2]
+    inner = torch.maximum(torch.maximum(a, b), c).clamp_max(0)
+    return inner + (a.clamp_min(0).square() + b.clamp_min(0).square() + c.clamp_min(0).square()).sqrt()
 
 
 def _primitive_sdf(kind: torch.Tensor, size: torch.Tensor, p: torch.Tensor) -> torch.Tensor:

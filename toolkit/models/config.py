@@ -78,6 +78,7 @@ DEFAULTS: dict = {
         # penetration's other side (a thin part inside a finger); 0 = off (docs/models.md)
         "object_penetration": 0.0,
         "object_penetration_samples": 512,  # those samples per object
+        "object_penetration_margin": 0.0,  # metres of that depth that are free (contact, not swallowing)
         "score": 0.1,  # score head: cross-entropy of its pick against the lowest-loss hypothesis
         # the loss that names that hypothesis: "total" (every weighted term, with the regression)
         # or one of the seed's terms, e.g. "attraction" (docs/models.md, "Picking a hypothesis")
@@ -204,7 +205,10 @@ def validate(cfg: dict, where: str) -> None:
     if cfg["loss"]["score_target"] not in LOSS_TERMS:
         raise ConfigError(f"{where}: loss.score_target must be one of {', '.join(LOSS_TERMS)}, "
                           f"found {cfg['loss']['score_target']!r}")
-    if float(cfg["loss"]["object_penetration"]) < 0 or int(cfg["loss"]["object_penetration_samples"]) < 1:
-        raise ConfigError(f"{where}: loss.object_penetration must be >= 0 and loss.object_penetration_samples >= 1")
+    lo = cfg["loss"]
+    if float(lo["object_penetration"]) < 0 or int(lo["object_penetration_samples"]) < 1 \
+            or float(lo["object_penetration_margin"]) < 0:
+        raise ConfigError(f"{where}: loss.object_penetration and loss.object_penetration_margin must be >= 0 "
+                          "and loss.object_penetration_samples >= 1")
     if float(cfg["loss"]["penetration_approximate_beyond"]) < 0:
         raise ConfigError(f"{where}: loss.penetration_approximate_beyond must be >= 0 (metres; 0 = exact)")

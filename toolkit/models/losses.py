@@ -146,9 +146,10 @@ class GraspObjective:
         total = sum(float(self.cfg[k]) * res[k] for k in _WEIGHT_KEYS)
         w_obj = float(self.cfg.get("object_penetration", 0.0))
         if w_obj > 0:
-            # Σ over the object's samples of their depth inside the hand (metres), as penetration
+            # Σ over the object's samples of their depth inside the hand past the margin (metres)
             pts = self.object_points[batch["object_index"]].repeat_interleave(K, dim=0)
-            res["object_penetration"] = self.solid.depth(h["state"], pts).sum(-1).reshape(B, K)
+            depth = self.solid.depth(h["state"], pts) - float(self.cfg.get("object_penetration_margin", 0.0))
+            res["object_penetration"] = torch.relu(depth).sum(-1).reshape(B, K)
             total = total + w_obj * res["object_penetration"]
         w_contact, w_fc = float(self.cfg.get("contact", 0.0)), float(self.cfg.get("force_closure", 0.0))
         if w_contact > 0 or w_fc > 0:

@@ -118,9 +118,11 @@ class SynthesisConfig:
     repair_lr_T: float = 0.0002
     # Object surface samples inside the hand's collision primitives (touchgrasp.hand.solid), on
     # the penetration's schedule and in the repair phase: the hand's samples miss a part thinner
-    # than a finger that lies inside it (scissors, staplers). 0 = off.
+    # than a finger that lies inside it (scissors, staplers). 0 = off. Depth up to
+    # ``object_penetration_margin`` is free: the simulator's squeeze holds through such contact.
     w_object_penetration: float = 0.0
     object_penetration_samples: int = 1024
+    object_penetration_margin: float = 0.0
     w_self: float = 10.0
     w_limits: float = 10.0
     w_fc: float = 1.0  # stable mode
@@ -399,7 +401,8 @@ def _losses(problem: _Problem, q_red, r6, T, contact_idx=None, progress: float =
     )  # fmt: skip
     total = terms["total"]
     if problem.solid is not None:
-        terms["object_penetration"] = problem.solid.depth(st, problem.object_points).sum(-1)
+        depth = problem.solid.depth(st, problem.object_points)
+        terms["object_penetration"] = torch.relu(depth - cfg.object_penetration_margin).sum(-1)
         total = total + cfg.w_object_penetration * _ramp(cfg, progress) * terms["object_penetration"]
     if problem.areas is not None and cfg.w_settle > 0 and progress >= cfg.settle_start:
         terms["settle"] = _settle_term(problem, st)
@@ -462,7 +465,9 @@ def _repair(problem: _Problem, q_red, r6, T, lo_red, hi_red) -> None:
         st = dense.forward(model.expand_coupled(q_red), r6, T)
         depth = problem.sdf.penetration_depth(st.surface_points, max_dist=cfg.penetration_max_dist)
         if problem.solid is not None:
-            depth = torch.cat((depth, problem.solid.depth(st, problem.object_points)), dim=1)
+            inside = problem.solid.depth(st, problem.object_points)
+            # the object's samples may lie the margin deep before they count against the target
+            depth = torch.cat((depth, inside - max(0.0, cfg.object_penetration_margin - cfg.repair_target)), dim=1)
         todo = torch.nonzero((depth > cfg.repair_target).any(-1)).flatten()
         if todo.numel() == 0:
             return
@@ -479,8 +484,9 @@ def _repair(problem: _Problem, q_red, r6, T, lo_red, hi_red) -> None:
         st = dense.forward(model.expand_coupled(qs), rs, ts)
         depth = problem.sdf.penetration_depth(st.surface_points, max_dist=cfg.penetration_max_dist)
         if problem.solid is not None:
-            # the object's samples inside the hand count as the hand's inside the object
-            depth = torch.cat((depth, problem.solid.depth(st, problem.object_points)), dim=1)
+            # the object's samples inside the hand count as the hand's inside the object (past the margin)
+            inside = problem.solid.depth(st, problem.object_points)
+            depth = torch.cat((depth, inside - max(0.0, cfg.object_penetration_margin - cfg.repair_target)), dim=1)
         pen = torch.relu(depth - cfg.repair_target).square().sum(-1)
         # the same link poses carry the optimised model's contact candidates (the ones settled
         # on; the dense model's seed placed its own): one FK serves both

@@ -119,3 +119,21 @@ def test_init_grasps_are_refined_not_replaced(stapler):
     assert back > shaken
     with pytest.raises(SynthesisError, match="init must be"):
         synthesize(stapler, "staple", init=(good.q[:, :20], good.R, good.T))
+
+
+def test_object_penetration_term_pushes_a_thin_part_out_of_the_fingers():
+    """Scissors' blades are thinner than a finger: without the object-in-hand term the fingers
+    swallow them (the hand's samples stay outside the object); with it the same starts end with
+    the blades' samples far shallower inside the hand's primitives (object_penetration_mm)."""
+    from dataclasses import replace
+
+    from touchgrasp.synthesis import SynthesisConfig
+
+    scissors = objects.generate("scissors", seed=0)
+    task = next(iter(scissors.tasks))
+    base = SynthesisConfig(steps=40)
+    off = synthesize(scissors, task, num=4, seed=0, config=base)
+    on = synthesize(scissors, task, num=4, seed=0, config=replace(base, w_object_penetration=10.0))
+    deep_off, deep_on = off.metrics["object_penetration_mm"], on.metrics["object_penetration_mm"]
+    assert np.mean(deep_off) > 4.0, "the starts do not swallow the blades: the term cannot be tested"
+    assert np.mean(deep_on) < 0.3 * np.mean(deep_off)

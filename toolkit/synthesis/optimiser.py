@@ -463,11 +463,7 @@ def _repair(problem: _Problem, q_red, r6, T, lo_red, hi_red) -> None:
         # so the others would only be nudged by self-collision; skipping them is most of the
         # phase's cost on objects that are already clear
         st = dense.forward(model.expand_coupled(q_red), r6, T)
-        depth = problem.sdf.penetration_depth(st.surface_points, max_dist=cfg.penetration_max_dist)
-        if problem.solid is not None:
-            inside = problem.solid.depth(st, problem.object_points)
-            # the object's samples may lie the margin deep before they count against the target
-            depth = torch.cat((depth, inside - max(0.0, cfg.object_penetration_margin - cfg.repair_target)), dim=1)
+        depth = _repair_depth(problem, st)
         todo = torch.nonzero((depth > cfg.repair_target).any(-1)).flatten()
         if todo.numel() == 0:
             return
@@ -482,11 +478,7 @@ def _repair(problem: _Problem, q_red, r6, T, lo_red, hi_red) -> None:
     for _ in range(cfg.repair_steps):
         opt.zero_grad(set_to_none=True)
         st = dense.forward(model.expand_coupled(qs), rs, ts)
-        depth = problem.sdf.penetration_depth(st.surface_points, max_dist=cfg.penetration_max_dist)
-        if problem.solid is not None:
-            # the object's samples inside the hand count as the hand's inside the object (past the margin)
-            inside = problem.solid.depth(st, problem.object_points)
-            depth = torch.cat((depth, inside - max(0.0, cfg.object_penetration_margin - cfg.repair_target)), dim=1)
+        depth = _repair_depth(problem, st)
         pen = torch.relu(depth - cfg.repair_target).square().sum(-1)
         # the same link poses carry the optimised model's contact candidates (the ones settled
         # on; the dense model's seed placed its own): one FK serves both
@@ -501,6 +493,18 @@ def _repair(problem: _Problem, q_red, r6, T, lo_red, hi_red) -> None:
             qs.copy_(torch.maximum(torch.minimum(qs, hi_red), lo_red))
     with torch.no_grad():
         q_red[todo], r6[todo], T[todo] = qs, rs, ts
+
+
+def _repair_depth(problem: _Problem, st) -> torch.Tensor:
+    """[B,S(+M)] what the repair phase pushes below ``repair_target``: the depth of the dense
+    hand's samples inside the object, then (with the object-in-hand term) the object samples'
+    depth inside the hand, less what their margin allows beyond that target."""
+    cfg = problem.cfg
+    depth = problem.sdf.penetration_depth(st.surface_points, max_dist=cfg.penetration_max_dist)
+    if problem.solid is None:
+        return depth
+    inside = problem.solid.depth(st, problem.object_points)
+    return torch.cat((depth, inside - max(0.0, cfg.object_penetration_margin - cfg.repair_target)), dim=1)
 
 
 def _restart_score(problem: _Problem, q_red, r6, T, total) -> torch.Tensor:

@@ -41,6 +41,18 @@ def setup(objects):
     return cfg, ds, meta, obj, batch
 
 
+def _normalised_step(model, loss):
+    """One SGD step down ``loss`` of unit length in parameter space: each term has its own scale."""
+    opt = torch.optim.SGD(model.parameters(), lr=1e-3)
+    opt.zero_grad()
+    loss.backward()
+    gnorm = torch.sqrt(sum((p.grad**2).sum() for p in model.parameters() if p.grad is not None))
+    for p in model.parameters():
+        if p.grad is not None:
+            p.grad /= gnorm
+    opt.step()
+
+
 def test_each_loss_term_goes_down_in_one_step(setup):
     cfg, ds, meta, obj, batch = setup
     for term in TERMS:
@@ -51,15 +63,7 @@ def test_each_loss_term_goes_down_in_one_step(setup):
             model.head[-1].bias.view(model.K, -1)[:, -3:] *= 0.2
         before = obj(obj.predict(model, batch), batch)[term].mean()
         assert before > 0, f"{term} is zero on the fixed batch: the step cannot be tested"
-        opt = torch.optim.SGD(model.parameters(), lr=1e-3)
-        opt.zero_grad()
-        before.backward()
-        # normalised step size: each term has its own scale
-        gnorm = torch.sqrt(sum((p.grad**2).sum() for p in model.parameters() if p.grad is not None))
-        for p in model.parameters():
-            if p.grad is not None:
-                p.grad /= gnorm
-        opt.step()
+        _normalised_step(model, before)
         with torch.no_grad():
             after = obj(obj.predict(model, batch), batch)[term].mean()
         assert after < before, f"{term}: {float(before)} -> {float(after)}"
@@ -94,14 +98,7 @@ def test_object_penetration_term_goes_down_in_one_step_and_sums_the_objects_samp
     bank = ds.banks[int(batch["object_index"][0])]
     pts = object_surface_samples(bank.annotation.vertices, bank.annotation.faces, 256, seed=LOSS_SAMPLE_SEED)
     torch.testing.assert_close(res["object_penetration"][0, 1], HandSolid(obj.hand.model).depth(st, pts).sum(), rtol=1e-4, atol=1e-7)
-    opt = torch.optim.SGD(model.parameters(), lr=1e-3)
-    opt.zero_grad()
-    before.backward()
-    gnorm = torch.sqrt(sum((p.grad**2).sum() for p in model.parameters() if p.grad is not None))
-    for p in model.parameters():
-        if p.grad is not None:
-            p.grad /= gnorm
-    opt.step()
+    _normalised_step(model, before)
     with torch.no_grad():
         after = obj(obj.predict(model, batch), batch)["object_penetration"].mean()
     assert after < before

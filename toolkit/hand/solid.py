@@ -83,7 +83,12 @@ class HandSolid:
             return out + 0.0 * pos.sum()  # keeps the graph: a zero gradient, not none
         pi = which[bi, ni]
         local = ((pts[bi, ni] - pos[bi, pi])[:, None] @ rot[bi, pi])[:, 0]
-        sdf = _primitive_sdf(self.kind[pi], self.size[pi], local)
+        sdf = local.new_zeros(local.shape[0])
+        kind = self.kind[pi]
+        for k, _ in self._groups:
+            sel = kind == k
+            if sel.any():
+                sdf[sel] = _kind_sdf(k, self.size[pi[sel]], local[sel])
         return out.index_put((bi, ni), torch.relu(-sdf))
 
 
@@ -104,20 +109,4 @@ def _kind_sdf(kind: int, size: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
     a, b, c = x.abs() - 0.5 * size[..., 0], y.abs() - 0.5 * size[..., 1], z.abs() - 0.5 * size[..., 2]
     inner = torch.maximum(torch.maximum(a, b), c).clamp_max(0)
     return inner + (a.clamp_min(0).square() + b.clamp_min(0).square() + c.clamp_min(0).square()).sqrt()
-
-
-def _primitive_sdf(kind: torch.Tensor, size: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
-    """Signed distance (negative inside) of points ``p`` [...,3] in their primitive's frame;
-    ``kind`` (index in _KINDS) and ``size`` [...,3] broadcast against p's leading dims. The
-    formulas of touchgrasp.hand.geometry.primitive_sdf, every kind at once and chosen per entry."""
-    r, half = size[..., 0], 0.5 * size[..., 1]
-    sphere = p.norm(dim=-1) - r
-    z = torch.maximum(torch.minimum(p[..., 2], half), -half)
-    capsule = torch.cat((p[..., :2], (p[..., 2] - z)[..., None]), -1).norm(dim=-1) - r
-    # cylinder and box: the distance outside plus the (negative) largest inside, per axis
-    dc = torch.stack((p[..., :2].norm(dim=-1) - r, p[..., 2].abs() - half), -1)
-    cylinder = dc.max(-1).values.clamp_max(0) + dc.clamp_min(0).norm(dim=-1)
-    db = p.abs() - 0.5 * size
-    box = db.max(-1).values.clamp_max(0) + db.clamp_min(0).norm(dim=-1)
-    return torch.where(kind == 0, sphere, torch.where(kind == 1, capsule, torch.where(kind == 2, cylinder, box)))
 

@@ -29,15 +29,18 @@ def hypotheses(weights: str, data: str) -> dict[str, dict[str, np.ndarray]]:
     cloud pick values (``score`` the negated log-softmax, ``attraction``, ``qm`` as −ε,
     ``penetration`` in mm)."""
     from touchgrasp.models.evaluate import _draws, _eval_dataset, predict_hypotheses
+    from touchgrasp.hand.solid import HandSolid
     from touchgrasp.models.pick import HypothesisPicker, cloud_penetration
-    from touchgrasp.quality.contacts import depth_inside_hand
     from touchgrasp.models.train import model_from_checkpoint
+    from touchgrasp.quality.contacts import depth_inside_hand
+    from touchgrasp.quality.metrics import object_surface_samples
 
     model, ck = model_from_checkpoint(weights)
     ds, _ = _eval_dataset(ck, "test", "full", 0, None, 0, None, data)
     picker = HypothesisPicker("score")  # the evaluation's default order (index order without a head)
     hand = HypothesisPicker("attraction").hand
     also = [HypothesisPicker("attraction", hand=hand), HypothesisPicker("qm", hand=hand)]  # one hand model
+    solid = HandSolid(hand)
     items = {}
     for _, group in _draws(ds, 16, 1, 1):
         b = group[0]
@@ -51,12 +54,19 @@ def hypotheses(weights: str, data: str) -> dict[str, dict[str, np.ndarray]]:
             surf = st.surface_points.reshape(B, K, -1, 3)
             pen = cloud_penetration(surf, points, normals)
             swallowed = depth_inside_hand(surf, st.surface_normals.reshape(B, K, -1, 3), points)
+            # the cloud inside the hand's primitives (exact), and the mesh's own samples (the metric)
+            in_solid = solid.depth(st, points.repeat_interleave(K, dim=0)).max(-1).values.reshape(B, K)
         for i in range(B):
             bi, task = ds.items[int(b["item_index"][i])]
+            ann = ds.banks[bi].annotation
+            with torch.no_grad():
+                mesh_in = solid.depth(hand.forward(q[i], R[i], T[i]),
+                                      object_surface_samples(ann.vertices, ann.faces)).max(-1).values
             items[f"{ds.banks[bi].annotation.name}__{task}"] = {
                 "q": q[i].numpy(), "score": values["score"][i].numpy(), "attraction": values["attraction"][i].numpy(),
                 "qm": values["qm"][i].numpy(), "penetration": pen[i].numpy() * 1000.0,
-                "inside_hand": swallowed[i].numpy() * 1000.0}
+                "inside_hand": swallowed[i].numpy() * 1000.0, "inside_solid": in_solid[i].numpy() * 1000.0,
+                "mesh_inside_solid": mesh_in.numpy() * 1000.0}
     return items
 
 
@@ -101,6 +111,11 @@ def rules(h: dict, s: dict) -> dict[str, list[np.ndarray]]:
     for t in (3.0, 5.0):
         out[f"cloud points <= {t:g} mm inside the hand first"] = [h["inside_hand"] > t]
         out[f"the deeper side <= {t:g} mm first"] = [deep > t]
+    for t in (3.0, 4.0, 5.0):
+        out[f"cloud points <= {t:g} mm inside the hand's solid first"] = [h["inside_solid"] > t]
+        out[f"closing with the cloud <= {t:g} mm inside the solid first"] = [~(closes & (h["inside_solid"] <= t)),
+                                                                             ~closes, h["attraction"]]
+    out["[mesh] object <= 5 mm inside the hand's solid first"] = [h["mesh_inside_solid"] > 5.0]
     out["[mesh] highest QM"] = [-np.nan_to_num(s["mesh_qm"], nan=-1.0)]
     out["[mesh] penetration <= 5 mm first"] = [s["mesh_penetration"] > 5.0]
     return out
@@ -142,6 +157,8 @@ def main() -> None:
     ok = np.isfinite(sim_pen)
     for label, v in (("cloud", np.concatenate([items[n]["penetration"] for n in names])),
                      ("cloud inside the hand", np.concatenate([items[n]["inside_hand"] for n in names])),
+                     ("cloud inside the hand's solid", np.concatenate([items[n]["inside_solid"] for n in names])),
+                     ("mesh inside the hand's solid", np.concatenate([items[n]["mesh_inside_solid"] for n in names])),
                      ("mesh (analytic)", np.concatenate([sim[n]["mesh_penetration"] for n in names]))):
         print(f"Spearman rank correlation of the {label} depth with the simulated one: "
               f"{spearmanr(v[ok], sim_pen[ok])[0]:.2f} ({int(ok.sum())} grasps)")

@@ -249,6 +249,34 @@ def test_predict_rank_by_qm_puts_the_highest_epsilon_first(run, object_file, obj
     assert got.tolist() == [1, 3, 2, 4, 0]
 
 
+def test_predict_max_object_depth_puts_the_deep_grasps_last(run, object_file, objects, tmp_path):
+    """--max-object-depth MM: grasps whose object samples lie deeper than MM inside the hand
+    (object_penetration_mm, stored and equal to the shared metric's) come after the others,
+    each part in the --rank-by order; a negative depth is refused."""
+    from touchgrasp.quality.metrics import grasp_metrics
+
+    base = ["predict", str(object_file), "--task", "hold", "-n", "6", "--checkpoint", str(run), "--device", "cpu"]
+    plain, out = tmp_path / "plain.npz", tmp_path / "g.npz"
+    assert CliRunner().invoke(cli, [*base, "-o", str(plain)]).exit_code == 0
+    depth = grasp_metrics(GraspSet.load(plain).q, GraspSet.load(plain).R, GraspSet.load(plain).T, objects[0],
+                          "hold")["object_penetration_mm"]
+    # a limit between the set's depths, so that both parts are there
+    limit = float(np.median(depth)) if np.ptp(depth) > 0 else float(depth[0])
+    r = CliRunner().invoke(cli, [*base, "-o", str(out), "--max-object-depth", str(limit)])
+    assert r.exit_code == 0, r.output
+    gs = GraspSet.load(out)
+    ref = grasp_metrics(gs.q, gs.R, gs.T, objects[0], "hold")["object_penetration_mm"]
+    np.testing.assert_allclose(gs.metrics["object_penetration_mm"], ref, rtol=1e-5, atol=1e-6)
+    deep = ref > limit
+    n = int((~deep).sum())
+    assert 0 < n < len(gs), f"depths {ref}: one part is empty, the order cannot be tested"
+    assert not deep[:n].any() and deep[n:].all()
+    total = gs.metrics["loss_total"]
+    assert np.all(np.diff(total[:n]) >= -1e-12) and np.all(np.diff(total[n:]) >= -1e-12)
+    r = CliRunner().invoke(cli, [*base, "-o", str(tmp_path / "h.npz"), "--max-object-depth", "-1"])
+    assert r.exit_code != 0 and "max-object-depth" in r.output
+
+
 def test_predict_optimise_runs_the_optimiser_from_the_network(run, object_file, tmp_path):
     """--optimise N: the network's grasps refined by the synthesis optimiser, a planner of its
     own (method network+optimiseN) whose set carries the shared metrics and is no worse than

@@ -21,12 +21,16 @@ from touchgrasp.models.config import RANK_TERMS
 @click.option("--rank-by", "rank_by", type=click.Choice(RANK_TERMS),
               default="total", show_default=True,
               help="What orders the grasps on the annotation, best first: a semantic loss term (lowest first), or qm, the force-closure ε (highest first; grasps without closure after, by the total loss).")
+@click.option("--max-object-depth", "max_object_depth", type=float, default=None,
+              help="Put grasps whose object surface lies deeper than this many mm inside the hand's collision primitives "
+                   "(object_penetration_mm) after the others: such grasps fail in simulation at placement; 5 is the "
+                   "tested value (docs/models.md). Default: off.")
 @click.option("--device", default="auto", show_default=True)
 @seed_option
 @force_option
 @quiet_option
-def command(object_path, task, num, out, checkpoint, seg, observation, refine, optimise, rank_by, device, seed, force,
-            quiet):
+def command(object_path, task, num, out, checkpoint, seg, observation, refine, optimise, rank_by, max_object_depth, device,
+            seed, force, quiet):
     """Predict N grasps for OBJECT.usda and TASK; write them as a grasp set."""
     from touchgrasp.dataset import load
     from touchgrasp.io import check_writable
@@ -37,7 +41,7 @@ def command(object_path, task, num, out, checkpoint, seg, observation, refine, o
     ann = load(object_path)
     gs = predict_grasps(ann, task, num, checkpoint=checkpoint, seg_checkpoint=seg, observation=observation,
                         device=device, seed=seed, annotation_path=str(object_path), refine_steps=refine,
-                        optimise_steps=optimise, rank_by=rank_by)  # fmt: skip
+                        optimise_steps=optimise, rank_by=rank_by, max_object_depth_mm=max_object_depth)  # fmt: skip
     gs.save(out, overwrite=force)
     if not quiet:
         click.echo(f"{out}: {len(gs)} grasps of {gs.object} / {gs.task} ({gs.method})")

@@ -8,7 +8,12 @@ by a semantic loss on the annotation (``rank_by``: the weighted total of attract
 joint angle, self-collision and penetration, or one of them), best first; that loss and its
 terms are stored as metrics. ``rank_by="qm"`` orders by the evaluation's force-closure ε on the
 annotation's mesh instead (highest first, the grasps without closure after them by the total
-loss) and stores the shared metrics of touchgrasp.quality.metrics as well.
+loss) and stores the shared metrics of touchgrasp.quality.metrics as well. ``max_object_depth_mm``
+then puts the grasps whose object surface lies deeper than that inside the hand's collision
+primitives (the metric ``object_penetration_mm``, stored) after the others, each part in the
+order above: a hypothesis that swallows a thin part fails in simulation at placement
+(docs/benchmarks.md, "The hand as a solid": 5 mm raised the simulated success of the first of
+the network's own order by 13 items of 384, losing none).
 """
 from __future__ import annotations
 
@@ -45,11 +50,14 @@ def predict_grasps(
     refine_steps: int = 0,
     optimise_steps: int = 0,
     rank_by: str = "total",
+    max_object_depth_mm: float | None = None,
 ) -> GraspSet:
     """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by ``rank_by`` on the
     annotation (config.RANK_TERMS: ``total``, the weighted sum of the semantic losses, one of its
     terms, or ``qm``, the force-closure ε), best first; every term is stored as the metric
-    ``loss_<term>`` (with ``qm``, the shared metrics of quality.metrics too)."""
+    ``loss_<term>`` (with ``qm``, the shared metrics of quality.metrics too). With
+    ``max_object_depth_mm``, grasps deeper than that in ``object_penetration_mm`` come last
+    (in the same order among themselves)."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.models.evaluate import predict_batch, predicted_touch
@@ -62,6 +70,8 @@ def predict_grasps(
 
     if rank_by not in RANK_TERMS:
         raise TouchgraspError(f"rank_by {rank_by!r}: choose one of {', '.join(RANK_TERMS)}")
+    if max_object_depth_mm is not None and not (float(max_object_depth_mm) >= 0):
+        raise TouchgraspError(f"--max-object-depth must be a depth in mm >= 0, found {max_object_depth_mm}")
     t = ann.task(task)
     if all(a.code.is_empty for a in t.areas):
         raise TouchgraspError(f"object {ann.name!r}: task {t.name!r} has no coded area to grasp")
@@ -106,6 +116,11 @@ def predict_grasps(
             order = qm_order(metrics["qm"], metrics["loss_total"])
         else:
             order = np.argsort(metrics[f"loss_{rank_by}"], kind="stable")
+    if max_object_depth_mm is not None:
+        if "object_penetration_mm" not in metrics:
+            metrics["object_penetration_mm"] = object_depth_mm(single, q, R, T)
+        deep = metrics["object_penetration_mm"][order] > float(max_object_depth_mm)
+        order = np.concatenate([order[~deep], order[deep]])
     order = order[:num]
     method = "network" + ("+seg" if seg is not None else "") + (f"+refine{int(refine_steps)}" if refine_steps else "")
     if optimise_steps > 0:
@@ -124,6 +139,21 @@ def predict_grasps(
         seed=seed,
         metrics={k: v[order] for k, v in metrics.items()},
     )
+
+
+def object_depth_mm(ann: ObjectAnnotation, q, R, T) -> np.ndarray:
+    """[N] ``object_penetration_mm`` of grasps q [N,22], R [N,3,3], T [N,3] (object frame) on
+    ``ann``: the metric's own samples and hand solid (touchgrasp.quality.metrics), without the
+    other metrics' cost."""
+    from touchgrasp.hand import HandModel
+    from touchgrasp.hand.solid import HandSolid
+    from touchgrasp.quality.metrics import object_surface_samples
+
+    hand = HandModel.shadow(device=q.device)
+    pts = object_surface_samples(ann.vertices, ann.faces).to(q.device)
+    with torch.no_grad():
+        st = hand.forward(q.float(), R.float(), T.float())
+        return HandSolid(hand).depth(st, pts).max(dim=1).values.double().cpu().numpy() * 1000.0
 
 
 def qm_order(eps: np.ndarray, total: np.ndarray) -> np.ndarray:

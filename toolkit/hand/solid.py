@@ -25,12 +25,11 @@ _CHUNK_ENTRIES = 1 << 22
 class HandSolid:
     """The union of a HandModel's collision primitives, moved by its link frames."""
 
-    def __init__(self, model, links: "tuple[str, ...] | None" = None):
-        prims = [p for p in model.collision_geometry() if links is None or p.link in links]
+    def __init__(self, model):
+        prims = model.collision_geometry()
         if not prims:
-            raise ValueError(f"HandSolid: no collision primitive on the links {links}")
+            raise ValueError(f"HandSolid: the hand model {model!r} has no collision primitive")
         dev, dt = model.device, model.dtype
-        self.model = model
         self.link = torch.as_tensor([model.link_index(p.link) for p in prims], device=dev)
         self.kind = torch.as_tensor([_KINDS.index(p.kind) for p in prims], device=dev)
         size = np.zeros((len(prims), 3))

@@ -118,7 +118,8 @@ def predict_grasps(
             order = np.argsort(metrics[f"loss_{rank_by}"], kind="stable")
     if max_object_depth_mm is not None:
         if "object_penetration_mm" not in metrics:
-            metrics["object_penetration_mm"] = object_depth_mm(single, q, R, T)
+            hand = objective.hand.model if objective is not None else None
+            metrics["object_penetration_mm"] = object_depth_mm(single, q, R, T, hand)
         deep = metrics["object_penetration_mm"][order] > float(max_object_depth_mm)
         order = np.concatenate([order[~deep], order[deep]])
     order = order[:num]
@@ -141,15 +142,15 @@ def predict_grasps(
     )
 
 
-def object_depth_mm(ann: ObjectAnnotation, q, R, T) -> np.ndarray:
+def object_depth_mm(ann: ObjectAnnotation, q, R, T, hand=None) -> np.ndarray:
     """[N] ``object_penetration_mm`` of grasps q [N,22], R [N,3,3], T [N,3] (object frame) on
     ``ann``: the metric's own samples and hand solid (touchgrasp.quality.metrics), without the
-    other metrics' cost."""
+    other metrics' cost. ``hand``: a HandModel on q's device to reuse (default: a new one)."""
     from touchgrasp.hand import HandModel
     from touchgrasp.hand.solid import HandSolid
     from touchgrasp.quality.metrics import object_surface_samples
 
-    hand = HandModel.shadow(device=q.device)
+    hand = hand if hand is not None else HandModel.shadow(device=q.device)
     pts = object_surface_samples(ann.vertices, ann.faces).to(q.device)
     with torch.no_grad():
         st = hand.forward(q.float(), R.float(), T.float())

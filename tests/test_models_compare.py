@@ -65,3 +65,8 @@ def test_compare_pairs_the_items_of_a_fresh_set(tmp_path, monkeypatch):
     assert (out / "sim_b" / f"{names[0]}.json").stat().st_mtime_ns == stamp
     with pytest.raises(TouchgraspError, match="seeds"):
         compare(shipped, noisy, out, seeds=[900, 902], categories=["bottle", "spray_can"], resume=True)
+    # both networks' sets carry the planner's squeeze, and a resumed run must use the same one
+    for side in "ab":
+        assert GraspSet.load(out / f"grasps_{side}" / f"{names[0]}.npz").q_squeeze is not None
+    with pytest.raises(TouchgraspError, match="squeeze"):
+        compare(shipped, noisy, out, seeds=[900, 901], categories=["bottle", "spray_can"], resume=True, squeeze=None)

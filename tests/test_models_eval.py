@@ -193,6 +193,41 @@ def test_predict_cli_writes_a_ranked_grasp_set(run, object_file, tmp_path):
     assert r.exit_code == 2 and "exists" in r.output
 
 
+def test_predict_and_eval_model_sets_carry_the_planners_squeeze(run, object_file, objects, tmp_path):
+    """The network planner's pre-grasp and squeeze: q moved along the simulation protocol's closing
+    direction, by DEFAULT_SQUEEZE (or --squeeze) closed and 0.2 open, inside the URDF's limits;
+    --protocol-squeeze writes neither, a negative squeeze is refused."""
+    from test_sim_closing import urdf_limits
+
+    from touchgrasp.models.config import DEFAULT_SQUEEZE
+    from touchgrasp.models.evaluate import evaluate_grasp
+    from touchgrasp.sim.closing import closing_directions
+
+    base = ["predict", str(object_file), "--task", "hold", "-n", "3", "--checkpoint", str(run), "--device", "cpu"]
+    for extra, s in (([], DEFAULT_SQUEEZE), (["--squeeze", "0.3"], 0.3)):
+        out = tmp_path / f"g{s}.npz"
+        r = CliRunner().invoke(cli, base + ["-o", str(out)] + extra)
+        assert r.exit_code == 0, r.output
+        gs = GraspSet.load(out)
+        lo, hi = urdf_limits(gs.joint_names)
+        d = closing_directions(gs.joint_names, gs.q)
+        np.testing.assert_allclose(gs.q_squeeze, np.clip(gs.q + s * d, lo, hi), atol=1e-6)
+        np.testing.assert_allclose(gs.q_pregrasp, np.clip(gs.q - 0.2 * d, lo, hi), atol=1e-6)
+    r = CliRunner().invoke(cli, base + ["-o", str(tmp_path / "p.npz"), "--protocol-squeeze"])
+    assert r.exit_code == 0, r.output
+    gs = GraspSet.load(tmp_path / "p.npz")
+    assert gs.q_squeeze is None and gs.q_pregrasp is None
+    r = CliRunner().invoke(cli, base + ["-o", str(tmp_path / "n.npz"), "--squeeze", "-0.1"])
+    assert r.exit_code != 0 and "--squeeze" in r.output and not (tmp_path / "n.npz").exists()
+    # eval-model's --grasps-out sets: the same targets, for touchgrasp evaluate to execute
+    evaluate_grasp(run, "all", annotations=objects[:1], quiet=True, grasps_out=tmp_path / "gs", squeeze=0.4)
+    (f,) = sorted((tmp_path / "gs").glob("*.npz"))
+    gs = GraspSet.load(f)
+    lo, hi = urdf_limits(gs.joint_names)
+    np.testing.assert_allclose(gs.q_squeeze, np.clip(gs.q + 0.4 * closing_directions(gs.joint_names, gs.q), lo, hi),
+                               atol=1e-6)
+
+
 def test_predict_rank_by_attraction_orders_by_the_areas_distance(run, object_file, objects, tmp_path):
     """--rank-by attraction: the grasps come in the order of the seed's attraction on the
     annotation, here by trimesh (each asked part's keypoint to the nearest point of its areas)."""

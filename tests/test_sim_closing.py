@@ -197,3 +197,64 @@ def test_spawned_workers_do_not_rerun_the_parents_main(tmp_path, monkeypatch):
     assert not {"pytest", "_pytest", "test_sim_closing"} & set(modules)
     assert not {"torch", "touchgrasp.cli", "touchgrasp.quality", "touchgrasp.hand"} & set(modules)
     assert "sapien" in modules
+
+
+def urdf_limits(names):
+    """Joint limits read from the shipped URDF's <limit> tags (xml, not the hand model)."""
+    import xml.etree.ElementTree as ET
+
+    from touchgrasp.hand import shadow_urdf_path
+
+    root = ET.parse(shadow_urdf_path()).getroot()
+    lim = {j.get("name"): j.find("limit") for j in root.findall("joint") if j.find("limit") is not None}
+    return (np.array([float(lim[n].get("lower")) for n in names]),
+            np.array([float(lim[n].get("upper")) for n in names]))
+
+
+def test_planner_targets_follow_the_closing_direction_inside_the_joint_limits():
+    from touchgrasp.sim.closing import closing_directions, closing_targets
+
+    names, q, R, T = wrap_grasp()
+    lo, hi = urdf_limits(names)
+    # one grasp as is, one with the index finger near its upper limits: the squeeze must stop there
+    near = q.copy()
+    for j in ("FFJ3", "FFJ2", "FFJ1"):
+        near[names.index(j)] = hi[names.index(j)] - 0.05
+    Q = np.stack([q, near])
+    pre, sq = closing_targets(names, Q, squeeze=0.5, pregrasp_open=0.3)
+    d = closing_directions(names, Q)
+    np.testing.assert_allclose(sq, np.clip(Q + 0.5 * d, lo, hi), atol=1e-12)
+    np.testing.assert_allclose(pre, np.clip(Q - 0.3 * d, lo, hi), atol=1e-12)
+    assert np.all(sq >= lo - 1e-12) and np.all(sq <= hi + 1e-12)
+    # unclipped joints moved by exactly 0.5 x the direction; the near-limit ones stopped at the limit
+    free = (Q + 0.5 * d <= hi) & (Q + 0.5 * d >= lo)
+    np.testing.assert_allclose((sq - Q)[free], 0.5 * d[free], atol=1e-12)
+    assert (~free[1]).any() and np.allclose(sq[1][~free[1]], hi[~free[1]])
+    # one grasp in, one out; a squeeze of 0 commands the grasp itself
+    pre1, sq1 = closing_targets(names, q, 0.0)
+    assert sq1.shape == q.shape and np.allclose(sq1, np.clip(q, lo, hi))
+    with pytest.raises(ValueError, match="finite"):
+        closing_targets(names, q, float("nan"))
+
+
+def test_the_planners_squeeze_holds_a_bottle_the_protocols_default_lets_slip(tmp_path, monkeypatch):
+    """A 0.6 kg bottle in the hand-made wrap: the protocol's default squeeze (0.15 rad) lets it slip
+    under 10 x its weight, the network planner's (0.5 rad along the same directions, the drives'
+    torque limits unchanged) holds it in all six directions. The reason predict writes its own."""
+    monkeypatch.setenv("TOUCHGRASP_CACHE", str(tmp_path))
+    from test_sim import bottle_annotation
+
+    from touchgrasp.models.config import DEFAULT_SQUEEZE
+    from touchgrasp.sim import SimScene, execute_grasp, sim_object
+    from touchgrasp.sim.closing import closing_targets
+
+    ann = bottle_annotation()
+    obj = sim_object(ann.name, ann.vertices, ann.faces, hulls=[ann.vertices], annotation=ann, mass=0.6)
+    s = SimScene()
+    s.set_object(obj)
+    names, q, R, T = wrap_grasp()
+    default = execute_grasp(s, names, q, R, T)
+    pre, sq = closing_targets(names, q, DEFAULT_SQUEEZE)
+    planner = execute_grasp(s, names, q, R, T, q_pregrasp=pre, q_squeeze=sq)
+    assert not default["success"] and planner["success"], (default["success"], planner["success"])
+    assert planner["penetration_mm"] == default["penetration_mm"]  # the placement is the same

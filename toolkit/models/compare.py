@@ -28,6 +28,7 @@ from pathlib import Path
 
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.io import write_text_atomic
+from touchgrasp.models.config import DEFAULT_SQUEEZE
 
 COMPARE_SCHEMA = "touchgrasp.models.compare/1"
 
@@ -65,9 +66,11 @@ def compare(
     seed: int = 0,
     resume: bool = False,
     quiet: bool = True,
+    squeeze: float | None = DEFAULT_SQUEEZE,
 ) -> dict:
     """Compare grasp networks ``a`` and ``b`` (checkpoints, run folders or weights files) on new
-    objects of ``seeds`` (and ``categories``, default all); returns and writes the result."""
+    objects of ``seeds`` (and ``categories``, default all); returns and writes the result. Both
+    networks' sets carry the planner's squeeze ``squeeze`` (None: the protocol's default)."""
     from touchgrasp.models.data import export_bundle
     from touchgrasp.models.evaluate import evaluate_grasp
     from touchgrasp.objects.extend import extend
@@ -81,7 +84,7 @@ def compare(
         raise TouchgraspError(f"{out}: exists and is not empty; pass --resume to continue the run there")
     # what the run compares; a resumed run must be the same comparison
     spec = {"a": str(a), "b": str(b), "seeds": list(map(int, seeds)), "categories": categories, "views": int(views),
-            "seed": int(seed)}
+            "seed": int(seed), "squeeze": None if squeeze is None else float(squeeze)}
     spec_path = out / "run.json"
     if resume and spec_path.is_file():
         before = json.loads(spec_path.read_text(encoding="utf-8"))
@@ -102,7 +105,7 @@ def compare(
         if not done.is_file():
             # the grasp sets of an interrupted evaluation are rewritten whole, then marked done
             evaluate_grasp(ck, "test", observation="full", source=str(bundle), grasps_out=grasps, overwrite=True,
-                           seed=seed, quiet=quiet)
+                           seed=seed, quiet=quiet, squeeze=squeeze)
             write_text_atomic(done, str(ck) + "\n", overwrite=True)
         evaluate_folder(grasps, sim, objects_dir=objects, workers=workers, seed=seed, first=1, resume=True)
         result_items[name] = _network_items(grasps, sim)
@@ -151,11 +154,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--squeeze", type=float, default=DEFAULT_SQUEEZE,
+                    help="the planner's squeeze in both networks' sets (rad along the closing direction)")
+    ap.add_argument("--protocol-squeeze", action="store_true", help="no planner squeeze: the protocol's default")
     a = ap.parse_args(argv)
     cats = [c.strip() for c in a.categories.split(",") if c.strip()] or None
     try:
         r = compare(a.a, a.b, a.out, parse_seeds(a.seeds), cats, views=a.views, workers=a.workers, seed=a.seed,
-                    resume=a.resume, quiet=False)
+                    resume=a.resume, quiet=False, squeeze=None if a.protocol_squeeze else a.squeeze)
     except TouchgraspError as e:
         raise SystemExit(f"error: {e}") from None
     print(markdown(r))

@@ -35,6 +35,8 @@ import torch
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.io import check_writable, write_text_atomic
 from touchgrasp.models.data import collate
+from touchgrasp.models.config import DEFAULT_SQUEEZE
+from touchgrasp.models.predict import squeeze_targets
 
 
 
@@ -212,6 +214,7 @@ def evaluate_grasp(
     pick: str = "score",
     draws: int = 1,
     inputs: int = 1,
+    squeeze: float | None = DEFAULT_SQUEEZE,
 ) -> dict:
     """Table-1 metrics of a grasp checkpoint on a split (optionally with predicted codes, and
     with ``refine_steps`` of test-time refinement on the losses, or handed to the synthesis
@@ -228,13 +231,16 @@ def evaluate_grasp(
     per input (test-time augmentation: each rule picks among inputs x K). ``grasps_out``: a folder that
     receives one grasp set per item, ``<object>__<task>.npz``, for the simulation toolkit
     (``touchgrasp evaluate``) to measure SAPIEN success on; existing ones are replaced only
-    with ``overwrite``."""
+    with ``overwrite``; each set carries the network planner's pre-grasp and squeeze
+    (``squeeze``: touchgrasp.models.predict.squeeze_targets; None leaves them to the simulation
+    protocol), as touchgrasp predict's sets do."""
     from tqdm import tqdm
 
     from touchgrasp.models.train import model_from_checkpoint, pick_device
 
     if int(draws) < 1 or int(inputs) < 1:
         raise TouchgraspError(f"draws and inputs must be at least 1, found {draws} and {inputs}")
+    squeeze_targets(["FFJ3"], np.zeros((0, 1)), squeeze)  # refuse a bad value before the work
     dev = pick_device(device)
     model, ck = model_from_checkpoint(checkpoint)
     model.to(dev)
@@ -294,7 +300,7 @@ def evaluate_grasp(
                 _write_item_grasps(grasps_out, ds, ii, q[b], R[b], T[b], m, overwrite, "network" + ("+seg" if seg is not None else "")
                                    + (f"+refine{refine_steps}" if refine_steps else "")
                                    + (f"+optimise{optimise_steps}" if optimise_steps else ""), seed,
-                                   "" if annotations is not None else cfg["data"]["source"])
+                                   "" if annotations is not None else cfg["data"]["source"], squeeze)
             div.append(diversity(q[b].cpu(), R[b].cpu(), T[b].cpu()))
             item += 1
     summary = summarise(per)
@@ -334,9 +340,10 @@ def _item_grasps_path(folder, name: str, task: str) -> Path:
 
 
 def _write_item_grasps(folder, ds, item: int, q, R, T, metrics: dict, overwrite: bool, method: str, seed: int,
-                       source="") -> None:
+                       source="", squeeze: float | None = None) -> None:
     """One item's grasps as a grasp set; it names the object's annotation file when the data
-    ``source`` has one, so that ``touchgrasp evaluate`` finds the object with no flags."""
+    ``source`` has one, so that ``touchgrasp evaluate`` finds the object with no flags, and
+    carries the planner's pre-grasp and squeeze (touchgrasp.models.predict.squeeze_targets)."""
     from touchgrasp.grasps import GraspSet
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import annotation_file
@@ -344,10 +351,12 @@ def _write_item_grasps(folder, ds, item: int, q, R, T, metrics: dict, overwrite:
     bi, task = ds.items[item]
     ann = ds.banks[bi].annotation
     codes = ann.tasks[task].codes
+    q_pre, q_sq = squeeze_targets(FINGER_JOINT_NAMES, q.cpu().numpy(), squeeze)
     gs = GraspSet(
         object=ann.name, task=task, code=max(codes, key=lambda c: bin(int(c)).count("1")),
         annotation=annotation_file(source, ann.name) if source else "",
         joint_names=list(FINGER_JOINT_NAMES), q=q.cpu().numpy(), R=R.cpu().numpy(), T=T.cpu().numpy(),
+        q_pregrasp=q_pre, q_squeeze=q_sq,
         method=method, seed=seed, metrics={k: np.asarray(v, dtype=np.float64) for k, v in metrics.items()},
     )
     gs.save(_item_grasps_path(folder, ann.name, task), overwrite=overwrite)
@@ -495,9 +504,14 @@ def main(argv: list[str] | None = None) -> None:
                     help="test-time augmentation: each draw of an item is N inputs whose hypotheses are pooled before the pick")
     ap.add_argument("--data", default=None,
                     help="data source: bundled, a folder of annotations or a cloud bundle (default: the run's own)")
+    ap.add_argument("--squeeze", type=float, default=DEFAULT_SQUEEZE,
+                    help="the q_squeeze of the --grasps-out sets, rad along the closing direction (touchgrasp predict's)")
+    ap.add_argument("--protocol-squeeze", action="store_true",
+                    help="--grasps-out sets carry no q_pregrasp / q_squeeze: the simulation protocol's defaults apply")
     ap.add_argument("-o", "--out", required=True)
     ap.add_argument("--force", action="store_true")
     a = ap.parse_args(argv)
+    squeeze = None if a.protocol_squeeze else a.squeeze
     splits, obs = a.splits.split(","), a.observations.split(",")
     reports = []
     try:
@@ -506,7 +520,8 @@ def main(argv: list[str] | None = None) -> None:
                 gout = a.grasps_out if (a.grasps_out and split == splits[-1] and o == obs[0]) else None
                 reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
                                               max_objects=a.max_objects, quiet=True, grasps_out=gout,
-                                              overwrite=a.force, source=a.data, pick=a.pick, draws=a.draws, inputs=a.inputs))
+                                              overwrite=a.force, source=a.data, pick=a.pick, draws=a.draws, inputs=a.inputs,
+                                              squeeze=squeeze))
                 print(report_markdown(reports[-1:]), flush=True)
                 if a.refine:
                     reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
@@ -517,7 +532,8 @@ def main(argv: list[str] | None = None) -> None:
                     reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
                                                   max_objects=a.max_objects, quiet=True, optimise_steps=a.optimise,
                                                   grasps_out=gout and Path(gout) / f"optimise{a.optimise}",
-                                                  overwrite=a.force, source=a.data, pick=a.pick, draws=a.draws, inputs=a.inputs))
+                                                  overwrite=a.force, source=a.data, pick=a.pick, draws=a.draws, inputs=a.inputs,
+                                                  squeeze=squeeze))
                     print(report_markdown(reports[-1:]), flush=True)
         if a.seg:
             for o in obs:

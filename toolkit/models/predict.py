@@ -14,6 +14,12 @@ primitives (the metric ``object_penetration_mm``, stored) after the others, each
 order above: a hypothesis that swallows a thin part fails in simulation at placement
 (docs/benchmarks.md, "The hand as a solid": 5 mm raised the simulated success of the first of
 the network's own order by 13 items of 384, losing none).
+
+The set carries the planner's own pre-grasp and squeeze (``squeeze``, default
+``DEFAULT_SQUEEZE``): the fingers closed on past the predicted pose along the simulation
+protocol's closing direction (touchgrasp.sim.closing.closing_targets). The network places the
+fingers on the surface; how hard they then press is the planner's command, and the protocol's
+default of 0.15 rad leaves heavy objects slipping (docs/benchmarks.md, "The planner's squeeze").
 """
 from __future__ import annotations
 
@@ -26,6 +32,19 @@ from touchgrasp import planners
 from touchgrasp.dataset.annotation import ObjectAnnotation
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.grasps import GraspSet
+from touchgrasp.models.config import DEFAULT_SQUEEZE
+
+
+def squeeze_targets(joint_names, q, squeeze: float | None) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(q_pregrasp, q_squeeze) of the network planner for grasps ``q`` [N, J]; (None, None) when
+    ``squeeze`` is None (the simulation protocol's defaults then apply)."""
+    if squeeze is None:
+        return None, None
+    if not (math.isfinite(float(squeeze)) and float(squeeze) >= 0):
+        raise TouchgraspError(f"--squeeze must be an angle in rad >= 0, found {squeeze}")
+    from touchgrasp.sim.closing import closing_targets
+
+    return closing_targets(list(joint_names), np.asarray(q, dtype=np.float64), float(squeeze))
 
 
 def _load(checkpoint, name: str):
@@ -51,13 +70,16 @@ def predict_grasps(
     optimise_steps: int = 0,
     rank_by: str = "total",
     max_object_depth_mm: float | None = None,
+    squeeze: float | None = DEFAULT_SQUEEZE,
 ) -> GraspSet:
     """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by ``rank_by`` on the
     annotation (config.RANK_TERMS: ``total``, the weighted sum of the semantic losses, one of its
     terms, or ``qm``, the force-closure ε), best first; every term is stored as the metric
     ``loss_<term>`` (with ``qm``, the shared metrics of quality.metrics too). With
     ``max_object_depth_mm``, grasps deeper than that in ``object_penetration_mm`` come last
-    (in the same order among themselves)."""
+    (in the same order among themselves). ``squeeze``: the set's q_pregrasp / q_squeeze
+    (squeeze_targets; None leaves them to the simulation protocol, or with ``optimise_steps`` to
+    the optimiser's touchgrasp.synthesis.optimiser.squeeze_and_pregrasp)."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.models.evaluate import predict_batch, predicted_touch
@@ -72,6 +94,7 @@ def predict_grasps(
         raise TouchgraspError(f"rank_by {rank_by!r}: choose one of {', '.join(RANK_TERMS)}")
     if max_object_depth_mm is not None and not (float(max_object_depth_mm) >= 0):
         raise TouchgraspError(f"--max-object-depth must be a depth in mm >= 0, found {max_object_depth_mm}")
+    squeeze_targets(FINGER_JOINT_NAMES, np.zeros((0, len(FINGER_JOINT_NAMES))), squeeze)  # refuse a bad value now
     t = ann.task(task)
     if all(a.code.is_empty for a in t.areas):
         raise TouchgraspError(f"object {ann.name!r}: task {t.name!r} has no coded area to grasp")
@@ -129,15 +152,23 @@ def predict_grasps(
         # a planner of its own ("network+optimise"), reported apart from the raw network
         from touchgrasp.synthesis import synthesize
 
-        return synthesize(ann, t.name, steps=int(optimise_steps), seed=seed, device=str(dev),
-                          init=(q.cpu().numpy()[order], R.cpu().numpy()[order], T.cpu().numpy()[order]),
-                          annotation_path=annotation_path, method=f"{method}+optimise{int(optimise_steps)}")  # fmt: skip
+        gs = synthesize(ann, t.name, steps=int(optimise_steps), seed=seed, device=str(dev),
+                        init=(q.cpu().numpy()[order], R.cpu().numpy()[order], T.cpu().numpy()[order]),
+                        annotation_path=annotation_path, method=f"{method}+optimise{int(optimise_steps)}")  # fmt: skip
+        if squeeze is not None:
+            # the network planner's squeeze replaces the optimiser's 4 mm contact squeeze, which
+            # held no better than the protocol's default (docs/benchmarks.md, "The planner's squeeze")
+            gs.q_pregrasp, gs.q_squeeze = squeeze_targets(gs.joint_names, gs.q, squeeze)
+        return gs
+    q_out = q.cpu().numpy()[order]
+    q_pre, q_sq = squeeze_targets(FINGER_JOINT_NAMES, q_out, squeeze)
     return GraspSet(
         object=ann.name, task=t.name, code=max(t.codes, key=lambda c: bin(int(c)).count("1")),
-        joint_names=list(FINGER_JOINT_NAMES), q=q.cpu().numpy()[order], R=R.cpu().numpy()[order],
+        joint_names=list(FINGER_JOINT_NAMES), q=q_out, R=R.cpu().numpy()[order],
         T=T.cpu().numpy()[order], annotation=annotation_path,
         method=method,
         seed=seed,
+        q_pregrasp=q_pre, q_squeeze=q_sq,
         metrics={k: v[order] for k, v in metrics.items()},
     )
 

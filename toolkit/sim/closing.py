@@ -80,3 +80,36 @@ def closing_directions(joint_names, q) -> np.ndarray:
     for j, m in cols:
         out[:, j] = out22[:, m]
     return out[0] if single else out
+
+
+def closing_targets(joint_names, q, squeeze: float, pregrasp_open: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+    """(q_pregrasp, q_squeeze) [N, J] (or [J]) for grasps ``q`` along :func:`closing_directions`.
+
+    A planner's own pre-grasp and squeeze, written into its grasp set: the fingers opened by
+    ``pregrasp_open`` and closed on by ``squeeze`` (the direction's unit: the finger's
+    most-moving joint, in rad). The protocol's defaults are 0.2 and 0.15; the network planner
+    squeezes harder (touchgrasp.models.config.DEFAULT_SQUEEZE). Both targets are clipped to
+    the hand's joint limits: they are joint commands, and a command past a limit only pushes
+    the joint into its stop. Columns the hand model does not know (the wrist) are left as given.
+    """
+    if not (np.isfinite(squeeze) and np.isfinite(pregrasp_open)):
+        raise ValueError(f"squeeze and pregrasp_open must be finite, found {squeeze} and {pregrasp_open}")
+    q = np.asarray(q, dtype=np.float64)
+    direction = closing_directions(joint_names, q)
+    lo, hi = _limits(tuple(_plain(n) for n in joint_names))
+    pre = np.clip(q - float(pregrasp_open) * direction, lo, hi)
+    sq = np.clip(q + float(squeeze) * direction, lo, hi)
+    return pre, sq
+
+
+@functools.lru_cache(maxsize=8)
+def _limits(names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper joint limits in the columns ``names`` (+-inf where the model has none)."""
+    from touchgrasp.hand import FINGER_JOINT_NAMES
+
+    model = _model()
+    lower, upper = model.lower.numpy(), model.upper.numpy()
+    col = {n: i for i, n in enumerate(FINGER_JOINT_NAMES)}
+    lo = np.array([lower[col[n]] if n in col else -np.inf for n in names])
+    hi = np.array([upper[col[n]] if n in col else np.inf for n in names])
+    return lo, hi

@@ -1,15 +1,17 @@
 """Simulated success of a planner's squeeze: the same grasps, executed with other squeeze targets.
 
 For a folder of grasp sets (e.g. the network's picks that ``python -m touchgrasp.models.compare``
-or ``touchgrasp eval-model --grasps-out`` writes), the first grasp of every set is written once
-per squeeze value with the network planner's targets (touchgrasp.models.predict.squeeze_targets:
-q opened by 0.2 and closed on by S rad along the protocol's closing direction, clipped to the
-joint limits), and once with no targets (the protocol's default, 0.15), and each folder is run in
-SAPIEN (the protocol of docs/evaluation.md, one grasp per set). The table pairs every value with
-the default item by item: items won (success only with S) and lost, a one-sided sign test, and
-the successes per category and by the simulated object's mass.
+or ``touchgrasp eval-model --grasps-out`` writes, or the optimiser's sets), the first ``--first``
+grasps of every set are written once per squeeze value with the network planner's targets
+(touchgrasp.models.predict.squeeze_targets: q opened by 0.2 and closed on by S rad along the
+protocol's closing direction, clipped to the joint limits), once with no targets (the protocol's
+default, 0.15) and, with ``--own``, once with the sets' own targets (the optimiser's 4 mm contact
+squeeze), and each folder is run in SAPIEN (the protocol of docs/evaluation.md). The table pairs
+every variant with the default grasp by grasp: grasps won (success only with the variant) and
+lost, a one-sided sign test, and the successes per category and by the simulated object's mass.
 
     python bench/squeeze_sim.py GRASPS_DIR OUT_DIR --objects OBJECTS --squeeze 0.3,0.5,0.8
+    python bench/squeeze_sim.py OPTIMISER_SETS OUT_DIR --first 16 --own --squeeze 0.5
 """
 from __future__ import annotations
 
@@ -20,20 +22,34 @@ from collections import defaultdict
 from pathlib import Path
 
 
-def write_variant(src: Path, out: Path, squeeze: float | None) -> None:
+OWN = "own"  # the sets' own targets
+
+
+def write_variant(src: Path, out: Path, squeeze, first: int) -> None:
     from touchgrasp.grasps import GraspSet
     from touchgrasp.models.predict import squeeze_targets
 
     out.mkdir(parents=True, exist_ok=True)
     for p in sorted(src.glob("*.npz")):
-        g = GraspSet.load(p).subset([0])
-        g.q_pregrasp, g.q_squeeze = squeeze_targets(g.joint_names, g.q, squeeze)
+        g = GraspSet.load(p)
+        g = g.subset(list(range(min(first, len(g)))))
+        if squeeze != OWN:
+            g.q_pregrasp, g.q_squeeze = squeeze_targets(g.joint_names, g.q, squeeze)
+        elif g.q_squeeze is None:
+            raise SystemExit(f"{p}: --own, but the set has no q_squeeze of its own")
         g.save(out / p.name, overwrite=True)
 
 
 def successes(sim_dir: Path) -> dict[str, bool]:
-    summary = json.loads((sim_dir / "summary.json").read_text(encoding="utf-8"))
-    return {s["name"]: bool(s["top1_success"]) for s in summary["sets"]}
+    """Per grasp ``<set>#<index>``: its simulated success."""
+    out = {}
+    for f in sorted(sim_dir.glob("*.json")):
+        if f.name == "summary.json":
+            continue
+        report = json.loads(f.read_text(encoding="utf-8"))
+        for g in report["grasps"]:
+            out[f"{f.stem}#{g['index']}"] = bool(g["success"])
+    return out
 
 
 def masses(src: Path, objects: str | None, seed: int) -> dict[str, float]:
@@ -47,14 +63,14 @@ def masses(src: Path, objects: str | None, seed: int) -> dict[str, float]:
         if g.object not in by_object:
             by_object[g.object] = load_sim_object(find_object(g.object, g.annotation, objects, p.parent), seed=seed).mass
         out[p.stem] = by_object[g.object]
-    return out
+    return out  # per set; grasps are "<set>#<index>"
 
 
 MASS_BINS = ((0.0, 0.1), (0.1, 0.2), (0.2, 0.4), (0.4, float("inf")))
 
 
 def category(item: str) -> str:
-    return item.rsplit("__", 1)[0].rsplit("_", 1)[0]  # <category>_<seed>__<task>
+    return item.split("#")[0].rsplit("__", 1)[0].rsplit("_", 1)[0]  # <category>_<seed>__<task>#<index>
 
 
 def main() -> None:
@@ -63,6 +79,8 @@ def main() -> None:
     ap.add_argument("out", help="folder for the variants and their simulation reports (resumable)")
     ap.add_argument("--objects", default=None, help="folder of the objects, when the sets name no annotation file")
     ap.add_argument("--squeeze", default="0.3,0.5,0.8", help="comma-separated squeeze values, rad")
+    ap.add_argument("--first", type=int, default=1, help="grasps per set (default: the first, a planner's pick)")
+    ap.add_argument("--own", action="store_true", help="also run the sets' own q_pregrasp / q_squeeze")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
@@ -70,42 +88,43 @@ def main() -> None:
     from touchgrasp.sim.folder import evaluate_folder
 
     src, out = Path(a.grasps), Path(a.out)
-    values = [None] + [float(v) for v in a.squeeze.split(",") if v.strip()]
+    values = [None] + ([OWN] if a.own else []) + [float(v) for v in a.squeeze.split(",") if v.strip()]
     result = {}
     for s in values:
-        name = "protocol" if s is None else f"squeeze_{s:g}"
-        write_variant(src, out / name, s)
+        name = "protocol" if s is None else (OWN if s == OWN else f"squeeze_{s:g}")
+        write_variant(src, out / name, s, a.first)
         evaluate_folder(out / name, out / f"sim_{name}", objects_dir=a.objects, workers=a.workers, seed=a.seed,
-                        first=1, resume=True)
+                        first=a.first, resume=True)
         result[name] = successes(out / f"sim_{name}")
     base = result["protocol"]
     items = sorted(base)
-    print(f"# {len(items)} items of {src}; {platform.machine()} CPU, SAPIEN (docs/evaluation.md)\n")
-    print("| squeeze | success | items won | items lost | p (one-sided) |")
+    print(f"# {len(items)} grasps (the first {a.first} per set) of {src}; {platform.machine()} CPU, SAPIEN "
+          "(docs/evaluation.md)\n")
+    print("| squeeze | success | grasps won | grasps lost | p (one-sided) |")
     print("|---|---:|---:|---:|---:|")
     for name, r in result.items():
         won = sum(r[i] and not base[i] for i in items)
         lost = sum(base[i] and not r[i] for i in items)
-        label = "protocol default (0.15)" if name == "protocol" else name.split("_", 1)[1]
+        label = {"protocol": "protocol default (0.15)", OWN: "the sets' own"}.get(name) or name.split("_", 1)[1]
         print(f"| {label} | {sum(r[i] for i in items)} ({100 * sum(r[i] for i in items) / len(items):.1f} %) | "
               f"{won} | {lost} | {sign_test(won, lost):.2g} |")
     mass = masses(src, a.objects, a.seed)
-    print("\n| mass (kg) | items | " + " | ".join(result) + " |")
+    print("\n| mass (kg) | grasps | " + " | ".join(result) + " |")
     print("|---|---:|" + "---:|" * len(result))
     for lo, hi in MASS_BINS:
-        sel = [i for i in items if lo < mass[i] <= hi]
+        sel = [i for i in items if lo < mass[i.split("#")[0]] <= hi]
         if sel:
             print(f"| {lo:g}-{hi:g} | {len(sel)} | " + " | ".join(
                 f"{100 * sum(r[i] for i in sel) / len(sel):.1f} %" for r in result.values()) + " |")
     per = defaultdict(lambda: defaultdict(int))
     for i in items:
-        per[category(i)]["items"] += 1
+        per[category(i)]["grasps"] += 1
         for name, r in result.items():
             per[category(i)][name] += r[i]
-    print("\n| category | items | " + " | ".join(result) + " |")
+    print("\n| category | grasps | " + " | ".join(result) + " |")
     print("|---|---:|" + "---:|" * len(result))
     for c in sorted(per):
-        print(f"| {c} | {per[c]['items']} | " + " | ".join(str(per[c][n]) for n in result) + " |")
+        print(f"| {c} | {per[c]['grasps']} | " + " | ".join(str(per[c][n]) for n in result) + " |")
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ from touchgrasp.errors import TouchgraspError
 from touchgrasp.io import check_writable, write_text_atomic
 from touchgrasp.models.data import collate
 from touchgrasp.models.config import DEFAULT_SQUEEZE
-from touchgrasp.models.predict import squeeze_targets
+from touchgrasp.models.predict import check_squeeze, squeeze_targets
 
 
 
@@ -240,7 +240,7 @@ def evaluate_grasp(
 
     if int(draws) < 1 or int(inputs) < 1:
         raise TouchgraspError(f"draws and inputs must be at least 1, found {draws} and {inputs}")
-    squeeze_targets(["FFJ3"], np.zeros((0, 1)), squeeze)  # refuse a bad value before the work
+    check_squeeze(squeeze)
     dev = pick_device(device)
     model, ck = model_from_checkpoint(checkpoint)
     model.to(dev)

@@ -35,13 +35,18 @@ from touchgrasp.grasps import GraspSet
 from touchgrasp.models.config import DEFAULT_SQUEEZE
 
 
+def check_squeeze(squeeze: float | None) -> None:
+    """Refuse a squeeze that is not None or a finite angle >= 0 (before any work is done)."""
+    if squeeze is not None and not (math.isfinite(float(squeeze)) and float(squeeze) >= 0):
+        raise TouchgraspError(f"--squeeze must be an angle in rad >= 0, found {squeeze}")
+
+
 def squeeze_targets(joint_names, q, squeeze: float | None) -> tuple[np.ndarray | None, np.ndarray | None]:
     """(q_pregrasp, q_squeeze) of the network planner for grasps ``q`` [N, J]; (None, None) when
     ``squeeze`` is None (the simulation protocol's defaults then apply)."""
+    check_squeeze(squeeze)
     if squeeze is None:
         return None, None
-    if not (math.isfinite(float(squeeze)) and float(squeeze) >= 0):
-        raise TouchgraspError(f"--squeeze must be an angle in rad >= 0, found {squeeze}")
     from touchgrasp.sim.closing import closing_targets
 
     return closing_targets(list(joint_names), np.asarray(q, dtype=np.float64), float(squeeze))
@@ -94,7 +99,7 @@ def predict_grasps(
         raise TouchgraspError(f"rank_by {rank_by!r}: choose one of {', '.join(RANK_TERMS)}")
     if max_object_depth_mm is not None and not (float(max_object_depth_mm) >= 0):
         raise TouchgraspError(f"--max-object-depth must be a depth in mm >= 0, found {max_object_depth_mm}")
-    squeeze_targets(FINGER_JOINT_NAMES, np.zeros((0, len(FINGER_JOINT_NAMES))), squeeze)  # refuse a bad value now
+    check_squeeze(squeeze)
     t = ann.task(task)
     if all(a.code.is_empty for a in t.areas):
         raise TouchgraspError(f"object {ann.name!r}: task {t.name!r} has no coded area to grasp")

@@ -195,16 +195,16 @@ def test_predict_cli_writes_a_ranked_grasp_set(run, object_file, tmp_path):
 
 def test_predict_and_eval_model_sets_carry_the_planners_squeeze(run, object_file, objects, tmp_path):
     """The network planner's pre-grasp and squeeze: q moved along the simulation protocol's closing
-    direction, by DEFAULT_SQUEEZE (or --squeeze) closed and 0.2 open, inside the URDF's limits;
+    direction, by PLANNER_SQUEEZE (or --squeeze) closed and 0.2 open, inside the URDF's limits;
     --protocol-squeeze writes neither, a negative squeeze is refused."""
     from test_sim_closing import urdf_limits
 
-    from touchgrasp.models.config import DEFAULT_SQUEEZE
+    from touchgrasp.sim.closing import PLANNER_SQUEEZE
     from touchgrasp.models.evaluate import evaluate_grasp
     from touchgrasp.sim.closing import closing_directions
 
     base = ["predict", str(object_file), "--task", "hold", "-n", "3", "--checkpoint", str(run), "--device", "cpu"]
-    for extra, s in (([], DEFAULT_SQUEEZE), (["--squeeze", "0.3"], 0.3)):
+    for extra, s in (([], PLANNER_SQUEEZE), (["--squeeze", "0.3"], 0.3)):
         out = tmp_path / f"g{s}.npz"
         r = CliRunner().invoke(cli, base + ["-o", str(out)] + extra)
         assert r.exit_code == 0, r.output

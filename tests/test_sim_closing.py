@@ -244,7 +244,7 @@ def test_the_planners_squeeze_holds_a_bottle_the_protocols_default_lets_slip(tmp
     monkeypatch.setenv("TOUCHGRASP_CACHE", str(tmp_path))
     from test_sim import bottle_annotation
 
-    from touchgrasp.models.config import DEFAULT_SQUEEZE
+    from touchgrasp.sim.closing import PLANNER_SQUEEZE
     from touchgrasp.sim import SimScene, execute_grasp, sim_object
     from touchgrasp.sim.closing import closing_targets
 
@@ -254,7 +254,7 @@ def test_the_planners_squeeze_holds_a_bottle_the_protocols_default_lets_slip(tmp
     s.set_object(obj)
     names, q, R, T = wrap_grasp()
     default = execute_grasp(s, names, q, R, T)
-    pre, sq = closing_targets(names, q, DEFAULT_SQUEEZE)
+    pre, sq = closing_targets(names, q, PLANNER_SQUEEZE)
     planner = execute_grasp(s, names, q, R, T, q_pregrasp=pre, q_squeeze=sq)
     assert not default["success"] and planner["success"], (default["success"], planner["success"])
     assert planner["penetration_mm"] == default["penetration_mm"]  # the placement is the same

@@ -14,7 +14,7 @@ from touchgrasp.dataset import save
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.grasps import GraspSet
 from touchgrasp.hand import HandModel
-from touchgrasp.synthesis import SynthesisError, synthesize
+from touchgrasp.synthesis import SynthesisConfig, SynthesisError, synthesize
 
 
 @pytest.fixture(scope="module")
@@ -56,8 +56,22 @@ def test_same_seed_same_grasps_other_seed_differs(stapler, small_run):
     assert not np.allclose(other.T, small_run.T)
 
 
-def test_pregrasp_opens_and_squeeze_goes_deeper(small_run, stapler):
+def test_default_targets_are_the_planners_along_the_closing_direction(small_run, stapler):
+    """The set's pre-grasp and squeeze: q opened by 0.2 and closed on by PLANNER_SQUEEZE along the
+    simulation protocol's closing direction, inside the joint limits (the network planner's too)."""
+    from touchgrasp.sim.closing import PLANNER_SQUEEZE, closing_directions
+
     gs = small_run
+    lo, hi = (x.numpy() for x in HandModel.shadow().limits(22))
+    d = closing_directions(gs.joint_names, gs.q)
+    np.testing.assert_allclose(gs.q_squeeze, np.clip(gs.q + PLANNER_SQUEEZE * d, lo, hi), atol=1e-6)
+    np.testing.assert_allclose(gs.q_pregrasp, np.clip(gs.q - 0.2 * d, lo, hi), atol=1e-6)
+    with pytest.raises(SynthesisError, match="targets"):
+        synthesize(stapler, "staple", num=2, steps=2, config=SynthesisConfig(targets="firm"))
+
+
+def test_contact_targets_open_towards_the_open_hand_and_squeeze_deeper(stapler):
+    gs = synthesize(stapler, "staple", num=8, seed=3, steps=30, config=SynthesisConfig(targets="contact"))
     model = HandModel.shadow()
     openq = model.named_pose("open").numpy()
     # pre-grasp lies between the grasp and the open hand

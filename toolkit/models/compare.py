@@ -28,7 +28,7 @@ from pathlib import Path
 
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.io import write_text_atomic
-from touchgrasp.models.config import DEFAULT_SQUEEZE
+from touchgrasp.sim.closing import PLANNER_SQUEEZE
 
 COMPARE_SCHEMA = "touchgrasp.models.compare/1"
 
@@ -66,7 +66,7 @@ def compare(
     seed: int = 0,
     resume: bool = False,
     quiet: bool = True,
-    squeeze: float | None = DEFAULT_SQUEEZE,
+    squeeze: float | None = PLANNER_SQUEEZE,
 ) -> dict:
     """Compare grasp networks ``a`` and ``b`` (checkpoints, run folders or weights files) on new
     objects of ``seeds`` (and ``categories``, default all); returns and writes the result. Both
@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--resume", action="store_true")
-    ap.add_argument("--squeeze", type=float, default=DEFAULT_SQUEEZE,
+    ap.add_argument("--squeeze", type=float, default=PLANNER_SQUEEZE,
                     help="the planner's squeeze in both networks' sets (rad along the closing direction)")
     ap.add_argument("--protocol-squeeze", action="store_true", help="no planner squeeze: the protocol's default")
     a = ap.parse_args(argv)

@@ -101,10 +101,6 @@ DEFAULTS: dict = {
 LOSS_TERMS = ("total", "attraction", "repulsion", "angle", "self_collision", "penetration")
 # predict's orders (--rank-by): a loss term, or ``qm``, the force-closure ε on the annotation's mesh
 RANK_TERMS = (*LOSS_TERMS, "qm")
-# the network planner's squeeze: rad along the closing direction past the predicted pose, written
-# as each set's q_squeeze (touchgrasp.models.predict.squeeze_targets; docs/benchmarks.md,
-# "The planner's squeeze")
-DEFAULT_SQUEEZE = 0.5
 
 
 def _merge(base: dict, over: dict, where: str) -> dict:

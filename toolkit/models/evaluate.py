@@ -35,8 +35,8 @@ import torch
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.io import check_writable, write_text_atomic
 from touchgrasp.models.data import collate
-from touchgrasp.models.config import DEFAULT_SQUEEZE
 from touchgrasp.models.predict import check_squeeze, squeeze_targets
+from touchgrasp.sim.closing import PLANNER_SQUEEZE
 
 
 
@@ -214,7 +214,7 @@ def evaluate_grasp(
     pick: str = "score",
     draws: int = 1,
     inputs: int = 1,
-    squeeze: float | None = DEFAULT_SQUEEZE,
+    squeeze: float | None = PLANNER_SQUEEZE,
 ) -> dict:
     """Table-1 metrics of a grasp checkpoint on a split (optionally with predicted codes, and
     with ``refine_steps`` of test-time refinement on the losses, or handed to the synthesis
@@ -504,7 +504,7 @@ def main(argv: list[str] | None = None) -> None:
                     help="test-time augmentation: each draw of an item is N inputs whose hypotheses are pooled before the pick")
     ap.add_argument("--data", default=None,
                     help="data source: bundled, a folder of annotations or a cloud bundle (default: the run's own)")
-    ap.add_argument("--squeeze", type=float, default=DEFAULT_SQUEEZE,
+    ap.add_argument("--squeeze", type=float, default=PLANNER_SQUEEZE,
                     help="the q_squeeze of the --grasps-out sets, rad along the closing direction (touchgrasp predict's)")
     ap.add_argument("--protocol-squeeze", action="store_true",
                     help="--grasps-out sets carry no q_pregrasp / q_squeeze: the simulation protocol's defaults apply")

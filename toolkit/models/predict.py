@@ -16,7 +16,7 @@ order above: a hypothesis that swallows a thin part fails in simulation at place
 the network's own order by 13 items of 384, losing none).
 
 The set carries the planner's own pre-grasp and squeeze (``squeeze``, default
-``DEFAULT_SQUEEZE``): the fingers closed on past the predicted pose along the simulation
+``PLANNER_SQUEEZE``): the fingers closed on past the predicted pose along the simulation
 protocol's closing direction (touchgrasp.sim.closing.closing_targets). The network places the
 fingers on the surface; how hard they then press is the planner's command, and the protocol's
 default of 0.15 rad leaves heavy objects slipping (docs/benchmarks.md, "The planner's squeeze").
@@ -32,7 +32,7 @@ from touchgrasp import planners
 from touchgrasp.dataset.annotation import ObjectAnnotation
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.grasps import GraspSet
-from touchgrasp.models.config import DEFAULT_SQUEEZE
+from touchgrasp.sim.closing import PLANNER_SQUEEZE
 
 
 def check_squeeze(squeeze: float | None) -> None:
@@ -75,7 +75,7 @@ def predict_grasps(
     optimise_steps: int = 0,
     rank_by: str = "total",
     max_object_depth_mm: float | None = None,
-    squeeze: float | None = DEFAULT_SQUEEZE,
+    squeeze: float | None = PLANNER_SQUEEZE,
 ) -> GraspSet:
     """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by ``rank_by`` on the
     annotation (config.RANK_TERMS: ``total``, the weighted sum of the semantic losses, one of its
@@ -83,8 +83,7 @@ def predict_grasps(
     ``loss_<term>`` (with ``qm``, the shared metrics of quality.metrics too). With
     ``max_object_depth_mm``, grasps deeper than that in ``object_penetration_mm`` come last
     (in the same order among themselves). ``squeeze``: the set's q_pregrasp / q_squeeze
-    (squeeze_targets; None leaves them to the simulation protocol, or with ``optimise_steps`` to
-    the optimiser's touchgrasp.synthesis.optimiser.squeeze_and_pregrasp)."""
+    (squeeze_targets; None leaves them to the simulation protocol), with ``optimise_steps`` too."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.models.evaluate import predict_batch, predicted_touch
@@ -160,10 +159,8 @@ def predict_grasps(
         gs = synthesize(ann, t.name, steps=int(optimise_steps), seed=seed, device=str(dev),
                         init=(q.cpu().numpy()[order], R.cpu().numpy()[order], T.cpu().numpy()[order]),
                         annotation_path=annotation_path, method=f"{method}+optimise{int(optimise_steps)}")  # fmt: skip
-        if squeeze is not None:
-            # the network planner's squeeze replaces the optimiser's 4 mm contact squeeze, which
-            # held no better than the protocol's default (docs/benchmarks.md, "The planner's squeeze")
-            gs.q_pregrasp, gs.q_squeeze = squeeze_targets(gs.joint_names, gs.q, squeeze)
+        # the planner's targets of the optimised grasps (None: the protocol's defaults)
+        gs.q_pregrasp, gs.q_squeeze = squeeze_targets(gs.joint_names, gs.q, squeeze)
         return gs
     q_out = q.cpu().numpy()[order]
     q_pre, q_sq = squeeze_targets(FINGER_JOINT_NAMES, q_out, squeeze)

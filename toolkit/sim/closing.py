@@ -21,6 +21,12 @@ import numpy as np
 from touchgrasp.codes import PARTS
 
 FINGERS = ("thumb", "index", "middle", "ring", "little")
+# The planners' own targets (closing_targets), in the direction's unit (rad of each finger's
+# most-moving joint): 0.2 open before closing, 0.5 closed on after contact, where the protocol's
+# default squeeze is 0.15. Chosen in SAPIEN on fresh objects, for the network's grasps and the
+# optimiser's (docs/benchmarks.md, "The planner's squeeze").
+PLANNER_PREGRASP_OPEN = 0.2
+PLANNER_SQUEEZE = 0.5
 _FINGER_PREFIX = {"thumb": "TH", "index": "FF", "middle": "MF", "ring": "RF", "little": "LF"}
 
 
@@ -82,13 +88,14 @@ def closing_directions(joint_names, q) -> np.ndarray:
     return out[0] if single else out
 
 
-def closing_targets(joint_names, q, squeeze: float, pregrasp_open: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+def closing_targets(joint_names, q, squeeze: float = PLANNER_SQUEEZE,
+                    pregrasp_open: float = PLANNER_PREGRASP_OPEN) -> tuple[np.ndarray, np.ndarray]:
     """(q_pregrasp, q_squeeze) [N, J] (or [J]) for grasps ``q`` along :func:`closing_directions`.
 
     A planner's own pre-grasp and squeeze, written into its grasp set: the fingers opened by
     ``pregrasp_open`` and closed on by ``squeeze`` (the direction's unit: the finger's
-    most-moving joint, in rad). The protocol's defaults are 0.2 and 0.15; the network planner
-    squeezes harder (touchgrasp.models.config.DEFAULT_SQUEEZE). Both targets are clipped to
+    most-moving joint, in rad). The protocol's defaults are 0.2 and 0.15; the planners squeeze
+    harder (PLANNER_SQUEEZE). Both targets are clipped to
     the hand's joint limits: they are joint commands, and a command past a limit only pushes
     the joint into its stop. Columns the hand model does not know (the wrist) are left as given.
     """

@@ -28,8 +28,10 @@ import torch
 
 from touchgrasp.codes import PARTS, SemanticCode, touch_bits_matrix
 from touchgrasp.errors import TouchgraspError
+from touchgrasp.sim.closing import PLANNER_SQUEEZE
 
 MODES = ("functional", "stable")
+TARGETS = ("closing", "contact")  # SynthesisConfig.targets: how the set's pre-grasp and squeeze are made
 PALM = PARTS.index("palm")
 
 
@@ -128,6 +130,13 @@ class SynthesisConfig:
     w_fc: float = 1.0  # stable mode
     w_contact: float = 1.0  # stable mode: distance of the chosen contacts to the surface
     stable_contacts: int = 4
+    # the set's q_pregrasp / q_squeeze: "closing", the planners' targets along the simulation
+    # protocol's closing direction (touchgrasp.sim.closing.closing_targets, closed on by
+    # ``closing_squeeze`` rad); or "contact", the contacts moved ``squeeze_depth`` inward and the
+    # fingers ``pregrasp_open`` of the way to the open hand (squeeze_and_pregrasp), which held
+    # worse in SAPIEN than even the protocol's defaults (docs/benchmarks.md, "The planner's squeeze")
+    targets: str = "closing"
+    closing_squeeze: float = PLANNER_SQUEEZE
     squeeze_depth: float = 0.004
     pregrasp_open: float = 0.5
 
@@ -706,6 +715,10 @@ def synthesize(
     if num < 1:
         raise SynthesisError(f"num must be at least 1, found {num}")
     cfg = replace(config or SynthesisConfig(), **({"steps": int(steps)} if steps else {}))
+    if cfg.targets not in TARGETS:
+        raise SynthesisError(f"unknown targets {cfg.targets!r}; choose one of {', '.join(TARGETS)}")
+    if not (math.isfinite(cfg.closing_squeeze) and cfg.closing_squeeze >= 0):
+        raise SynthesisError(f"closing_squeeze must be an angle in rad >= 0, found {cfg.closing_squeeze}")
     if model is None:
         model = HandModel.shadow(device=device, num_surface_points=cfg.num_surface_points)
     if model.wrist:
@@ -717,9 +730,14 @@ def synthesize(
         res = optimise(problem, num, seed, progress=progress, init=init, start=INIT_START)
     else:
         res = optimise(problem, num, seed, progress=progress)
-    q_pre, q_sq = squeeze_and_pregrasp(model, res.q, res.R, res.T, problem.sdf, cfg.squeeze_depth,
-                                       cfg.pregrasp_open)  # fmt: skip
     q, R, T = (x.double().cpu().numpy() for x in (res.q, res.R, res.T))
+    if cfg.targets == "closing":
+        from touchgrasp.sim.closing import closing_targets
+
+        q_pre, q_sq = closing_targets(model.joint_names, q, cfg.closing_squeeze)
+    else:
+        q_pre, q_sq = (x.double().cpu().numpy() for x in squeeze_and_pregrasp(
+            model, res.q, res.R, res.T, problem.sdf, cfg.squeeze_depth, cfg.pregrasp_open))
     metrics = {"energy": res.energy.double().cpu().numpy()}
     order = np.argsort(metrics["energy"], kind="stable")
     if with_metrics:
@@ -742,6 +760,6 @@ def synthesize(
         object=annotation.name, task=task_obj.name if task_obj else "", code=code,
         joint_names=model.joint_names, q=q, R=R, T=T, annotation=str(annotation_path),
         method=method or f"optimise/{mode}", seed=seed,
-        q_pregrasp=q_pre.double().cpu().numpy(), q_squeeze=q_sq.double().cpu().numpy(), metrics=metrics,
+        q_pregrasp=q_pre, q_squeeze=q_sq, metrics=metrics,
     )  # fmt: skip
     return gs.subset(order)

@@ -5,17 +5,22 @@ or ``touchgrasp eval-model --grasps-out`` writes, or the optimiser's sets), the 
 grasps of every set are written once per squeeze value with the network planner's targets
 (touchgrasp.models.predict.squeeze_targets: q opened by 0.2 and closed on by S rad along the
 protocol's closing direction, clipped to the joint limits), once with no targets (the protocol's
-default, 0.15) and, with ``--own``, once with the sets' own targets (the optimiser's 4 mm contact
-squeeze), and each folder is run in SAPIEN (the protocol of docs/evaluation.md). The table pairs
+default, 0.15) and, with ``--own``, once with the sets' own targets (e.g. those of
+``touchgrasp synthesize --targets contact``), and each folder is run in SAPIEN (the protocol of docs/evaluation.md). The table pairs
 every variant with the default grasp by grasp: grasps won (success only with the variant) and
 lost, a one-sided sign test, and the successes per category and by the simulated object's mass.
 
     python bench/squeeze_sim.py GRASPS_DIR OUT_DIR --objects OBJECTS --squeeze 0.3,0.5,0.8
     python bench/squeeze_sim.py OPTIMISER_SETS OUT_DIR --first 16 --own --squeeze 0.5
+    # OPTIMISER_SETS: touchgrasp synthesize OBJECT.usda -n 16 --targets contact -o OPTIMISER_SETS/OBJECT.npz
+
+Only clipped closing targets are written here; the development runs of docs/benchmarks.md with
+unclipped targets or contacts moved D inward used squeeze_and_pregrasp by hand (kept with the run).
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 from collections import defaultdict
@@ -34,7 +39,8 @@ def write_variant(src: Path, out: Path, squeeze, first: int) -> None:
         g = GraspSet.load(p)
         g = g.subset(list(range(min(first, len(g)))))
         if squeeze != OWN:
-            g.q_pregrasp, g.q_squeeze = squeeze_targets(g.joint_names, g.q, squeeze)
+            q_pre, q_sq = squeeze_targets(g.joint_names, g.q, squeeze)
+            g = dataclasses.replace(g, q_pregrasp=q_pre, q_squeeze=q_sq)
         elif g.q_squeeze is None:
             raise SystemExit(f"{p}: --own, but the set has no q_squeeze of its own")
         g.save(out / p.name, overwrite=True)

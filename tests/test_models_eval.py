@@ -219,6 +219,9 @@ def test_predict_and_eval_model_sets_carry_the_planners_squeeze(run, object_file
     assert gs.q_squeeze is None and gs.q_pregrasp is None
     r = CliRunner().invoke(cli, base + ["-o", str(tmp_path / "n.npz"), "--squeeze", "-0.1"])
     assert r.exit_code != 0 and "--squeeze" in r.output and not (tmp_path / "n.npz").exists()
+    for cmd in (base, ["eval-model", str(run), "--device", "cpu"]):
+        r = CliRunner().invoke(cli, cmd + ["-o", str(tmp_path / "b.npz"), "--squeeze", "0.3", "--protocol-squeeze"])
+        assert r.exit_code == 2 and "exclude each other" in r.output, r.output
     # eval-model's --grasps-out sets: the same targets, for touchgrasp evaluate to execute
     evaluate_grasp(run, "all", annotations=objects[:1], quiet=True, grasps_out=tmp_path / "gs", squeeze=0.4)
     (f,) = sorted((tmp_path / "gs").glob("*.npz"))
@@ -329,6 +332,14 @@ def test_predict_optimise_runs_the_optimiser_from_the_network(run, object_file, 
     assert {"doc_cm", "code_satisfaction", "penetration_mm", "qm"} <= set(opt.metrics)
     m_raw = grasp_metrics(raw.q, raw.R, raw.T, load(object_file), "hold")
     assert np.nanmean(opt.metrics["doc_cm"]) < np.nanmean(m_raw["doc_cm"])
+    # the optimised grasps carry the planner's targets of their own q
+    from test_sim_closing import urdf_limits
+
+    from touchgrasp.sim.closing import PLANNER_SQUEEZE, closing_directions
+
+    lo, hi = urdf_limits(opt.joint_names)
+    d = closing_directions(opt.joint_names, opt.q)
+    np.testing.assert_allclose(opt.q_squeeze, np.clip(opt.q + PLANNER_SQUEEZE * d, lo, hi), atol=1e-5)
 
 
 def test_eval_model_optimise_reports_the_network_plus_optimiser_planner(run, objects, tmp_path):

@@ -231,7 +231,7 @@ def test_planner_targets_follow_the_closing_direction_inside_the_joint_limits():
     np.testing.assert_allclose((sq - Q)[free], 0.5 * d[free], atol=1e-12)
     assert (~free[1]).any() and np.allclose(sq[1][~free[1]], hi[~free[1]])
     # one grasp in, one out; a squeeze of 0 commands the grasp itself
-    pre1, sq1 = closing_targets(names, q, 0.0)
+    _, sq1 = closing_targets(names, q, 0.0)
     assert sq1.shape == q.shape and np.allclose(sq1, np.clip(q, lo, hi))
     with pytest.raises(ValueError, match="finite"):
         closing_targets(names, q, float("nan"))
@@ -239,7 +239,7 @@ def test_planner_targets_follow_the_closing_direction_inside_the_joint_limits():
 
 def test_the_planners_squeeze_holds_a_bottle_the_protocols_default_lets_slip(tmp_path, monkeypatch):
     """A 0.6 kg bottle in the hand-made wrap: the protocol's default squeeze (0.15 rad) lets it slip
-    under 10 x its weight, the network planner's (0.5 rad along the same directions, the drives'
+    under a load of 10 N/kg x its mass, the planners' (0.5 rad along the same directions, the drives'
     torque limits unchanged) holds it in all six directions. The reason predict writes its own."""
     monkeypatch.setenv("TOUCHGRASP_CACHE", str(tmp_path))
     from test_sim import bottle_annotation

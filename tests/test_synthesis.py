@@ -70,6 +70,21 @@ def test_default_targets_are_the_planners_along_the_closing_direction(small_run,
         synthesize(stapler, "staple", num=2, steps=2, config=SynthesisConfig(targets="firm"))
 
 
+def test_synthesize_cli_writes_the_contact_targets_when_asked(stapler, tmp_path):
+    from touchgrasp.sim.closing import closing_targets
+
+    path = save(stapler, tmp_path / "stapler.usda")
+    outs = {}
+    for t in ("closing", "contact"):
+        outs[t] = tmp_path / f"{t}.npz"
+        r = CliRunner().invoke(cli, ["synthesize", str(path), "-n", "2", "--steps", "5", "--targets", t, "-q",
+                                     "-o", str(outs[t])])
+        assert r.exit_code == 0, r.output
+    a, b = GraspSet.load(outs["closing"]), GraspSet.load(outs["contact"])
+    np.testing.assert_allclose(a.q_squeeze, closing_targets(a.joint_names, a.q)[1], atol=1e-5)
+    assert np.array_equal(a.q, b.q) and not np.allclose(b.q_squeeze, closing_targets(b.joint_names, b.q)[1], atol=1e-3)
+
+
 def test_contact_targets_open_towards_the_open_hand_and_squeeze_deeper(stapler):
     gs = synthesize(stapler, "staple", num=8, seed=3, steps=30, config=SynthesisConfig(targets="contact"))
     model = HandModel.shadow()

@@ -18,7 +18,7 @@ key                    shape/type  meaning
 ``R``                  f4 [N,3,3]  palm rotation in the object frame
 ``T``                  f4 [N,3]    palm position in the object frame, metres
 ``q_pregrasp``         f4 [N,J]    optional: opened fingers for the approach
-``q_squeeze``          f4 [N,J]    optional: fingers closed a little past contact
+``q_squeeze``          f4 [N,J]    optional: the planner's finger targets after contact
 ``metric/<name>``      f8 [N]      optional per-grasp metrics (names in quality.metrics)
 =====================  ==========  =====================================================
 """

@@ -76,6 +76,9 @@ def compare(
     from touchgrasp.objects.extend import extend
     from touchgrasp.sim.folder import evaluate_folder
 
+    from touchgrasp.models.predict import check_squeeze
+
+    check_squeeze(squeeze)  # before anything is written
     out = Path(out_dir)
     for ck in (a, b):
         if not Path(ck).exists():
@@ -88,8 +91,9 @@ def compare(
     spec_path = out / "run.json"
     if resume and spec_path.is_file():
         before = json.loads(spec_path.read_text(encoding="utf-8"))
+        before.setdefault("squeeze", None)  # runs from before the planner's squeeze ran the protocol's
         if before != spec:
-            changed = ", ".join(k for k in spec if before.get(k) != spec[k])
+            changed = ", ".join(k for k in sorted(set(spec) | set(before)) if before.get(k) != spec.get(k))
             raise TouchgraspError(f"{spec_path}: that run compared other settings ({changed}); use another folder")
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(spec_path, json.dumps(spec, indent=1) + "\n", overwrite=True)
@@ -154,9 +158,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--resume", action="store_true")
-    ap.add_argument("--squeeze", type=float, default=PLANNER_SQUEEZE,
+    sq = ap.add_mutually_exclusive_group()
+    sq.add_argument("--squeeze", type=float, default=PLANNER_SQUEEZE,
                     help="the planner's squeeze in both networks' sets (rad along the closing direction)")
-    ap.add_argument("--protocol-squeeze", action="store_true", help="no planner squeeze: the protocol's default")
+    sq.add_argument("--protocol-squeeze", action="store_true", help="no planner squeeze: the protocol's default")
     a = ap.parse_args(argv)
     cats = [c.strip() for c in a.categories.split(",") if c.strip()] or None
     try:

@@ -504,9 +504,10 @@ def main(argv: list[str] | None = None) -> None:
                     help="test-time augmentation: each draw of an item is N inputs whose hypotheses are pooled before the pick")
     ap.add_argument("--data", default=None,
                     help="data source: bundled, a folder of annotations or a cloud bundle (default: the run's own)")
-    ap.add_argument("--squeeze", type=float, default=PLANNER_SQUEEZE,
+    sq = ap.add_mutually_exclusive_group()
+    sq.add_argument("--squeeze", type=float, default=PLANNER_SQUEEZE,
                     help="the q_squeeze of the --grasps-out sets, rad along the closing direction (touchgrasp predict's)")
-    ap.add_argument("--protocol-squeeze", action="store_true",
+    sq.add_argument("--protocol-squeeze", action="store_true",
                     help="--grasps-out sets carry no q_pregrasp / q_squeeze: the simulation protocol's defaults apply")
     ap.add_argument("-o", "--out", required=True)
     ap.add_argument("--force", action="store_true")

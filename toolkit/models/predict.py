@@ -37,8 +37,14 @@ from touchgrasp.sim.closing import PLANNER_SQUEEZE
 
 def check_squeeze(squeeze: float | None) -> None:
     """Refuse a squeeze that is not None or a finite angle >= 0 (before any work is done)."""
-    if squeeze is not None and not (math.isfinite(float(squeeze)) and float(squeeze) >= 0):
-        raise TouchgraspError(f"--squeeze must be an angle in rad >= 0, found {squeeze}")
+    if squeeze is None:
+        return
+    try:
+        ok = math.isfinite(float(squeeze)) and float(squeeze) >= 0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise TouchgraspError(f"squeeze (--squeeze) must be an angle in rad >= 0, found {squeeze!r}")
 
 
 def squeeze_targets(joint_names, q, squeeze: float | None) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -154,14 +160,16 @@ def predict_grasps(
     if optimise_steps > 0:
         # the synthesis optimiser's late schedule (settling, repair) from the network's grasps:
         # a planner of its own ("network+optimise"), reported apart from the raw network
-        from touchgrasp.synthesis import synthesize
+        import dataclasses
 
-        gs = synthesize(ann, t.name, steps=int(optimise_steps), seed=seed, device=str(dev),
+        from touchgrasp.synthesis import SynthesisConfig, synthesize
+
+        # the optimiser writes the planner's targets itself (None: the protocol's defaults)
+        cfg = SynthesisConfig(closing_squeeze=squeeze if squeeze is not None else PLANNER_SQUEEZE)
+        gs = synthesize(ann, t.name, steps=int(optimise_steps), seed=seed, device=str(dev), config=cfg,
                         init=(q.cpu().numpy()[order], R.cpu().numpy()[order], T.cpu().numpy()[order]),
                         annotation_path=annotation_path, method=f"{method}+optimise{int(optimise_steps)}")  # fmt: skip
-        # the planner's targets of the optimised grasps (None: the protocol's defaults)
-        gs.q_pregrasp, gs.q_squeeze = squeeze_targets(gs.joint_names, gs.q, squeeze)
-        return gs
+        return gs if squeeze is not None else dataclasses.replace(gs, q_pregrasp=None, q_squeeze=None)
     q_out = q.cpu().numpy()[order]
     q_pre, q_sq = squeeze_targets(FINGER_JOINT_NAMES, q_out, squeeze)
     return GraspSet(

@@ -99,7 +99,7 @@ def closing_targets(joint_names, q, squeeze: float = PLANNER_SQUEEZE,
     the hand's joint limits: they are joint commands, and a command past a limit only pushes
     the joint into its stop. Columns the hand model does not know (the wrist) are left as given.
     """
-    if not (np.isfinite(squeeze) and np.isfinite(pregrasp_open)):
+    if squeeze is None or pregrasp_open is None or not (np.isfinite(squeeze) and np.isfinite(pregrasp_open)):
         raise ValueError(f"squeeze and pregrasp_open must be finite, found {squeeze} and {pregrasp_open}")
     q = np.asarray(q, dtype=np.float64)
     direction = closing_directions(joint_names, q)

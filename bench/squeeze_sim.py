@@ -3,7 +3,7 @@
 For a folder of grasp sets (e.g. the network's picks that ``python -m touchgrasp.models.compare``
 or ``touchgrasp eval-model --grasps-out`` writes, or the optimiser's sets), the first ``--first``
 grasps of every set are written once per squeeze value with the network planner's targets
-(touchgrasp.models.predict.squeeze_targets: q opened by 0.2 and closed on by S rad along the
+(touchgrasp.sim.closing.squeeze_targets: q opened by 0.2 and closed on by S rad along the
 protocol's closing direction, clipped to the joint limits), once with no targets (the protocol's
 default, 0.15) and, with ``--own``, once with the sets' own targets (e.g. those of
 ``touchgrasp synthesize --targets contact``), and each folder is run in SAPIEN (the protocol of docs/evaluation.md). The table pairs
@@ -32,7 +32,7 @@ OWN = "own"  # the sets' own targets
 
 def write_variant(src: Path, out: Path, squeeze, first: int) -> None:
     from touchgrasp.grasps import GraspSet
-    from touchgrasp.models.predict import squeeze_targets
+    from touchgrasp.sim.closing import squeeze_targets
 
     out.mkdir(parents=True, exist_ok=True)
     for p in sorted(src.glob("*.npz")):

@@ -10,7 +10,7 @@ seed_option = click.option("--seed", type=int, default=0, show_default=True, hel
 
 def squeeze_options(f):
     """``--squeeze RAD`` / ``--protocol-squeeze``: the network planner's q_squeeze in the sets it
-    writes (touchgrasp.models.predict.squeeze_targets); read them with :func:`squeeze_value`."""
+    writes (touchgrasp.sim.closing.squeeze_targets); read them with :func:`squeeze_value`."""
     from touchgrasp.sim.closing import PLANNER_SQUEEZE
 
     f = click.option("--protocol-squeeze", is_flag=True,

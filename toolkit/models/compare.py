@@ -76,7 +76,7 @@ def compare(
     from touchgrasp.objects.extend import extend
     from touchgrasp.sim.folder import evaluate_folder
 
-    from touchgrasp.models.predict import check_squeeze
+    from touchgrasp.sim.closing import check_squeeze
 
     check_squeeze(squeeze)  # before anything is written
     out = Path(out_dir)

@@ -35,8 +35,7 @@ import torch
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.io import check_writable, write_text_atomic
 from touchgrasp.models.data import collate
-from touchgrasp.models.predict import check_squeeze, squeeze_targets
-from touchgrasp.sim.closing import PLANNER_SQUEEZE
+from touchgrasp.sim.closing import PLANNER_SQUEEZE, check_squeeze, squeeze_targets
 
 
 
@@ -232,7 +231,7 @@ def evaluate_grasp(
     receives one grasp set per item, ``<object>__<task>.npz``, for the simulation toolkit
     (``touchgrasp evaluate``) to measure SAPIEN success on; existing ones are replaced only
     with ``overwrite``; each set carries the network planner's pre-grasp and squeeze
-    (``squeeze``: touchgrasp.models.predict.squeeze_targets; None leaves them to the simulation
+    (``squeeze``: touchgrasp.sim.closing.squeeze_targets; None leaves them to the simulation
     protocol), as touchgrasp predict's sets do."""
     from tqdm import tqdm
 
@@ -343,7 +342,7 @@ def _write_item_grasps(folder, ds, item: int, q, R, T, metrics: dict, overwrite:
                        source="", squeeze: float | None = None) -> None:
     """One item's grasps as a grasp set; it names the object's annotation file when the data
     ``source`` has one, so that ``touchgrasp evaluate`` finds the object with no flags, and
-    carries the planner's pre-grasp and squeeze (touchgrasp.models.predict.squeeze_targets)."""
+    carries the planner's pre-grasp and squeeze (touchgrasp.sim.closing.squeeze_targets)."""
     from touchgrasp.grasps import GraspSet
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import annotation_file

@@ -32,30 +32,7 @@ from touchgrasp import planners
 from touchgrasp.dataset.annotation import ObjectAnnotation
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.grasps import GraspSet
-from touchgrasp.sim.closing import PLANNER_SQUEEZE
-
-
-def check_squeeze(squeeze: float | None) -> None:
-    """Refuse a squeeze that is not None or a finite angle >= 0 (before any work is done)."""
-    if squeeze is None:
-        return
-    try:
-        ok = math.isfinite(float(squeeze)) and float(squeeze) >= 0
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        raise TouchgraspError(f"squeeze (--squeeze) must be an angle in rad >= 0, found {squeeze!r}")
-
-
-def squeeze_targets(joint_names, q, squeeze: float | None) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """(q_pregrasp, q_squeeze) of the network planner for grasps ``q`` [N, J]; (None, None) when
-    ``squeeze`` is None (the simulation protocol's defaults then apply)."""
-    check_squeeze(squeeze)
-    if squeeze is None:
-        return None, None
-    from touchgrasp.sim.closing import closing_targets
-
-    return closing_targets(list(joint_names), np.asarray(q, dtype=np.float64), float(squeeze))
+from touchgrasp.sim.closing import PLANNER_SQUEEZE, check_squeeze, squeeze_targets
 
 
 def _load(checkpoint, name: str):

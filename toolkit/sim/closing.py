@@ -3,6 +3,8 @@
 Owns :func:`closing_directions`: for a grasp without its own ``q_pregrasp`` / ``q_squeeze``,
 the joint-space direction in which each finger closes. The protocol opens the fingers along
 it for the pre-grasp and pushes them on along it for the squeeze (touchgrasp.sim.protocol).
+The planners write their own targets along the same direction (:func:`closing_targets`,
+:func:`squeeze_targets`, ``PLANNER_SQUEEZE``) into their grasp sets.
 
 Derivation: each part of a finger has a palmar keypoint ``p_k(q)`` and outward palmar normal
 ``n_k`` (touchgrasp.hand.HandModel); the parts press on an object along their normals. The
@@ -19,6 +21,7 @@ import functools
 import numpy as np
 
 from touchgrasp.codes import PARTS
+from touchgrasp.errors import TouchgraspError
 
 FINGERS = ("thumb", "index", "middle", "ring", "little")
 # The planners' own targets (closing_targets), in the direction's unit (rad of each finger's
@@ -120,3 +123,25 @@ def _limits(names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     lo = np.array([lower[col[n]] if n in col else -np.inf for n in names])
     hi = np.array([upper[col[n]] if n in col else np.inf for n in names])
     return lo, hi
+
+
+def check_squeeze(squeeze: float | None) -> None:
+    """Refuse a squeeze that is not None or a finite angle >= 0 (before any work is done)."""
+    if squeeze is None:
+        return
+    try:
+        ok = np.isfinite(float(squeeze)) and float(squeeze) >= 0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise TouchgraspError(f"squeeze (--squeeze) must be an angle in rad >= 0, found {squeeze!r}")
+
+
+def squeeze_targets(joint_names, q, squeeze: float | None) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(q_pregrasp, q_squeeze) a planner writes for grasps ``q`` [N, J] (:func:`closing_targets`
+    with ``squeeze``), or (None, None) when ``squeeze`` is None: the simulation protocol's
+    defaults then apply."""
+    check_squeeze(squeeze)
+    if squeeze is None:
+        return None, None
+    return closing_targets(list(joint_names), np.asarray(q, dtype=np.float64), float(squeeze))

@@ -219,9 +219,11 @@ def test_predict_and_eval_model_sets_carry_the_planners_squeeze(run, object_file
     assert gs.q_squeeze is None and gs.q_pregrasp is None
     r = CliRunner().invoke(cli, base + ["-o", str(tmp_path / "n.npz"), "--squeeze", "-0.1"])
     assert r.exit_code != 0 and "--squeeze" in r.output and not (tmp_path / "n.npz").exists()
-    for cmd in (base, ["eval-model", str(run), "--device", "cpu"]):
+    for cmd in (base, ["eval-model", str(run), "--device", "cpu", "--grasps-out", str(tmp_path / "never")]):
         r = CliRunner().invoke(cli, cmd + ["-o", str(tmp_path / "b.npz"), "--squeeze", "0.3", "--protocol-squeeze"])
         assert r.exit_code == 2 and "exclude each other" in r.output, r.output
+    r = CliRunner().invoke(cli, ["eval-model", str(run), "--device", "cpu", "--squeeze", "0.3"])
+    assert r.exit_code == 2 and "--grasps-out" in r.output, r.output
     # eval-model's --grasps-out sets: the same targets, for touchgrasp evaluate to execute
     evaluate_grasp(run, "all", annotations=objects[:1], quiet=True, grasps_out=tmp_path / "gs", squeeze=0.4)
     (f,) = sorted((tmp_path / "gs").glob("*.npz"))

@@ -37,6 +37,8 @@ def command(checkpoint, split, observation, seg, data, max_objects, refine, opti
     from touchgrasp.models import evaluate as ev
     from touchgrasp.models.train import load_checkpoint
 
+    if (squeeze is not None or protocol_squeeze) and grasps_out is None:
+        raise click.UsageError("--squeeze and --protocol-squeeze set the targets of the --grasps-out sets; pass --grasps-out")
     squeeze = squeeze_value(squeeze, protocol_squeeze)
     ck = load_checkpoint(checkpoint)
     # the bundled dataset unless --data names another: the path a run was trained from (often

@@ -30,7 +30,7 @@ n=0
 # step NAME: prints the header and succeeds when this step is to run (number >= FIRST)
 step() { n=$((n + 1)); [ "$n" -ge "$first" ] || return 1; echo; echo "=== [$(( $(date +%s) - start )) s] $n. $1"; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
-# most wanted first: the time limits add up to ~18 min, more than one 10-minute call (FIRST)
+# most wanted first: the time limits add up to ~20 min, more than one 10-minute call (FIRST)
 step "grasp network: training and inference" && for c in grasp grasp_cpu_distil3; do
   [ -f "$train_bundle" ] || { echo "no $train_bundle: skipped"; break; }
   timeout 120 python bench/train.py --device cuda --config $c --data "$train_bundle" --objects 16 2>&1 | quiet; done
@@ -39,5 +39,6 @@ step "kernels, hand workload, deep samples from the grid" && timeout 150 python 
 step "kernels, hand workload" && timeout 150 python bench/kernels.py --device cuda --hand --faces 5000,10000,50000 2>&1 | quiet | grep -E "term:|losses|breakdown|faces warp|target|near-surface|speed"
 step "penetration, node grids" && timeout 150 python bench/penetration.py --device cuda --faces 5000,10000,50000 --node-grids 0,32,64 --approximate-beyond 0.005,0.01 2>&1 | quiet
 step "hand kinematics" &&  timeout 120 python bench/fk.py --device cuda --batch-sizes 1,1024,65536 --min-time 0.3 2>&1 | quiet
+step "hand as a solid (object-in-hand depth), CUDA against CPU" && timeout 150 python bench/hand_solid.py --device cuda --batches 256,4096,16384 --points 512 2>&1 | quiet
 step "kernels, coherent" && timeout 60 python bench/kernels.py --device cuda --coherent --faces 10000 2>&1 | quiet | tail -6
 step "done"

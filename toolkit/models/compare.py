@@ -28,7 +28,7 @@ from pathlib import Path
 
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.io import write_text_atomic
-from touchgrasp.sim.closing import PLANNER_SQUEEZE
+from touchgrasp.sim.closing import PLANNER_SQUEEZE, check_squeeze
 
 COMPARE_SCHEMA = "touchgrasp.models.compare/1"
 
@@ -75,8 +75,6 @@ def compare(
     from touchgrasp.models.evaluate import evaluate_grasp
     from touchgrasp.objects.extend import extend
     from touchgrasp.sim.folder import evaluate_folder
-
-    from touchgrasp.sim.closing import check_squeeze
 
     check_squeeze(squeeze)  # before anything is written
     out = Path(out_dir)

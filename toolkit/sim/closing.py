@@ -98,9 +98,9 @@ def closing_targets(joint_names, q, squeeze: float = PLANNER_SQUEEZE,
     A planner's own pre-grasp and squeeze, written into its grasp set: the fingers opened by
     ``pregrasp_open`` and closed on by ``squeeze`` (the direction's unit: the finger's
     most-moving joint, in rad). The protocol's defaults are 0.2 and 0.15; the planners squeeze
-    harder (PLANNER_SQUEEZE). Both targets are clipped to
-    the hand's joint limits: they are joint commands, and a command past a limit only pushes
-    the joint into its stop. Columns the hand model does not know (the wrist) are left as given.
+    harder (PLANNER_SQUEEZE). Both targets are clipped to the hand's joint limits: they are
+    joint commands, and a command past a limit only pushes the joint into its stop. Columns the
+    hand model does not know (the wrist) are left as given.
     """
     if squeeze is None or pregrasp_open is None or not (np.isfinite(squeeze) and np.isfinite(pregrasp_open)):
         raise ValueError(f"squeeze and pregrasp_open must be finite, found {squeeze} and {pregrasp_open}")

@@ -28,7 +28,7 @@ import torch
 
 from touchgrasp.codes import PARTS, SemanticCode, touch_bits_matrix
 from touchgrasp.errors import TouchgraspError
-from touchgrasp.sim.closing import PLANNER_SQUEEZE
+from touchgrasp.sim.closing import PLANNER_SQUEEZE, check_squeeze, squeeze_targets
 
 MODES = ("functional", "stable")
 TARGETS = ("closing", "contact")  # SynthesisConfig.targets: how the set's pre-grasp and squeeze are made
@@ -717,8 +717,7 @@ def synthesize(
     cfg = replace(config or SynthesisConfig(), **({"steps": int(steps)} if steps else {}))
     if cfg.targets not in TARGETS:
         raise SynthesisError(f"unknown targets {cfg.targets!r}; choose one of {', '.join(TARGETS)}")
-    if not (math.isfinite(cfg.closing_squeeze) and cfg.closing_squeeze >= 0):
-        raise SynthesisError(f"closing_squeeze must be an angle in rad >= 0, found {cfg.closing_squeeze}")
+    check_squeeze(cfg.closing_squeeze)
     if model is None:
         model = HandModel.shadow(device=device, num_surface_points=cfg.num_surface_points)
     if model.wrist:
@@ -732,9 +731,7 @@ def synthesize(
         res = optimise(problem, num, seed, progress=progress)
     q, R, T = (x.double().cpu().numpy() for x in (res.q, res.R, res.T))
     if cfg.targets == "closing":
-        from touchgrasp.sim.closing import closing_targets
-
-        q_pre, q_sq = closing_targets(model.joint_names, q, cfg.closing_squeeze)
+        q_pre, q_sq = squeeze_targets(model.joint_names, q, cfg.closing_squeeze)
     else:
         q_pre, q_sq = (x.double().cpu().numpy() for x in squeeze_and_pregrasp(
             model, res.q, res.R, res.T, problem.sdf, cfg.squeeze_depth, cfg.pregrasp_open))

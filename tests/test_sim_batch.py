@@ -308,3 +308,36 @@ def test_grasp_sets_through_one_pool_give_each_sets_own_report(ann, bottle):
     for p, a in zip(pooled, alone):
         assert p == a
     assert pooled[1]["object"]["name"] == "big_bottle" and pooled[0]["object"]["name"] == ann.name
+
+
+def test_folder_objects_load_in_parallel_like_one_at_a_time(ann, tmp_path, monkeypatch):
+    """load_objects with two threads: each distinct path loaded once, the same convex parts and
+    mass as one at a time (each in a fresh cache, so every decomposition runs), and a bad
+    object's error kept for its sets."""
+    import touchgrasp.sim.folder as folder_module
+    from touchgrasp.dataset import store
+    from touchgrasp.dataset.annotation import ObjectAnnotation
+    from touchgrasp.sim import SimConfig, SimulationError
+
+    big = ObjectAnnotation("big_bottle", ann.category, ann.vertices * 1.1, ann.faces, ann.tasks, ann.source, ann.license)
+    paths = [tmp_path / "bottle.usda", tmp_path / "big_bottle.usda", tmp_path / "flat.obj"]
+    store.save(ann, paths[0])
+    store.save(big, paths[1])
+    paths[2].write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    monkeypatch.setenv("TOUCHGRASP_CACHE", str(tmp_path / "cache_serial"))
+    serial = folder_module.load_objects(paths, SimConfig(), 0, threads=1)
+    monkeypatch.setenv("TOUCHGRASP_CACHE", str(tmp_path / "cache_parallel"))
+    calls = []
+    real = folder_module.load_sim_object
+    monkeypatch.setattr(folder_module, "load_sim_object", lambda p, *a, **k: calls.append(p) or real(p, *a, **k))
+    loaded = folder_module.load_objects(paths + [paths[0], paths[1]], SimConfig(), 0, threads=2)
+    assert sorted(calls) == sorted(paths) and list(loaded) == paths
+    assert len(list((tmp_path / "cache_parallel").rglob("*.npz"))) == 2
+    for p in paths[:2]:
+        got, ref = loaded[p], serial[p]
+        assert got.mass == ref.mass and got.name == ref.name
+        assert len(got.hulls) == len(ref.hulls) > 1
+        for h, r in zip(got.hulls, ref.hulls):
+            np.testing.assert_array_equal(h, r)
+    assert isinstance(loaded[paths[2]], SimulationError) and "flat" in str(loaded[paths[2]])
+    assert isinstance(serial[paths[2]], SimulationError)

@@ -60,6 +60,27 @@ def _count(entry: dict, report: dict) -> None:
                  num_errors=sum(1 for g in report["grasps"] if g.get("error")), error=None)
 
 
+def load_objects(paths: list, config: SimConfig, seed: int, threads: int) -> dict:
+    """Each distinct object of ``paths`` loaded once: {path: SimObject, or the SimulationError
+    that loading it raised}. A new object's CoACD decomposition takes 5-20 s of one core (it runs
+    in a child process), the bulk of a first evaluation of new objects, so up to ``threads``
+    objects are loaded at once; the CoACD cache makes the result independent of the order."""
+    unique = list(dict.fromkeys(paths))
+
+    def one(path):
+        try:
+            return load_sim_object(path, config, seed=seed)
+        except SimulationError as e:
+            return e
+
+    if threads <= 1 or len(unique) <= 1:
+        return {p: one(p) for p in unique}
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=min(threads, len(unique))) as pool:
+        return dict(zip(unique, pool.map(one, unique)))
+
+
 def evaluate_folder(
     grasps_dir: str | os.PathLike,
     out_dir: str | os.PathLike,
@@ -104,7 +125,7 @@ def evaluate_folder(
         check_writable(summary_path, overwrite)
     out_dir.mkdir(parents=True, exist_ok=True)
     entries: list[dict] = []
-    to_run: list[tuple[int, GraspSet, object]] = []  # (entry, the set's selection, its SimObject)
+    pending = []  # (entry, the set's selection, its object's path): the sets to simulate
     for f, gs, object_path, chosen in jobs:
         report_path = out_dir / f"{f.stem}.json"
         entry: dict = {"name": f.stem, "object": gs.object, "task": gs.task}
@@ -112,12 +133,18 @@ def evaluate_folder(
         if resume and report_path.exists():
             _count(entry, _reusable(report_path, config, seed, chosen, _file_sha256(f)))
             continue
-        try:
-            obj = load_sim_object(object_path, config, seed=seed)
-        except SimulationError as e:  # CoACD failed on this object: the set is recorded, the rest run
-            entry.update(num_grasps=len(chosen), num_success=0, top1_success=False, num_errors=len(chosen), error=str(e))
+        pending.append((len(entries) - 1, gs if len(chosen) == len(gs) else gs.subset(chosen), object_path))
+    total = sum(len(gs) for _, gs, _ in pending)
+    n_workers = max(1, min(os.cpu_count() or 1, total)) if workers is None else int(workers)
+    # the objects' CoACD as parallel as the simulation (workers=0, in this process: one at a time)
+    objects = load_objects([p for _, _, p in pending], config, seed, n_workers)
+    to_run: list[tuple[int, GraspSet, object]] = []  # (entry, the set's selection, its SimObject)
+    for k, gs, object_path in pending:
+        obj = objects[object_path]
+        if isinstance(obj, SimulationError):  # CoACD failed on this object: the set is recorded, the rest run
+            entries[k].update(num_grasps=len(gs), num_success=0, top1_success=False, num_errors=len(gs), error=str(obj))
             continue
-        to_run.append((len(entries) - 1, gs if len(chosen) == len(gs) else gs.subset(chosen), obj))
+        to_run.append((k, gs, obj))
 
     def done(j: int, report: dict) -> None:
         k = to_run[j][0]
@@ -133,8 +160,6 @@ def evaluate_folder(
         if "error" in entry and on_set is not None:
             on_set(entry["name"], entry)
     if to_run:
-        total = sum(len(gs) for _, gs, _ in to_run)
-        n_workers = max(1, min(os.cpu_count() or 1, total)) if workers is None else int(workers)
         # one pool for every set: a worker's start-up (~1.4 s) is paid once, not per set
         evaluate_grasp_sets([(gs, obj) for _, gs, obj in to_run], config, workers=n_workers, seed=seed,
                             hand_urdf=hand_urdf, on_report=done)

@@ -868,3 +868,53 @@ def test_eval_inputs_pool_the_hypotheses_of_several_inputs(run, objects):
     assert rep["top1"]["mean_doc_cm"] == pytest.approx(np.mean(docs), rel=1e-5)
     with pytest.raises(TouchgraspError, match="draws and inputs must be at least 1"):
         evaluate_grasp(run, "all", annotations=objects, quiet=True, inputs=0)
+
+
+def test_predict_clear_moves_the_grasps_out_of_the_object(run, object_file, objects, tmp_path):
+    """--clear MM: the predictions leave the object (the mesh's own metrics, not the cloud the step
+    saw), the set is ranked and measured as cleared (--rank-by qm: its metrics are those of the
+    stored grasps), its method says so; --no-clear keeps them; bad combinations are refused."""
+    from touchgrasp.quality.metrics import grasp_metrics
+
+    base = ["predict", str(object_file), "--task", "hold", "-n", "6", "--checkpoint", str(run), "--device", "cpu",
+            "--rank-by", "qm"]
+    sets = {}
+    for name, extra in (("raw", ["--no-clear"]), ("clear", ["--clear", "1"])):
+        r = CliRunner().invoke(cli, base + ["-o", str(tmp_path / f"{name}.npz")] + extra)
+        assert r.exit_code == 0, r.output
+        sets[name] = GraspSet.load(tmp_path / f"{name}.npz")
+    assert sets["clear"].method.endswith("+clear1mm") and "clear" not in sets["raw"].method
+    ref = {k: grasp_metrics(g.q, g.R, g.T, objects[0], "hold") for k, g in sets.items()}
+    np.testing.assert_allclose(sets["clear"].metrics["qm"], ref["clear"]["qm"], rtol=1e-6, atol=1e-9)
+    deepest = {k: np.maximum(m["penetration_mm"], m["object_penetration_mm"]) for k, m in ref.items()}
+    assert deepest["raw"].max() > 5.0, deepest["raw"]  # the tiny network sinks into the box
+    assert deepest["clear"].max() < deepest["raw"].max() and deepest["clear"].mean() < 0.5 * deepest["raw"].mean()
+    for extra, words in ((["--clear", "1", "--no-clear"], "exclude each other"), (["--clear", "1", "--optimise", "5"], "--optimise"),
+                         (["--clear", "-1"], "--clear")):
+        r = CliRunner().invoke(cli, base + ["-o", str(tmp_path / "bad.npz")] + extra)
+        assert r.exit_code != 0 and words in r.output, r.output
+        assert not (tmp_path / "bad.npz").exists()
+
+
+def test_eval_model_clear_reports_and_writes_the_cleared_grasps(run, objects, tmp_path):
+    """evaluate_grasp(clear_mm=): the report is of the cleared grasps (label +clear, their metrics
+    recomputed here on the mesh), the --grasps-out sets hold them with the squeeze from the
+    cleared q, in the network's own order; with the optimiser it is refused."""
+    from touchgrasp.models.evaluate import evaluate_grasp
+    from touchgrasp.quality.metrics import grasp_metrics
+    from touchgrasp.sim.closing import PLANNER_SQUEEZE, squeeze_targets
+
+    raw = evaluate_grasp(run, "all", annotations=objects[:1], quiet=True, grasps_out=tmp_path / "raw")
+    rep = evaluate_grasp(run, "all", annotations=objects[:1], quiet=True, grasps_out=tmp_path / "clear", clear_mm=1.0)
+    assert rep["codes"] == "ground truth +clear 1 mm" and raw["codes"] == "ground truth"
+    (f,) = sorted((tmp_path / "clear").glob("*.npz"))
+    gs, gr = GraspSet.load(f), GraspSet.load(tmp_path / "raw" / f.name)
+    assert gs.method == "network+clear1mm"
+    np.testing.assert_array_equal(gs.R, gr.R)  # the rotation is kept, the order too
+    ref = grasp_metrics(gs.q, gs.R, gs.T, objects[0], gs.task)
+    np.testing.assert_allclose(gs.metrics["penetration_mm"], ref["penetration_mm"], rtol=1e-5, atol=1e-6)
+    assert rep["metrics"]["mean_object_penetration_mm"] < raw["metrics"]["mean_object_penetration_mm"]
+    q_pre, q_sq = squeeze_targets(gs.joint_names, gs.q, PLANNER_SQUEEZE)
+    np.testing.assert_allclose(gs.q_squeeze, q_sq, atol=1e-6)
+    with pytest.raises(TouchgraspError, match="--optimise"):
+        evaluate_grasp(run, "all", annotations=objects[:1], quiet=True, clear_mm=1.0, optimise_steps=5)

@@ -28,3 +28,29 @@ def squeeze_value(squeeze, protocol_squeeze):
     if protocol_squeeze and squeeze is not None:
         raise click.UsageError("--squeeze and --protocol-squeeze exclude each other")
     return None if protocol_squeeze else (PLANNER_SQUEEZE if squeeze is None else squeeze)
+
+
+def clear_options(f):
+    """``--clear MM`` / ``--no-clear``: the network planner's clearing of its grasps before they
+    are executed (touchgrasp.models.clearance); read them with :func:`clear_value`."""
+    from touchgrasp.models.clearance import PLANNER_CLEAR_MM
+
+    f = click.option("--no-clear", "no_clear", is_flag=True,
+                     help="Keep the network's grasps where it placed them, however deep in the object.")(f)
+    return click.option("--clear", "clear", type=float, default=None,
+                        help="Move each grasp out of the object's cloud to within this depth (mm) before it is "
+                             f"ranked and written. Default: {PLANNER_CLEAR_MM} mm (the network planner's).")(f)
+
+
+def clear_value(clear, no_clear, optimise: int = 0):
+    """The ``clear_mm`` argument of predict_grasps / evaluate_grasp from the two options; the
+    optimiser (``optimise`` steps) repairs its own grasps, so none is cleared with it."""
+    from touchgrasp.models.clearance import PLANNER_CLEAR_MM
+
+    if no_clear and clear is not None:
+        raise click.UsageError("--clear and --no-clear exclude each other")
+    if optimise and clear is not None:
+        raise click.UsageError("--clear is a step of the network planner; --optimise repairs its own grasps")
+    if no_clear or optimise:
+        return None
+    return PLANNER_CLEAR_MM if clear is None else clear

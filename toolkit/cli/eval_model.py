@@ -26,13 +26,15 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option, sque
               help="Test-time augmentation: each draw of an item is N inputs (other rotations and samples) whose hypotheses are pooled before the pick.")
 @click.option("--grasps-out", type=click.Path(file_okay=False), default=None, help="Write each item's grasps as <object>__<task>.npz here (for `touchgrasp evaluate`: SAPIEN success).")
 @squeeze_options
+@click.option("--clear", "clear_mm", type=click.FloatRange(min=0), default=None,
+              help="Move every grasp out of its input cloud to within MM first (the network planner's clearing; reported as such, +clear).")
 @click.option("--device", default="auto", show_default=True)
 @click.option("--out", "-o", type=click.Path(dir_okay=False), default=None, help="Write OUT.md and OUT.json.")
 @seed_option
 @force_option
 @quiet_option
 def command(checkpoint, split, observation, seg, data, max_objects, refine, optimise, pick, draws, inputs, grasps_out, squeeze,
-            protocol_squeeze, device, out, seed, force, quiet):
+            protocol_squeeze, clear_mm, device, out, seed, force, quiet):
     """Evaluate CHECKPOINT (a checkpoint.pt, its run folder, or shipped weights) on a split."""
     from touchgrasp.models import evaluate as ev
     from touchgrasp.models.train import load_checkpoint
@@ -49,7 +51,7 @@ def command(checkpoint, split, observation, seg, data, max_objects, refine, opti
         rep = ev.evaluate_grasp(ck_path(checkpoint), split, observation=observation, seg_checkpoint=seg, device=device,
                                 seed=seed, source=source, max_objects=max_objects, quiet=quiet,
                                 refine_steps=refine, optimise_steps=optimise, grasps_out=grasps_out, overwrite=force,
-                                pick=pick, draws=draws, inputs=inputs, squeeze=squeeze)
+                                pick=pick, draws=draws, inputs=inputs, squeeze=squeeze, clear_mm=clear_mm)
     else:
         rep = ev.evaluate_seg(ck_path(checkpoint), split, observation=observation, device=device, seed=seed,
                               source=source, max_objects=max_objects, quiet=quiet)

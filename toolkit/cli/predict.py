@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import click
 
-from touchgrasp.cli._common import force_option, quiet_option, seed_option, squeeze_options, squeeze_value
+from touchgrasp.cli._common import (clear_options, clear_value, force_option, quiet_option, seed_option, squeeze_options,
+                                    squeeze_value)
 from touchgrasp.models.config import RANK_TERMS
 
 
@@ -26,12 +27,13 @@ from touchgrasp.models.config import RANK_TERMS
                    "(object_penetration_mm) after the others: such grasps fail in simulation at placement; 5 is the "
                    "tested value (docs/models.md). Default: off.")
 @squeeze_options
+@clear_options
 @click.option("--device", default="auto", show_default=True)
 @seed_option
 @force_option
 @quiet_option
 def command(object_path, task, num, out, checkpoint, seg, observation, refine, optimise, rank_by, max_object_depth, squeeze,
-            protocol_squeeze, device, seed, force, quiet):
+            protocol_squeeze, clear, no_clear, device, seed, force, quiet):
     """Predict N grasps for OBJECT.usda and TASK; write them as a grasp set."""
     from touchgrasp.dataset import load
     from touchgrasp.io import check_writable
@@ -40,11 +42,12 @@ def command(object_path, task, num, out, checkpoint, seg, observation, refine, o
     # refuse before the network runs, not after
     check_writable(out, overwrite=force)
     squeeze = squeeze_value(squeeze, protocol_squeeze)
+    clear_mm = clear_value(clear, no_clear, optimise)
     ann = load(object_path)
     gs = predict_grasps(ann, task, num, checkpoint=checkpoint, seg_checkpoint=seg, observation=observation,
                         device=device, seed=seed, annotation_path=str(object_path), refine_steps=refine,
                         optimise_steps=optimise, rank_by=rank_by, max_object_depth_mm=max_object_depth,
-                        squeeze=squeeze)  # fmt: skip
+                        squeeze=squeeze, clear_mm=clear_mm)  # fmt: skip
     gs.save(out, overwrite=force)
     if not quiet:
         click.echo(f"{out}: {len(gs)} grasps of {gs.object} / {gs.task} ({gs.method})")

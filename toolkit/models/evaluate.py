@@ -35,6 +35,7 @@ import torch
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.io import check_writable, write_text_atomic
 from touchgrasp.models.data import collate
+from touchgrasp.models.clearance import check_clear
 from touchgrasp.sim.closing import PLANNER_SQUEEZE, check_squeeze, squeeze_targets
 
 
@@ -214,6 +215,7 @@ def evaluate_grasp(
     draws: int = 1,
     inputs: int = 1,
     squeeze: float | None = PLANNER_SQUEEZE,
+    clear_mm: float | None = None,
 ) -> dict:
     """Table-1 metrics of a grasp checkpoint on a split (optionally with predicted codes, and
     with ``refine_steps`` of test-time refinement on the losses, or handed to the synthesis
@@ -232,7 +234,10 @@ def evaluate_grasp(
     (``touchgrasp evaluate``) to measure SAPIEN success on; existing ones are replaced only
     with ``overwrite``; each set carries the network planner's pre-grasp and squeeze
     (``squeeze``: touchgrasp.sim.closing.squeeze_targets; None leaves them to the simulation
-    protocol), as touchgrasp predict's sets do."""
+    protocol), as touchgrasp predict's sets do. ``clear_mm``: every hypothesis is first moved out
+    of the item's input cloud to within that depth (touchgrasp.models.clearance, the network
+    planner's step before execution), and everything reported is of the cleared grasps (the
+    label ``+clear``); the order of the pick rules is the one of the network's own grasps."""
     from tqdm import tqdm
 
     from touchgrasp.models.train import model_from_checkpoint, pick_device
@@ -240,6 +245,9 @@ def evaluate_grasp(
     if int(draws) < 1 or int(inputs) < 1:
         raise TouchgraspError(f"draws and inputs must be at least 1, found {draws} and {inputs}")
     check_squeeze(squeeze)
+    check_clear(clear_mm)
+    if clear_mm is not None and optimise_steps > 0:
+        raise TouchgraspError("clearing is a step of the network planner; the optimiser (--optimise) repairs its own grasps")
     dev = pick_device(device)
     model, ck = model_from_checkpoint(checkpoint)
     model.to(dev)
@@ -267,6 +275,13 @@ def evaluate_grasp(
         pick_rules = [r for r in PICK_RULES if r != "score" or has_score]
     picker = HypothesisPicker(pick, dev)
     also = [HypothesisPicker(r, dev) for r in pick_rules if r != pick]
+    clearing = None
+    if clear_mm is not None:
+        from touchgrasp.hand.model import HandModel
+        from touchgrasp.hand.solid import HandSolid
+
+        hand = next((p.hand for p in (picker, *also) if p.hand is not None), None) or HandModel.shadow(device=dev)
+        clearing = (hand, HandSolid(hand))
     per: dict[str, list] = {}
     if optimise_steps > 0:
         pick_rules = ["optimiser"]  # its own order (valid first, then by energy) decides
@@ -281,6 +296,8 @@ def evaluate_grasp(
         if seg is not None:
             touch = [predicted_touch(seg, b) for b in group]
         q, R, T, values = predict_hypotheses(model, group, touch, refine, picker, also)
+        if clearing is not None:
+            q, T = _clear_batch(group, q, R, T, clear_mm, *clearing)
         if optimise_steps > 0:
             q, R, T = _optimise_batch(ds, batch, q, R, T, int(optimise_steps), seed, dev)
             values = {"optimiser": torch.arange(q.shape[1], device=q.device).expand(q.shape[:2])}
@@ -298,6 +315,7 @@ def evaluate_grasp(
             if grasps_out is not None and draw == 0:
                 _write_item_grasps(grasps_out, ds, ii, q[b], R[b], T[b], m, overwrite, "network" + ("+seg" if seg is not None else "")
                                    + (f"+refine{refine_steps}" if refine_steps else "")
+                                   + (f"+clear{clear_mm:g}mm" if clear_mm is not None else "")
                                    + (f"+optimise{optimise_steps}" if optimise_steps else ""), seed,
                                    "" if annotations is not None else cfg["data"]["source"], squeeze)
             div.append(diversity(q[b].cpu(), R[b].cpu(), T[b].cpu()))
@@ -307,7 +325,7 @@ def evaluate_grasp(
     report = {
         "checkpoint": str(checkpoint), "split": split, "observation": cfg["data"]["observation"],
         "codes": ("predicted" if seg is not None else "ground truth") + (f" +refine {refine_steps}" if refine_steps else "")
-        + (f" +optimise {optimise_steps}" if optimise_steps else ""),
+        + (f" +optimise {optimise_steps}" if optimise_steps else "") + (f" +clear {clear_mm:g} mm" if clear_mm is not None else ""),
         "items": item // int(draws), "draws": int(draws), "inputs": int(inputs),
         "hypotheses": int(q.shape[1]), "config": ck["config"]["name"], "metrics": summary,
     }
@@ -318,6 +336,20 @@ def evaluate_grasp(
         report["pick"] = first
         report["top1"] = report["top1_by"][first]
     return report
+
+
+def _clear_batch(group: list[dict], q, R, T, margin_mm: float, hand, solid):
+    """(q, T) [B,K,...] of each item's grasps (mesh frame) cleared of the item's input cloud:
+    the points of all its inputs (``group``), mapped to the mesh frame."""
+    from touchgrasp.models.clearance import clear_grasps
+
+    clouds = [(b["points"].float() @ b["rotation_z"].float() + b["centre"].float()[:, None],
+               b["normals"].float() @ b["rotation_z"].float()) for b in group]
+    points, normals = torch.cat([c[0] for c in clouds], 1), torch.cat([c[1] for c in clouds], 1)
+    B, K = q.shape[:2]
+    qc, Tc, _ = clear_grasps(hand, q.reshape(B * K, -1), R.reshape(B * K, 3, 3), T.reshape(B * K, 3),
+                             points.repeat_interleave(K, 0), normals.repeat_interleave(K, 0), margin_mm, solid=solid)
+    return qc.to(q.dtype).reshape(q.shape), Tc.to(T.dtype).reshape(T.shape)
 
 
 def _optimise_batch(ds, batch: dict, q, R, T, steps: int, seed: int, dev):

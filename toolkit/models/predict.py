@@ -32,6 +32,7 @@ from touchgrasp import planners
 from touchgrasp.dataset.annotation import ObjectAnnotation
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.grasps import GraspSet
+from touchgrasp.models.clearance import PLANNER_CLEAR_MM, check_clear
 from touchgrasp.sim.closing import PLANNER_SQUEEZE, check_squeeze, squeeze_targets
 
 
@@ -59,6 +60,7 @@ def predict_grasps(
     rank_by: str = "total",
     max_object_depth_mm: float | None = None,
     squeeze: float | None = PLANNER_SQUEEZE,
+    clear_mm: float | None = PLANNER_CLEAR_MM,
 ) -> GraspSet:
     """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by ``rank_by`` on the
     annotation (config.RANK_TERMS: ``total``, the weighted sum of the semantic losses, one of its
@@ -66,7 +68,10 @@ def predict_grasps(
     ``loss_<term>`` (with ``qm``, the shared metrics of quality.metrics too). With
     ``max_object_depth_mm``, grasps deeper than that in ``object_penetration_mm`` come last
     (in the same order among themselves). ``squeeze``: the set's q_pregrasp / q_squeeze
-    (squeeze_targets; None leaves them to the simulation protocol), with ``optimise_steps`` too."""
+    (squeeze_targets; None leaves them to the simulation protocol), with ``optimise_steps`` too.
+    ``clear_mm``: each prediction is first moved out of the cloud it was predicted from to within
+    that depth (touchgrasp.models.clearance), and ranked as cleared; not with ``optimise_steps``,
+    whose repair phase does that on the mesh."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.models.evaluate import predict_batch, predicted_touch
@@ -82,6 +87,9 @@ def predict_grasps(
     if max_object_depth_mm is not None and not (float(max_object_depth_mm) >= 0):
         raise TouchgraspError(f"--max-object-depth must be a depth in mm >= 0, found {max_object_depth_mm}")
     check_squeeze(squeeze)
+    check_clear(clear_mm)
+    if clear_mm is not None and optimise_steps > 0:
+        raise TouchgraspError("clearing is a step of the network planner; the optimiser (--optimise) repairs its own grasps")
     t = ann.task(task)
     if all(a.code.is_empty for a in t.areas):
         raise TouchgraspError(f"object {ann.name!r}: task {t.name!r} has no coded area to grasp")
@@ -108,6 +116,8 @@ def predict_grasps(
     touch = predicted_touch(seg, batch) if seg is not None else None
     objective = GraspObjective(ds, ck["config"]["loss"], dev) if (rank or refine_steps) else None
     q, R, T = predict_batch(model, batch, touch, (objective, int(refine_steps)) if refine_steps else None)
+    if clear_mm is not None:
+        q, T = _clear(batch, q, R, T, float(clear_mm), objective.hand.model if objective is not None else None)
     q, R, T = q.reshape(-1, q.shape[-1]), R.reshape(-1, 3, 3), T.reshape(-1, 3)
     metrics: dict[str, np.ndarray] = {}
     order = np.arange(q.shape[0])
@@ -133,7 +143,8 @@ def predict_grasps(
         deep = metrics["object_penetration_mm"][order] > float(max_object_depth_mm)
         order = np.concatenate([order[~deep], order[deep]])
     order = order[:num]
-    method = "network" + ("+seg" if seg is not None else "") + (f"+refine{int(refine_steps)}" if refine_steps else "")
+    method = ("network" + ("+seg" if seg is not None else "") + (f"+refine{int(refine_steps)}" if refine_steps else "")
+              + (f"+clear{float(clear_mm):g}mm" if clear_mm is not None else ""))
     if optimise_steps > 0:
         # the synthesis optimiser's late schedule (settling, repair) from the network's grasps:
         # a planner of its own ("network+optimise"), reported apart from the raw network
@@ -158,6 +169,16 @@ def predict_grasps(
         q_pregrasp=q_pre, q_squeeze=q_sq,
         metrics={k: v[order] for k, v in metrics.items()},
     )
+
+
+def _clear(batch: dict, q, R, T, margin_mm: float, hand=None):
+    """(q, T) [P,K,...]: each pass's predictions cleared of that pass's cloud (the batch's rows)."""
+    from touchgrasp.hand.model import HandModel
+    from touchgrasp.hand.solid import HandSolid
+    from touchgrasp.models.evaluate import _clear_batch
+
+    hand = hand if hand is not None else HandModel.shadow(device=q.device)
+    return _clear_batch([batch], q, R, T, margin_mm, hand, HandSolid(hand))
 
 
 def object_depth_mm(ann: ObjectAnnotation, q, R, T, hand=None) -> np.ndarray:

@@ -1,0 +1,128 @@
+"""Clearing a grasp before it is executed: the hand moved out of the object it was placed in.
+
+The network places the hand on the object's surface, and some of its grasps sink into it: a
+blade inside a finger, a palm a few millimetres into a box. The simulation protocol fails every
+grasp placed more than 5 mm into the object, however well it would hold (docs/evaluation.md),
+and a real hand cannot be placed there at all. :func:`clear_grasps` moves each such grasp out,
+judged on the object's point cloud alone (what the planner sees, no mesh): a few Adam steps on
+the joint angles and the palm's position (the rotation is kept) that minimise
+
+- the cloud points inside the hand's collision primitives (``touchgrasp.hand.solid.HandSolid``,
+  exact for capsules and boxes) deeper than the margin, and
+- the hand's surface samples behind the cloud (behind the tangent plane of their nearest point,
+  the test of ``touchgrasp.models.pick.cloud_penetration``) deeper than the margin,
+
+each squared, with a small pull towards the predicted pose. A grasp stops moving as soon as
+both depths are within the margin; a grasp already clear is returned unchanged, bit for bit.
+The joints stay within their limits.
+
+The planner then squeezes from the cleared pose (touchgrasp.sim.closing), so the fingers close
+on the object again: clearing costs little grip. On fresh objects it raised the simulated
+success of the network's own pick from 58.1 to 67.7 % (docs/benchmarks.md, "Clearing the pick
+before execution").
+"""
+from __future__ import annotations
+
+import torch
+
+from touchgrasp.errors import TouchgraspError
+from touchgrasp.models.pick import CLOUD_INSIDE, CLOUD_LATERAL
+
+CLEAR_MARGIN_MM = 1.0  # clear_grasps' default margin
+# the network planner's clearing (`touchgrasp predict --clear MM`, `--no-clear`); None: off
+PLANNER_CLEAR_MM: float | None = None
+CLEAR_STEPS = 40
+# Adam's steps: radians for the joints, metres for the palm (40 steps move it at most ~2 cm)
+LR_JOINTS = 0.01
+LR_PALM = 5e-4
+# the loss: depths (m) squared, scaled to order one; the pull towards the predicted pose
+DEPTH_WEIGHT = 1e4
+JOINT_PULL = 1e-3
+PALM_PULL = 10.0
+# hand samples x cloud points per distance query without a graph (~64 MB of floats)
+_CHUNK_ENTRIES = 1 << 24
+
+
+def check_clear(margin_mm) -> None:
+    """Refuses a margin that is not a finite depth >= 0 (None: no clearing)."""
+    if margin_mm is not None and not (float(margin_mm) >= 0 and float(margin_mm) < float("inf")):
+        raise TouchgraspError(f"--clear must be a depth in mm >= 0, found {margin_mm}")
+
+
+def hand_behind_cloud(surface: torch.Tensor, points: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+    """[B,S] how deep each hand surface sample [B,S,3] lies behind the cloud [B,N,3] (outward
+    normals [B,N,3]): behind the tangent plane of its nearest point, counted within CLOUD_INSIDE
+    behind it and CLOUD_LATERAL sideways (``pick.cloud_penetration``'s test), 0 elsewhere.
+    Differentiable w.r.t. ``surface``; the nearest points are found without a graph."""
+    B, S, _ = surface.shape
+    idx = torch.empty(B, S, dtype=torch.long, device=surface.device)
+    step = max(1, _CHUNK_ENTRIES // max(1, S * points.shape[1]))
+    with torch.no_grad():
+        for s in range(0, B, step):
+            idx[s : s + step] = torch.cdist(surface[s : s + step], points[s : s + step]).argmin(-1)
+    p = points.gather(1, idx[..., None].expand(-1, -1, 3))
+    n = normals.gather(1, idx[..., None].expand(-1, -1, 3))
+    d = surface - p
+    side = (d * n).sum(-1)
+    lateral = (d.square().sum(-1) - side.square()).clamp_min(0).sqrt()
+    inside = (side < 0) & (side >= -CLOUD_INSIDE) & (lateral <= CLOUD_LATERAL)
+    return torch.where(inside, -side, torch.zeros_like(side))
+
+
+def clear_grasps(hand, q, R, T, points, normals, margin_mm: float = CLEAR_MARGIN_MM, steps: int = CLEAR_STEPS,
+                 solid=None) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+    """Grasps ``q`` [B,J], ``R`` [B,3,3], ``T`` [B,3] (the cloud's frame) moved out of the cloud
+    ``points`` / ``normals`` ([N,3] for all, or [B,N,3] each; outward normals) to within
+    ``margin_mm``. ``hand``: a HandModel (its device and dtype are used); ``solid``: its HandSolid
+    to reuse. Returns (q, T, info): info holds, per grasp, ``depth_before_mm`` and
+    ``depth_after_mm`` (the deeper of the two depths) and ``steps`` (the steps it moved)."""
+    from touchgrasp.hand.solid import HandSolid
+
+    check_clear(margin_mm)
+    if int(steps) < 0:
+        raise TouchgraspError(f"clearing steps must be >= 0, found {steps}")
+    solid = solid if solid is not None else HandSolid(hand)
+    dev, dt = hand.device, hand.dtype
+    q0 = torch.as_tensor(q, device=dev).detach().to(dt)
+    T0 = torch.as_tensor(T, device=dev).detach().to(dt)
+    R = torch.as_tensor(R, device=dev).detach().to(dt)
+    B = q0.shape[0]
+    pts = torch.as_tensor(points, device=dev).detach().to(dt)
+    nrm = torch.as_tensor(normals, device=dev).detach().to(dt)
+    if pts.ndim == 2:
+        pts, nrm = pts[None].expand(B, -1, -1), nrm[None].expand(B, -1, -1)
+    if pts.shape != nrm.shape or pts.ndim != 3 or pts.shape[0] != B or pts.shape[-1] != 3:
+        raise TouchgraspError(f"clear_grasps: points and normals must be [N,3] or [{B},N,3], "
+                              f"found {tuple(pts.shape)} and {tuple(nrm.shape)}")
+    margin = float(margin_mm) / 1000.0
+    lo, hi = hand.limits(q0.shape[-1])
+    qv, Tv = q0.clone().requires_grad_(True), T0.clone().requires_grad_(True)
+    opt = torch.optim.Adam([{"params": [qv], "lr": LR_JOINTS}, {"params": [Tv], "lr": LR_PALM}])
+    active = torch.ones(B, dtype=torch.bool, device=dev)
+    moved = torch.zeros(B, dtype=torch.long, device=dev)
+    before = None
+    for step in range(int(steps) + 1):
+        with torch.enable_grad():
+            state = hand.forward(qv, R, Tv)
+            obj = solid.depth(state, pts)  # [B,N] cloud points inside the hand
+            hnd = hand_behind_cloud(state.surface_points, pts, nrm)  # [B,S] the hand inside the cloud
+        deepest = torch.maximum(obj.amax(-1), hnd.amax(-1)).detach()
+        if before is None:
+            before = deepest
+        active &= deepest > margin
+        if step == int(steps) or not bool(active.any()):
+            break
+        per = DEPTH_WEIGHT * ((obj - margin).relu().square().sum(-1) + (hnd - margin).relu().square().sum(-1))
+        per = per + JOINT_PULL * (qv - q0).square().sum(-1) + PALM_PULL * (Tv - T0).square().sum(-1)
+        opt.zero_grad()
+        # a grasp's loss depends on its own pose only, so the batch moves each as if alone
+        (per * active).sum().backward()
+        keep_q, keep_T = qv.detach().clone(), Tv.detach().clone()
+        opt.step()
+        with torch.no_grad():
+            # grasps already clear keep their pose (Adam's momentum would move them on)
+            qv.copy_(torch.where(active[:, None], torch.maximum(torch.minimum(qv, hi), lo), keep_q))
+            Tv.copy_(torch.where(active[:, None], Tv, keep_T))
+        moved += active.long()
+    info = {"depth_before_mm": before * 1000.0, "depth_after_mm": deepest * 1000.0, "steps": moved}
+    return qv.detach(), Tv.detach(), info

@@ -70,3 +70,10 @@ def test_compare_pairs_the_items_of_a_fresh_set(tmp_path, monkeypatch):
         assert GraspSet.load(out / f"grasps_{side}" / f"{names[0]}.npz").q_squeeze is not None
     with pytest.raises(TouchgraspError, match="squeeze"):
         compare(shipped, noisy, out, seeds=[900, 901], categories=["bottle", "spray_can"], resume=True, squeeze=None)
+    # and are cleared as the planner clears them; a resumed run must clear the same way
+    from touchgrasp.models.clearance import PLANNER_CLEAR_MM
+
+    cleared = f"+clear{PLANNER_CLEAR_MM:g}mm" if PLANNER_CLEAR_MM is not None else ""
+    assert GraspSet.load(out / "grasps_a" / f"{names[0]}.npz").method == "network" + cleared
+    with pytest.raises(TouchgraspError, match="clear_mm"):
+        compare(shipped, noisy, out, seeds=[900, 901], categories=["bottle", "spray_can"], resume=True, clear_mm=3.0)

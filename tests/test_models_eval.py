@@ -276,7 +276,8 @@ def test_predict_rank_by_qm_puts_the_highest_epsilon_first(run, object_file, obj
     gs = GraspSet.load(out)
     ref = grasp_metrics(gs.q, gs.R, gs.T, objects[0], "hold")
     for k in METRICS:
-        np.testing.assert_allclose(gs.metrics[k], ref[k], rtol=1e-6, atol=1e-9, err_msg=k)
+        # float32 hand: object_penetration_mm moves by ~2e-6 relative with the batch it is computed in
+        np.testing.assert_allclose(gs.metrics[k], ref[k], rtol=1e-5, atol=1e-9, err_msg=k)
     eps, total = ref["qm"], gs.metrics["loss_total"]
     closing = eps > 0
     n = int(closing.sum())

@@ -17,9 +17,9 @@ both depths are within the margin; a grasp already clear is returned unchanged, 
 The joints stay within their limits.
 
 The planner then squeezes from the cleared pose (touchgrasp.sim.closing), so the fingers close
-on the object again: clearing costs little grip. On fresh objects it raised the simulated
-success of the network's own pick from 58.1 to 67.7 % (docs/benchmarks.md, "Clearing the pick
-before execution").
+on the object again: clearing costs little grip. On fresh objects (seeds 860-875, 384 items) it
+raised the simulated success of the network's own pick from 59.1 to 69.8 %, 48 items won and 7
+lost (docs/benchmarks.md, "Clearing the pick before execution").
 """
 from __future__ import annotations
 
@@ -29,8 +29,9 @@ from touchgrasp.errors import TouchgraspError
 from touchgrasp.models.pick import CLOUD_INSIDE, CLOUD_LATERAL
 
 CLEAR_MARGIN_MM = 1.0  # clear_grasps' default margin
-# the network planner's clearing (`touchgrasp predict --clear MM`, `--no-clear`); None: off
-PLANNER_CLEAR_MM: float | None = None
+# the network planner's clearing (`touchgrasp predict --clear MM`, `--no-clear`; None would be
+# off): chosen on seeds 840-855 and confirmed on fresh seeds 860-875 (docs/benchmarks.md)
+PLANNER_CLEAR_MM: float | None = 1.0
 CLEAR_STEPS = 40
 # Adam's steps: radians for the joints, metres for the palm (40 steps move it at most ~2 cm)
 LR_JOINTS = 0.01
@@ -49,17 +50,24 @@ def check_clear(margin_mm) -> None:
         raise TouchgraspError(f"--clear must be a depth in mm >= 0, found {margin_mm}")
 
 
-def hand_behind_cloud(surface: torch.Tensor, points: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+def hand_behind_cloud(surface: torch.Tensor, points: torch.Tensor, normals: torch.Tensor,
+                      trees: list | None = None) -> torch.Tensor:
     """[B,S] how deep each hand surface sample [B,S,3] lies behind the cloud [B,N,3] (outward
     normals [B,N,3]): behind the tangent plane of its nearest point, counted within CLOUD_INSIDE
     behind it and CLOUD_LATERAL sideways (``pick.cloud_penetration``'s test), 0 elsewhere.
-    Differentiable w.r.t. ``surface``; the nearest points are found without a graph."""
+    Differentiable w.r.t. ``surface``; the nearest points are found without a graph, by
+    ``trees`` (one scipy cKDTree of each cloud, :func:`cloud_trees`) when given."""
     B, S, _ = surface.shape
     idx = torch.empty(B, S, dtype=torch.long, device=surface.device)
-    step = max(1, _CHUNK_ENTRIES // max(1, S * points.shape[1]))
     with torch.no_grad():
-        for s in range(0, B, step):
-            idx[s : s + step] = torch.cdist(surface[s : s + step], points[s : s + step]).argmin(-1)
+        if trees is not None:
+            query = surface.detach().double().cpu().numpy()
+            for b in range(B):
+                idx[b] = torch.as_tensor(trees[b].query(query[b])[1], device=surface.device)
+        else:
+            step = max(1, _CHUNK_ENTRIES // max(1, S * points.shape[1]))
+            for s in range(0, B, step):
+                idx[s : s + step] = torch.cdist(surface[s : s + step], points[s : s + step]).argmin(-1)
     p = points.gather(1, idx[..., None].expand(-1, -1, 3))
     n = normals.gather(1, idx[..., None].expand(-1, -1, 3))
     d = surface - p
@@ -67,6 +75,15 @@ def hand_behind_cloud(surface: torch.Tensor, points: torch.Tensor, normals: torc
     lateral = (d.square().sum(-1) - side.square()).clamp_min(0).sqrt()
     inside = (side < 0) & (side >= -CLOUD_INSIDE) & (lateral <= CLOUD_LATERAL)
     return torch.where(inside, -side, torch.zeros_like(side))
+
+
+def cloud_trees(points: torch.Tensor) -> list:
+    """One scipy cKDTree per cloud of ``points`` [B,N,3]: on the CPU the nearest-point search of
+    :func:`hand_behind_cloud` then costs ~1/10 of a brute-force distance matrix, the same points."""
+    from scipy.spatial import cKDTree
+
+    arr = points.detach().double().cpu().numpy()
+    return [cKDTree(arr[b]) for b in range(arr.shape[0])]
 
 
 def clear_grasps(hand, q, R, T, points, normals, margin_mm: float = CLEAR_MARGIN_MM, steps: int = CLEAR_STEPS,
@@ -95,28 +112,38 @@ def clear_grasps(hand, q, R, T, points, normals, margin_mm: float = CLEAR_MARGIN
         raise TouchgraspError(f"clear_grasps: points and normals must be [N,3] or [{B},N,3], "
                               f"found {tuple(pts.shape)} and {tuple(nrm.shape)}")
     margin = float(margin_mm) / 1000.0
+    if B == 0:
+        return q0, T0, {"depth_before_mm": q0.new_zeros(0), "depth_after_mm": q0.new_zeros(0),
+                        "steps": torch.zeros(0, dtype=torch.long, device=dev)}
+    # the clouds do not move: on the CPU their search trees are built once
+    trees = cloud_trees(pts) if pts.device.type == "cpu" else None
     lo, hi = hand.limits(q0.shape[-1])
     qv, Tv = q0.clone().requires_grad_(True), T0.clone().requires_grad_(True)
     opt = torch.optim.Adam([{"params": [qv], "lr": LR_JOINTS}, {"params": [Tv], "lr": LR_PALM}])
     active = torch.ones(B, dtype=torch.bool, device=dev)
     moved = torch.zeros(B, dtype=torch.long, device=dev)
+    deepest = torch.zeros(B, dtype=dt, device=dev)
     before = None
     for step in range(int(steps) + 1):
+        # only the grasps still too deep are posed: the others keep their pose and depth
+        idx = torch.nonzero(active, as_tuple=True)[0]
         with torch.enable_grad():
-            state = hand.forward(qv, R, Tv)
-            obj = solid.depth(state, pts)  # [B,N] cloud points inside the hand
-            hnd = hand_behind_cloud(state.surface_points, pts, nrm)  # [B,S] the hand inside the cloud
-        deepest = torch.maximum(obj.amax(-1), hnd.amax(-1)).detach()
+            state = hand.forward(qv[idx], R[idx], Tv[idx])
+            obj = solid.depth(state, pts[idx])  # [b,N] cloud points inside the hand
+            hnd = hand_behind_cloud(state.surface_points, pts[idx], nrm[idx],
+                                    None if trees is None else [trees[i] for i in idx.tolist()])  # [b,S] the hand inside the cloud
+        deepest[idx] = torch.maximum(obj.amax(-1), hnd.amax(-1)).detach()
         if before is None:
-            before = deepest
-        active &= deepest > margin
+            before = deepest.clone()
+        still = deepest[idx] > margin
+        active[idx] = still
         if step == int(steps) or not bool(active.any()):
             break
         per = DEPTH_WEIGHT * ((obj - margin).relu().square().sum(-1) + (hnd - margin).relu().square().sum(-1))
-        per = per + JOINT_PULL * (qv - q0).square().sum(-1) + PALM_PULL * (Tv - T0).square().sum(-1)
+        per = per + JOINT_PULL * (qv[idx] - q0[idx]).square().sum(-1) + PALM_PULL * (Tv[idx] - T0[idx]).square().sum(-1)
         opt.zero_grad()
         # a grasp's loss depends on its own pose only, so the batch moves each as if alone
-        (per * active).sum().backward()
+        (per * still).sum().backward()
         keep_q, keep_T = qv.detach().clone(), Tv.detach().clone()
         opt.step()
         with torch.no_grad():

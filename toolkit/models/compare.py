@@ -28,6 +28,7 @@ from pathlib import Path
 
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.io import write_text_atomic
+from touchgrasp.models.clearance import PLANNER_CLEAR_MM, check_clear
 from touchgrasp.sim.closing import PLANNER_SQUEEZE, check_squeeze
 
 COMPARE_SCHEMA = "touchgrasp.models.compare/1"
@@ -67,16 +68,19 @@ def compare(
     resume: bool = False,
     quiet: bool = True,
     squeeze: float | None = PLANNER_SQUEEZE,
+    clear_mm: float | None = PLANNER_CLEAR_MM,
 ) -> dict:
     """Compare grasp networks ``a`` and ``b`` (checkpoints, run folders or weights files) on new
     objects of ``seeds`` (and ``categories``, default all); returns and writes the result. Both
-    networks' sets carry the planner's squeeze ``squeeze`` (None: the protocol's default)."""
+    networks' sets carry the planner's squeeze ``squeeze`` (None: the protocol's default) and
+    are cleared to ``clear_mm`` (touchgrasp.models.clearance; None: as the network placed them)."""
     from touchgrasp.models.data import export_bundle
     from touchgrasp.models.evaluate import evaluate_grasp
     from touchgrasp.objects.extend import extend
     from touchgrasp.sim.folder import evaluate_folder
 
     check_squeeze(squeeze)  # before anything is written
+    check_clear(clear_mm)
     out = Path(out_dir)
     for ck in (a, b):
         if not Path(ck).exists():
@@ -85,11 +89,13 @@ def compare(
         raise TouchgraspError(f"{out}: exists and is not empty; pass --resume to continue the run there")
     # what the run compares; a resumed run must be the same comparison
     spec = {"a": str(a), "b": str(b), "seeds": list(map(int, seeds)), "categories": categories, "views": int(views),
-            "seed": int(seed), "squeeze": None if squeeze is None else float(squeeze)}
+            "seed": int(seed), "squeeze": None if squeeze is None else float(squeeze),
+            "clear_mm": None if clear_mm is None else float(clear_mm)}
     spec_path = out / "run.json"
     if resume and spec_path.is_file():
         before = json.loads(spec_path.read_text(encoding="utf-8"))
         before.setdefault("squeeze", None)  # runs from before the planner's squeeze ran the protocol's
+        before.setdefault("clear_mm", None)  # and cleared nothing
         if before != spec:
             changed = ", ".join(k for k in sorted(set(spec) | set(before)) if before.get(k) != spec.get(k))
             raise TouchgraspError(f"{spec_path}: that run compared other settings ({changed}); use another folder")
@@ -107,7 +113,7 @@ def compare(
         if not done.is_file():
             # the grasp sets of an interrupted evaluation are rewritten whole, then marked done
             evaluate_grasp(ck, "test", observation="full", source=str(bundle), grasps_out=grasps, overwrite=True,
-                           seed=seed, quiet=quiet, squeeze=squeeze)
+                           seed=seed, quiet=quiet, squeeze=squeeze, clear_mm=clear_mm)
             write_text_atomic(done, str(ck) + "\n", overwrite=True)
         evaluate_folder(grasps, sim, objects_dir=objects, workers=workers, seed=seed, first=1, resume=True)
         result_items[name] = _network_items(grasps, sim)
@@ -160,11 +166,16 @@ def main(argv: list[str] | None = None) -> None:
     sq.add_argument("--squeeze", type=float, default=PLANNER_SQUEEZE,
                     help="the planner's squeeze in both networks' sets (rad along the closing direction)")
     sq.add_argument("--protocol-squeeze", action="store_true", help="no planner squeeze: the protocol's default")
+    cl = ap.add_mutually_exclusive_group()
+    cl.add_argument("--clear", type=float, default=PLANNER_CLEAR_MM,
+                    help="clear both networks' grasps out of the input cloud to within MM (touchgrasp predict's)")
+    cl.add_argument("--no-clear", action="store_true", help="the grasps as the networks placed them")
     a = ap.parse_args(argv)
     cats = [c.strip() for c in a.categories.split(",") if c.strip()] or None
     try:
         r = compare(a.a, a.b, a.out, parse_seeds(a.seeds), cats, views=a.views, workers=a.workers, seed=a.seed,
-                    resume=a.resume, quiet=False, squeeze=None if a.protocol_squeeze else a.squeeze)
+                    resume=a.resume, quiet=False, squeeze=None if a.protocol_squeeze else a.squeeze,
+                    clear_mm=None if a.no_clear else a.clear)
     except TouchgraspError as e:
         raise SystemExit(f"error: {e}") from None
     print(markdown(r))

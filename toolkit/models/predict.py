@@ -20,6 +20,9 @@ The set carries the planner's own pre-grasp and squeeze (``squeeze``, default
 protocol's closing direction (touchgrasp.sim.closing.closing_targets). The network places the
 fingers on the surface; how hard they then press is the planner's command, and the protocol's
 default of 0.15 rad leaves heavy objects slipping (docs/benchmarks.md, "The planner's squeeze").
+Before they are ranked, the predictions are cleared (``clear_mm``, default ``PLANNER_CLEAR_MM``
+= 1 mm): moved out of the cloud they were predicted from, so that none is placed inside the
+object (touchgrasp.models.clearance; docs/benchmarks.md, "Clearing the pick before execution").
 """
 from __future__ import annotations
 
@@ -69,9 +72,9 @@ def predict_grasps(
     ``max_object_depth_mm``, grasps deeper than that in ``object_penetration_mm`` come last
     (in the same order among themselves). ``squeeze``: the set's q_pregrasp / q_squeeze
     (squeeze_targets; None leaves them to the simulation protocol), with ``optimise_steps`` too.
-    ``clear_mm``: each prediction is first moved out of the cloud it was predicted from to within
-    that depth (touchgrasp.models.clearance), and ranked as cleared; not with ``optimise_steps``,
-    whose repair phase does that on the mesh."""
+    ``clear_mm`` (default PLANNER_CLEAR_MM): each prediction is first moved out of the cloud it was
+    predicted from to within that depth (touchgrasp.models.clearance), and ranked as cleared;
+    None keeps them as predicted. Not with ``optimise_steps``: its repair phase clears on the mesh."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.models.evaluate import predict_batch, predicted_touch
@@ -88,8 +91,8 @@ def predict_grasps(
         raise TouchgraspError(f"--max-object-depth must be a depth in mm >= 0, found {max_object_depth_mm}")
     check_squeeze(squeeze)
     check_clear(clear_mm)
-    if clear_mm is not None and optimise_steps > 0:
-        raise TouchgraspError("clearing is a step of the network planner; the optimiser (--optimise) repairs its own grasps")
+    if optimise_steps > 0:
+        clear_mm = None  # the optimiser's repair phase clears its grasps on the mesh itself
     t = ann.task(task)
     if all(a.code.is_empty for a in t.areas):
         raise TouchgraspError(f"object {ann.name!r}: task {t.name!r} has no coded area to grasp")

@@ -77,8 +77,9 @@ def build_bank(folder, source: str = "bundled", split: str = "train", num: int =
         if out.exists():
             continue
         if network is not None:
+            # the network's own grasps (then the optimiser's), as the banks always held: no clearing
             gs = predict_grasps(ann, task, num, checkpoint=network, device=device, seed=seed + i,
-                                optimise_steps=steps)
+                                optimise_steps=steps, clear_mm=None)
         else:
             gs = synthesize(ann, task, num=num, seed=seed + i, mode=mode, device=device, steps=steps,
                             progress=False)

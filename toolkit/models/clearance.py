@@ -14,7 +14,8 @@ the joint angles and the palm's position (the rotation is kept) that minimise
 
 each squared, with a small pull towards the predicted pose. A grasp stops moving as soon as
 both depths are within the margin; a grasp already clear is returned unchanged, bit for bit.
-The joints stay within their limits.
+The joints stay within their limits. The deepest point decides, so on a noisy cloud the grasp
+is moved off the noise too (a cloud with 2 mm of jitter moves the palm a few mm further).
 
 The planner then squeezes from the cleared pose (touchgrasp.sim.closing), so the fingers close
 on the object again: clearing costs little grip. On fresh objects (seeds 860-875, 384 items) it

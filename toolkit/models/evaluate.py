@@ -525,6 +525,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--optimise", type=int, default=0,
                     help="also report the grasps after N steps of the synthesis optimiser (network+optimise); "
                          "with --grasps-out its sets go to GRASPS_OUT/optimiseN")
+    ap.add_argument("--clear", type=float, default=None,
+                    help="also report the grasps cleared out of the input cloud to within MM (the network planner's "
+                         "step); with --grasps-out their sets go to GRASPS_OUT/clearMMmm")
     ap.add_argument("--grasps-out", default=None, help="write the test-split grasps (full clouds, ground-truth codes) as grasp sets here")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--pick", default="score", choices=PICK_RULES,
@@ -559,6 +562,13 @@ def main(argv: list[str] | None = None) -> None:
                     reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
                                                   max_objects=a.max_objects, quiet=True, refine_steps=a.refine,
                                                   source=a.data, pick=a.pick, draws=a.draws, inputs=a.inputs))
+                    print(report_markdown(reports[-1:]), flush=True)
+                if a.clear is not None:
+                    reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
+                                                  max_objects=a.max_objects, quiet=True, clear_mm=a.clear,
+                                                  grasps_out=gout and Path(gout) / f"clear{a.clear:g}mm",
+                                                  overwrite=a.force, source=a.data, pick=a.pick, draws=a.draws, inputs=a.inputs,
+                                                  squeeze=squeeze))
                     print(report_markdown(reports[-1:]), flush=True)
                 if a.optimise:
                     reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,

@@ -2,7 +2,7 @@
 
 ``touchgrasp evaluate DIR`` (``touchgrasp.sim.folder.evaluate_folder``) loads every object of
 its sets before the simulation pool starts; for new objects this is their CoACD decomposition,
-5-20 s of one core each (it runs in a child process). ``load_objects`` runs up to ``threads`` of
+1-20 s of one core each (it runs in a child process). ``load_objects`` runs up to ``threads`` of
 them at once. This times both on the same objects, each run in a fresh cache so that every
 decomposition is computed, the serial run first (the baseline, in the same process), and checks
 that both give the same convex parts.

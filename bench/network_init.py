@@ -32,7 +32,7 @@ def main() -> None:
     rows = {name: {"t": 0.0, "m": []} for name in ("network", f"network+optimise{a.steps}", f"optimise{a.steps}", "optimise200")}
     for ann, task in items:
         t0 = time.perf_counter()
-        raw = predict_grasps(ann, task, a.grasps, device=a.device, seed=0)
+        raw = predict_grasps(ann, task, a.grasps, device=a.device, seed=0, clear_mm=None)  # the raw network
         t_raw = time.perf_counter() - t0
         rows["network"]["t"] += t_raw
         rows["network"]["m"].append(grasp_metrics(raw.q, raw.R, raw.T, ann, task))

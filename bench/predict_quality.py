@@ -2,7 +2,9 @@
 
 For every (object, task) item of a split: ``predict_grasps(ann, task, N)`` with the given weights
 (the shipped ones by default), full cloud, ground-truth codes, ranked by the semantic loss on the
-annotation as `predict` does; scored by touchgrasp.quality.metrics. Rows: all N grasps, and the
+annotation as `predict` does, and cleared as it does (touchgrasp.models.clearance; its figures in
+docs/benchmarks.md from before 2026-12-21 are of grasps as predicted, `--no-clear` reproduces
+them); scored by touchgrasp.quality.metrics. Rows: all N grasps, and the
 first one (the grasp a user takes first). Unlike eval-model's table this measures the planner's
 output after its own ranking, so weights with and without a score head compare on equal terms.
 
@@ -22,6 +24,7 @@ def main() -> None:
     ap.add_argument("--weights", nargs="+", default=["shipped"], help="checkpoints, run folders or weights files; 'shipped'")
     ap.add_argument("-n", "--num", type=int, default=8)
     ap.add_argument("--rank-by", nargs="+", default=["total"], help="predict's orders to compare (models.config.RANK_TERMS)")
+    ap.add_argument("--no-clear", action="store_true", help="the grasps as predicted (predict --no-clear)")
     a = parse(ap)
 
     from touchgrasp.models.predict import predict_grasps
@@ -37,7 +40,8 @@ def main() -> None:
             per, t = [], 0.0
             for ann, task in items:
                 t0 = time.perf_counter()
-                gs = predict_grasps(ann, task, a.num, checkpoint=ck, device=a.device, seed=0, rank_by=by)
+                gs = predict_grasps(ann, task, a.num, checkpoint=ck, device=a.device, seed=0, rank_by=by,
+                                    **({"clear_mm": None} if a.no_clear else {}))
                 t += time.perf_counter() - t0
                 per.append(grasp_metrics(gs.q, gs.R, gs.T, ann, task))
             for rows, sl in ((f"all {a.num}", slice(None)), ("first", slice(0, 1))):

@@ -96,3 +96,13 @@ def test_bad_margins_and_clouds_are_refused(bottle, hand):
         clear_grasps(hand, q, R, T, points, normals[:10])
     with pytest.raises(TouchgraspError, match="steps"):
         clear_grasps(hand, q, R, T, points, normals, steps=-1)
+
+
+def test_the_cli_starts_without_torch():
+    """The CLI reads the clearing's default at start-up: that must not load torch (~2 s)."""
+    import subprocess
+    import sys
+
+    code = "import sys, touchgrasp.cli, touchgrasp.models.clearance; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

@@ -912,6 +912,7 @@ def test_eval_model_clear_reports_and_writes_the_cleared_grasps(run, objects, tm
     gs, gr = GraspSet.load(f), GraspSet.load(tmp_path / "raw" / f.name)
     assert gs.method == "network+clear1mm"
     np.testing.assert_array_equal(gs.R, gr.R)  # the rotation is kept, the order too
+    assert not np.array_equal(gs.T, gr.T)  # the tiny network sinks into the box: its grasps moved
     ref = grasp_metrics(gs.q, gs.R, gs.T, objects[0], gs.task)
     np.testing.assert_allclose(gs.metrics["penetration_mm"], ref["penetration_mm"], rtol=1e-5, atol=1e-6)
     assert rep["metrics"]["mean_object_penetration_mm"] < raw["metrics"]["mean_object_penetration_mm"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+import threading
 from pathlib import Path
 from typing import Iterator
 
@@ -15,6 +16,18 @@ def check_writable(path: str | os.PathLike, overwrite: bool) -> Path:
     if path.exists() and not overwrite:
         raise TouchgraspError(f"{path}: exists; pass overwrite=True (CLI: --force) to replace it")
     return path
+
+
+_UMASK_LOCK = threading.Lock()
+
+
+def _umask() -> int:
+    """The process umask. Reading it means setting it, so threads writing at once (the parallel
+    CoACD cache writes) take turns; otherwise one could read the 0 another set for a moment."""
+    with _UMASK_LOCK:
+        umask = os.umask(0)
+        os.umask(umask)
+    return umask
 
 
 @contextlib.contextmanager
@@ -30,8 +43,7 @@ def atomic_path(path: str | os.PathLike, overwrite: bool = False) -> Iterator[Pa
     os.close(fd)
     tmp_path = Path(tmp)
     # mkstemp creates files 0600; give the result the permissions a plain open() would.
-    umask = os.umask(0)
-    os.umask(umask)
+    umask = _umask()
     os.chmod(tmp_path, 0o666 & ~umask)
     try:
         yield tmp_path

@@ -27,7 +27,7 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option, sque
 @click.option("--grasps-out", type=click.Path(file_okay=False), default=None, help="Write each item's grasps as <object>__<task>.npz here (for `touchgrasp evaluate`: SAPIEN success).")
 @squeeze_options
 @click.option("--clear", "clear_mm", type=click.FloatRange(min=0), default=None,
-              help="Move every grasp out of its input cloud to within MM first (the network planner's clearing; reported as such, +clear).")
+              help="Move every grasp out of its input cloud to within MM first (the network planner's clearing, which touchgrasp predict does by default; reported as such, +clear). Default: off, the network's grasps as predicted.")
 @click.option("--device", default="auto", show_default=True)
 @click.option("--out", "-o", type=click.Path(dir_okay=False), default=None, help="Write OUT.md and OUT.json.")
 @seed_option
@@ -53,6 +53,8 @@ def command(checkpoint, split, observation, seg, data, max_objects, refine, opti
                                 refine_steps=refine, optimise_steps=optimise, grasps_out=grasps_out, overwrite=force,
                                 pick=pick, draws=draws, inputs=inputs, squeeze=squeeze, clear_mm=clear_mm)
     else:
+        if clear_mm is not None:
+            raise click.UsageError(f"--clear moves grasps: {checkpoint} is a {kind} network")
         rep = ev.evaluate_seg(ck_path(checkpoint), split, observation=observation, device=device, seed=seed,
                               source=source, max_objects=max_objects, quiet=quiet)
     click.echo(ev.report_markdown([rep]), nl=False)

@@ -24,10 +24,9 @@ lost (docs/benchmarks.md, "Clearing the pick before execution").
 """
 from __future__ import annotations
 
-import torch
-
 from touchgrasp.errors import TouchgraspError
-from touchgrasp.models.pick import CLOUD_INSIDE, CLOUD_LATERAL
+
+# torch loads on first use: the CLI reads PLANNER_CLEAR_MM and check_clear at start-up
 
 CLEAR_MARGIN_MM = 1.0  # clear_grasps' default margin
 # the network planner's clearing (`touchgrasp predict --clear MM`, `--no-clear`; None would be
@@ -48,16 +47,19 @@ _CHUNK_ENTRIES = 1 << 24
 def check_clear(margin_mm) -> None:
     """Refuses a margin that is not a finite depth >= 0 (None: no clearing)."""
     if margin_mm is not None and not (float(margin_mm) >= 0 and float(margin_mm) < float("inf")):
-        raise TouchgraspError(f"--clear must be a depth in mm >= 0, found {margin_mm}")
+        raise TouchgraspError(f"the clearing margin (--clear, clear_mm) must be a depth in mm >= 0, found {margin_mm}")
 
 
-def hand_behind_cloud(surface: torch.Tensor, points: torch.Tensor, normals: torch.Tensor,
-                      trees: list | None = None) -> torch.Tensor:
+def hand_behind_cloud(surface, points, normals, trees: list | None = None):
     """[B,S] how deep each hand surface sample [B,S,3] lies behind the cloud [B,N,3] (outward
     normals [B,N,3]): behind the tangent plane of its nearest point, counted within CLOUD_INSIDE
     behind it and CLOUD_LATERAL sideways (``pick.cloud_penetration``'s test), 0 elsewhere.
     Differentiable w.r.t. ``surface``; the nearest points are found without a graph, by
     ``trees`` (one scipy cKDTree of each cloud, :func:`cloud_trees`) when given."""
+    import torch
+
+    from touchgrasp.models.pick import CLOUD_INSIDE, CLOUD_LATERAL
+
     B, S, _ = surface.shape
     idx = torch.empty(B, S, dtype=torch.long, device=surface.device)
     with torch.no_grad():
@@ -78,9 +80,10 @@ def hand_behind_cloud(surface: torch.Tensor, points: torch.Tensor, normals: torc
     return torch.where(inside, -side, torch.zeros_like(side))
 
 
-def cloud_trees(points: torch.Tensor) -> list:
-    """One scipy cKDTree per cloud of ``points`` [B,N,3]: on the CPU the nearest-point search of
-    :func:`hand_behind_cloud` then costs ~1/10 of a brute-force distance matrix, the same points."""
+def cloud_trees(points) -> list:
+    """One scipy cKDTree per cloud of ``points`` [B,N,3] (a tensor): on the CPU the nearest-point
+    search of :func:`hand_behind_cloud` is then much cheaper than a distance matrix, with the same
+    points (the whole clearing 2.7x faster on docs/benchmarks.md's worst case)."""
     from scipy.spatial import cKDTree
 
     arr = points.detach().double().cpu().numpy()
@@ -88,12 +91,18 @@ def cloud_trees(points: torch.Tensor) -> list:
 
 
 def clear_grasps(hand, q, R, T, points, normals, margin_mm: float = CLEAR_MARGIN_MM, steps: int = CLEAR_STEPS,
-                 solid=None) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+                 solid=None):
     """Grasps ``q`` [B,J], ``R`` [B,3,3], ``T`` [B,3] (the cloud's frame) moved out of the cloud
     ``points`` / ``normals`` ([N,3] for all, or [B,N,3] each; outward normals) to within
     ``margin_mm``. ``hand``: a HandModel (its device and dtype are used); ``solid``: its HandSolid
-    to reuse. Returns (q, T, info): info holds, per grasp, ``depth_before_mm`` and
-    ``depth_after_mm`` (the deeper of the two depths) and ``steps`` (the steps it moved)."""
+    to reuse. Returns (q, T, info) as tensors: info holds, per grasp, ``depth_before_mm`` and
+    ``depth_after_mm`` (the deeper of the two depths) and ``steps`` (the steps it moved). The
+    margin is not guaranteed: a grasp still deeper after ``steps`` is returned where the last
+    step left it, which can be deeper than where it started (the squared depths summed over the
+    points fall, the deepest point need not: the bundled stapler's deepest grasps).
+    Grasps that never move are returned as given, joint limits included."""
+    import torch
+
     from touchgrasp.hand.solid import HandSolid
 
     check_clear(margin_mm)
@@ -104,13 +113,16 @@ def clear_grasps(hand, q, R, T, points, normals, margin_mm: float = CLEAR_MARGIN
     q0 = torch.as_tensor(q, device=dev).detach().to(dt)
     T0 = torch.as_tensor(T, device=dev).detach().to(dt)
     R = torch.as_tensor(R, device=dev).detach().to(dt)
-    B = q0.shape[0]
+    B = q0.shape[0] if q0.ndim == 2 else -1
+    if q0.ndim != 2 or R.shape != (B, 3, 3) or T0.shape != (B, 3):
+        raise TouchgraspError(f"clear_grasps: q, R, T must be [B,J], [B,3,3], [B,3], found "
+                              f"{tuple(q0.shape)}, {tuple(R.shape)}, {tuple(T0.shape)}")
     pts = torch.as_tensor(points, device=dev).detach().to(dt)
     nrm = torch.as_tensor(normals, device=dev).detach().to(dt)
     if pts.ndim == 2:
         pts, nrm = pts[None].expand(B, -1, -1), nrm[None].expand(B, -1, -1)
-    if pts.shape != nrm.shape or pts.ndim != 3 or pts.shape[0] != B or pts.shape[-1] != 3:
-        raise TouchgraspError(f"clear_grasps: points and normals must be [N,3] or [{B},N,3], "
+    if pts.shape != nrm.shape or pts.ndim != 3 or pts.shape[0] != B or pts.shape[-1] != 3 or pts.shape[1] == 0:
+        raise TouchgraspError(f"clear_grasps: points and normals must be [N,3] or [{B},N,3] with N > 0, "
                               f"found {tuple(pts.shape)} and {tuple(nrm.shape)}")
     margin = float(margin_mm) / 1000.0
     if B == 0:
@@ -140,11 +152,12 @@ def clear_grasps(hand, q, R, T, points, normals, margin_mm: float = CLEAR_MARGIN
         active[idx] = still
         if step == int(steps) or not bool(active.any()):
             break
-        per = DEPTH_WEIGHT * ((obj - margin).relu().square().sum(-1) + (hnd - margin).relu().square().sum(-1))
-        per = per + JOINT_PULL * (qv[idx] - q0[idx]).square().sum(-1) + PALM_PULL * (Tv[idx] - T0[idx]).square().sum(-1)
-        opt.zero_grad()
-        # a grasp's loss depends on its own pose only, so the batch moves each as if alone
-        (per * still).sum().backward()
+        with torch.enable_grad():  # a caller's no_grad does not stop the steps
+            per = DEPTH_WEIGHT * ((obj - margin).relu().square().sum(-1) + (hnd - margin).relu().square().sum(-1))
+            per = per + JOINT_PULL * (qv[idx] - q0[idx]).square().sum(-1) + PALM_PULL * (Tv[idx] - T0[idx]).square().sum(-1)
+            opt.zero_grad()
+            # a grasp's loss depends on its own pose only, so the batch moves each as if alone
+            (per * still).sum().backward()
         keep_q, keep_T = qv.detach().clone(), Tv.detach().clone()
         opt.step()
         with torch.no_grad():

@@ -234,7 +234,8 @@ def evaluate_grasp(
     (``touchgrasp evaluate``) to measure SAPIEN success on; existing ones are replaced only
     with ``overwrite``; each set carries the network planner's pre-grasp and squeeze
     (``squeeze``: touchgrasp.sim.closing.squeeze_targets; None leaves them to the simulation
-    protocol), as touchgrasp predict's sets do. ``clear_mm``: every hypothesis is first moved out
+    protocol), as touchgrasp predict's sets do (predict also clears its grasps by default; here
+    clearing is off unless asked for). ``clear_mm``: every hypothesis is first moved out
     of the item's input cloud to within that depth (touchgrasp.models.clearance, the network
     planner's step before execution), and everything reported is of the cleared grasps (the
     label ``+clear``); the order of the pick rules is the one of the network's own grasps."""

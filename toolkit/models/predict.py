@@ -120,7 +120,7 @@ def predict_grasps(
     objective = GraspObjective(ds, ck["config"]["loss"], dev) if (rank or refine_steps) else None
     q, R, T = predict_batch(model, batch, touch, (objective, int(refine_steps)) if refine_steps else None)
     if clear_mm is not None:
-        q, T = _clear(batch, q, R, T, float(clear_mm), objective.hand.model if objective is not None else None)
+        q, T = _clear(batch, q, R, T, float(clear_mm))
     q, R, T = q.reshape(-1, q.shape[-1]), R.reshape(-1, 3, 3), T.reshape(-1, 3)
     metrics: dict[str, np.ndarray] = {}
     order = np.arange(q.shape[0])
@@ -174,13 +174,15 @@ def predict_grasps(
     )
 
 
-def _clear(batch: dict, q, R, T, margin_mm: float, hand=None):
-    """(q, T) [P,K,...]: each pass's predictions cleared of that pass's cloud (the batch's rows)."""
+def _clear(batch: dict, q, R, T, margin_mm: float):
+    """(q, T) [P,K,...]: each pass's predictions cleared of that pass's cloud (the batch's rows),
+    with the default hand model (its 1,024 surface samples, as the step was confirmed with; the
+    objective's hand has 512)."""
     from touchgrasp.hand.model import HandModel
     from touchgrasp.hand.solid import HandSolid
     from touchgrasp.models.evaluate import _clear_batch
 
-    hand = hand if hand is not None else HandModel.shadow(device=q.device)
+    hand = HandModel.shadow(device=q.device)
     return _clear_batch([batch], q, R, T, margin_mm, hand, HandSolid(hand))
 
 
@@ -212,17 +214,20 @@ class NetworkPlanner:
     name = "network"
 
     def __init__(self, checkpoint=None, seg_checkpoint=None, device: str = "auto", observation: str = "full",
-                 optimise_steps: int = 0):
+                 optimise_steps: int = 0, clear_mm: float | None = PLANNER_CLEAR_MM):
+        """``clear_mm``: the clearing of predict_grasps (None: the grasps as predicted)."""
         self.checkpoint, self.seg_checkpoint = checkpoint, seg_checkpoint
         self.device, self.observation = device, observation
         self.optimise_steps = int(optimise_steps)
+        self.clear_mm = clear_mm
 
     def plan(self, obs: planners.Observation, num: int, seed: int = 0) -> GraspSet:
         if obs.annotation is None:
             raise TouchgraspError(f"the {self.name} planner needs an annotated object (Observation.annotation)")
         return predict_grasps(obs.annotation, obs.task, num, checkpoint=self.checkpoint,
                               seg_checkpoint=self.seg_checkpoint, observation=self.observation,
-                              device=self.device, seed=seed, optimise_steps=self.optimise_steps)
+                              device=self.device, seed=seed, optimise_steps=self.optimise_steps,
+                              clear_mm=self.clear_mm)
 
 
 @planners.register("network+optimise")

@@ -62,7 +62,7 @@ def _count(entry: dict, report: dict) -> None:
 
 def load_objects(paths: list, config: SimConfig, seed: int, threads: int) -> dict:
     """Each distinct object of ``paths`` loaded once: {path: SimObject, or the SimulationError
-    that loading it raised}. A new object's CoACD decomposition takes 5-20 s of one core (it runs
+    that loading it raised}. A new object's CoACD decomposition takes 1-20 s of one core (it runs
     in a child process), the bulk of a first evaluation of new objects, so up to ``threads``
     objects are loaded at once; the CoACD cache makes the result independent of the order."""
     unique = list(dict.fromkeys(paths))

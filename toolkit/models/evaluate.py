@@ -564,19 +564,14 @@ def main(argv: list[str] | None = None) -> None:
                                                   max_objects=a.max_objects, quiet=True, refine_steps=a.refine,
                                                   source=a.data, pick=a.pick, draws=a.draws, inputs=a.inputs))
                     print(report_markdown(reports[-1:]), flush=True)
-                if a.clear is not None:
+                # the planner's steps in rows of their own, their sets beside the raw network's
+                steps = ([(f"clear{a.clear:g}mm", {"clear_mm": a.clear})] if a.clear is not None else []) + (
+                    [(f"optimise{a.optimise}", {"optimise_steps": a.optimise})] if a.optimise > 0 else [])
+                for sub, kw in steps:
                     reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
-                                                  max_objects=a.max_objects, quiet=True, clear_mm=a.clear,
-                                                  grasps_out=gout and Path(gout) / f"clear{a.clear:g}mm",
-                                                  overwrite=a.force, source=a.data, pick=a.pick, draws=a.draws, inputs=a.inputs,
-                                                  squeeze=squeeze))
-                    print(report_markdown(reports[-1:]), flush=True)
-                if a.optimise:
-                    reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
-                                                  max_objects=a.max_objects, quiet=True, optimise_steps=a.optimise,
-                                                  grasps_out=gout and Path(gout) / f"optimise{a.optimise}",
-                                                  overwrite=a.force, source=a.data, pick=a.pick, draws=a.draws, inputs=a.inputs,
-                                                  squeeze=squeeze))
+                                                  max_objects=a.max_objects, quiet=True, grasps_out=gout and Path(gout) / sub,
+                                                  overwrite=a.force, source=a.data, pick=a.pick, draws=a.draws,
+                                                  inputs=a.inputs, squeeze=squeeze, **kw))
                     print(report_markdown(reports[-1:]), flush=True)
         if a.seg:
             for o in obs:

@@ -2,7 +2,7 @@
 
 For one bundled object and task this times, on one device: the shipped network's forward pass
 on B inputs (the baseline, measured in the same process; K hypotheses each), and
-``clear_grasps`` on its B x K grasps with the input clouds (2,048 points each), the way
+``clear_network_grasps`` on its B x K grasps with the input clouds (2,048 points each), as
 ``predict_grasps`` and ``evaluate_grasp(clear_mm=)`` call it. It also prints how many grasps
 moved and their depths before and after, on the cloud.
 
@@ -46,7 +46,7 @@ def main() -> None:
     from touchgrasp.hand import HandModel
     from touchgrasp.hand.solid import HandSolid
     from touchgrasp.models import weights
-    from touchgrasp.models.clearance import clear_grasps
+    from touchgrasp.models.clearance import clear_network_grasps
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.models.losses import to_mesh_frame
     from touchgrasp.models.train import model_from_checkpoint
@@ -78,15 +78,12 @@ def main() -> None:
 
         out = forward()
         R, T = to_mesh_frame(out["R"].float(), out["T"].float(), b["rotation_z"], b["centre"])
-        K = out["q"].shape[1]
-        rz, centre = b["rotation_z"].float(), b["centre"].float()[:, None]
-        pts = (b["points"].float() @ rz + centre).repeat_interleave(K, 0)
-        nrm = (b["normals"].float() @ rz).repeat_interleave(K, 0)
-        q, R, T = out["q"].float().reshape(B * K, -1), R.reshape(B * K, 3, 3), T.reshape(B * K, 3)
+        q = out["q"].float()
+        K = q.shape[1]
         result = {}
 
         def clear():
-            result["r"] = clear_grasps(hand, q, R, T, pts, nrm, a.margin, solid=solid)
+            result["r"] = clear_network_grasps([b], q, R, T, a.margin, hand, solid)
 
         t_fwd, t_clear = timed(forward, dev), timed(clear, dev)
         info = result["r"][2]

@@ -167,3 +167,20 @@ def clear_grasps(hand, q, R, T, points, normals, margin_mm: float = CLEAR_MARGIN
         moved += active.long()
     info = {"depth_before_mm": before * 1000.0, "depth_after_mm": deepest * 1000.0, "steps": moved}
     return qv.detach(), Tv.detach(), info
+
+
+def clear_network_grasps(batches: list[dict], q, R, T, margin_mm: float, hand, solid=None):
+    """(q, T) [B,K,...] of a network's grasps (mesh frame, as ``models.evaluate.predict_hypotheses``
+    returns them) cleared of each item's input cloud: the points of all its inputs (``batches``,
+    collated dataset items with ``points``, ``normals``, ``rotation_z`` and ``centre``) mapped to
+    the mesh frame. Returns (q, T, info) as :func:`clear_grasps` does, info's entries [B,K]."""
+    import torch
+
+    clouds = [(b["points"].float() @ b["rotation_z"].float() + b["centre"].float()[:, None],
+               b["normals"].float() @ b["rotation_z"].float()) for b in batches]
+    points, normals = torch.cat([c[0] for c in clouds], 1), torch.cat([c[1] for c in clouds], 1)
+    B, K = q.shape[:2]
+    qc, Tc, info = clear_grasps(hand, q.reshape(B * K, -1), R.reshape(B * K, 3, 3), T.reshape(B * K, 3),
+                                points.repeat_interleave(K, 0), normals.repeat_interleave(K, 0), margin_mm, solid=solid)
+    info = {k: v.reshape(B, K) for k, v in info.items()}
+    return qc.to(q.dtype).reshape(q.shape), Tc.to(T.dtype).reshape(T.shape), info

@@ -35,7 +35,7 @@ import torch
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.io import check_writable, write_text_atomic
 from touchgrasp.models.data import collate
-from touchgrasp.models.clearance import check_clear
+from touchgrasp.models.clearance import check_clear, clear_network_grasps
 from touchgrasp.sim.closing import PLANNER_SQUEEZE, check_squeeze, squeeze_targets
 
 
@@ -298,7 +298,7 @@ def evaluate_grasp(
             touch = [predicted_touch(seg, b) for b in group]
         q, R, T, values = predict_hypotheses(model, group, touch, refine, picker, also)
         if clearing is not None:
-            q, T = _clear_batch(group, q, R, T, clear_mm, *clearing)
+            q, T, _ = clear_network_grasps(group, q, R, T, clear_mm, *clearing)
         if optimise_steps > 0:
             q, R, T = _optimise_batch(ds, batch, q, R, T, int(optimise_steps), seed, dev)
             values = {"optimiser": torch.arange(q.shape[1], device=q.device).expand(q.shape[:2])}
@@ -337,20 +337,6 @@ def evaluate_grasp(
         report["pick"] = first
         report["top1"] = report["top1_by"][first]
     return report
-
-
-def _clear_batch(group: list[dict], q, R, T, margin_mm: float, hand, solid):
-    """(q, T) [B,K,...] of each item's grasps (mesh frame) cleared of the item's input cloud:
-    the points of all its inputs (``group``), mapped to the mesh frame."""
-    from touchgrasp.models.clearance import clear_grasps
-
-    clouds = [(b["points"].float() @ b["rotation_z"].float() + b["centre"].float()[:, None],
-               b["normals"].float() @ b["rotation_z"].float()) for b in group]
-    points, normals = torch.cat([c[0] for c in clouds], 1), torch.cat([c[1] for c in clouds], 1)
-    B, K = q.shape[:2]
-    qc, Tc, _ = clear_grasps(hand, q.reshape(B * K, -1), R.reshape(B * K, 3, 3), T.reshape(B * K, 3),
-                             points.repeat_interleave(K, 0), normals.repeat_interleave(K, 0), margin_mm, solid=solid)
-    return qc.to(q.dtype).reshape(q.shape), Tc.to(T.dtype).reshape(T.shape)
 
 
 def _optimise_batch(ds, batch: dict, q, R, T, steps: int, seed: int, dev):

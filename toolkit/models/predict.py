@@ -179,11 +179,9 @@ def _clear(batch: dict, q, R, T, margin_mm: float):
     with the default hand model (its 1,024 surface samples, as the step was confirmed with; the
     objective's hand has 512)."""
     from touchgrasp.hand.model import HandModel
-    from touchgrasp.hand.solid import HandSolid
-    from touchgrasp.models.evaluate import _clear_batch
+    from touchgrasp.models.clearance import clear_network_grasps
 
-    hand = HandModel.shadow(device=q.device)
-    return _clear_batch([batch], q, R, T, margin_mm, hand, HandSolid(hand))
+    return clear_network_grasps([batch], q, R, T, margin_mm, HandModel.shadow(device=q.device))[:2]
 
 
 def object_depth_mm(ann: ObjectAnnotation, q, R, T, hand=None) -> np.ndarray:

@@ -281,7 +281,7 @@ def evaluate_grasp(
         from touchgrasp.hand.model import HandModel
         from touchgrasp.hand.solid import HandSolid
 
-        hand = next((p.hand for p in (picker, *also) if p.hand is not None), None) or HandModel.shadow(device=dev)
+        hand = HandModel.shadow(device=dev)  # the default 1,024 samples, as the step was confirmed with
         clearing = (hand, HandSolid(hand))
     per: dict[str, list] = {}
     if optimise_steps > 0:

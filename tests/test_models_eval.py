@@ -920,3 +920,44 @@ def test_eval_model_clear_reports_and_writes_the_cleared_grasps(run, objects, tm
     np.testing.assert_allclose(gs.q_squeeze, q_sq, atol=1e-6)
     with pytest.raises(TouchgraspError, match="--optimise"):
         evaluate_grasp(run, "all", annotations=objects[:1], quiet=True, clear_mm=1.0, optimise_steps=5)
+
+
+def test_eval_input_jitter_is_the_noise_on_the_network_input_only(run, objects, tmp_path):
+    """jitter_mm=0 feeds points that lie on the mesh (trimesh's closest point); a set jitter adds
+    noise of that std to the very same points; the report records it; the metrics stay on the
+    mesh; bad values are refused; eval-model --jitter reaches it."""
+    from touchgrasp.models.evaluate import _eval_dataset, evaluate_grasp, report_markdown
+    from touchgrasp.models.train import load_checkpoint
+
+    ck = load_checkpoint(run)
+    clean, _ = _eval_dataset(ck, "all", None, 0, objects, 0, jitter_mm=0)
+    noisy, _ = _eval_dataset(ck, "all", None, 0, objects, 0, jitter_mm=3.0)
+    default, _ = _eval_dataset(ck, "all", None, 0, objects, 0)
+    assert default.jitter == ck["config"]["data"]["jitter"] > 0  # None keeps the training config's
+    res, on_mesh = [], []
+    for i in range(len(clean)):
+        a, b = clean[i], noisy[i]
+        ann = clean.banks[int(a["object_index"])].annotation
+        mesh = trimesh.Trimesh(ann.vertices, ann.faces, process=False)
+        back = a["points"].double().numpy() @ a["rotation_z"].double().numpy() + a["centre"].double().numpy()
+        on_mesh.append(np.abs(trimesh.proximity.closest_point(mesh, back)[1]).max())
+        res.append((b["points"] - a["points"]).double().numpy())
+    assert max(on_mesh) < 1e-5
+    assert np.concatenate(res).std() == pytest.approx(0.003, rel=0.1)
+    rep0 = evaluate_grasp(run, "all", annotations=objects, quiet=True, jitter_mm=0)
+    rep = evaluate_grasp(run, "all", annotations=objects, quiet=True)
+    assert rep0["input_jitter_mm"] == 0 and rep["input_jitter_mm"] == pytest.approx(1000 * default.jitter)
+    assert "jitter 0 mm" in report_markdown([rep0]) and rep0["metrics"]["grasps"] == rep["metrics"]["grasps"]
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(TouchgraspError, match="input jitter must be"):
+            evaluate_grasp(run, "all", annotations=objects, quiet=True, jitter_mm=bad)
+    from touchgrasp.dataset import save
+
+    folder = tmp_path / "objs"
+    folder.mkdir()
+    for a in objects:
+        save(a, folder / f"{a.name}.usda")
+    res = CliRunner().invoke(cli, ["eval-model", str(run), "--split", "all", "--data", str(folder), "--jitter", "0",
+                                   "-o", str(tmp_path / "rep"), "--quiet"])
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "rep.json").read_text())[0]["input_jitter_mm"] == 0

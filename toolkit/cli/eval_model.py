@@ -28,13 +28,15 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option, sque
 @squeeze_options
 @click.option("--clear", "clear_mm", type=click.FloatRange(min=0), default=None,
               help="Move every grasp out of its input cloud to within MM first (the network planner's clearing, which touchgrasp predict does by default; reported as such, +clear). Default: off, the network's grasps as predicted.")
+@click.option("--jitter", "jitter_mm", type=click.FloatRange(min=0), default=None,
+              help="Std of the noise added to each input point, mm. Default: the training config's data.jitter (2 mm for the shipped network), as every reported table; 0 gives the clean clouds touchgrasp predict feeds. The metrics are always on the mesh.")
 @click.option("--device", default="auto", show_default=True)
 @click.option("--out", "-o", type=click.Path(dir_okay=False), default=None, help="Write OUT.md and OUT.json.")
 @seed_option
 @force_option
 @quiet_option
 def command(checkpoint, split, observation, seg, data, max_objects, refine, optimise, pick, draws, inputs, grasps_out, squeeze,
-            protocol_squeeze, clear_mm, device, out, seed, force, quiet):
+            protocol_squeeze, clear_mm, jitter_mm, device, out, seed, force, quiet):
     """Evaluate CHECKPOINT (a checkpoint.pt, its run folder, or shipped weights) on a split."""
     from touchgrasp.models import evaluate as ev
     from touchgrasp.models.train import load_checkpoint
@@ -51,12 +53,13 @@ def command(checkpoint, split, observation, seg, data, max_objects, refine, opti
         rep = ev.evaluate_grasp(ck_path(checkpoint), split, observation=observation, seg_checkpoint=seg, device=device,
                                 seed=seed, source=source, max_objects=max_objects, quiet=quiet,
                                 refine_steps=refine, optimise_steps=optimise, grasps_out=grasps_out, overwrite=force,
-                                pick=pick, draws=draws, inputs=inputs, squeeze=squeeze, clear_mm=clear_mm)
+                                pick=pick, draws=draws, inputs=inputs, squeeze=squeeze, clear_mm=clear_mm,
+                                jitter_mm=jitter_mm)
     else:
         if clear_mm is not None:
             raise click.UsageError(f"--clear moves grasps: {checkpoint} is a {kind} network")
         rep = ev.evaluate_seg(ck_path(checkpoint), split, observation=observation, device=device, seed=seed,
-                              source=source, max_objects=max_objects, quiet=quiet)
+                              source=source, max_objects=max_objects, quiet=quiet, jitter_mm=jitter_mm)
     click.echo(ev.report_markdown([rep]), nl=False)
     if out:
         md, js = ev.write_reports([rep], out, overwrite=force)

@@ -61,13 +61,25 @@ def _draws(dataset, batch_size: int, draws: int, inputs: int = 1):
         dataset.set_epoch(0)
 
 
+def check_jitter(jitter_mm: float | None) -> None:
+    """Refuse an input jitter that is not a finite, non-negative number of millimetres (None:
+    the training config's)."""
+    if jitter_mm is not None and not (math.isfinite(float(jitter_mm)) and float(jitter_mm) >= 0):
+        raise TouchgraspError(f"input jitter must be a finite number of millimetres >= 0, found {jitter_mm}")
+
+
 def _eval_dataset(ck: dict, split: str, observation: str | None, seed: int, annotations, max_objects: int, views=None,
-                  source=None):
+                  source=None, jitter_mm: float | None = None):
     """The evaluation dataset: ``annotations`` (with ``views``) when given, else the data
-    ``source`` ("bundled", a folder or a cloud bundle), else the one the model was trained on."""
+    ``source`` ("bundled", a folder or a cloud bundle), else the one the model was trained on.
+    ``jitter_mm``: the std of the per-point noise on the input clouds; None keeps the training
+    config's ``data.jitter``, as every table in docs/benchmarks.md was made."""
     from touchgrasp.models.train import make_dataset
 
+    check_jitter(jitter_mm)
     cfg = json.loads(json.dumps(ck["config"]))
+    if jitter_mm is not None:
+        cfg["data"]["jitter"] = float(jitter_mm) / 1000.0
     if source is not None:
         cfg["data"]["source"] = str(source)
     cfg["data"]["samples_per_epoch"] = 0
@@ -216,6 +228,7 @@ def evaluate_grasp(
     inputs: int = 1,
     squeeze: float | None = PLANNER_SQUEEZE,
     clear_mm: float | None = None,
+    jitter_mm: float | None = None,
 ) -> dict:
     """Table-1 metrics of a grasp checkpoint on a split (optionally with predicted codes, and
     with ``refine_steps`` of test-time refinement on the losses, or handed to the synthesis
@@ -238,7 +251,12 @@ def evaluate_grasp(
     clearing is off unless asked for). ``clear_mm``: every hypothesis is first moved out
     of the item's input cloud to within that depth (touchgrasp.models.clearance, the network
     planner's step before execution), and everything reported is of the cleared grasps (the
-    label ``+clear``); the order of the pick rules is the one of the network's own grasps."""
+    label ``+clear``); the order of the pick rules is the one of the network's own grasps.
+    ``jitter_mm``: the std of the Gaussian noise added to each input point, in millimetres; None
+    keeps the training config's ``data.jitter`` (2 mm for the shipped configs), as every table of
+    docs/benchmarks.md was made; 0 gives the clean clouds touchgrasp predict feeds. Only the
+    network's input (and what is computed on it: the cloud pick rules, clearing) sees it; the
+    metrics are always on the mesh. The report records it (``input_jitter_mm``)."""
     from tqdm import tqdm
 
     from touchgrasp.models.train import model_from_checkpoint, pick_device
@@ -247,12 +265,13 @@ def evaluate_grasp(
         raise TouchgraspError(f"draws and inputs must be at least 1, found {draws} and {inputs}")
     check_squeeze(squeeze)
     check_clear(clear_mm)
+    check_jitter(jitter_mm)
     if clear_mm is not None and optimise_steps > 0:
         raise TouchgraspError("clearing is a step of the network planner; the optimiser (--optimise) repairs its own grasps")
     dev = pick_device(device)
     model, ck = model_from_checkpoint(checkpoint)
     model.to(dev)
-    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views, source)
+    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views, source, jitter_mm)
     if grasps_out is not None:
         # refuse before the work, not after the first batch
         for bi, task in ds.items:
@@ -328,6 +347,7 @@ def evaluate_grasp(
         "codes": ("predicted" if seg is not None else "ground truth") + (f" +refine {refine_steps}" if refine_steps else "")
         + (f" +optimise {optimise_steps}" if optimise_steps else "") + (f" +clear {clear_mm:g} mm" if clear_mm is not None else ""),
         "items": item // int(draws), "draws": int(draws), "inputs": int(inputs),
+        "input_jitter_mm": float(cfg["data"]["jitter"]) * 1000.0,
         "hypotheses": int(q.shape[1]), "config": ck["config"]["name"], "metrics": summary,
     }
     # one grasp per item, as the seed's Table 1: the first hypothesis by each pick rule
@@ -389,13 +409,16 @@ def predicted_touch(seg, batch: dict) -> torch.Tensor:
 
 @torch.no_grad()
 def evaluate_seg(checkpoint, split: str = "test", *, observation=None, device="cpu", seed=0, annotations=None,
-                 views=None, max_objects: int = 0, batch_size: int = 16, quiet: bool = False, source=None) -> dict:
+                 views=None, max_objects: int = 0, batch_size: int = 16, quiet: bool = False, source=None,
+                 jitter_mm: float | None = None) -> dict:
+    """Per-point area and code accuracy of a segmentation checkpoint on a split; ``jitter_mm`` as
+    in ``evaluate_grasp``."""
     from touchgrasp.models.train import model_from_checkpoint, pick_device
 
     dev = pick_device(device)
     model, ck = model_from_checkpoint(checkpoint)
     model.to(dev)
-    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views, source)
+    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views, source, jitter_mm)
     A = len(ck["meta"]["area_vocab"])
     inter, union = np.zeros(A), np.zeros(A)
     correct = total = 0
@@ -420,6 +443,7 @@ def evaluate_seg(checkpoint, split: str = "test", *, observation=None, device="c
     return {
         "checkpoint": str(checkpoint), "split": split, "observation": cfg["data"]["observation"],
         "category_input": bool(model.num_categories), "config": ck["config"]["name"],
+        "input_jitter_mm": float(cfg["data"]["jitter"]) * 1000.0,
         "metrics": {
             "point_accuracy": correct / max(total, 1),
             "area_miou": float((inter[present] / union[present]).mean()) if present.any() else 0.0,
@@ -455,6 +479,8 @@ def report_markdown(reports: list[dict]) -> str:
                        if "diversity_rot_deg" in m else "— | —")
                 obs = r["observation"] + (f" x{r['draws']} draws" if r.get("draws", 1) > 1 else "")
                 obs += f", {r['inputs']} inputs pooled" if r.get("inputs", 1) > 1 else ""
+                # reports written before the input jitter was recorded carry the config's (2 mm)
+                obs += f", jitter {r['input_jitter_mm']:g} mm" if "input_jitter_mm" in r else ""
                 lines.append(
                     f"| {r['config']} | {r['split']} | {obs} | {codes} | {m['grasps']} | "
                     f"{m['mean_doc_cm']:.3f} | {100 * m['qm_positive_rate']:.1f}% | {m['mean_qm']:.4f} | "
@@ -472,7 +498,9 @@ def report_markdown(reports: list[dict]) -> str:
         for r in seg:
             m = r["metrics"]
             lines.append(
-                f"| {r['config']} | {r['split']} | {r['observation']} | {'yes' if r['category_input'] else 'no'} | "
+                f"| {r['config']} | {r['split']} | {r['observation']}"
+                + (f", jitter {r['input_jitter_mm']:g} mm" if "input_jitter_mm" in r else "")
+                + f" | {'yes' if r['category_input'] else 'no'} | "
                 f"{100 * m['point_accuracy']:.1f}% | {m['area_miou']:.3f} | {100 * m['code_bit_accuracy']:.1f}% | "
                 f"{100 * m['code_exact_accuracy']:.1f}% |"
             )
@@ -530,42 +558,40 @@ def main(argv: list[str] | None = None) -> None:
                     help="the q_squeeze of the --grasps-out sets, rad along the closing direction (touchgrasp predict's)")
     sq.add_argument("--protocol-squeeze", action="store_true",
                     help="--grasps-out sets carry no q_pregrasp / q_squeeze: the simulation protocol's defaults apply")
+    ap.add_argument("--jitter", type=float, default=None,
+                    help="std of the noise on each input point, mm (default: the training config's data.jitter, as "
+                         "every table of docs/benchmarks.md; 0: the clean clouds touchgrasp predict feeds)")
     ap.add_argument("-o", "--out", required=True)
     ap.add_argument("--force", action="store_true")
     a = ap.parse_args(argv)
     squeeze = None if a.protocol_squeeze else a.squeeze
     splits, obs = a.splits.split(","), a.observations.split(",")
+    # what every row shares: the data, its draws and inputs, and the pick
+    common = dict(device=a.device, seed=a.seed, max_objects=a.max_objects, quiet=True, source=a.data, pick=a.pick,
+                  draws=a.draws, inputs=a.inputs, jitter_mm=a.jitter)
     reports = []
     try:
         for split in splits:
             for o in obs:
                 gout = a.grasps_out if (a.grasps_out and split == splits[-1] and o == obs[0]) else None
-                reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
-                                              max_objects=a.max_objects, quiet=True, grasps_out=gout,
-                                              overwrite=a.force, source=a.data, pick=a.pick, draws=a.draws, inputs=a.inputs,
-                                              squeeze=squeeze))
+                reports.append(evaluate_grasp(a.grasp, split, observation=o, grasps_out=gout, overwrite=a.force,
+                                              squeeze=squeeze, **common))
                 print(report_markdown(reports[-1:]), flush=True)
                 if a.refine:
-                    reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
-                                                  max_objects=a.max_objects, quiet=True, refine_steps=a.refine,
-                                                  source=a.data, pick=a.pick, draws=a.draws, inputs=a.inputs))
+                    reports.append(evaluate_grasp(a.grasp, split, observation=o, refine_steps=a.refine, **common))
                     print(report_markdown(reports[-1:]), flush=True)
                 # the planner's steps in rows of their own, their sets beside the raw network's
                 steps = ([(f"clear{a.clear:g}mm", {"clear_mm": a.clear})] if a.clear is not None else []) + (
                     [(f"optimise{a.optimise}", {"optimise_steps": a.optimise})] if a.optimise > 0 else [])
                 for sub, kw in steps:
-                    reports.append(evaluate_grasp(a.grasp, split, observation=o, device=a.device, seed=a.seed,
-                                                  max_objects=a.max_objects, quiet=True, grasps_out=gout and Path(gout) / sub,
-                                                  overwrite=a.force, source=a.data, pick=a.pick, draws=a.draws,
-                                                  inputs=a.inputs, squeeze=squeeze, **kw))
+                    reports.append(evaluate_grasp(a.grasp, split, observation=o, grasps_out=gout and Path(gout) / sub,
+                                                  overwrite=a.force, squeeze=squeeze, **common, **kw))
                     print(report_markdown(reports[-1:]), flush=True)
         if a.seg:
+            seg_common = {k: v for k, v in common.items() if k not in ("pick", "draws", "inputs")}
             for o in obs:
-                reports.append(evaluate_seg(a.seg, splits[-1], observation=o, device=a.device, seed=a.seed,
-                                            max_objects=a.max_objects, quiet=True, source=a.data))
-                reports.append(evaluate_grasp(a.grasp, splits[-1], observation=o, seg_checkpoint=a.seg,
-                                              device=a.device, seed=a.seed, max_objects=a.max_objects, quiet=True,
-                                              source=a.data, pick=a.pick, draws=a.draws, inputs=a.inputs))
+                reports.append(evaluate_seg(a.seg, splits[-1], observation=o, **seg_common))
+                reports.append(evaluate_grasp(a.grasp, splits[-1], observation=o, seg_checkpoint=a.seg, **common))
                 print(report_markdown(reports[-2:]), flush=True)
         md, js = write_reports(reports, a.out, overwrite=a.force)
     except TouchgraspError as e:

@@ -259,6 +259,7 @@ def evaluate_grasp(
     metrics are always on the mesh. The report records it (``input_jitter_mm``)."""
     from tqdm import tqdm
 
+    from touchgrasp.models.predict import network_method
     from touchgrasp.models.train import model_from_checkpoint, pick_device
 
     if int(draws) < 1 or int(inputs) < 1:
@@ -303,6 +304,7 @@ def evaluate_grasp(
         hand = HandModel.shadow(device=dev)  # the default 1,024 samples, as the step was confirmed with
         clearing = (hand, HandSolid(hand))
     per: dict[str, list] = {}
+    method = network_method(seg is not None, refine_steps, clear_mm, optimise_steps)  # of the --grasps-out sets
     if optimise_steps > 0:
         pick_rules = ["optimiser"]  # its own order (valid first, then by energy) decides
     top: dict[str, dict[str, list]] = {r: {} for r in pick_rules}  # each rule's first grasp per item
@@ -333,10 +335,7 @@ def evaluate_grasp(
                 for k, v in m.items():
                     top[r].setdefault(k, []).append(np.asarray(v)[j : j + 1])
             if grasps_out is not None and draw == 0:
-                _write_item_grasps(grasps_out, ds, ii, q[b], R[b], T[b], m, overwrite, "network" + ("+seg" if seg is not None else "")
-                                   + (f"+refine{refine_steps}" if refine_steps else "")
-                                   + (f"+clear{clear_mm:g}mm" if clear_mm is not None else "")
-                                   + (f"+optimise{optimise_steps}" if optimise_steps else ""), seed,
+                _write_item_grasps(grasps_out, ds, ii, q[b], R[b], T[b], m, overwrite, method, seed,
                                    "" if annotations is not None else cfg["data"]["source"], squeeze)
             div.append(diversity(q[b].cpu(), R[b].cpu(), T[b].cpu()))
             item += 1

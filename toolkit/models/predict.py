@@ -39,6 +39,16 @@ from touchgrasp.models.clearance import PLANNER_CLEAR_MM, check_clear
 from touchgrasp.sim.closing import PLANNER_SQUEEZE, check_squeeze, squeeze_targets
 
 
+def network_method(seg: bool = False, refine_steps: int = 0, clear_mm: float | None = None,
+                   optimise_steps: int = 0) -> str:
+    """The ``method`` of a network planner's grasp set, naming its steps in the order they ran:
+    ``network[+seg][+refineN][+clearMMmm][+optimiseN]`` (one spelling for predict and the
+    evaluation's ``--grasps-out`` sets)."""
+    return ("network" + ("+seg" if seg else "") + (f"+refine{int(refine_steps)}" if refine_steps else "")
+            + (f"+clear{float(clear_mm):g}mm" if clear_mm is not None else "")
+            + (f"+optimise{int(optimise_steps)}" if optimise_steps else ""))
+
+
 def _load(checkpoint, name: str):
     from touchgrasp.models import weights
     from touchgrasp.models.train import model_from_checkpoint
@@ -146,8 +156,7 @@ def predict_grasps(
         deep = metrics["object_penetration_mm"][order] > float(max_object_depth_mm)
         order = np.concatenate([order[~deep], order[deep]])
     order = order[:num]
-    method = ("network" + ("+seg" if seg is not None else "") + (f"+refine{int(refine_steps)}" if refine_steps else "")
-              + (f"+clear{float(clear_mm):g}mm" if clear_mm is not None else ""))
+    method = network_method(seg is not None, refine_steps, clear_mm)
     if optimise_steps > 0:
         # the synthesis optimiser's late schedule (settling, repair) from the network's grasps:
         # a planner of its own ("network+optimise"), reported apart from the raw network
@@ -159,7 +168,8 @@ def predict_grasps(
         cfg = SynthesisConfig(closing_squeeze=squeeze if squeeze is not None else PLANNER_SQUEEZE)
         gs = synthesize(ann, t.name, steps=int(optimise_steps), seed=seed, device=str(dev), config=cfg,
                         init=(q.cpu().numpy()[order], R.cpu().numpy()[order], T.cpu().numpy()[order]),
-                        annotation_path=annotation_path, method=f"{method}+optimise{int(optimise_steps)}")  # fmt: skip
+                        annotation_path=annotation_path,
+                        method=network_method(seg is not None, refine_steps, clear_mm, optimise_steps))
         return gs if squeeze is not None else dataclasses.replace(gs, q_pregrasp=None, q_squeeze=None)
     q_out = q.cpu().numpy()[order]
     q_pre, q_sq = squeeze_targets(FINGER_JOINT_NAMES, q_out, squeeze)

@@ -7,7 +7,10 @@ mesh-free pick values on the input cloud (touchgrasp.models.pick: cloud attracti
 cloud penetration, the deepest hand sample behind the cloud) and reports, per rule, the SAPIEN
 success of its first hypothesis per item, with the share of items where some hypothesis succeeds
 (the ceiling of any pick). Rules that read the mesh (the set's analytic metrics) are marked so:
-they are references, not picks a robot can make.
+they are references, not picks a robot can make. ``--jitter MM`` and ``--clear MM`` match an
+evaluation run with the same flags (``evaluate_grasp(jitter_mm=, clear_mm=)``): the hypotheses are
+then the cleared ones, and every cloud value is measured on them (the score head's order is the
+network's, from before clearing, as in the sets).
 
     python -m touchgrasp.models.evaluate --grasp W --splits test --observations full \\
         --data BUNDLE --grasps-out G -o G.eval
@@ -24,10 +27,13 @@ import numpy as np
 import torch
 
 
-def hypotheses(weights: str, data: str) -> dict[str, dict[str, np.ndarray]]:
+def hypotheses(weights: str, data: str, jitter_mm: float | None = None,
+               clear_mm: float | None = None) -> dict[str, dict[str, np.ndarray]]:
     """Per item ``<object>__<task>``: its draw-0 hypotheses in the network's own order, with the
     cloud pick values (``score`` the negated log-softmax, ``attraction``, ``qm`` as −ε,
-    ``penetration`` in mm)."""
+    ``penetration`` in mm); with ``clear_mm``, of the hypotheses cleared as the evaluation clears
+    them."""
+    from touchgrasp.models.clearance import clear_network_grasps
     from touchgrasp.models.evaluate import _draws, _eval_dataset, predict_hypotheses
     from touchgrasp.hand.solid import HandSolid
     from touchgrasp.models.pick import HypothesisPicker, cloud_penetration
@@ -36,7 +42,7 @@ def hypotheses(weights: str, data: str) -> dict[str, dict[str, np.ndarray]]:
     from touchgrasp.quality.metrics import object_surface_samples
 
     model, ck = model_from_checkpoint(weights)
-    ds, _ = _eval_dataset(ck, "test", "full", 0, None, 0, None, data)
+    ds, _ = _eval_dataset(ck, "test", "full", 0, None, 0, None, data, jitter_mm)
     picker = HypothesisPicker("score")  # the evaluation's default order (index order without a head)
     hand = HypothesisPicker("attraction").hand
     also = [HypothesisPicker("attraction", hand=hand), HypothesisPicker("qm", hand=hand)]  # one hand model
@@ -49,6 +55,13 @@ def hypotheses(weights: str, data: str) -> dict[str, dict[str, np.ndarray]]:
         rz, centre = b["rotation_z"].float(), b["centre"].float()[:, None]
         points, normals = b["points"].float() @ rz + centre, b["normals"].float() @ rz
         B, K = q.shape[:2]
+        if clear_mm is not None:
+            q, T, _ = clear_network_grasps(group, q, R, T, clear_mm, hand, solid)
+            with torch.no_grad():  # the cloud values of the grasps that will be executed
+                known: dict = {}
+                for p in also:
+                    known[p.rule] = p.values({"q": q, "R": R, "T": T}, points, b["touch"], normals, known=known)
+            values.update(known)
         with torch.no_grad():
             st = hand.forward(q.reshape(B * K, -1), R.reshape(B * K, 3, 3), T.reshape(B * K, 3))
             surf = st.surface_points.reshape(B, K, -1, 3)
@@ -128,10 +141,12 @@ def main() -> None:
     ap.add_argument("--grasps", required=True, type=Path, help="the evaluation's --grasps-out folder")
     ap.add_argument("--sim", required=True, type=Path, help="touchgrasp evaluate's output folder for it (all grasps)")
     ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--jitter", type=float, default=None, help="the evaluation's --jitter (mm; default: the config's)")
+    ap.add_argument("--clear", type=float, default=None, help="the evaluation's --clear (mm; default: none)")
     a = ap.parse_args()
     if a.threads:
         torch.set_num_threads(a.threads)
-    items = hypotheses(a.weights, a.data)
+    items = hypotheses(a.weights, a.data, a.jitter, a.clear)
     sim = simulated(items, a.grasps, a.sim)
     names = sorted(items)
     K = len(items[names[0]]["q"])

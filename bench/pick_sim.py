@@ -31,7 +31,7 @@ def hypotheses(weights: str, data: str, jitter_mm: float | None = None,
                clear_mm: float | None = None) -> dict[str, dict[str, np.ndarray]]:
     """Per item ``<object>__<task>``: its draw-0 hypotheses in the network's own order, with the
     cloud pick values (``score`` the negated log-softmax, ``attraction``, ``qm`` as −ε,
-    ``penetration`` in mm); with ``clear_mm``, of the hypotheses cleared as the evaluation clears
+    ``penetration`` in mm, ``palm_distance`` from the cloud's centroid in mm); with ``clear_mm``, of the hypotheses cleared as the evaluation clears
     them."""
     from touchgrasp.models.clearance import clear_network_grasps
     from touchgrasp.models.evaluate import _draws, _eval_dataset, predict_hypotheses
@@ -79,7 +79,8 @@ def hypotheses(weights: str, data: str, jitter_mm: float | None = None,
                 "q": q[i].numpy(), "score": values["score"][i].numpy(), "attraction": values["attraction"][i].numpy(),
                 "qm": values["qm"][i].numpy(), "penetration": pen[i].numpy() * 1000.0,
                 "inside_hand": swallowed[i].numpy() * 1000.0, "inside_solid": in_solid[i].numpy() * 1000.0,
-                "mesh_inside_solid": mesh_in.numpy() * 1000.0}
+                "mesh_inside_solid": mesh_in.numpy() * 1000.0,
+                "palm_distance": (T[i] - points[i].mean(0)).norm(dim=-1).numpy() * 1000.0}
     return items
 
 

@@ -31,8 +31,8 @@ def hypotheses(weights: str, data: str, jitter_mm: float | None = None,
                clear_mm: float | None = None) -> dict[str, dict[str, np.ndarray]]:
     """Per item ``<object>__<task>``: its draw-0 hypotheses in the network's own order, with the
     cloud pick values (``score`` the negated log-softmax, ``attraction``, ``qm`` as −ε,
-    ``penetration`` in mm, ``palm_distance`` from the cloud's centroid in mm); with ``clear_mm``, of the hypotheses cleared as the evaluation clears
-    them."""
+    ``penetration`` in mm, ``palm_distance`` from the cloud's centroid in mm); with ``clear_mm``,
+    of the hypotheses cleared as the evaluation clears them."""
     from touchgrasp.models.clearance import clear_network_grasps
     from touchgrasp.models.evaluate import _draws, _eval_dataset, predict_hypotheses
     from touchgrasp.hand.solid import HandSolid

@@ -961,3 +961,26 @@ def test_eval_input_jitter_is_the_noise_on_the_network_input_only(run, objects, 
                                    "-o", str(tmp_path / "rep"), "--quiet"])
     assert res.exit_code == 0, res.output
     assert json.loads((tmp_path / "rep.json").read_text())[0]["input_jitter_mm"] == 0
+
+
+def test_models_evaluate_main_writes_every_row_with_the_shared_arguments(run, objects, tmp_path):
+    """``python -m touchgrasp.models.evaluate``: the raw, refined and cleared rows of one split and
+    observation, each with the same data, draws and input jitter; bad input is one error line."""
+    from touchgrasp.dataset import save
+    from touchgrasp.models.evaluate import main
+
+    folder = tmp_path / "objs"
+    folder.mkdir()
+    for a in objects:
+        save(a, folder / f"{a.name}.usda")
+    out = tmp_path / "rep"
+    main(["--grasp", str(run), "--splits", "all", "--observations", "full", "--data", str(folder), "--draws", "2",
+          "--jitter", "0", "--refine", "2", "--clear", "1", "--grasps-out", str(tmp_path / "g"), "-o", str(out)])
+    reps = json.loads(out.with_suffix(".json").read_text())
+    assert [r["codes"] for r in reps] == ["ground truth", "ground truth +refine 2", "ground truth +clear 1 mm"]
+    assert all(r["input_jitter_mm"] == 0 and r["draws"] == 2 and r["items"] == len(objects) for r in reps)
+    assert len(list((tmp_path / "g").glob("*.npz"))) == len(objects)
+    assert len(list((tmp_path / "g" / "clear1mm").glob("*.npz"))) == len(objects)
+    with pytest.raises(SystemExit, match="input jitter must be"):
+        main(["--grasp", str(run), "--splits", "all", "--observations", "full", "--data", str(folder),
+              "--jitter", "-1", "-o", str(tmp_path / "bad")])

@@ -73,7 +73,8 @@ def main() -> None:
     ap.add_argument("--weights", default="toolkit/models/weights/grasp.safetensors")
     ap.add_argument("--data", required=True, help="the cloud bundle the training sets were written from")
     ap.add_argument("--grasps", required=True, type=Path)
-    ap.add_argument("--sim", required=True, type=Path, help="touchgrasp evaluate's output for --grasps (all grasps)")
+    ap.add_argument("--sim", required=True, type=Path,
+                    help="touchgrasp evaluate's output for --grasps (all grasps)")
     ap.add_argument("--jitter", type=float, default=None)
     ap.add_argument("--clear", type=float, default=None)
     ap.add_argument("--folds", type=int, default=4)

@@ -16,6 +16,9 @@ network's, from before clearing, as in the sets).
         --data BUNDLE --grasps-out G -o G.eval
     touchgrasp evaluate G --objects OBJECTS -o S
     python bench/pick_sim.py --weights W --data BUNDLE --grasps G --sim S
+    # the planner's cleared hypotheses on clean clouds: evaluate with --jitter 0 --clear 1 (the
+    # sets then lie in G/clear1mm), and pass the same flags here
+    python bench/pick_sim.py --data BUNDLE --grasps G/clear1mm --sim S --jitter 0 --clear 1
 """
 from __future__ import annotations
 

@@ -924,8 +924,8 @@ def test_eval_model_clear_reports_and_writes_the_cleared_grasps(run, objects, tm
 
 def test_eval_input_jitter_is_the_noise_on_the_network_input_only(run, objects, tmp_path):
     """jitter_mm=0 feeds points that lie on the mesh (trimesh's closest point); a set jitter adds
-    noise of that std to the very same points; the report records it; the metrics stay on the
-    mesh; bad values are refused; eval-model --jitter reaches it."""
+    noise of that std to the very same points; the report records it; bad values are refused;
+    eval-model --jitter reaches it."""
     from touchgrasp.models.evaluate import _eval_dataset, evaluate_grasp, report_markdown
     from touchgrasp.models.train import load_checkpoint
 
@@ -948,8 +948,8 @@ def test_eval_input_jitter_is_the_noise_on_the_network_input_only(run, objects, 
     rep = evaluate_grasp(run, "all", annotations=objects, quiet=True)
     assert rep0["input_jitter_mm"] == 0 and rep["input_jitter_mm"] == pytest.approx(1000 * default.jitter)
     assert "jitter 0 mm" in report_markdown([rep0]) and rep0["metrics"]["grasps"] == rep["metrics"]["grasps"]
-    for bad in (-1.0, float("nan")):
-        with pytest.raises(TouchgraspError, match="input jitter must be"):
+    for bad in (-1.0, float("nan"), "two"):
+        with pytest.raises(TouchgraspError, match=r"input jitter \(--jitter, jitter_mm\) must be"):
             evaluate_grasp(run, "all", annotations=objects, quiet=True, jitter_mm=bad)
     from touchgrasp.dataset import save
 
@@ -975,12 +975,14 @@ def test_models_evaluate_main_writes_every_row_with_the_shared_arguments(run, ob
         save(a, folder / f"{a.name}.usda")
     out = tmp_path / "rep"
     main(["--grasp", str(run), "--splits", "all", "--observations", "full", "--data", str(folder), "--draws", "2",
-          "--jitter", "0", "--refine", "2", "--clear", "1", "--grasps-out", str(tmp_path / "g"), "-o", str(out)])
+          "--inputs", "2", "--pick", "attraction", "--jitter", "0", "--refine", "2", "--clear", "1",
+          "--grasps-out", str(tmp_path / "g"), "-o", str(out)])
     reps = json.loads(out.with_suffix(".json").read_text())
     assert [r["codes"] for r in reps] == ["ground truth", "ground truth +refine 2", "ground truth +clear 1 mm"]
-    assert all(r["input_jitter_mm"] == 0 and r["draws"] == 2 and r["items"] == len(objects) for r in reps)
+    assert all(r["input_jitter_mm"] == 0 and r["draws"] == 2 and r["inputs"] == 2 and r["pick"] == "attraction"
+               and r["items"] == len(objects) for r in reps)
     assert len(list((tmp_path / "g").glob("*.npz"))) == len(objects)
     assert len(list((tmp_path / "g" / "clear1mm").glob("*.npz"))) == len(objects)
-    with pytest.raises(SystemExit, match="input jitter must be"):
+    with pytest.raises(SystemExit, match=r"input jitter \(--jitter, jitter_mm\) must be"):
         main(["--grasp", str(run), "--splits", "all", "--observations", "full", "--data", str(folder),
               "--jitter", "-1", "-o", str(tmp_path / "bad")])

@@ -64,8 +64,15 @@ def _draws(dataset, batch_size: int, draws: int, inputs: int = 1):
 def check_jitter(jitter_mm: float | None) -> None:
     """Refuse an input jitter that is not a finite, non-negative number of millimetres (None:
     the training config's)."""
-    if jitter_mm is not None and not (math.isfinite(float(jitter_mm)) and float(jitter_mm) >= 0):
-        raise TouchgraspError(f"input jitter must be a finite number of millimetres >= 0, found {jitter_mm}")
+    if jitter_mm is None:
+        return
+    try:
+        ok = math.isfinite(float(jitter_mm)) and float(jitter_mm) >= 0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise TouchgraspError(f"input jitter (--jitter, jitter_mm) must be a finite number of millimetres >= 0, "
+                              f"found {jitter_mm!r}")
 
 
 def _eval_dataset(ck: dict, split: str, observation: str | None, seed: int, annotations, max_objects: int, views=None,
@@ -272,7 +279,8 @@ def evaluate_grasp(
     dev = pick_device(device)
     model, ck = model_from_checkpoint(checkpoint)
     model.to(dev)
-    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views, source, jitter_mm)
+    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views, source,
+                            jitter_mm)
     if grasps_out is not None:
         # refuse before the work, not after the first batch
         for bi, task in ds.items:

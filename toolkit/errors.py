@@ -1,9 +1,24 @@
 """Errors a user can act on. The CLI prints them without a traceback and exits non-zero."""
 from __future__ import annotations
 
+import math
+
 
 class TouchgraspError(Exception):
     """Base of every error caused by input (a file, a flag, a recipe), not by a bug."""
+
+
+def check_non_negative(value, what: str, unit: str) -> None:
+    """Refuse ``value`` unless it is None or a finite number >= 0, before any work is done; the
+    message names it (``what``: the parameter and its flag) and its ``unit``."""
+    if value is None:
+        return
+    try:
+        ok = math.isfinite(float(value)) and float(value) >= 0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise TouchgraspError(f"{what} must be a finite number of {unit} >= 0, found {value!r}")
 
 
 class AnnotationError(TouchgraspError, ValueError):

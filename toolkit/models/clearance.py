@@ -24,7 +24,7 @@ lost (docs/benchmarks.md, "Clearing the pick before execution").
 """
 from __future__ import annotations
 
-from touchgrasp.errors import TouchgraspError
+from touchgrasp.errors import TouchgraspError, check_non_negative
 
 # torch loads on first use: the CLI reads PLANNER_CLEAR_MM and check_clear at start-up
 
@@ -46,8 +46,7 @@ _CHUNK_ENTRIES = 1 << 24
 
 def check_clear(margin_mm) -> None:
     """Refuses a margin that is not a finite depth >= 0 (None: no clearing)."""
-    if margin_mm is not None and not (float(margin_mm) >= 0 and float(margin_mm) < float("inf")):
-        raise TouchgraspError(f"the clearing margin (--clear, clear_mm) must be a depth in mm >= 0, found {margin_mm}")
+    check_non_negative(margin_mm, "the clearing margin (--clear, clear_mm)", "mm")
 
 
 def hand_behind_cloud(surface, points, normals, trees: list | None = None):

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from touchgrasp.errors import TouchgraspError
+from touchgrasp.errors import TouchgraspError, check_non_negative
 from touchgrasp.io import check_writable, write_text_atomic
 from touchgrasp.models.data import collate
 from touchgrasp.models.clearance import check_clear, clear_network_grasps
@@ -64,15 +64,7 @@ def _draws(dataset, batch_size: int, draws: int, inputs: int = 1):
 def check_jitter(jitter_mm: float | None) -> None:
     """Refuse an input jitter that is not a finite, non-negative number of millimetres (None:
     the training config's)."""
-    if jitter_mm is None:
-        return
-    try:
-        ok = math.isfinite(float(jitter_mm)) and float(jitter_mm) >= 0
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        raise TouchgraspError(f"input jitter (--jitter, jitter_mm) must be a finite number of millimetres >= 0, "
-                              f"found {jitter_mm!r}")
+    check_non_negative(jitter_mm, "input jitter (--jitter, jitter_mm)", "mm")
 
 
 def _eval_dataset(ck: dict, split: str, observation: str | None, seed: int, annotations, max_objects: int, views=None,

@@ -33,7 +33,7 @@ import torch
 
 from touchgrasp import planners
 from touchgrasp.dataset.annotation import ObjectAnnotation
-from touchgrasp.errors import TouchgraspError
+from touchgrasp.errors import TouchgraspError, check_non_negative
 from touchgrasp.grasps import GraspSet
 from touchgrasp.models.clearance import PLANNER_CLEAR_MM, check_clear
 from touchgrasp.sim.closing import PLANNER_SQUEEZE, check_squeeze, squeeze_targets
@@ -97,8 +97,7 @@ def predict_grasps(
 
     if rank_by not in RANK_TERMS:
         raise TouchgraspError(f"rank_by {rank_by!r}: choose one of {', '.join(RANK_TERMS)}")
-    if max_object_depth_mm is not None and not (float(max_object_depth_mm) >= 0):
-        raise TouchgraspError(f"--max-object-depth must be a depth in mm >= 0, found {max_object_depth_mm}")
+    check_non_negative(max_object_depth_mm, "the object depth bound (--max-object-depth)", "mm")
     check_squeeze(squeeze)
     check_clear(clear_mm)
     if optimise_steps > 0:

@@ -21,7 +21,7 @@ import functools
 import numpy as np
 
 from touchgrasp.codes import PARTS
-from touchgrasp.errors import TouchgraspError
+from touchgrasp.errors import check_non_negative
 
 FINGERS = ("thumb", "index", "middle", "ring", "little")
 # The planners' own targets (closing_targets), in the direction's unit (rad of each finger's
@@ -127,14 +127,7 @@ def _limits(names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
 
 def check_squeeze(squeeze: float | None) -> None:
     """Refuse a squeeze that is not None or a finite angle >= 0 (before any work is done)."""
-    if squeeze is None:
-        return
-    try:
-        ok = np.isfinite(float(squeeze)) and float(squeeze) >= 0
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        raise TouchgraspError(f"squeeze (--squeeze) must be an angle in rad >= 0, found {squeeze!r}")
+    check_non_negative(squeeze, "the squeeze (--squeeze)", "rad")
 
 
 def squeeze_targets(joint_names, q, squeeze: float | None) -> tuple[np.ndarray | None, np.ndarray | None]:

@@ -1,10 +1,12 @@
-"""Cost of clearing the network's grasps (touchgrasp.models.clearance) against predicting them.
+"""Cost of clearing the network's grasps (touchgrasp.models.clearance) and of the learned pick
+(touchgrasp.models.ranker) against predicting them.
 
 For one bundled object and task this times, on one device: the shipped network's forward pass
 on B inputs (the baseline, measured in the same process; K hypotheses each), and
 ``clear_network_grasps`` on its B x K grasps with the input clouds (2,048 points each), as
-``predict_grasps`` and ``evaluate_grasp(clear_mm=)`` call it. It also prints how many grasps
-moved and their depths before and after, on the cloud.
+``predict_grasps`` and ``evaluate_grasp(clear_mm=)`` call it, then the learned pick's values and
+utility of the cleared grasps (``--rank-by learned``, ``--pick learned``). It also prints how many
+grasps moved and their depths before and after, on the cloud.
 
     python bench/clearance.py --batches 1,2,16 --object stapler_000 --task staple
 """
@@ -63,8 +65,13 @@ def main() -> None:
     hand = HandModel.shadow(device=dev)
     solid = HandSolid(hand)
     print(f"# {a.object} / {task}, {card}, K = {model.K}, margin {a.margin} mm")
-    print("| inputs | grasps | network forward (s) | clearing (s) | clearing / forward | moved | deepest before (mm) | deepest after (mm) |")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
+    from touchgrasp.models.pick import score_values
+    from touchgrasp.models.ranker import hypothesis_features, load_pick
+
+    learned = load_pick()
+    print("| inputs | grasps | network forward (s) | clearing (s) | clearing / forward | learned pick (s) | "
+          "learned pick / forward | moved | deepest before (mm) | deepest after (mm) |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for B in [int(x) for x in a.batches.split(",")]:
         items = []
         for p in range(B):
@@ -86,9 +93,18 @@ def main() -> None:
             result["r"] = clear_network_grasps([b], q, R, T, a.margin, hand, solid)
 
         t_fwd, t_clear = timed(forward, dev), timed(clear, dev)
-        info = result["r"][2]
+        qc, Tc, info = result["r"]
+        points = b["points"].float() @ b["rotation_z"].float() + b["centre"].float()[:, None]
+        normals = b["normals"].float() @ b["rotation_z"].float()
+
+        def pick():
+            return learned.utility(hypothesis_features(qc, R, Tc, score_values(out), points, normals, b["touch"],
+                                                       hand, solid))
+
+        t_pick = timed(pick, dev)
         moved = int((info["steps"] > 0).sum())
-        print(f"| {B} | {B * K} | {t_fwd:.3f} | {t_clear:.3f} | {t_clear / t_fwd:.1f}x | {moved} | "
+        print(f"| {B} | {B * K} | {t_fwd:.3f} | {t_clear:.3f} | {t_clear / t_fwd:.1f}x | {t_pick:.3f} | "
+              f"{t_pick / t_fwd:.1f}x | {moved} | "
               f"{float(info['depth_before_mm'].max()):.1f} | {float(info['depth_after_mm'].max()):.1f} |")
 
 

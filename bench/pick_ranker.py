@@ -1,5 +1,10 @@
 """A learned pick of the network's hypotheses: a classifier of SAPIEN success on mesh-free values.
 
+The research version, on sets written before the evaluation stored the values: it recomputes
+them from the weights and the bundle. The shipped rule is touchgrasp.models.ranker (pick
+``learned``), fitted and cross-validated by ``python -m touchgrasp.models.ranker_fit`` on sets that
+carry their values.
+
 The pick rules of touchgrasp.models.pick are written by hand; this bench asks how much a learned
 one would add (docs/benchmarks.md, "The evaluation's input noise": on cleared hypotheses it won
 32 items and lost 13 of 384 on fresh objects, at a cost in code satisfaction). Each hypothesis is

@@ -18,8 +18,8 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option, sque
 @click.option("--refine", type=int, default=0, show_default=True, help="Refine the network's grasps for N steps on the losses first (reported as such).")
 @click.option("--optimise", type=int, default=0, show_default=True, help="Hand the network's grasps to the synthesis optimiser for N steps (planner network+optimise, reported as such).")
 # the rules of touchgrasp.models.pick.PICK_RULES, spelled out: importing it loads torch at start-up
-@click.option("--pick", type=click.Choice(["score", "attraction", "qm", "closing"]), default="score", show_default=True,
-              help="How each item's K grasps are ordered (and --grasps-out written): the network's score head, the lowest attraction on the input cloud, the highest force-closure QM on it, or the hypotheses closing on it first by attraction. Every rule's top-1 row is reported.")
+@click.option("--pick", type=click.Choice(["score", "attraction", "qm", "closing", "learned"]), default="score", show_default=True,
+              help="How each item's K grasps are ordered (and --grasps-out written): the network's score head, the lowest attraction on the input cloud, the highest force-closure QM on it, the hypotheses closing on it first by attraction, or learned, the learned pick of the cleared hypotheses (needs --clear). Every rule's top-1 row is reported.")
 @click.option("--draws", type=click.IntRange(min=1), default=1, show_default=True,
               help="Separate inputs per item (a fresh rotation about gravity and point sample each), each picked from on its own: top-1 rates on items x draws grasps.")
 @click.option("--inputs", type=click.IntRange(min=1), default=1, show_default=True,

@@ -19,9 +19,9 @@ from touchgrasp.models.config import RANK_TERMS
 @click.option("--refine", type=int, default=0, show_default=True, help="Refine the network's grasps for N steps on the semantic losses.")
 @click.option("--optimise", "optimise", type=click.IntRange(min=0), default=0, show_default=True,
               help="Then run the synthesis optimiser's late schedule (contact settling, repair) for N steps from them.")
-@click.option("--rank-by", "rank_by", type=click.Choice(RANK_TERMS),
+@click.option("--rank-by", "rank_by", type=click.Choice((*RANK_TERMS, "learned")),
               default="total", show_default=True,
-              help="What orders the grasps on the annotation, best first: a semantic loss term (lowest first), or qm, the force-closure ε (highest first; grasps without closure after, by the total loss).")
+              help="What orders the grasps, best first: a semantic loss term on the annotation (lowest first), qm, the force-closure ε on its mesh (highest first; grasps without closure after, by the total loss), or learned, the learned pick of the cleared grasps from the cloud alone (docs/models.md).")
 @click.option("--max-object-depth", "max_object_depth", type=float, default=None,
               help="Put grasps whose object surface lies deeper than this many mm inside the hand's collision primitives "
                    "(object_penetration_mm) after the others: such grasps fail in simulation at placement; 5 is the "

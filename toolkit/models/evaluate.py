@@ -250,7 +250,10 @@ def evaluate_grasp(
     clearing is off unless asked for). ``clear_mm``: every hypothesis is first moved out
     of the item's input cloud to within that depth (touchgrasp.models.clearance, the network
     planner's step before execution), and everything reported is of the cleared grasps (the
-    label ``+clear``); the order of the pick rules is the one of the network's own grasps.
+    label ``+clear``); the order of the pick rules is the one of the network's own grasps, except
+    for ``learned`` (touchgrasp.models.ranker), which is fitted on cleared hypotheses: it orders
+    them after clearing, and only with ``clear_mm`` and one input; its values (``pick_<feature>``)
+    are then stored with each hypothesis in the ``grasps_out`` sets, to fit it anew.
     ``jitter_mm``: the std of the Gaussian noise added to each input point, in millimetres; None
     keeps the training config's ``data.jitter`` (2 mm for the shipped configs), as every table of
     docs/benchmarks.md was made; 0 gives the clean clouds touchgrasp predict feeds. Only the
@@ -287,15 +290,34 @@ def evaluate_grasp(
         from touchgrasp.models.losses import GraspObjective
 
         refine = (GraspObjective(ds, ck["config"]["loss"], dev), int(refine_steps))
-    from touchgrasp.models.pick import PICK_RULES, HypothesisPicker
+    from touchgrasp.models.pick import AFTER_CLEARING, PICK_RULES, HypothesisPicker
 
+    # the learned pick reads the cleared hypotheses of one input's cloud (what it was fitted on)
+    learned = clear_mm is not None and int(inputs) == 1
+    if pick in AFTER_CLEARING and not learned:
+        raise TouchgraspError(f"pick rule {pick!r} was fitted on cleared hypotheses of one input: give clear_mm "
+                              f"(--clear) and one input per draw (found {'inputs ' + str(inputs) if clear_mm is not None else 'no clearing'})")
     has_score = getattr(model, "scorer", None) is not None
     if pick == "score" and not has_score:
         pick_rules = [r for r in PICK_RULES if r != "score"]  # the order stays the network's: no head
     else:
         pick_rules = [r for r in PICK_RULES if r != "score" or has_score]
-    picker = HypothesisPicker(pick, dev)
-    also = [HypothesisPicker(r, dev) for r in pick_rules if r != pick]
+    learned_model = None
+    if learned:
+        from touchgrasp.models.ranker import RankerError, load_pick
+
+        try:
+            learned_model = load_pick()
+        except RankerError:
+            if pick == "learned":
+                raise
+            # an installation without the model: its values are still stored with the sets (to
+            # fit one), its row is left out
+    if learned_model is None:
+        pick_rules = [r for r in pick_rules if r not in AFTER_CLEARING]
+    # the rules of the raw hypotheses order them before clearing; the learned one after it
+    picker = HypothesisPicker("score" if pick in AFTER_CLEARING else pick, dev)
+    also = [HypothesisPicker(r, dev) for r in pick_rules if r != picker.rule and r not in AFTER_CLEARING]
     clearing = None
     if clear_mm is not None:
         from touchgrasp.hand.model import HandModel
@@ -318,8 +340,13 @@ def evaluate_grasp(
         if seg is not None:
             touch = [predicted_touch(seg, b) for b in group]
         q, R, T, values = predict_hypotheses(model, group, touch, refine, picker, also)
+        features = None
         if clearing is not None:
             q, T, _ = clear_network_grasps(group, q, R, T, clear_mm, *clearing)
+        if learned:
+            q, R, T, values, features = _pick_after_clearing(learned_model, clearing, batch,
+                                                             batch["touch"] if touch is None else touch[0],
+                                                             q, R, T, values, pick == "learned")
         if optimise_steps > 0:
             q, R, T = _optimise_batch(ds, batch, q, R, T, int(optimise_steps), seed, dev)
             values = {"optimiser": torch.arange(q.shape[1], device=q.device).expand(q.shape[:2])}
@@ -335,6 +362,10 @@ def evaluate_grasp(
                 for k, v in m.items():
                     top[r].setdefault(k, []).append(np.asarray(v)[j : j + 1])
             if grasps_out is not None and draw == 0:
+                if features is not None:  # each hypothesis's learned-pick values, for fitting it anew
+                    from touchgrasp.models.ranker import FEATURES
+
+                    m = dict(m, **{f"pick_{f}": features[b, :, i] for i, f in enumerate(FEATURES)})
                 _write_item_grasps(grasps_out, ds, ii, q[b], R[b], T[b], m, overwrite, method, seed,
                                    "" if annotations is not None else cfg["data"]["source"], squeeze)
             div.append(diversity(q[b].cpu(), R[b].cpu(), T[b].cpu()))
@@ -370,6 +401,31 @@ def _optimise_batch(ds, batch: dict, q, R, T, steps: int, seed: int, dev):
         gs = synthesize(ds.banks[bi].annotation, task, steps=steps, seed=seed, device=str(dev), init=init)
         out.append([torch.as_tensor(x, dtype=torch.float32, device=q.device) for x in (gs.q, gs.R, gs.T)])
     return tuple(torch.stack(x) for x in zip(*out))
+
+
+def _pick_after_clearing(model, clearing, batch: dict, touch, q, R, T, values: dict, first: bool):
+    """The cleared hypotheses [B,K] with the learned rule's values added (``model``, a
+    ranker.LearnedPick, or None for none), computed on them and on the input cloud mapped to the
+    mesh frame with the touch bits the network was fed, in its order when ``first`` (the
+    evaluation's pick); and their FEATURES [B,K,F] in the order returned. ``clearing``: the
+    clearing's (hand, solid)."""
+    from touchgrasp.models.pick import reorder
+    from touchgrasp.models.ranker import hypothesis_features
+
+    rz, centre = batch["rotation_z"].float(), batch["centre"].float()[:, None]
+    points, normals = batch["points"].float() @ rz + centre, batch["normals"].float() @ rz
+    X = hypothesis_features(q, R, T, values["score"], points, normals, touch, *clearing)
+    if model is None:
+        return q, R, T, values, X
+    values = dict(values, learned=-torch.as_tensor(model.utility(X), dtype=torch.float32, device=q.device))
+    if not first:
+        return q, R, T, values, X
+    # ties in the score head's order, as every rule's
+    first_by_score = torch.sort(values["score"], dim=1, stable=True).indices
+    order = first_by_score.gather(1, torch.sort(values["learned"].gather(1, first_by_score), dim=1, stable=True).indices)
+    out = reorder({"q": q, "R": R, "T": T, **values}, order)
+    X = np.take_along_axis(X, order.cpu().numpy()[..., None], 1)
+    return out.pop("q"), out.pop("R"), out.pop("T"), out, X
 
 
 def _item_grasps_path(folder, name: str, task: str) -> Path:
@@ -454,7 +510,7 @@ def evaluate_seg(checkpoint, split: str = "test", *, observation=None, device="c
 
 # the rows of each pick rule's first grasp per item
 PICK_LABELS = {"score": "own top-1", "attraction": "top-1 by cloud attraction", "qm": "top-1 by cloud QM",
-               "closing": "top-1 by cloud closure, then attraction",
+               "closing": "top-1 by cloud closure, then attraction", "learned": "top-1 by the learned pick",
                "optimiser": "optimiser's top-1"}
 
 
@@ -526,7 +582,7 @@ def main(argv: list[str] | None = None) -> None:
     """
     import argparse
 
-    from touchgrasp.models.pick import PICK_RULES
+    from touchgrasp.models.pick import AFTER_CLEARING, PICK_RULES
 
     ap = argparse.ArgumentParser(description="Evaluate the grasp (and segmentation) networks; markdown + JSON.")
     ap.add_argument("--grasp", required=True, help="grasp checkpoint, run folder or weights file")
@@ -544,8 +600,11 @@ def main(argv: list[str] | None = None) -> None:
                          "step); with --grasps-out their sets go to GRASPS_OUT/clearMMmm")
     ap.add_argument("--grasps-out", default=None, help="write the test-split grasps (full clouds, ground-truth codes) as grasp sets here")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--pick", default="score", choices=PICK_RULES,
-                    help="how each item's K grasps are ordered (and --grasps-out written); every rule's top-1 row is reported")
+    # the rows of the raw network cannot take a rule of cleared hypotheses; the --clear rows report
+    # the learned pick's top-1 whatever the order
+    ap.add_argument("--pick", default="score", choices=[r for r in PICK_RULES if r not in AFTER_CLEARING],
+                    help="how each item's K grasps are ordered (and --grasps-out written); every rule's top-1 row is "
+                         "reported (the learned pick's in the --clear rows)")
     ap.add_argument("--draws", type=int, default=1,
                     help="separate inputs per item (fresh rotation and sample each), each picked from on its own, their rates pooled: steadier top-1 rates")
     ap.add_argument("--inputs", type=int, default=1,

@@ -15,6 +15,9 @@
   the lowest cloud attraction first; the others follow in the score head's order. Closure decides
   whether, attraction which: the rule chosen on a held-out set of new objects, not on the test
   split (docs/benchmarks.md, "Choosing a pick rule on held-out objects").
+- ``learned``: the highest utility of the learned pick (touchgrasp.models.ranker: trees over eight
+  mesh-free values of each hypothesis, fitted on simulated outcomes). It was fitted on hypotheses
+  cleared at the planner's 1 mm, so the evaluation and predict apply it after clearing only.
 
 ``predict_hypotheses`` pools the hypotheses of several inputs of an item (``inputs``); the score
 head's logits are then compared as log-softmax within each input.
@@ -26,7 +29,9 @@ import torch
 
 from touchgrasp.errors import TouchgraspError
 
-PICK_RULES = ("score", "attraction", "qm", "closing")
+PICK_RULES = ("score", "attraction", "qm", "closing", "learned")
+# the rules that read their hypotheses after clearing (touchgrasp.models.clearance), not before
+AFTER_CLEARING = ("learned",)
 # a hand candidate touches the cloud where it is within the protocol's 5 mm of the tangent plane of
 # its nearest point (at most CLOUD_INSIDE behind it: a partial view says nothing of what lies far
 # behind its points) and at most CLOUD_LATERAL off that point sideways (point spacing)
@@ -113,26 +118,44 @@ def reorder(out: dict[str, torch.Tensor], order: torch.Tensor) -> dict[str, torc
 class HypothesisPicker:
     """Orders the network's hypotheses by one of PICK_RULES (the hand model is built once)."""
 
-    def __init__(self, rule: str = "score", device="cpu", hand=None):
-        """``hand``: a HandModel to use instead of building one (the rules that pose the hand)."""
+    def __init__(self, rule: str = "score", device="cpu", hand=None, model=None):
+        """``hand``: a HandModel to use instead of building one (the rules that pose the hand).
+        ``model``: the ``learned`` rule's model file (default: the shipped one)."""
         if rule not in PICK_RULES:
             raise TouchgraspError(f"pick rule {rule!r}: choose one of {', '.join(PICK_RULES)}")
         self.rule = rule
         self.hand = None
-        if rule in ("attraction", "qm", "closing"):
+        self.learned = None
+        if rule != "score":
             from touchgrasp.hand.model import HandModel
 
             self.hand = hand if hand is not None else HandModel.shadow(device=torch.device(device))
+        if rule == "learned":
+            from touchgrasp.hand.solid import HandSolid
+            from touchgrasp.models.ranker import load_pick
+
+            self.learned = load_pick(model)
+            self.solid = HandSolid(self.hand)
 
     def values(self, out: dict[str, torch.Tensor], points: torch.Tensor, touch: torch.Tensor,
                normals: torch.Tensor | None = None, known: dict | None = None) -> torch.Tensor:
         """[B,K]: the rule's value per hypothesis, lower first: the negated score (log-softmax over
         K) for ``score``, −ε for ``qm`` (which needs the cloud's ``normals``), the cloud attraction
-        of closing hypotheses and +inf for the others for ``closing``. ``known``: values of the
-        rules already computed for ``out`` ({rule: [B,K]}), used instead of computing them again
-        (``closing`` is made of ``attraction`` and ``qm``)."""
+        of closing hypotheses and +inf for the others for ``closing``, the negated utility for
+        ``learned`` (which needs the normals too). ``known``: values of the rules already computed
+        for ``out`` ({rule: [B,K]}), used instead of computing them again (``closing`` is made of
+        ``attraction`` and ``qm``; ``learned`` reads ``score`` there when ``out`` has no logits)."""
         if self.rule == "score":
             return score_values(out)
+        if self.rule == "learned":
+            if normals is None:
+                raise TouchgraspError("pick rule 'learned' needs the input cloud's normals")
+            from touchgrasp.models.ranker import hypothesis_features
+
+            score = (known or {}).get("score")  # the score rule's values, when ``out`` has no logits left
+            X = hypothesis_features(out["q"], out["R"], out["T"], score_values(out) if score is None else score,
+                                    points, normals, touch, self.hand, self.solid)
+            return -torch.as_tensor(self.learned.utility(X), dtype=torch.float32, device=out["q"].device)
         known = dict(known or {})
         missing = [r for r in (("attraction", "qm") if self.rule == "closing" else (self.rule,)) if r not in known]
         if "qm" in missing and normals is None:

@@ -8,7 +8,10 @@ by a semantic loss on the annotation (``rank_by``: the weighted total of attract
 joint angle, self-collision and penetration, or one of them), best first; that loss and its
 terms are stored as metrics. ``rank_by="qm"`` orders by the evaluation's force-closure ε on the
 annotation's mesh instead (highest first, the grasps without closure after them by the total
-loss) and stores the shared metrics of touchgrasp.quality.metrics as well. ``max_object_depth_mm``
+loss) and stores the shared metrics of touchgrasp.quality.metrics as well. ``rank_by="learned"``
+orders the cleared grasps by the learned pick (touchgrasp.models.ranker), from the cloud and the
+network's own output only (no mesh, no annotation loss), and stores its utility and values
+(``pick_utility``, ``pick_<feature>``). ``max_object_depth_mm``
 then puts the grasps whose object surface lies deeper than that inside the hand's collision
 primitives (the metric ``object_penetration_mm``, stored) after the others, each part in the
 order above: a hypothesis that swallows a thin part fails in simulation at placement
@@ -37,6 +40,12 @@ from touchgrasp.errors import TouchgraspError, check_non_negative
 from touchgrasp.grasps import GraspSet
 from touchgrasp.models.clearance import PLANNER_CLEAR_MM, check_clear
 from touchgrasp.sim.closing import PLANNER_SQUEEZE, check_squeeze, squeeze_targets
+
+# what can order predict's grasps: the annotation's semantic losses and QM (config.RANK_TERMS),
+# or the learned pick of the cleared grasps, which reads the cloud only (touchgrasp.models.ranker)
+from touchgrasp.models.config import RANK_TERMS
+
+PREDICT_RANKS = (*RANK_TERMS, "learned")
 
 
 def network_method(seg: bool = False, refine_steps: int = 0, clear_mm: float | None = None,
@@ -77,7 +86,8 @@ def predict_grasps(
 ) -> GraspSet:
     """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by ``rank_by`` on the
     annotation (config.RANK_TERMS: ``total``, the weighted sum of the semantic losses, one of its
-    terms, or ``qm``, the force-closure ε), best first; every term is stored as the metric
+    terms, or ``qm``, the force-closure ε), best first, or by the learned pick (``learned``, of
+    the cleared grasps only); every term is stored as the metric
     ``loss_<term>`` (with ``qm``, the shared metrics of quality.metrics too). With
     ``max_object_depth_mm``, grasps deeper than that in ``object_penetration_mm`` come last
     (in the same order among themselves). ``squeeze``: the set's q_pregrasp / q_squeeze
@@ -87,16 +97,18 @@ def predict_grasps(
     None keeps them as predicted. Not with ``optimise_steps``: its repair phase clears on the mesh."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
-    from touchgrasp.models.evaluate import predict_batch, predicted_touch
+    from touchgrasp.hand.model import HandModel
+    from touchgrasp.models.evaluate import predict_hypotheses, predicted_touch
     from touchgrasp.models.losses import GraspObjective
     from touchgrasp.models.train import pick_device
 
     if num < 1:
         raise TouchgraspError(f"-n must be at least 1, found {num}")
-    from touchgrasp.models.config import RANK_TERMS
-
-    if rank_by not in RANK_TERMS:
-        raise TouchgraspError(f"rank_by {rank_by!r}: choose one of {', '.join(RANK_TERMS)}")
+    if rank_by not in PREDICT_RANKS:
+        raise TouchgraspError(f"rank_by {rank_by!r}: choose one of {', '.join(PREDICT_RANKS)}")
+    if rank_by == "learned" and rank and (clear_mm is None or optimise_steps > 0):
+        raise TouchgraspError("rank_by 'learned' was fitted on cleared grasps: keep the clearing (no --no-clear) "
+                              "and do not --optimise")
     check_non_negative(max_object_depth_mm, "the object depth bound (--max-object-depth)", "mm")
     check_squeeze(squeeze)
     check_clear(clear_mm)
@@ -126,14 +138,21 @@ def predict_grasps(
         items.append(ds[0])
     batch = {k: v.to(dev) for k, v in collate(items).items()}
     touch = predicted_touch(seg, batch) if seg is not None else None
-    objective = GraspObjective(ds, ck["config"]["loss"], dev) if (rank or refine_steps) else None
-    q, R, T = predict_batch(model, batch, touch, (objective, int(refine_steps)) if refine_steps else None)
-    if clear_mm is not None:
-        q, T = _clear(batch, q, R, T, float(clear_mm))
-    q, R, T = q.reshape(-1, q.shape[-1]), R.reshape(-1, 3, 3), T.reshape(-1, 3)
+    learned = rank and rank_by == "learned"
+    # the learned pick reads the cloud only: the mesh's objective is needed for refining alone
+    objective = GraspObjective(ds, ck["config"]["loss"], dev) if ((rank and not learned) or refine_steps) else None
+    q, R, T, values = predict_hypotheses(model, batch, touch, (objective, int(refine_steps)) if refine_steps else None)
     metrics: dict[str, np.ndarray] = {}
+    if clear_mm is not None:
+        hand = HandModel.shadow(device=q.device)  # its 1,024 surface samples, as the step was confirmed with
+        q, T = _clear(batch, q, R, T, float(clear_mm), hand)
+        if learned:
+            metrics = _learned_values(batch, touch, q, R, T, values["score"], hand)
+    q, R, T = q.reshape(-1, q.shape[-1]), R.reshape(-1, 3, 3), T.reshape(-1, 3)
     order = np.arange(q.shape[0])
-    if rank:
+    if learned:
+        order = np.argsort(-metrics["pick_utility"], kind="stable")
+    elif rank:
         b = {k: v[:1].expand(q.shape[0], *v.shape[1:]) for k, v in batch.items()}
         # grasps are already in the mesh frame: score them there (identity rotation, no centre)
         b["rotation_z"] = torch.eye(3, device=dev).expand(q.shape[0], 3, 3)
@@ -183,14 +202,29 @@ def predict_grasps(
     )
 
 
-def _clear(batch: dict, q, R, T, margin_mm: float):
+def _clear(batch: dict, q, R, T, margin_mm: float, hand):
     """(q, T) [P,K,...]: each pass's predictions cleared of that pass's cloud (the batch's rows),
-    with the default hand model (its 1,024 surface samples, as the step was confirmed with; the
-    objective's hand has 512)."""
-    from touchgrasp.hand.model import HandModel
+    with ``hand`` (the default hand model, its 1,024 surface samples, as the step was confirmed
+    with; the objective's hand has 512)."""
     from touchgrasp.models.clearance import clear_network_grasps
 
-    return clear_network_grasps([batch], q, R, T, margin_mm, HandModel.shadow(device=q.device))[:2]
+    return clear_network_grasps([batch], q, R, T, margin_mm, hand)[:2]
+
+
+def _learned_values(batch: dict, touch, q, R, T, score, hand) -> dict[str, np.ndarray]:
+    """The metrics ``pick_utility`` (the learned pick's, higher first) and ``pick_<feature>`` [P·K]
+    of the cleared predictions [P,K,...] (mesh frame), each on its own pass's cloud."""
+    from touchgrasp.hand.solid import HandSolid
+    from touchgrasp.models.ranker import FEATURES, hypothesis_features, load_pick
+
+    rz, centre = batch["rotation_z"].float(), batch["centre"].float()[:, None]
+    points, normals = batch["points"].float() @ rz + centre, batch["normals"].float() @ rz
+    X = hypothesis_features(q, R, T, score, points, normals, batch["touch"] if touch is None else touch, hand,
+                            HandSolid(hand))
+    X = X.reshape(-1, X.shape[-1])
+    out = {f"pick_{f}": X[:, i] for i, f in enumerate(FEATURES)}
+    out["pick_utility"] = load_pick().utility(X)
+    return out
 
 
 def object_depth_mm(ann: ObjectAnnotation, q, R, T, hand=None) -> np.ndarray:

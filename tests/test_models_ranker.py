@@ -1,0 +1,217 @@
+"""The learned pick (touchgrasp.models.ranker, ranker_fit): its trees against scikit-learn's, its
+file, its values against brute force, its training data's checks, and its wiring into the
+evaluation and predict."""
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from test_models_eval import object_file, objects, run  # noqa: F401 (module fixtures)
+from touchgrasp.cli import cli
+from touchgrasp.errors import TouchgraspError
+from touchgrasp.grasps import GraspSet
+from touchgrasp.models.ranker import FEATURES, LearnedPick, RankerError, TreeEnsemble, hypothesis_features
+
+
+def _data(n=2000, seed=0):
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, len(FEATURES)))
+    y = (X[:, 1] + X[:, 2] * X[:, 3] + 0.3 * rng.normal(size=n)) > 0
+    return X, y
+
+
+def test_trees_give_scikit_learns_values_with_and_without_missing_values():
+    from sklearn.ensemble import HistGradientBoostingClassifier, HistGradientBoostingRegressor
+
+    X, y = _data()
+    X[::11, 2] = np.nan  # the fitted trees learn where missing values go
+    clf = HistGradientBoostingClassifier(random_state=0, max_iter=40).fit(X, y)
+    reg = HistGradientBoostingRegressor(random_state=0, max_iter=40).fit(X, np.nan_to_num(X[:, 0]) ** 2)
+    Xt, _ = _data(500, seed=1)
+    Xt[::5, 2] = np.nan
+    np.testing.assert_allclose(TreeEnsemble.from_sklearn(clf).predict(Xt), clf.predict_proba(Xt)[:, 1], atol=1e-12)
+    np.testing.assert_allclose(TreeEnsemble.from_sklearn(reg).predict(Xt), reg.predict(Xt), atol=1e-12)
+    with pytest.raises(RankerError, match="features"):
+        TreeEnsemble.from_sklearn(clf).raw(Xt[:, :2])
+
+
+def test_model_file_round_trip_and_refusals(tmp_path):
+    from safetensors.numpy import save_file
+    from sklearn.ensemble import HistGradientBoostingClassifier, HistGradientBoostingRegressor
+
+    X, y = _data()
+    clf = HistGradientBoostingClassifier(random_state=0, max_iter=20).fit(X, y)
+    reg = HistGradientBoostingRegressor(random_state=0, max_iter=20).fit(X, np.clip(X[:, 4], 0, 1))
+    m = LearnedPick({"success": TreeEnsemble.from_sklearn(clf), "code": TreeEnsemble.from_sklearn(reg)},
+                    training={"note": "test"})
+    path = m.save(tmp_path / "pick.safetensors")
+    back = LearnedPick.load(path)
+    assert back.training == {"note": "test"} and sorted(back.models) == ["code", "success"]
+    want = clf.predict_proba(X)[:, 1] * np.clip(reg.predict(X), 0, 1)
+    np.testing.assert_allclose(back.utility(X), want, atol=1e-12)
+    np.testing.assert_allclose(back.utility(X.reshape(40, 50, -1)), want.reshape(40, 50), atol=1e-12)
+    with pytest.raises(TouchgraspError, match="exists"):
+        m.save(path)  # no silent replacement
+    with pytest.raises(RankerError, match="no learned pick model"):
+        LearnedPick.load(tmp_path / "none.safetensors")
+    (tmp_path / "junk.safetensors").write_bytes(b"\x00" * 20)
+    with pytest.raises(RankerError, match="not a readable"):
+        LearnedPick.load(tmp_path / "junk.safetensors")
+    save_file({"a": np.zeros(3)}, str(tmp_path / "other.safetensors"), metadata={"format": "touchgrasp-weights/1"})
+    with pytest.raises(RankerError, match="not a learned pick"):
+        LearnedPick.load(tmp_path / "other.safetensors")
+    with pytest.raises(RankerError, match="features"):
+        LearnedPick({"success": TreeEnsemble.from_sklearn(clf)}, features=FEATURES[:-1])
+    with pytest.raises(RankerError, match="8 needed"):
+        back.utility(X[:, :3])
+
+
+def test_features_against_brute_force():
+    """Palm distance, flexion and cloud attraction by loops here; a cloud far from the hand has
+    no depth in it and no closure (QM value +1)."""
+    from touchgrasp.hand.model import HandModel
+
+    hand = HandModel.shadow()
+    g = torch.Generator().manual_seed(0)
+    B, K, N = 2, 3, 64
+    q = torch.rand(B, K, 22, generator=g) * 0.5
+    R = torch.eye(3).expand(B, K, 3, 3).contiguous()
+    T = torch.randn(B, K, 3, generator=g) * 0.01
+    points = torch.randn(B, N, 3, generator=g) * 0.02 + torch.tensor([0.5, 0.0, 0.0])  # half a metre away
+    normals = torch.nn.functional.normalize(points - points.mean(1, keepdim=True), dim=-1)
+    touch = (torch.rand(B, N, 16, generator=g) > 0.7).float()
+    score = torch.rand(B, K, generator=g)
+    X = hypothesis_features(q, R, T, score, points, normals, touch, hand)
+    col = {f: X[..., i] for i, f in enumerate(FEATURES)}
+    np.testing.assert_allclose(col["score"], score.numpy(), rtol=1e-6)
+    np.testing.assert_allclose(col["flexion"], q.mean(-1).numpy(), rtol=1e-6)
+    for b in range(B):
+        c = points[b].numpy().mean(0)
+        for k in range(K):
+            assert col["palm_distance"][b, k] == pytest.approx(1000 * np.linalg.norm(T[b, k].numpy() - c), rel=1e-5)
+            kp = hand.forward(q[b, k][None], R[b, k][None], T[b, k][None]).keypoints[0].numpy()
+            want = 0.0
+            for j in range(16):
+                named = points[b].numpy()[touch[b, :, j].numpy() > 0.5]
+                if len(named):
+                    want += min(np.linalg.norm(kp[j] - p) for p in named)
+            assert col["attraction"][b, k] == pytest.approx(want, rel=1e-5)
+    for f in ("penetration", "inside_hand", "inside_solid"):
+        assert np.all(col[f] == 0), f
+    assert np.all(col["qm"] == 1.0)
+
+
+def _fake_pairs(tmp_path, n_items=24, K=4, seed=0):
+    """Two (sets, simulation) folders whose success follows ``attraction`` < 0: the set's first
+    hypothesis (the 'own pick') is a coin flip, so a fitted pick can only win by reading it."""
+    rng = np.random.default_rng(seed)
+    pairs = []
+    for p in range(2):
+        gd, sd = tmp_path / f"g{p}", tmp_path / f"s{p}"
+        gd.mkdir()
+        sd.mkdir()
+        for i in range(n_items):
+            X = rng.normal(size=(K, len(FEATURES)))
+            ok = X[:, 1] < 0
+            metrics = {f"pick_{f}": X[:, j] for j, f in enumerate(FEATURES)}
+            metrics.update(code_satisfaction=rng.uniform(size=K), qm=rng.normal(size=K))
+            gs = GraspSet(object=f"toy_{i}", task="hold", code=0, joint_names=[f"J{j}" for j in range(22)],
+                          q=np.zeros((K, 22)), R=np.tile(np.eye(3), (K, 1, 1)), T=np.zeros((K, 3)), metrics=metrics)
+            f = gd / f"toy_{i}__hold.npz"
+            gs.save(f)
+            rep = {"grasps_sha256": hashlib.sha256(f.read_bytes()).hexdigest(),
+                   "grasps": [{"index": k, "success": bool(ok[k])} for k in range(K)]}
+            (sd / f"toy_{i}__hold.json").write_text(json.dumps(rep))
+        pairs.append((str(gd), str(sd)))
+    return pairs
+
+
+def test_training_table_checks_and_cross_validation(tmp_path):
+    from touchgrasp.models.ranker_fit import cross_validate, fit, main, training_table
+
+    pairs = _fake_pairs(tmp_path)
+    table = training_table(pairs)
+    assert table["X"].shape == (2 * 24 * 4, len(FEATURES)) and len(set(table["item"].tolist())) == 48
+    r = cross_validate(table)
+    # the learned pick finds the successes the own pick misses (it was fitted on other folders)
+    assert r["wins"] > r["losses"] + 10 and r["learned"] > r["own"], r
+    assert r["ceiling"] >= r["learned"]
+    model = fit(table, code=True)
+    assert sorted(model.models) == ["code", "success"] and model.training["hypotheses"] == len(table["X"])
+    out = tmp_path / "pick.safetensors"
+    main(["fit", *(f"{g}:{s}" for g, s in pairs), "-o", str(out), "--note", "toys"])
+    assert LearnedPick.load(out).training["data"] == "toys"
+    # a simulation of another file, a first-only simulation and sets without the values are refused
+    g0, s0 = pairs[0]
+    rep = json.loads((tmp_path / "s0" / "toy_0__hold.json").read_text())
+    (tmp_path / "s0" / "toy_0__hold.json").write_text(json.dumps(dict(rep, grasps_sha256="0" * 64)))
+    with pytest.raises(RankerError, match="another file"):
+        training_table(pairs)
+    sha = hashlib.sha256((tmp_path / "g0" / "toy_0__hold.npz").read_bytes()).hexdigest()
+    (tmp_path / "s0" / "toy_0__hold.json").write_text(json.dumps(dict(rep, grasps_sha256=sha, grasps=rep["grasps"][:1])))
+    with pytest.raises(RankerError, match="every grasp"):
+        training_table(pairs)
+    gs = GraspSet.load(tmp_path / "g1" / "toy_0__hold.npz")
+    gs.metrics.pop("pick_qm")
+    gs.save(tmp_path / "g1" / "toy_0__hold.npz", overwrite=True)
+    with pytest.raises(RankerError, match="pick_qm"):
+        training_table(pairs[1:])
+    with pytest.raises(SystemExit, match="GRASPS:SIMULATION"):
+        main(["cv", g0])
+
+
+def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, objects, tmp_path):  # noqa: F811
+    """With clearing, the sets carry each hypothesis's values (its flexion is its own q's); the
+    learned pick puts first the hypothesis of highest utility; without clearing it is refused."""
+    from touchgrasp.models.evaluate import evaluate_grasp
+    from touchgrasp.models.ranker import load_pick
+
+    rep = evaluate_grasp(run, "all", annotations=objects[:1], quiet=True, grasps_out=tmp_path / "own", clear_mm=1.0)
+    assert "learned" in rep["top1_by"]
+    learned = evaluate_grasp(run, "all", annotations=objects[:1], quiet=True, grasps_out=tmp_path / "learned",
+                             clear_mm=1.0, pick="learned")
+    assert learned["pick"] == "learned" and learned["top1"] == rep["top1_by"]["learned"]
+    model = load_pick()
+    for f in sorted((tmp_path / "own").glob("*.npz")):
+        own, by = GraspSet.load(f), GraspSet.load(tmp_path / "learned" / f.name)
+        np.testing.assert_allclose(own.metrics["pick_flexion"], own.q.mean(1), rtol=1e-5)
+        X = np.stack([own.metrics[f"pick_{k}"] for k in FEATURES], 1)
+        u = model.utility(X)
+        best = int(np.argmax(u))
+        np.testing.assert_allclose(by.q[0], own.q[best], atol=1e-6)  # the same cleared hypothesis, first
+        np.testing.assert_allclose(sorted(by.q[:, 0]), sorted(own.q[:, 0]), atol=1e-6)  # all of them, reordered
+    with pytest.raises(TouchgraspError, match="clear"):
+        evaluate_grasp(run, "all", annotations=objects[:1], quiet=True, pick="learned")
+    with pytest.raises(TouchgraspError, match="inputs"):
+        evaluate_grasp(run, "all", annotations=objects[:1], quiet=True, pick="learned", clear_mm=1.0, inputs=2)
+
+
+def test_predict_rank_by_learned(run, object_file, tmp_path):  # noqa: F811
+    """--rank-by learned: the set is in descending utility, which is the model's on the stored
+    values; with --no-clear it is refused before anything is written; the CLI's choices are the
+    API's."""
+    from touchgrasp.cli import predict as predict_cli
+    from touchgrasp.models.predict import PREDICT_RANKS
+    from touchgrasp.models.ranker import load_pick
+
+    out = tmp_path / "g.npz"
+    base = ["predict", str(object_file), "--task", "hold", "-n", "6", "--checkpoint", str(run), "--device", "cpu",
+            "--rank-by", "learned"]
+    r = CliRunner().invoke(cli, base + ["-o", str(out)])
+    assert r.exit_code == 0, r.output
+    gs = GraspSet.load(out)
+    u = gs.metrics["pick_utility"]
+    assert len(gs) == 6 and np.all(np.diff(u) <= 0)
+    X = np.stack([gs.metrics[f"pick_{k}"] for k in FEATURES], 1)
+    np.testing.assert_allclose(load_pick().utility(X), u, atol=1e-12)
+    np.testing.assert_allclose(gs.metrics["pick_flexion"], gs.q.mean(1), rtol=1e-5)
+    assert "loss_total" not in gs.metrics  # mesh-free: no annotation loss was computed
+    r = CliRunner().invoke(cli, base + ["-o", str(tmp_path / "bad.npz"), "--no-clear"])
+    assert r.exit_code != 0 and "cleared" in r.output and not (tmp_path / "bad.npz").exists()
+    rank = next(p for p in predict_cli.command.params if p.name == "rank_by")
+    assert tuple(rank.type.choices) == PREDICT_RANKS

@@ -1,0 +1,292 @@
+"""The learned pick: which of the network planner's cleared hypotheses to execute, from the cloud alone.
+
+The hand-written rules of touchgrasp.models.pick each read one value off the input cloud, and none
+of them closes much of the gap between the score head's pick and the best hypothesis in simulation
+(docs/benchmarks.md, "The evaluation's input noise": once cleared, some hypothesis holds for 87 %
+of items, the score head's for 71 %). This rule learns the pick instead: gradient-boosted trees
+over eight mesh-free values of each cleared hypothesis (FEATURES), fitted on the SAPIEN outcomes
+of development objects (``python -m touchgrasp.models.ranker fit``).
+
+- ``success``: a classifier of the hypothesis's simulated success (the protocol of touchgrasp.sim);
+- ``code`` (optional): a regressor of its code satisfaction (the share of the parts the touch
+  code asks for that touch their area, measured on the mesh when fitting); the rule's utility is
+  then the product, P(success) x predicted code satisfaction, so that a hold that ignores the code
+  ranks below one that keeps it.
+
+Every value is computed from what the network was fed (the input cloud with its touch bits) and
+the network's own output, so the rule runs where no mesh exists. It was fitted on hypotheses
+cleared at the planner's 1 mm (touchgrasp.models.clearance) from clean clouds: it is meant for
+those, and the evaluation and predict refuse it without clearing.
+
+Stored model: a safetensors file (``format`` = ``touchgrasp-pick/1``) of each ensemble's node
+arrays (``<model>.feature``, ``.threshold``, ``.left``, ``.right``, ``.leaf``, ``.missing_left``,
+``.value``, ``.tree_start``, ``.baseline``) with JSON metadata (``features``, ``models``,
+``links``, ``training``). The trees are evaluated here in numpy: scikit-learn fits them, and is
+not needed to use them. The shipped file is ``toolkit/models/weights/pick.safetensors``.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from touchgrasp.errors import TouchgraspError
+
+FORMAT = "touchgrasp-pick/1"
+# the values of one hypothesis, in the stored model's column order (all from the input cloud):
+FEATURES = (
+    "score",  # the score head's negated log-softmax over the input's K hypotheses (lower: preferred)
+    "attraction",  # pick.cloud_attraction (m)
+    "qm",  # −ε of pick.cloud_qm (+1 without force closure)
+    "penetration",  # pick.cloud_penetration: the deepest hand sample behind the cloud (mm)
+    "inside_hand",  # quality.contacts.depth_inside_hand: the deepest cloud point inside the hand's skin (mm)
+    "inside_solid",  # the deepest cloud point inside the hand's collision primitives (HandSolid, mm)
+    "palm_distance",  # the palm's distance from the cloud's centroid (mm)
+    "flexion",  # the mean joint angle of the 22 finger joints (rad)
+)
+LINKS = ("logistic", "identity")
+
+
+class RankerError(TouchgraspError, ValueError):
+    """A learned pick model that is missing, malformed, or given values it was not fitted on."""
+
+
+def shipped_path() -> Path:
+    from touchgrasp.models.weights import WEIGHTS_DIR
+
+    return WEIGHTS_DIR / "pick.safetensors"
+
+
+def hypothesis_features(q, R, T, score, points, normals, touch, hand=None, solid=None) -> np.ndarray:
+    """[B,K,F] FEATURES of grasps q [B,K,22], R [B,K,3,3], T [B,K,3] on their input clouds points,
+    normals [B,N,3] (outward) with touch bits [B,N,16], all in one frame; ``score`` [B,K] the score
+    rule's values (pick.score_values). ``hand``/``solid``: a HandModel and its HandSolid to reuse
+    (default: the shadow hand's, with its 1,024 surface samples, as the model was fitted)."""
+    from touchgrasp.hand.solid import HandSolid
+    from touchgrasp.models.pick import cloud_attraction, cloud_penetration, cloud_qm
+    from touchgrasp.quality.contacts import candidate_points, depth_inside_hand
+
+    if hand is None:
+        from touchgrasp.hand.model import HandModel
+
+        hand = HandModel.shadow(device=q.device)
+    solid = solid if solid is not None else HandSolid(hand)
+    B, K = q.shape[:2]
+    if R.shape[:2] != (B, K) or T.shape[:2] != (B, K) or tuple(score.shape) != (B, K) or points.shape[0] != B:
+        raise RankerError(f"hypothesis_features: q {tuple(q.shape)}, R {tuple(R.shape)}, T {tuple(T.shape)}, "
+                          f"score {tuple(score.shape)} and points {tuple(points.shape)} disagree on [B,K]")
+    with torch.no_grad():
+        q, R, T = q.float(), R.float(), T.float()
+        points, normals, touch = points.float(), normals.float(), touch.float()
+        st = hand.forward(q.reshape(B * K, -1), R.reshape(B * K, 3, 3), T.reshape(B * K, 3))
+        surf = st.surface_points.reshape(B, K, -1, 3)
+        cand, part = candidate_points(hand, st)
+        cols = {
+            "score": score.float(),
+            "attraction": cloud_attraction(st.keypoints.reshape(B, K, -1, 3), points, touch),
+            "qm": -torch.as_tensor(cloud_qm(cand.reshape(B, K, -1, 3), part, points, normals), dtype=torch.float32),
+            "penetration": cloud_penetration(surf, points, normals) * 1000.0,
+            "inside_hand": depth_inside_hand(surf, st.surface_normals.reshape(B, K, -1, 3), points) * 1000.0,
+            "inside_solid": solid.depth(st, points.repeat_interleave(K, dim=0)).amax(-1).reshape(B, K) * 1000.0,
+            "palm_distance": (T - points.mean(1, keepdim=True)).norm(dim=-1) * 1000.0,
+            "flexion": q.mean(-1),
+        }
+    X = np.stack([cols[f].detach().cpu().double().numpy() for f in FEATURES], -1)
+    return sanitise(X)
+
+
+def sanitise(X: np.ndarray) -> np.ndarray:
+    """The features as the model was fitted on them: cloud QM can be NaN on degenerate contacts,
+    and the trees are fitted and read on finite numbers only."""
+    return np.nan_to_num(np.asarray(X, dtype=np.float64), nan=0.0, posinf=1e3, neginf=-1e3)
+
+
+class TreeEnsemble:
+    """A fitted gradient-boosted tree ensemble of one output, as node arrays: the raw value of a
+    row is ``baseline`` plus the leaf value it reaches in each tree (a row goes left where its
+    feature is <= the node's threshold, or is NaN and the node sends missing values left); the
+    ``link`` maps it to the output (``logistic``: a probability)."""
+
+    def __init__(self, feature, threshold, left, right, leaf, missing_left, value, tree_start, baseline: float,
+                 link: str = "logistic"):
+        if link not in LINKS:
+            raise RankerError(f"tree ensemble link {link!r}: one of {', '.join(LINKS)}")
+        self.feature = np.asarray(feature, dtype=np.int64)
+        self.threshold = np.asarray(threshold, dtype=np.float64)
+        self.left = np.asarray(left, dtype=np.int64)
+        self.right = np.asarray(right, dtype=np.int64)
+        self.leaf = np.asarray(leaf, dtype=bool)
+        self.missing_left = np.asarray(missing_left, dtype=bool)
+        self.value = np.asarray(value, dtype=np.float64)
+        self.tree_start = np.asarray(tree_start, dtype=np.int64)
+        self.baseline = float(baseline)
+        self.link = link
+        n = len(self.value)
+        if not all(len(a) == n for a in (self.feature, self.threshold, self.left, self.right, self.leaf,
+                                         self.missing_left)):
+            raise RankerError("tree ensemble: node arrays of different lengths")
+        inner = ~self.leaf
+        if self.tree_start.ndim != 1 or np.any(self.tree_start < 0) or np.any(self.tree_start >= max(n, 1)):
+            raise RankerError("tree ensemble: tree starts outside the node arrays")
+        if np.any((self.left[inner] < 0) | (self.left[inner] >= n) | (self.right[inner] < 0) | (self.right[inner] >= n)):
+            raise RankerError("tree ensemble: a node's child outside the node arrays")
+
+    @property
+    def num_features(self) -> int:
+        return int(self.feature[~self.leaf].max()) + 1 if (~self.leaf).any() else 0
+
+    @classmethod
+    def from_sklearn(cls, est) -> "TreeEnsemble":
+        """The trees of a fitted scikit-learn HistGradientBoostingClassifier (binary) or
+        HistGradientBoostingRegressor (squared error), numerical features only."""
+        from sklearn.ensemble import HistGradientBoostingClassifier
+
+        if isinstance(est, HistGradientBoostingClassifier):
+            if len(est.classes_) != 2:
+                raise RankerError(f"a binary classifier is needed, found {len(est.classes_)} classes")
+            link = "logistic"
+        else:
+            link = "identity"
+        parts, starts, offset = [], [], 0
+        for trees in est._predictors:  # one tree per iteration for one output
+            (tree,) = trees
+            nodes = tree.nodes
+            if np.any(nodes["is_categorical"]):
+                raise RankerError("categorical splits are not supported")
+            leaf = nodes["is_leaf"].astype(bool)
+            # children are indices within the tree: shift them to the concatenated arrays
+            left = np.where(leaf, -1, nodes["left"].astype(np.int64) + offset)
+            right = np.where(leaf, -1, nodes["right"].astype(np.int64) + offset)
+            parts.append((nodes["feature_idx"], nodes["num_threshold"], left, right, leaf, nodes["missing_go_to_left"],
+                          nodes["value"]))
+            starts.append(offset)
+            offset += len(nodes)
+        cols = [np.concatenate([p[i] for p in parts]) for i in range(7)]
+        return cls(*cols, np.array(starts), float(np.ravel(est._baseline_prediction)[0]), link)
+
+    def raw(self, X: np.ndarray) -> np.ndarray:
+        """[n] the raw value (log-odds for ``logistic``) of rows X [n,F]."""
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] < self.num_features:
+            raise RankerError(f"tree ensemble needs [n, >= {self.num_features}] features, found {X.shape}")
+        rows = np.arange(len(X))
+        total = np.full(len(X), self.baseline)
+        for start in self.tree_start:  # each tree walks all rows down together
+            node = np.full(len(X), start)
+            while True:
+                inner = ~self.leaf[node]
+                if not inner.any():
+                    break
+                x = X[rows, np.where(inner, self.feature[node], 0)]
+                go_left = np.where(np.isnan(x), self.missing_left[node], x <= self.threshold[node])
+                node = np.where(inner, np.where(go_left, self.left[node], self.right[node]), node)
+            total += self.value[node]
+        return total
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        r = self.raw(X)
+        return 1.0 / (1.0 + np.exp(-r)) if self.link == "logistic" else r
+
+    def tensors(self, prefix: str) -> dict[str, np.ndarray]:
+        return {f"{prefix}.feature": self.feature.astype(np.int32), f"{prefix}.threshold": self.threshold,
+                f"{prefix}.left": self.left.astype(np.int32), f"{prefix}.right": self.right.astype(np.int32),
+                f"{prefix}.leaf": self.leaf.astype(np.uint8), f"{prefix}.missing_left": self.missing_left.astype(np.uint8),
+                f"{prefix}.value": self.value, f"{prefix}.tree_start": self.tree_start,
+                f"{prefix}.baseline": np.array([self.baseline])}
+
+    @classmethod
+    def from_tensors(cls, t: dict, prefix: str, link: str) -> "TreeEnsemble":
+        keys = ("feature", "threshold", "left", "right", "leaf", "missing_left", "value", "tree_start")
+        missing = [k for k in (*keys, "baseline") if f"{prefix}.{k}" not in t]
+        if missing:
+            raise RankerError(f"model {prefix!r}: no {', '.join(missing)}")
+        return cls(*(t[f"{prefix}.{k}"] for k in keys), float(t[f"{prefix}.baseline"][0]), link)
+
+
+class LearnedPick:
+    """The learned pick's models ({"success": classifier, optionally "code": regressor}, each a
+    TreeEnsemble over FEATURES) and what they were fitted on (``training``, free-form JSON)."""
+
+    def __init__(self, models: dict[str, TreeEnsemble], features=FEATURES, training: dict | None = None,
+                 source: str = ""):
+        if "success" not in models or set(models) - {"success", "code"}:
+            raise RankerError(f"{source or 'learned pick'}: models must be 'success' and optionally 'code', "
+                              f"found {sorted(models)}")
+        if tuple(features) != FEATURES:
+            raise RankerError(f"{source or 'learned pick'}: fitted on features {list(features)}, this version "
+                              f"computes {list(FEATURES)}")
+        for name, m in models.items():
+            if m.num_features > len(FEATURES):
+                raise RankerError(f"{source or 'learned pick'}: model {name!r} reads feature {m.num_features - 1}, "
+                                  f"beyond the {len(FEATURES)} there are")
+        self.models, self.features, self.training, self.source = models, tuple(features), training or {}, source
+
+    def utility(self, X: np.ndarray) -> np.ndarray:
+        """[...] the rule's value of feature rows X [..., F], higher first: P(success), times the
+        predicted code satisfaction (clipped to [0, 1]) with a ``code`` model."""
+        X = np.asarray(X, dtype=np.float64)
+        if X.shape[-1] != len(FEATURES):
+            raise RankerError(f"{self.source or 'learned pick'}: {X.shape[-1]} features given, {len(FEATURES)} needed")
+        flat = sanitise(X.reshape(-1, X.shape[-1]))
+        u = self.models["success"].predict(flat)
+        if "code" in self.models:
+            u = u * np.clip(self.models["code"].predict(flat), 0.0, 1.0)
+        return u.reshape(X.shape[:-1])
+
+    def save(self, path: str | os.PathLike, overwrite: bool = False) -> Path:
+        from safetensors.numpy import save_file
+
+        from touchgrasp.io import atomic_path
+
+        tensors = {}
+        for name, m in self.models.items():
+            tensors.update(m.tensors(name))
+        meta = {"format": FORMAT, "features": json.dumps(list(self.features)), "models": json.dumps(sorted(self.models)),
+                "links": json.dumps({k: m.link for k, m in self.models.items()}), "training": json.dumps(self.training)}
+        path = Path(path)
+        with atomic_path(path, overwrite=overwrite) as tmp:
+            save_file({k: np.ascontiguousarray(v) for k, v in tensors.items()}, str(tmp), metadata=meta)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike | None = None) -> "LearnedPick":
+        """A stored learned pick (default: the shipped one)."""
+        from safetensors import safe_open
+        from safetensors.numpy import load_file
+
+        path = Path(path) if path is not None else shipped_path()
+        if not path.is_file():
+            raise RankerError(f"{path}: no learned pick model (fit one with `python -m touchgrasp.models.ranker fit`)")
+        try:
+            with safe_open(str(path), framework="np") as f:
+                md = f.metadata() or {}
+            tensors = load_file(str(path))
+        except Exception as e:  # header errors of a foreign or truncated file
+            raise RankerError(f"{path}: not a readable safetensors file ({e})") from None
+        if md.get("format") != FORMAT:
+            raise RankerError(f"{path}: not a learned pick model (format {md.get('format')!r}, expected {FORMAT})")
+        try:
+            names, links = json.loads(md["models"]), json.loads(md["links"])
+            features, training = json.loads(md["features"]), json.loads(md.get("training", "{}"))
+        except (KeyError, ValueError) as e:
+            raise RankerError(f"{path}: malformed metadata ({e})") from None
+        try:
+            models = {n: TreeEnsemble.from_tensors(tensors, n, links.get(n, "")) for n in names}
+        except RankerError as e:
+            raise RankerError(f"{path}: {e}") from None
+        return cls(models, features, training, source=str(path))
+
+
+_SHIPPED: dict[str, LearnedPick] = {}
+
+
+def load_pick(path=None) -> LearnedPick:
+    """``LearnedPick.load``, the shipped model read once per process."""
+    if path is not None:
+        return LearnedPick.load(path)
+    if "shipped" not in _SHIPPED:
+        _SHIPPED["shipped"] = LearnedPick.load(None)
+    return _SHIPPED["shipped"]

@@ -1,0 +1,184 @@
+"""Fitting the learned pick (touchgrasp.models.ranker) on simulated hypotheses, and its cross-validation.
+
+The training data are pairs of folders: grasp sets written by the evaluation with clearing, one per
+item, each hypothesis carrying its ``pick_<feature>`` values and its mesh metrics, and the
+simulation of every one of their grasps::
+
+    touchgrasp eval-model WEIGHTS --data BUNDLE --clear 1 --jitter 0 --grasps-out G
+    touchgrasp evaluate G -o S                      # every grasp, not --first
+    python -m touchgrasp.models.ranker_fit cv G1:S1 G2:S2 ... [--code]
+    python -m touchgrasp.models.ranker_fit fit G1:S1 G2:S2 ... -o pick.safetensors [--code]
+
+Labels: the grasp's SAPIEN success, and (``--code``) the set's ``code_satisfaction`` metric (mesh).
+Each simulation report must be of the very set file (its ``grasps_sha256``), so labels cannot be
+paired with other grasps. ``cv`` holds out one pair (a bundle of objects) per fold, fits on the
+others and reports the held-out picks against each item's first hypothesis (the sets' own order,
+the score head's for sets written with the default pick): wins, losses and a one-sided sign test,
+with the mean code satisfaction and QM>0 of both.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+from touchgrasp.errors import TouchgraspError
+from touchgrasp.models.ranker import FEATURES, LearnedPick, RankerError, TreeEnsemble, sanitise
+
+
+def training_table(pairs: list[tuple[str, str]]) -> dict[str, np.ndarray]:
+    """One row per hypothesis of the sets of every (grasp folder, simulation folder) pair: ``X``
+    [n,F] its FEATURES, ``success`` [n] (bool), ``code`` [n] its code satisfaction, ``qm`` [n] its
+    ε (mesh), ``item`` [n] its item (``<pair number>:<object>__<task>``), ``index`` [n] its place in the
+    set, ``group`` [n] the pair it came from."""
+    from touchgrasp.grasps import GraspSet
+
+    cols: dict[str, list] = {k: [] for k in ("X", "success", "code", "qm", "item", "index", "group")}
+    for g, (sets, sims) in enumerate(pairs):
+        files = sorted(Path(sets).glob("*.npz"))
+        if not files:
+            raise RankerError(f"{sets}: no grasp sets")
+        for f in files:
+            gs = GraspSet.load(f)
+            missing = [k for k in FEATURES if f"pick_{k}" not in gs.metrics]
+            if missing:
+                raise RankerError(f"{f}: no learned-pick values ({', '.join('pick_' + k for k in missing)}); write the "
+                                  "sets with the evaluation's clearing (eval-model --clear MM --grasps-out)")
+            for k in ("code_satisfaction", "qm"):
+                if k not in gs.metrics:
+                    raise RankerError(f"{f}: no {k!r} metric")
+            report = Path(sims) / f"{f.stem}.json"
+            if not report.is_file():
+                raise RankerError(f"{report}: no simulation report for {f} (run touchgrasp evaluate {sets} -o {sims})")
+            rep = json.loads(report.read_text(encoding="utf-8"))
+            if rep.get("grasps_sha256") != hashlib.sha256(f.read_bytes()).hexdigest():
+                raise RankerError(f"{report}: simulated another file than {f} (grasps_sha256 differs)")
+            rows = rep.get("grasps", [])
+            if [r.get("index") for r in rows] != list(range(len(gs))):
+                raise RankerError(f"{report}: simulated grasps {[r.get('index') for r in rows]} of {len(gs)}; "
+                                  "every grasp is needed (run without --first)")
+            cols["X"].append(np.stack([np.asarray(gs.metrics[f"pick_{k}"], dtype=np.float64) for k in FEATURES], 1))
+            cols["success"].append(np.array([bool(r["success"]) for r in rows]))
+            cols["code"].append(np.asarray(gs.metrics["code_satisfaction"], dtype=np.float64))
+            cols["qm"].append(np.asarray(gs.metrics["qm"], dtype=np.float64))
+            cols["item"] += [f"{g}:{f.stem}"] * len(gs)  # pair number: folders of two pairs may share names
+            cols["index"].append(np.arange(len(gs)))
+            cols["group"].append(np.full(len(gs), g))
+    out = {k: (np.concatenate(v) if k != "item" else np.array(v)) for k, v in cols.items()}
+    out["X"] = sanitise(out["X"])
+    return out
+
+
+def fit(table: dict, code: bool = False, seed: int = 0) -> LearnedPick:
+    """The learned pick fitted on ``table`` (training_table): a classifier of success and, with
+    ``code``, a regressor of code satisfaction (scikit-learn's HistGradientBoosting, its default
+    settings, ``random_state`` = ``seed``)."""
+    import sklearn
+    from sklearn.ensemble import HistGradientBoostingClassifier, HistGradientBoostingRegressor
+
+    y = table["success"].astype(int)
+    if len(set(y.tolist())) < 2:
+        raise RankerError("the training data need both simulated successes and failures")
+    models = {"success": TreeEnsemble.from_sklearn(HistGradientBoostingClassifier(random_state=seed).fit(table["X"], y))}
+    if code:
+        code_nan = np.nan_to_num(table["code"], nan=0.0)
+        models["code"] = TreeEnsemble.from_sklearn(HistGradientBoostingRegressor(random_state=seed).fit(table["X"], code_nan))
+    training = {"hypotheses": int(len(y)), "items": int(len(set(table["item"].tolist()))),
+                "success_rate": float(y.mean()), "seed": int(seed), "scikit_learn": sklearn.__version__,
+                "estimator": "HistGradientBoosting (default settings)", "labels": sorted(models)}
+    return LearnedPick(models, FEATURES, training)
+
+
+def first_by(utility: np.ndarray, table: dict, rows: np.ndarray) -> dict[str, int]:
+    """{item: the row (into ``table``) of its highest utility} over ``rows``; ties to the lower index."""
+    best: dict[str, int] = {}
+    for r in rows[np.lexsort((table["index"][rows], -utility))]:  # highest first, ties by set order
+        best.setdefault(str(table["item"][r]), int(r))
+    return best
+
+
+def cross_validate(table: dict, code: bool = False, seed: int = 0) -> dict:
+    """Each group (pair) held out in turn: the held-out items' picks of a model fitted on the
+    other groups, against each item's first hypothesis (index 0)."""
+    from touchgrasp.models.compare import sign_test
+
+    groups = sorted(set(table["group"].tolist()))
+    if len(groups) < 2:
+        raise RankerError("cross-validation needs two or more training pairs")
+    picked: dict[str, int] = {}
+    for g in groups:
+        test = table["group"] == g
+        train = {k: v[~test] for k, v in table.items()}
+        model = fit(train, code, seed)
+        picked.update(first_by(model.utility(table["X"][test]), table, np.nonzero(test)[0]))
+    own = {str(table["item"][r]): int(r) for r in np.nonzero(table["index"] == 0)[0]}
+    items = sorted(own)
+    s = table["success"]
+    wins = sum(bool(s[picked[i]]) and not bool(s[own[i]]) for i in items)
+    losses = sum(bool(s[own[i]]) and not bool(s[picked[i]]) for i in items)
+    ceiling = {}
+    for r in range(len(s)):
+        ceiling[str(table["item"][r])] = ceiling.get(str(table["item"][r]), False) or bool(s[r])
+
+    def mean(key, rows, f=lambda v: v):
+        return float(np.nanmean([f(table[key][r]) for r in rows]))
+
+    return {"items": len(items), "learned": sum(bool(s[picked[i]]) for i in items), "own": sum(bool(s[own[i]]) for i in items),
+            "wins": wins, "losses": losses, "p": sign_test(wins, losses), "ceiling": sum(ceiling.values()),
+            "changed": sum(picked[i] != own[i] for i in items),
+            "code_learned": mean("code", [picked[i] for i in items]), "code_own": mean("code", [own[i] for i in items]),
+            "qm_pos_learned": mean("qm", [picked[i] for i in items], lambda v: float(v > 0)),
+            "qm_pos_own": mean("qm", [own[i] for i in items], lambda v: float(v > 0))}
+
+
+def _pairs(specs: list[str]) -> list[tuple[str, str]]:
+    out = []
+    for s in specs:
+        if ":" not in s:
+            raise TouchgraspError(f"{s!r}: give GRASPS:SIMULATION (two folders, a colon between)")
+        g, sim = s.split(":", 1)
+        for d in (g, sim):
+            if not Path(d).is_dir():
+                raise TouchgraspError(f"{d}: no such folder")
+        out.append((g, sim))
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("mode", choices=["fit", "cv"])
+    ap.add_argument("pairs", nargs="+", metavar="GRASPS:SIMULATION",
+                    help="an evaluation's --grasps-out folder (written with --clear) and its simulation of every grasp")
+    ap.add_argument("--code", action="store_true", help="weigh the hold by a model of code satisfaction")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("-o", "--out", help="fit: the model file to write (safetensors)")
+    ap.add_argument("--note", default="", help="fit: what the data are (stored with the model, e.g. their seeds)")
+    ap.add_argument("--force", action="store_true", help="fit: replace --out")
+    a = ap.parse_args(argv)
+    try:
+        table = training_table(_pairs(a.pairs))
+        if a.mode == "cv":
+            r = cross_validate(table, a.code, a.seed)
+            print(f"{len(set(table['group'].tolist()))}-fold CV by folder, {r['items']} items: the learned pick "
+                  f"{r['learned']} against the first hypothesis's {r['own']} ({r['wins']} won, {r['losses']} lost, "
+                  f"one-sided p = {r['p']:.2g}; {r['changed']} changed; ceiling {r['ceiling']}); code satisfaction "
+                  f"{r['code_learned']:.3f} against {r['code_own']:.3f}; QM>0 (mesh) {100 * r['qm_pos_learned']:.1f} % "
+                  f"against {100 * r['qm_pos_own']:.1f} %")
+            print(json.dumps(r))
+            return
+        if not a.out:
+            raise TouchgraspError("fit needs -o OUT.safetensors")
+        model = fit(table, a.code, a.seed)
+        model.training["data"] = a.note
+        path = model.save(a.out, overwrite=a.force)
+        print(f"{path}: {model.training['hypotheses']} hypotheses of {model.training['items']} items, "
+              f"models {', '.join(sorted(model.models))}, {path.stat().st_size / 1024:.0f} KiB")
+    except TouchgraspError as e:
+        raise SystemExit(f"error: {e}") from None
+
+
+if __name__ == "__main__":
+    main()

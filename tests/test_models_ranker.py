@@ -18,6 +18,28 @@ from touchgrasp.grasps import GraspSet
 from touchgrasp.models.ranker import FEATURES, LearnedPick, RankerError, TreeEnsemble, hypothesis_features
 
 
+@pytest.fixture(scope="module")
+def headless_run(tmp_path_factory, objects):  # noqa: F811
+    """A tiny grasp network without a score head (whose value the learned pick reads)."""
+    from test_models_train import tiny_cfg
+    from touchgrasp.models.train import train
+
+    cfg = tiny_cfg(epochs=1)
+    cfg["model"]["score_head"] = False
+    out = tmp_path_factory.mktemp("headless")
+    train(cfg, out, annotations=objects, quiet=True, device="cpu")
+    return out
+
+
+@pytest.fixture(scope="module")
+def pick_model(tmp_path_factory):
+    """A learned pick fitted on made-up sets of 3 hypotheses (the tiny network's K)."""
+    from touchgrasp.models.ranker_fit import fit, training_table
+
+    tmp = tmp_path_factory.mktemp("pick")
+    return fit(training_table(_fake_pairs(tmp, K=3)), code=True).save(tmp / "pick.safetensors")
+
+
 def _data(n=2000, seed=0):
     rng = np.random.default_rng(seed)
     X = rng.normal(size=(n, len(FEATURES)))
@@ -121,7 +143,8 @@ def _fake_pairs(tmp_path, n_items=24, K=4, seed=0):
             metrics = {f"pick_{f}": X[:, j] for j, f in enumerate(FEATURES)}
             metrics.update(code_satisfaction=rng.uniform(size=K), qm=rng.normal(size=K))
             gs = GraspSet(object=f"toy_{i}", task="hold", code=0, joint_names=[f"J{j}" for j in range(22)],
-                          q=np.zeros((K, 22)), R=np.tile(np.eye(3), (K, 1, 1)), T=np.zeros((K, 3)), metrics=metrics)
+                          q=np.zeros((K, 22)), R=np.tile(np.eye(3), (K, 1, 1)), T=np.zeros((K, 3)), metrics=metrics,
+                          method="network+clear1mm")
             f = gd / f"toy_{i}__hold.npz"
             gs.save(f)
             rep = {"grasps_sha256": hashlib.sha256(f.read_bytes()).hexdigest(),
@@ -165,53 +188,112 @@ def test_training_table_checks_and_cross_validation(tmp_path):
         main(["cv", g0])
 
 
-def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, objects, tmp_path):  # noqa: F811
-    """With clearing, the sets carry each hypothesis's values (its flexion is its own q's); the
-    learned pick puts first the hypothesis of highest utility; without clearing it is refused."""
+def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headless_run, objects, pick_model,  # noqa: F811
+                                                                     tmp_path):
+    """With clearing, the sets carry each hypothesis's values (its flexion is its own q's); the learned pick
+    puts first the hypothesis of highest utility; it is refused without clearing, with two
+    inputs, with a network without a score head and with a model of another K."""
     from touchgrasp.models.evaluate import evaluate_grasp
-    from touchgrasp.models.ranker import load_pick
 
-    rep = evaluate_grasp(run, "all", annotations=objects[:1], quiet=True, grasps_out=tmp_path / "own", clear_mm=1.0)
+    kw = dict(annotations=objects[:1], quiet=True, clear_mm=1.0, pick_model=pick_model)
+    rep = evaluate_grasp(run, "all", grasps_out=tmp_path / "own", **kw)
     assert "learned" in rep["top1_by"]
-    learned = evaluate_grasp(run, "all", annotations=objects[:1], quiet=True, grasps_out=tmp_path / "learned",
-                             clear_mm=1.0, pick="learned")
+    learned = evaluate_grasp(run, "all", grasps_out=tmp_path / "learned", pick="learned", **kw)
     assert learned["pick"] == "learned" and learned["top1"] == rep["top1_by"]["learned"]
-    model = load_pick()
+    model = LearnedPick.load(pick_model)
     for f in sorted((tmp_path / "own").glob("*.npz")):
         own, by = GraspSet.load(f), GraspSet.load(tmp_path / "learned" / f.name)
-        np.testing.assert_allclose(own.metrics["pick_flexion"], own.q.mean(1), rtol=1e-5)
-        X = np.stack([own.metrics[f"pick_{k}"] for k in FEATURES], 1)
-        u = model.utility(X)
-        best = int(np.argmax(u))
-        np.testing.assert_allclose(by.q[0], own.q[best], atol=1e-6)  # the same cleared hypothesis, first
-        np.testing.assert_allclose(sorted(by.q[:, 0]), sorted(own.q[:, 0]), atol=1e-6)  # all of them, reordered
-    with pytest.raises(TouchgraspError, match="clear"):
-        evaluate_grasp(run, "all", annotations=objects[:1], quiet=True, pick="learned")
-    with pytest.raises(TouchgraspError, match="inputs"):
-        evaluate_grasp(run, "all", annotations=objects[:1], quiet=True, pick="learned", clear_mm=1.0, inputs=2)
+        for gs in (own, by):  # each value belongs to its own grasp, in either order
+            np.testing.assert_allclose(gs.metrics["pick_flexion"], gs.q.mean(1), rtol=1e-5)
+        u = model.utility(np.stack([own.metrics[f"pick_{k}"] for k in FEATURES], 1))
+        np.testing.assert_allclose(by.q[0], own.q[int(np.argmax(u))], atol=1e-6)  # the same cleared hypothesis
+        np.testing.assert_allclose(np.sort(by.q[:, 0]), np.sort(own.q[:, 0]), atol=1e-6)  # all of them, reordered
+        np.testing.assert_allclose(np.sort(by.metrics["pick_score"]), np.sort(own.metrics["pick_score"]), rtol=1e-6)
+    for refused, words in ((dict(clear_mm=None), "clear"), (dict(inputs=2), "inputs")):
+        with pytest.raises(TouchgraspError, match=words):
+            evaluate_grasp(run, "all", pick="learned", **dict(kw, **refused))
+    with pytest.raises(RankerError, match="score head"):
+        evaluate_grasp(headless_run, "all", pick="learned", **kw)
+    with pytest.raises(RankerError, match="8 hypotheses per input, the grasp network gives 3"):
+        # the shipped model was fitted on the shipped network's K
+        evaluate_grasp(run, "all", pick="learned", **dict(kw, pick_model=None))
+    # a network the model cannot read keeps its values and loses only the learned row
+    plain = evaluate_grasp(headless_run, "all", grasps_out=tmp_path / "noscore", **kw)
+    assert "learned" not in plain["top1_by"]
+    assert "pick_score" in GraspSet.load(next((tmp_path / "noscore").glob("*.npz"))).metrics
 
 
-def test_predict_rank_by_learned(run, object_file, tmp_path):  # noqa: F811
+def test_predict_rank_by_learned(run, object_file, pick_model, tmp_path):  # noqa: F811
     """--rank-by learned: the set is in descending utility, which is the model's on the stored
     values; with --no-clear it is refused before anything is written; the CLI's choices are the
     API's."""
     from touchgrasp.cli import predict as predict_cli
     from touchgrasp.models.predict import PREDICT_RANKS
-    from touchgrasp.models.ranker import load_pick
 
     out = tmp_path / "g.npz"
     base = ["predict", str(object_file), "--task", "hold", "-n", "6", "--checkpoint", str(run), "--device", "cpu",
-            "--rank-by", "learned"]
+            "--rank-by", "learned", "--pick-model", str(pick_model)]
     r = CliRunner().invoke(cli, base + ["-o", str(out)])
     assert r.exit_code == 0, r.output
     gs = GraspSet.load(out)
     u = gs.metrics["pick_utility"]
     assert len(gs) == 6 and np.all(np.diff(u) <= 0)
     X = np.stack([gs.metrics[f"pick_{k}"] for k in FEATURES], 1)
-    np.testing.assert_allclose(load_pick().utility(X), u, atol=1e-12)
+    np.testing.assert_allclose(LearnedPick.load(pick_model).utility(X), u, atol=1e-12)
     np.testing.assert_allclose(gs.metrics["pick_flexion"], gs.q.mean(1), rtol=1e-5)
+    assert np.all(gs.metrics["pick_score"] >= 0)  # a negated log-softmax
     assert "loss_total" not in gs.metrics  # mesh-free: no annotation loss was computed
     r = CliRunner().invoke(cli, base + ["-o", str(tmp_path / "bad.npz"), "--no-clear"])
     assert r.exit_code != 0 and "cleared" in r.output and not (tmp_path / "bad.npz").exists()
     rank = next(p for p in predict_cli.command.params if p.name == "rank_by")
     assert tuple(rank.type.choices) == PREDICT_RANKS
+
+
+def test_stored_models_with_bad_trees_or_links_are_refused(tmp_path):
+    from sklearn.ensemble import HistGradientBoostingClassifier, HistGradientBoostingRegressor
+
+    X, y = _data(500)
+    t = TreeEnsemble.from_sklearn(HistGradientBoostingClassifier(random_state=0, max_iter=3).fit(X, y))
+    with pytest.raises(RankerError, match="link"):
+        LearnedPick({"success": t, "code": t})  # a probability where a share is expected
+    with pytest.raises(RankerError, match="loss"):
+        TreeEnsemble.from_sklearn(HistGradientBoostingRegressor(loss="poisson", max_iter=3).fit(X, np.abs(X[:, 0])))
+    arrays = [t.feature.copy(), t.threshold, t.left.copy(), t.right, t.leaf, t.missing_left, t.value, t.tree_start]
+    inner = int(np.nonzero(~t.leaf)[0][0])
+    cyc = [a.copy() for a in arrays]
+    cyc[2][inner] = inner  # the root's left child is itself
+    cyc[3][inner] = inner
+    with pytest.raises(RankerError, match="cycle"):
+        TreeEnsemble(*cyc, t.baseline).raw(X)
+    neg = [a.copy() for a in arrays]
+    neg[0][inner] = -1
+    with pytest.raises(RankerError, match="negative"):
+        TreeEnsemble(*neg, t.baseline)
+
+
+def test_features_do_not_depend_on_the_frame():
+    """Moving the cloud and the grasps together (a rotation about gravity and a shift) leaves every
+    value as it was, with the cloud touching the hand (non-zero depths and attraction)."""
+    from touchgrasp.hand.model import HandModel
+    from touchgrasp.models.rotation import rotation_from_6d
+
+    hand = HandModel.shadow()
+    g = torch.Generator().manual_seed(1)
+    B, K = 1, 3
+    q = torch.rand(B, K, 22, generator=g) * 0.6
+    R = rotation_from_6d(torch.randn(B, K, 6, generator=g))
+    T = torch.zeros(B, K, 3)
+    st = hand.forward(q[0], R[0], T[0])
+    # the cloud: the first hand's surface pushed 3 mm inwards, plus a blob at the palm
+    pts = (st.surface_points[0] - 0.003 * st.surface_normals[0])[::4]
+    points = torch.cat([pts, torch.randn(64, 3, generator=g) * 0.01])[None]
+    normals = torch.nn.functional.normalize(points - points.mean(1, keepdim=True), dim=-1)
+    touch = (torch.rand(B, points.shape[1], 16, generator=g) > 0.8).float()
+    score = torch.rand(B, K, generator=g)
+    X = hypothesis_features(q, R, T, score, points, normals, touch, hand)
+    assert X[0, 0, FEATURES.index("inside_hand")] > 1.0 and X[0, 0, FEATURES.index("inside_solid")] > 0
+    c, s_ = np.cos(0.7), np.sin(0.7)
+    Rz = torch.tensor([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float32)
+    shift = torch.tensor([0.3, -0.2, 0.1])
+    Y = hypothesis_features(q, Rz @ R, T @ Rz.T + shift, score, points @ Rz.T + shift, normals @ Rz.T, touch, hand)
+    np.testing.assert_allclose(Y, X, rtol=1e-4, atol=1e-4)

@@ -19,7 +19,9 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option, sque
 @click.option("--optimise", type=int, default=0, show_default=True, help="Hand the network's grasps to the synthesis optimiser for N steps (planner network+optimise, reported as such).")
 # the rules of touchgrasp.models.pick.PICK_RULES, spelled out: importing it loads torch at start-up
 @click.option("--pick", type=click.Choice(["score", "attraction", "qm", "closing", "learned"]), default="score", show_default=True,
-              help="How each item's K grasps are ordered (and --grasps-out written): the network's score head, the lowest attraction on the input cloud, the highest force-closure QM on it, the hypotheses closing on it first by attraction, or learned, the learned pick of the cleared hypotheses (needs --clear). Every rule's top-1 row is reported.")
+              help="How each item's K grasps are ordered (and --grasps-out written): the network's score head, the lowest attraction on the input cloud, the highest force-closure QM on it, the hypotheses closing on it first by attraction, or learned, the learned pick of the cleared hypotheses (needs --clear and one input). Every rule's top-1 row is reported.")
+@click.option("--pick-model", "pick_model", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="The learned pick's model file (python -m touchgrasp.models.ranker_fit fit). Default: the shipped one.")
 @click.option("--draws", type=click.IntRange(min=1), default=1, show_default=True,
               help="Separate inputs per item (a fresh rotation about gravity and point sample each), each picked from on its own: top-1 rates on items x draws grasps.")
 @click.option("--inputs", type=click.IntRange(min=1), default=1, show_default=True,
@@ -35,7 +37,7 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option, sque
 @seed_option
 @force_option
 @quiet_option
-def command(checkpoint, split, observation, seg, data, max_objects, refine, optimise, pick, draws, inputs, grasps_out, squeeze,
+def command(checkpoint, split, observation, seg, data, max_objects, refine, optimise, pick, pick_model, draws, inputs, grasps_out, squeeze,
             protocol_squeeze, clear_mm, jitter_mm, device, out, seed, force, quiet):
     """Evaluate CHECKPOINT (a checkpoint.pt, its run folder, or shipped weights) on a split."""
     from touchgrasp.models import evaluate as ev
@@ -54,7 +56,7 @@ def command(checkpoint, split, observation, seg, data, max_objects, refine, opti
                                 seed=seed, source=source, max_objects=max_objects, quiet=quiet,
                                 refine_steps=refine, optimise_steps=optimise, grasps_out=grasps_out, overwrite=force,
                                 pick=pick, draws=draws, inputs=inputs, squeeze=squeeze, clear_mm=clear_mm,
-                                jitter_mm=jitter_mm)
+                                jitter_mm=jitter_mm, pick_model=pick_model)
     else:
         if clear_mm is not None:
             raise click.UsageError(f"--clear moves grasps: {checkpoint} is a {kind} network")

@@ -22,6 +22,8 @@ from touchgrasp.models.config import RANK_TERMS
 @click.option("--rank-by", "rank_by", type=click.Choice((*RANK_TERMS, "learned")),
               default="total", show_default=True,
               help="What orders the grasps, best first: a semantic loss term on the annotation (lowest first), qm, the force-closure ε on its mesh (highest first; grasps without closure after, by the total loss), or learned, the learned pick of the cleared grasps from the cloud alone (docs/models.md).")
+@click.option("--pick-model", "pick_model", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="The model file of --rank-by learned (python -m touchgrasp.models.ranker_fit fit). Default: the shipped one.")
 @click.option("--max-object-depth", "max_object_depth", type=float, default=None,
               help="Put grasps whose object surface lies deeper than this many mm inside the hand's collision primitives "
                    "(object_penetration_mm) after the others: such grasps fail in simulation at placement; 5 is the "
@@ -32,7 +34,7 @@ from touchgrasp.models.config import RANK_TERMS
 @seed_option
 @force_option
 @quiet_option
-def command(object_path, task, num, out, checkpoint, seg, observation, refine, optimise, rank_by, max_object_depth, squeeze,
+def command(object_path, task, num, out, checkpoint, seg, observation, refine, optimise, rank_by, pick_model, max_object_depth, squeeze,
             protocol_squeeze, clear, no_clear, device, seed, force, quiet):
     """Predict N grasps for OBJECT.usda and TASK; write them as a grasp set."""
     from touchgrasp.dataset import load
@@ -47,7 +49,7 @@ def command(object_path, task, num, out, checkpoint, seg, observation, refine, o
     gs = predict_grasps(ann, task, num, checkpoint=checkpoint, seg_checkpoint=seg, observation=observation,
                         device=device, seed=seed, annotation_path=str(object_path), refine_steps=refine,
                         optimise_steps=optimise, rank_by=rank_by, max_object_depth_mm=max_object_depth,
-                        squeeze=squeeze, clear_mm=clear_mm)  # fmt: skip
+                        squeeze=squeeze, clear_mm=clear_mm, pick_model=pick_model)  # fmt: skip
     gs.save(out, overwrite=force)
     if not quiet:
         click.echo(f"{out}: {len(gs)} grasps of {gs.object} / {gs.task} ({gs.method})")

@@ -228,6 +228,7 @@ def evaluate_grasp(
     squeeze: float | None = PLANNER_SQUEEZE,
     clear_mm: float | None = None,
     jitter_mm: float | None = None,
+    pick_model=None,
 ) -> dict:
     """Table-1 metrics of a grasp checkpoint on a split (optionally with predicted codes, and
     with ``refine_steps`` of test-time refinement on the losses, or handed to the synthesis
@@ -254,6 +255,7 @@ def evaluate_grasp(
     for ``learned`` (touchgrasp.models.ranker), which is fitted on cleared hypotheses: it orders
     them after clearing, and only with ``clear_mm`` and one input; its values (``pick_<feature>``)
     are then stored with each hypothesis in the ``grasps_out`` sets, to fit it anew.
+    ``pick_model``: the learned pick's model file (default: the shipped one).
     ``jitter_mm``: the std of the Gaussian noise added to each input point, in millimetres; None
     keeps the training config's ``data.jitter`` (2 mm for the shipped configs), as every table of
     docs/benchmarks.md was made; 0 gives the clean clouds touchgrasp predict feeds. Only the
@@ -271,9 +273,34 @@ def evaluate_grasp(
     check_jitter(jitter_mm)
     if clear_mm is not None and optimise_steps > 0:
         raise TouchgraspError("clearing is a step of the network planner; the optimiser (--optimise) repairs its own grasps")
+    from touchgrasp.models.pick import AFTER_CLEARING, PICK_RULES, HypothesisPicker
+
+    # the learned pick reads the cleared hypotheses of one input's cloud (what it was fitted on)
+    learned = clear_mm is not None and int(inputs) == 1
+    if pick in AFTER_CLEARING and not learned:
+        raise TouchgraspError(f"pick rule {pick!r} was fitted on cleared hypotheses of one input: give clear_mm "
+                              f"(--clear) and one input per draw (found {'inputs ' + str(inputs) if clear_mm is not None else 'no clearing'})")
+    learned_model = None
+    if learned:
+        from touchgrasp.models.ranker import RankerError, load_pick
+
+        try:
+            learned_model = load_pick(pick_model)
+        except RankerError:
+            if pick == "learned" or pick_model is not None:
+                raise
+            # an installation without the model: its values are still stored with the sets (to
+            # fit one), its row is left out
     dev = pick_device(device)
     model, ck = model_from_checkpoint(checkpoint)
     model.to(dev)
+    if learned_model is not None:
+        try:
+            learned_model.check_network(model)
+        except RankerError:
+            if pick == "learned":
+                raise
+            learned_model = None  # a network it cannot read: its row is left out, the values stored
     ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views, source,
                             jitter_mm)
     if grasps_out is not None:
@@ -290,29 +317,11 @@ def evaluate_grasp(
         from touchgrasp.models.losses import GraspObjective
 
         refine = (GraspObjective(ds, ck["config"]["loss"], dev), int(refine_steps))
-    from touchgrasp.models.pick import AFTER_CLEARING, PICK_RULES, HypothesisPicker
-
-    # the learned pick reads the cleared hypotheses of one input's cloud (what it was fitted on)
-    learned = clear_mm is not None and int(inputs) == 1
-    if pick in AFTER_CLEARING and not learned:
-        raise TouchgraspError(f"pick rule {pick!r} was fitted on cleared hypotheses of one input: give clear_mm "
-                              f"(--clear) and one input per draw (found {'inputs ' + str(inputs) if clear_mm is not None else 'no clearing'})")
     has_score = getattr(model, "scorer", None) is not None
     if pick == "score" and not has_score:
         pick_rules = [r for r in PICK_RULES if r != "score"]  # the order stays the network's: no head
     else:
         pick_rules = [r for r in PICK_RULES if r != "score" or has_score]
-    learned_model = None
-    if learned:
-        from touchgrasp.models.ranker import RankerError, load_pick
-
-        try:
-            learned_model = load_pick()
-        except RankerError:
-            if pick == "learned":
-                raise
-            # an installation without the model: its values are still stored with the sets (to
-            # fit one), its row is left out
     if learned_model is None:
         pick_rules = [r for r in pick_rules if r not in AFTER_CLEARING]
     # the rules of the raw hypotheses order them before clearing; the learned one after it

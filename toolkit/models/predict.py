@@ -83,6 +83,7 @@ def predict_grasps(
     max_object_depth_mm: float | None = None,
     squeeze: float | None = PLANNER_SQUEEZE,
     clear_mm: float | None = PLANNER_CLEAR_MM,
+    pick_model=None,
 ) -> GraspSet:
     """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by ``rank_by`` on the
     annotation (config.RANK_TERMS: ``total``, the weighted sum of the semantic losses, one of its
@@ -94,7 +95,8 @@ def predict_grasps(
     (squeeze_targets; None leaves them to the simulation protocol), with ``optimise_steps`` too.
     ``clear_mm`` (default PLANNER_CLEAR_MM): each prediction is first moved out of the cloud it was
     predicted from to within that depth (touchgrasp.models.clearance), and ranked as cleared;
-    None keeps them as predicted. Not with ``optimise_steps``: its repair phase clears on the mesh."""
+    None keeps them as predicted. Not with ``optimise_steps``: its repair phase clears on the mesh.
+    ``pick_model``: the model file of ``rank_by="learned"`` (default: the shipped one)."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.hand.model import HandModel
@@ -122,6 +124,11 @@ def predict_grasps(
     if ck["config"]["model"]["kind"] != "grasp":
         raise TouchgraspError(f"{checkpoint}: a {ck['config']['model']['kind']} network, not a grasp network")
     model.to(dev)
+    if rank and rank_by == "learned":
+        from touchgrasp.models.ranker import load_pick
+
+        learned_model = load_pick(pick_model)
+        learned_model.check_network(model)
     seg = None
     if seg_checkpoint is not None:
         seg, _ = _load(seg_checkpoint, "seg")
@@ -147,7 +154,7 @@ def predict_grasps(
         hand = HandModel.shadow(device=q.device)  # its 1,024 surface samples, as the step was confirmed with
         q, T = _clear(batch, q, R, T, float(clear_mm), hand)
         if learned:
-            metrics = _learned_values(batch, touch, q, R, T, values["score"], hand)
+            metrics = _learned_values(batch, touch, q, R, T, values["score"], hand, learned_model)
     q, R, T = q.reshape(-1, q.shape[-1]), R.reshape(-1, 3, 3), T.reshape(-1, 3)
     order = np.arange(q.shape[0])
     if learned:
@@ -211,11 +218,12 @@ def _clear(batch: dict, q, R, T, margin_mm: float, hand):
     return clear_network_grasps([batch], q, R, T, margin_mm, hand)[:2]
 
 
-def _learned_values(batch: dict, touch, q, R, T, score, hand) -> dict[str, np.ndarray]:
-    """The metrics ``pick_utility`` (the learned pick's, higher first) and ``pick_<feature>`` [P·K]
-    of the cleared predictions [P,K,...] (mesh frame), each on its own pass's cloud."""
+def _learned_values(batch: dict, touch, q, R, T, score, hand, model) -> dict[str, np.ndarray]:
+    """The metrics ``pick_utility`` (of ``model``, a ranker.LearnedPick; higher first) and
+    ``pick_<feature>`` [P·K] of the cleared predictions [P,K,...] (mesh frame), each on its own
+    pass's cloud."""
     from touchgrasp.hand.solid import HandSolid
-    from touchgrasp.models.ranker import FEATURES, hypothesis_features, load_pick
+    from touchgrasp.models.ranker import FEATURES, hypothesis_features
 
     rz, centre = batch["rotation_z"].float(), batch["centre"].float()[:, None]
     points, normals = batch["points"].float() @ rz + centre, batch["normals"].float() @ rz
@@ -223,7 +231,7 @@ def _learned_values(batch: dict, touch, q, R, T, score, hand) -> dict[str, np.nd
                             HandSolid(hand))
     X = X.reshape(-1, X.shape[-1])
     out = {f"pick_{f}": X[:, i] for i, f in enumerate(FEATURES)}
-    out["pick_utility"] = load_pick().utility(X)
+    out["pick_utility"] = model.utility(X)
     return out
 
 

@@ -5,7 +5,7 @@ of them closes much of the gap between the score head's pick and the best hypoth
 (docs/benchmarks.md, "The evaluation's input noise": once cleared, some hypothesis holds for 87 %
 of items, the score head's for 71 %). This rule learns the pick instead: gradient-boosted trees
 over eight mesh-free values of each cleared hypothesis (FEATURES), fitted on the SAPIEN outcomes
-of development objects (``python -m touchgrasp.models.ranker fit``).
+of development objects (``python -m touchgrasp.models.ranker_fit fit``).
 
 - ``success``: a classifier of the hypothesis's simulated success (the protocol of touchgrasp.sim);
 - ``code`` (optional): a regressor of its code satisfaction (the share of the parts the touch
@@ -48,6 +48,7 @@ FEATURES = (
     "flexion",  # the mean joint angle of the 22 finger joints (rad)
 )
 LINKS = ("logistic", "identity")
+MODEL_LINKS = {"success": "logistic", "code": "identity"}  # a probability, a predicted share
 
 
 class RankerError(TouchgraspError, ValueError):
@@ -129,6 +130,8 @@ class TreeEnsemble:
                                          self.missing_left)):
             raise RankerError("tree ensemble: node arrays of different lengths")
         inner = ~self.leaf
+        if np.any(self.feature[inner] < 0):
+            raise RankerError("tree ensemble: a split on a negative feature index")
         if self.tree_start.ndim != 1 or np.any(self.tree_start < 0) or np.any(self.tree_start >= max(n, 1)):
             raise RankerError("tree ensemble: tree starts outside the node arrays")
         if np.any((self.left[inner] < 0) | (self.left[inner] >= n) | (self.right[inner] < 0) | (self.right[inner] >= n)):
@@ -148,8 +151,11 @@ class TreeEnsemble:
             if len(est.classes_) != 2:
                 raise RankerError(f"a binary classifier is needed, found {len(est.classes_)} classes")
             link = "logistic"
-        else:
+        elif getattr(est, "loss", None) == "squared_error":
             link = "identity"
+        else:  # other losses have other links (log for Poisson and gamma)
+            raise RankerError(f"a binary classifier or a squared-error regressor is needed, found {type(est).__name__} "
+                              f"with loss {getattr(est, 'loss', None)!r}")
         parts, starts, offset = [], [], 0
         for trees in est._predictors:  # one tree per iteration for one output
             (tree,) = trees
@@ -176,13 +182,15 @@ class TreeEnsemble:
         total = np.full(len(X), self.baseline)
         for start in self.tree_start:  # each tree walks all rows down together
             node = np.full(len(X), start)
-            while True:
+            for _ in range(len(self.value) + 1):  # a path longer than the nodes is a cycle
                 inner = ~self.leaf[node]
                 if not inner.any():
                     break
                 x = X[rows, np.where(inner, self.feature[node], 0)]
                 go_left = np.where(np.isnan(x), self.missing_left[node], x <= self.threshold[node])
                 node = np.where(inner, np.where(go_left, self.left[node], self.right[node]), node)
+            else:
+                raise RankerError("tree ensemble: a tree whose children form a cycle")
             total += self.value[node]
         return total
 
@@ -219,10 +227,25 @@ class LearnedPick:
             raise RankerError(f"{source or 'learned pick'}: fitted on features {list(features)}, this version "
                               f"computes {list(FEATURES)}")
         for name, m in models.items():
+            if m.link != MODEL_LINKS[name]:
+                raise RankerError(f"{source or 'learned pick'}: model {name!r} has link {m.link!r}, "
+                                  f"expected {MODEL_LINKS[name]!r}")
             if m.num_features > len(FEATURES):
                 raise RankerError(f"{source or 'learned pick'}: model {name!r} reads feature {m.num_features - 1}, "
                                   f"beyond the {len(FEATURES)} there are")
         self.models, self.features, self.training, self.source = models, tuple(features), training or {}, source
+
+    def check_network(self, model) -> None:
+        """Refuses a grasp network the values cannot describe as they did when fitting: one without
+        a score head (the ``score`` value would be the hypothesis's index) or with another number of
+        hypotheses per input (the log-softmax is over them)."""
+        if getattr(model, "scorer", None) is None:
+            raise RankerError(f"{self.source or 'learned pick'}: the grasp network has no score head, whose "
+                              "value the learned pick reads")
+        K = self.training.get("hypotheses_per_input")
+        if K is not None and int(K) != int(model.K):
+            raise RankerError(f"{self.source or 'learned pick'}: fitted on {K} hypotheses per input, the grasp "
+                              f"network gives {model.K}")
 
     def utility(self, X: np.ndarray) -> np.ndarray:
         """[...] the rule's value of feature rows X [..., F], higher first: P(success), times the
@@ -259,7 +282,7 @@ class LearnedPick:
 
         path = Path(path) if path is not None else shipped_path()
         if not path.is_file():
-            raise RankerError(f"{path}: no learned pick model (fit one with `python -m touchgrasp.models.ranker fit`)")
+            raise RankerError(f"{path}: no learned pick model (fit one with `python -m touchgrasp.models.ranker_fit fit`)")
         try:
             with safe_open(str(path), framework="np") as f:
                 md = f.metadata() or {}

@@ -33,10 +33,13 @@ def training_table(pairs: list[tuple[str, str]]) -> dict[str, np.ndarray]:
     """One row per hypothesis of the sets of every (grasp folder, simulation folder) pair: ``X``
     [n,F] its FEATURES, ``success`` [n] (bool), ``code`` [n] its code satisfaction, ``qm`` [n] its
     ε (mesh), ``item`` [n] its item (``<pair number>:<object>__<task>``), ``index`` [n] its place in the
-    set, ``group`` [n] the pair it came from."""
+    set, ``group`` [n] the pair it came from; ``K`` the hypotheses per set (one number for all).
+    Refuses sets that are not of cleared hypotheses, lack the values, or whose simulation report is
+    of another file, of some grasps only, or has errors."""
     from touchgrasp.grasps import GraspSet
 
     cols: dict[str, list] = {k: [] for k in ("X", "success", "code", "qm", "item", "index", "group")}
+    sizes: set[int] = set()
     for g, (sets, sims) in enumerate(pairs):
         files = sorted(Path(sets).glob("*.npz"))
         if not files:
@@ -50,16 +53,26 @@ def training_table(pairs: list[tuple[str, str]]) -> dict[str, np.ndarray]:
             for k in ("code_satisfaction", "qm"):
                 if k not in gs.metrics:
                     raise RankerError(f"{f}: no {k!r} metric")
+            if "+clear" not in gs.method:  # the rule is for the planner's cleared hypotheses
+                raise RankerError(f"{f}: method {gs.method!r} is not of cleared hypotheses (+clear)")
+            sizes.add(len(gs))
             report = Path(sims) / f"{f.stem}.json"
             if not report.is_file():
                 raise RankerError(f"{report}: no simulation report for {f} (run touchgrasp evaluate {sets} -o {sims})")
-            rep = json.loads(report.read_text(encoding="utf-8"))
+            try:
+                rep = json.loads(report.read_text(encoding="utf-8"))
+            except ValueError as e:
+                raise RankerError(f"{report}: not a JSON simulation report ({e})") from None
             if rep.get("grasps_sha256") != hashlib.sha256(f.read_bytes()).hexdigest():
                 raise RankerError(f"{report}: simulated another file than {f} (grasps_sha256 differs)")
             rows = rep.get("grasps", [])
             if [r.get("index") for r in rows] != list(range(len(gs))):
                 raise RankerError(f"{report}: simulated grasps {[r.get('index') for r in rows]} of {len(gs)}; "
                                   "every grasp is needed (run without --first)")
+            # a grasp the simulation could not run is no failure of the grasp: not a label
+            bad = [r["index"] for r in rows if r.get("error") or "success" not in r]
+            if bad:
+                raise RankerError(f"{report}: grasps {bad} have no outcome (simulation errors); simulate them again")
             cols["X"].append(np.stack([np.asarray(gs.metrics[f"pick_{k}"], dtype=np.float64) for k in FEATURES], 1))
             cols["success"].append(np.array([bool(r["success"]) for r in rows]))
             cols["code"].append(np.asarray(gs.metrics["code_satisfaction"], dtype=np.float64))
@@ -67,8 +80,11 @@ def training_table(pairs: list[tuple[str, str]]) -> dict[str, np.ndarray]:
             cols["item"] += [f"{g}:{f.stem}"] * len(gs)  # pair number: folders of two pairs may share names
             cols["index"].append(np.arange(len(gs)))
             cols["group"].append(np.full(len(gs), g))
+    if len(sizes) != 1:  # the score value is a log-softmax over the input's hypotheses
+        raise RankerError(f"sets of {sorted(sizes)} hypotheses: the training data need one number per input")
     out = {k: (np.concatenate(v) if k != "item" else np.array(v)) for k, v in cols.items()}
     out["X"] = sanitise(out["X"])
+    out["K"] = np.array(sizes.pop())
     return out
 
 
@@ -87,6 +103,7 @@ def fit(table: dict, code: bool = False, seed: int = 0) -> LearnedPick:
         code_nan = np.nan_to_num(table["code"], nan=0.0)
         models["code"] = TreeEnsemble.from_sklearn(HistGradientBoostingRegressor(random_state=seed).fit(table["X"], code_nan))
     training = {"hypotheses": int(len(y)), "items": int(len(set(table["item"].tolist()))),
+                "hypotheses_per_input": int(table["K"]),
                 "success_rate": float(y.mean()), "seed": int(seed), "scikit_learn": sklearn.__version__,
                 "estimator": "HistGradientBoosting (default settings)", "labels": sorted(models)}
     return LearnedPick(models, FEATURES, training)
@@ -111,7 +128,7 @@ def cross_validate(table: dict, code: bool = False, seed: int = 0) -> dict:
     picked: dict[str, int] = {}
     for g in groups:
         test = table["group"] == g
-        train = {k: v[~test] for k, v in table.items()}
+        train = {k: (v[~test] if v.ndim else v) for k, v in table.items()}
         model = fit(train, code, seed)
         picked.update(first_by(model.utility(table["X"][test]), table, np.nonzero(test)[0]))
     own = {str(table["item"][r]): int(r) for r in np.nonzero(table["index"] == 0)[0]}

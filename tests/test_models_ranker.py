@@ -191,15 +191,17 @@ def test_training_table_checks_and_cross_validation(tmp_path):
 def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headless_run, objects, pick_model,  # noqa: F811
                                                                      tmp_path):
     """With clearing, the sets carry each hypothesis's values (its flexion is its own q's); the learned pick
-    puts first the hypothesis of highest utility; it is refused without clearing, with two
+    (the default there) puts first the hypothesis of highest utility; it is refused without clearing, with two
     inputs, with a network without a score head and with a model of another K."""
     from touchgrasp.models.evaluate import evaluate_grasp
 
     kw = dict(annotations=objects[:1], quiet=True, clear_mm=1.0, pick_model=pick_model)
-    rep = evaluate_grasp(run, "all", grasps_out=tmp_path / "own", **kw)
-    assert "learned" in rep["top1_by"]
-    learned = evaluate_grasp(run, "all", grasps_out=tmp_path / "learned", pick="learned", **kw)
+    rep = evaluate_grasp(run, "all", grasps_out=tmp_path / "own", pick="score", **kw)
+    assert "learned" in rep["top1_by"] and rep["pick"] == "score"
+    # the default pick of cleared hypotheses is the learned one, where it applies
+    learned = evaluate_grasp(run, "all", grasps_out=tmp_path / "learned", **kw)
     assert learned["pick"] == "learned" and learned["top1"] == rep["top1_by"]["learned"]
+    assert evaluate_grasp(run, "all", annotations=objects[:1], quiet=True)["pick"] == "score"  # not cleared
     model = LearnedPick.load(pick_model)
     for f in sorted((tmp_path / "own").glob("*.npz")):
         own, by = GraspSet.load(f), GraspSet.load(tmp_path / "learned" / f.name)

@@ -18,8 +18,8 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option, sque
 @click.option("--refine", type=int, default=0, show_default=True, help="Refine the network's grasps for N steps on the losses first (reported as such).")
 @click.option("--optimise", type=int, default=0, show_default=True, help="Hand the network's grasps to the synthesis optimiser for N steps (planner network+optimise, reported as such).")
 # the rules of touchgrasp.models.pick.PICK_RULES, spelled out: importing it loads torch at start-up
-@click.option("--pick", type=click.Choice(["score", "attraction", "qm", "closing", "learned"]), default="score", show_default=True,
-              help="How each item's K grasps are ordered (and --grasps-out written): the network's score head, the lowest attraction on the input cloud, the highest force-closure QM on it, the hypotheses closing on it first by attraction, or learned, the learned pick of the cleared hypotheses (needs --clear and one input). Every rule's top-1 row is reported.")
+@click.option("--pick", type=click.Choice(["score", "attraction", "qm", "closing", "learned"]), default=None,
+              help="How each item's K grasps are ordered (and --grasps-out written): the network's score head, the lowest attraction on the input cloud, the highest force-closure QM on it, the hypotheses closing on it first by attraction, or learned, the learned pick of the cleared hypotheses (needs --clear and one input). Default: learned with --clear (one input, a network the model can read, as the network planner picks), else score. Every rule's top-1 row is reported.")
 @click.option("--pick-model", "pick_model", type=click.Path(exists=True, dir_okay=False), default=None,
               help="The learned pick's model file (python -m touchgrasp.models.ranker_fit fit). Default: the shipped one.")
 @click.option("--draws", type=click.IntRange(min=1), default=1, show_default=True,

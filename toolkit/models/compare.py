@@ -113,7 +113,8 @@ def compare(
         if not done.is_file():
             # the grasp sets of an interrupted evaluation are rewritten whole, then marked done
             evaluate_grasp(ck, "test", observation="full", source=str(bundle), grasps_out=grasps, overwrite=True,
-                           seed=seed, quiet=quiet, squeeze=squeeze, clear_mm=clear_mm)
+                           seed=seed, quiet=quiet, squeeze=squeeze, clear_mm=clear_mm,
+                           pick="score")  # each network's own pick: the learned one was fitted on the shipped network
             write_text_atomic(done, str(ck) + "\n", overwrite=True)
         evaluate_folder(grasps, sim, objects_dir=objects, workers=workers, seed=seed, first=1, resume=True)
         result_items[name] = _network_items(grasps, sim)

@@ -222,7 +222,7 @@ def evaluate_grasp(
     grasps_out=None,
     overwrite: bool = False,
     source=None,
-    pick: str = "score",
+    pick: str | None = None,
     draws: int = 1,
     inputs: int = 1,
     squeeze: float | None = PLANNER_SQUEEZE,
@@ -235,7 +235,9 @@ def evaluate_grasp(
     optimiser for ``optimise_steps`` as its starts: the planner "network+optimise", whose first
     grasp per item is then the optimiser's first, valid ones by energy). Data: ``annotations`` when
     given, else ``source`` ("bundled", a folder, a cloud bundle), else the training run's
-    source. ``pick``: the rule that orders each item's K grasps (touchgrasp.models.pick); the
+    source. ``pick``: the rule that orders each item's K grasps (touchgrasp.models.pick; default
+    None: ``learned`` where it applies, cleared hypotheses of one input of a network the model can
+    read, as the network planner picks them, else ``score``; ``report["pick"]`` says which); the
     report's ``top1`` is that rule's first grasp per item, and ``top1_by`` holds the first grasp of
     every rule that applies (``score`` only with a score head). ``draws``: separate inputs per item, each
     a fresh rotation about gravity, point sample (and view) of the same object (the dataset's
@@ -301,6 +303,8 @@ def evaluate_grasp(
             if pick == "learned":
                 raise
             learned_model = None  # a network it cannot read: its row is left out, the values stored
+    if pick is None:  # the planner's pick: the learned one of cleared hypotheses, where it applies
+        pick = "learned" if learned_model is not None else "score"
     ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views, source,
                             jitter_mm)
     if grasps_out is not None:
@@ -611,9 +615,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     # the rows of the raw network cannot take a rule of cleared hypotheses; the --clear rows report
     # the learned pick's top-1 whatever the order
-    ap.add_argument("--pick", default="score", choices=[r for r in PICK_RULES if r not in AFTER_CLEARING],
+    ap.add_argument("--pick", default=None, choices=[r for r in PICK_RULES if r not in AFTER_CLEARING],
                     help="how each item's K grasps are ordered (and --grasps-out written); every rule's top-1 row is "
-                         "reported (the learned pick's in the --clear rows)")
+                         "reported (the learned pick's in the --clear rows). Default: the learned pick in the --clear "
+                         "rows where the model can read the network, the score head's elsewhere")
     ap.add_argument("--draws", type=int, default=1,
                     help="separate inputs per item (fresh rotation and sample each), each picked from on its own, their rates pooled: steadier top-1 rates")
     ap.add_argument("--inputs", type=int, default=1,

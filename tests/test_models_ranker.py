@@ -227,8 +227,8 @@ def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headl
 
 def test_predict_rank_by_learned(run, object_file, pick_model, tmp_path):  # noqa: F811
     """--rank-by learned: the set is in descending utility, which is the model's on the stored
-    values; with --no-clear it is refused before anything is written; the CLI's choices are the
-    API's."""
+    values; with --no-clear it is refused before anything is written; it is the default where it
+    applies; the CLI's choices are the API's."""
     from touchgrasp.cli import predict as predict_cli
     from touchgrasp.models.predict import PREDICT_RANKS
 
@@ -247,6 +247,20 @@ def test_predict_rank_by_learned(run, object_file, pick_model, tmp_path):  # noq
     assert "loss_total" not in gs.metrics  # mesh-free: no annotation loss was computed
     r = CliRunner().invoke(cli, base + ["-o", str(tmp_path / "bad.npz"), "--no-clear"])
     assert r.exit_code != 0 and "cleared" in r.output and not (tmp_path / "bad.npz").exists()
+    # the default: learned for cleared full clouds of a network the model reads, else the total loss
+    plain = [a for a in base if a not in ("--rank-by", "learned")]
+    for extra, learned in (([], True), (["--no-clear"], False), (["--observation", "partial"], False)):
+        name = tmp_path / f"default{len(extra)}.npz"
+        r = CliRunner().invoke(cli, plain + ["-o", str(name)] + extra)
+        assert r.exit_code == 0, r.output
+        m = GraspSet.load(name).metrics
+        assert ("pick_utility" in m) == learned and ("loss_total" in m) != learned, extra
+    from touchgrasp.models.predict import predict_grasps
+    from touchgrasp.dataset import load
+
+    ann = load(object_file)
+    m = predict_grasps(ann, "hold", 2, checkpoint=run, device="cpu").metrics  # the shipped model reads K = 8 only
+    assert "loss_total" in m and "pick_utility" not in m
     rank = next(p for p in predict_cli.command.params if p.name == "rank_by")
     assert tuple(rank.type.choices) == PREDICT_RANKS
 

@@ -4,7 +4,8 @@ The object's cloud (full, or a rendered single view) is fed with its task's code
 codes a segmentation network predicts from the bare cloud) under several rotations about
 gravity; each pass gives the network's K hypotheses, mapped back to the object frame (with
 ``refine_steps``, refined on the losses first: touchgrasp.models.refine). The grasps are ranked
-by a semantic loss on the annotation (``rank_by``: the weighted total of attraction, repulsion,
+by the learned pick (``rank_by="learned"``, the default where it applies, below) or by a semantic
+loss on the annotation (``rank_by``: the weighted total of attraction, repulsion,
 joint angle, self-collision and penetration, or one of them), best first; that loss and its
 terms are stored as metrics. ``rank_by="qm"`` orders by the evaluation's force-closure ε on the
 annotation's mesh instead (highest first, the grasps without closure after them by the total
@@ -79,7 +80,7 @@ def predict_grasps(
     rank: bool = True,
     refine_steps: int = 0,
     optimise_steps: int = 0,
-    rank_by: str = "total",
+    rank_by: str | None = None,
     max_object_depth_mm: float | None = None,
     squeeze: float | None = PLANNER_SQUEEZE,
     clear_mm: float | None = PLANNER_CLEAR_MM,
@@ -88,7 +89,9 @@ def predict_grasps(
     """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by ``rank_by`` on the
     annotation (config.RANK_TERMS: ``total``, the weighted sum of the semantic losses, one of its
     terms, or ``qm``, the force-closure ε), best first, or by the learned pick (``learned``, of
-    the cleared grasps only); every term is stored as the metric
+    the cleared grasps only). The default (None) is ``learned`` for cleared grasps of full clouds
+    with the annotation's codes, of a network the model can read (where it was confirmed), else
+    ``total``; every term is stored as the metric
     ``loss_<term>`` (with ``qm``, the shared metrics of quality.metrics too). With
     ``max_object_depth_mm``, grasps deeper than that in ``object_penetration_mm`` come last
     (in the same order among themselves). ``squeeze``: the set's q_pregrasp / q_squeeze
@@ -106,7 +109,7 @@ def predict_grasps(
 
     if num < 1:
         raise TouchgraspError(f"-n must be at least 1, found {num}")
-    if rank_by not in PREDICT_RANKS:
+    if rank_by is not None and rank_by not in PREDICT_RANKS:
         raise TouchgraspError(f"rank_by {rank_by!r}: choose one of {', '.join(PREDICT_RANKS)}")
     if rank_by == "learned" and rank and (clear_mm is None or optimise_steps > 0):
         raise TouchgraspError("rank_by 'learned' was fitted on cleared grasps: keep the clearing (no --no-clear) "
@@ -124,6 +127,8 @@ def predict_grasps(
     if ck["config"]["model"]["kind"] != "grasp":
         raise TouchgraspError(f"{checkpoint}: a {ck['config']['model']['kind']} network, not a grasp network")
     model.to(dev)
+    if rank_by is None:
+        rank_by = _default_rank(model, clear_mm, optimise_steps, observation, seg_checkpoint, pick_model)
     if rank and rank_by == "learned":
         from touchgrasp.models.ranker import load_pick
 
@@ -207,6 +212,22 @@ def predict_grasps(
         q_pregrasp=q_pre, q_squeeze=q_sq,
         metrics={k: v[order] for k, v in metrics.items()},
     )
+
+
+def _default_rank(model, clear_mm, optimise_steps: int, observation: str, seg_checkpoint, pick_model) -> str:
+    """``learned`` where it was confirmed (docs/benchmarks.md, "The learned pick": cleared grasps of
+    full clouds with the annotation's codes, of a network the model can read), else ``total``."""
+    if clear_mm is None or optimise_steps > 0 or observation != "full" or seg_checkpoint is not None:
+        return "total"
+    from touchgrasp.models.ranker import RankerError, load_pick
+
+    try:
+        load_pick(pick_model).check_network(model)
+    except RankerError:
+        if pick_model is not None:  # a model named on purpose must be readable
+            raise
+        return "total"
+    return "learned"
 
 
 def _clear(batch: dict, q, R, T, margin_mm: float, hand):

@@ -22,7 +22,7 @@ likely hypothesis.
         --new-data BUNDLE2 --new-grasps G2 --out PICKS
     touchgrasp evaluate PICKS --objects OBJECTS2 -o SIM2 --first 1
 
-G and S as for bench/pick_sim.py (the evaluation's --grasps-out sets, every grasp simulated);
+G and S as for bench/pick_sim.py (the evaluation's --grasps-out sets, written with --pick score, every grasp simulated);
 ``--jitter`` and ``--clear`` must match the evaluation that wrote them.
 """
 from __future__ import annotations

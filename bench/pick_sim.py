@@ -13,11 +13,11 @@ then the cleared ones, and every cloud value is measured on them (the score head
 network's, from before clearing, as in the sets).
 
     python -m touchgrasp.models.evaluate --grasp W --splits test --observations full \\
-        --data BUNDLE --grasps-out G -o G.eval
+        --data BUNDLE --grasps-out G -o G.eval --pick score
     touchgrasp evaluate G --objects OBJECTS -o S
     python bench/pick_sim.py --weights W --data BUNDLE --grasps G --sim S
-    # the planner's cleared hypotheses on clean clouds: evaluate with --jitter 0 --clear 1 (the
-    # sets then lie in G/clear1mm), and pass the same flags here
+    # the planner's cleared hypotheses on clean clouds: evaluate with --jitter 0 --clear 1 --pick
+    # score (the sets then lie in G/clear1mm, in the score head's order), and pass the same flags here
     python bench/pick_sim.py --data BUNDLE --grasps G/clear1mm --sim S --jitter 0 --clear 1
 """
 from __future__ import annotations
@@ -46,7 +46,7 @@ def hypotheses(weights: str, data: str, jitter_mm: float | None = None,
 
     model, ck = model_from_checkpoint(weights)
     ds, _ = _eval_dataset(ck, "test", "full", 0, None, 0, None, data, jitter_mm)
-    picker = HypothesisPicker("score")  # the evaluation's default order (index order without a head)
+    picker = HypothesisPicker("score")  # the order of sets written with --pick score (index order without a head)
     hand = HypothesisPicker("attraction").hand
     also = [HypothesisPicker("attraction", hand=hand), HypothesisPicker("qm", hand=hand)]  # one hand model
     solid = HandSolid(hand)

@@ -195,13 +195,15 @@ def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headl
     inputs, with a network without a score head and with a model of another K."""
     from touchgrasp.models.evaluate import evaluate_grasp
 
-    kw = dict(annotations=objects[:1], quiet=True, clear_mm=1.0, pick_model=pick_model)
+    kw = dict(annotations=objects[:1], quiet=True, clear_mm=1.0, pick_model=pick_model, observation="full", jitter_mm=0.0)
     rep = evaluate_grasp(run, "all", grasps_out=tmp_path / "own", pick="score", **kw)
     assert "learned" in rep["top1_by"] and rep["pick"] == "score"
     # the default pick of cleared hypotheses is the learned one, where it applies
     learned = evaluate_grasp(run, "all", grasps_out=tmp_path / "learned", **kw)
     assert learned["pick"] == "learned" and learned["top1"] == rep["top1_by"]["learned"]
-    assert evaluate_grasp(run, "all", annotations=objects[:1], quiet=True)["pick"] == "score"  # not cleared
+    # not where it was confirmed: not cleared, or the config's jittered clouds
+    assert evaluate_grasp(run, "all", annotations=objects[:1], quiet=True)["pick"] == "score"
+    assert evaluate_grasp(run, "all", **dict(kw, jitter_mm=2.0))["pick"] == "score"
     model = LearnedPick.load(pick_model)
     for f in sorted((tmp_path / "own").glob("*.npz")):
         own, by = GraspSet.load(f), GraspSet.load(tmp_path / "learned" / f.name)
@@ -214,13 +216,17 @@ def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headl
     for refused, words in ((dict(clear_mm=None), "clear"), (dict(inputs=2), "inputs")):
         with pytest.raises(TouchgraspError, match=words):
             evaluate_grasp(run, "all", pick="learned", **dict(kw, **refused))
+        with pytest.raises(TouchgraspError, match=words):  # a model named where it cannot apply
+            evaluate_grasp(run, "all", **dict(kw, **refused))
     with pytest.raises(RankerError, match="score head"):
         evaluate_grasp(headless_run, "all", pick="learned", **kw)
     with pytest.raises(RankerError, match="8 hypotheses per input, the grasp network gives 3"):
         # the shipped model was fitted on the shipped network's K
         evaluate_grasp(run, "all", pick="learned", **dict(kw, pick_model=None))
-    # a network the model cannot read keeps its values and loses only the learned row
-    plain = evaluate_grasp(headless_run, "all", grasps_out=tmp_path / "noscore", **kw)
+    with pytest.raises(RankerError, match="score head"):  # a model named for a network it cannot read
+        evaluate_grasp(headless_run, "all", **kw)
+    # with the shipped model, such a network keeps its values and loses only the learned row
+    plain = evaluate_grasp(headless_run, "all", grasps_out=tmp_path / "noscore", **dict(kw, pick_model=None))
     assert "learned" not in plain["top1_by"]
     assert "pick_score" in GraspSet.load(next((tmp_path / "noscore").glob("*.npz"))).metrics
 
@@ -249,12 +255,19 @@ def test_predict_rank_by_learned(run, object_file, pick_model, tmp_path):  # noq
     assert r.exit_code != 0 and "cleared" in r.output and not (tmp_path / "bad.npz").exists()
     # the default: learned for cleared full clouds of a network the model reads, else the total loss
     plain = [a for a in base if a not in ("--rank-by", "learned")]
-    for extra, learned in (([], True), (["--no-clear"], False), (["--observation", "partial"], False)):
+    r = CliRunner().invoke(cli, plain + ["-o", str(tmp_path / "d.npz")])
+    assert r.exit_code == 0, r.output
+    m = GraspSet.load(tmp_path / "d.npz").metrics
+    assert "pick_utility" in m and "loss_total" not in m
+    shipped = plain[:-2]  # without --pick-model: elsewhere the default is the total loss
+    for extra in (["--no-clear"], ["--observation", "partial"]):
         name = tmp_path / f"default{len(extra)}.npz"
-        r = CliRunner().invoke(cli, plain + ["-o", str(name)] + extra)
+        r = CliRunner().invoke(cli, shipped + ["-o", str(name)] + extra)
         assert r.exit_code == 0, r.output
         m = GraspSet.load(name).metrics
-        assert ("pick_utility" in m) == learned and ("loss_total" in m) != learned, extra
+        assert "pick_utility" not in m and "loss_total" in m, extra
+        r = CliRunner().invoke(cli, plain + ["-o", str(tmp_path / "bad.npz")] + extra)
+        assert r.exit_code != 0 and "--pick-model" in r.output, r.output  # named where it cannot apply
     from touchgrasp.models.predict import predict_grasps
     from touchgrasp.dataset import load
 

@@ -230,7 +230,8 @@ def grasp_table(grasps, report, best: int) -> list[str]:
             return "yes" if v else "no"
         return format(float(v), spec)
 
-    own = [k for k in ("doc_cm", "qm", "penetration_mm", "code_satisfaction", "loss_total") if k in grasps.metrics]
+    own = [k for k in ("doc_cm", "qm", "penetration_mm", "code_satisfaction", "loss_total", "pick_utility")
+           if k in grasps.metrics]
     head = f"{'grasp':>5} {'success':>7} {'eps_sim':>8} {'pen_mm':>7} {'code_sat':>8}"
     head += "".join(f" {k:>12}" for k in own)
     lines = [head]

@@ -236,8 +236,9 @@ def evaluate_grasp(
     grasp per item is then the optimiser's first, valid ones by energy). Data: ``annotations`` when
     given, else ``source`` ("bundled", a folder, a cloud bundle), else the training run's
     source. ``pick``: the rule that orders each item's K grasps (touchgrasp.models.pick; default
-    None: ``learned`` where it applies, cleared hypotheses of one input of a network the model can
-    read, as the network planner picks them, else ``score``; ``report["pick"]`` says which); the
+    None: ``learned`` where it was confirmed, cleared hypotheses of one input of clean full clouds
+    (``jitter_mm=0``) with the annotation's codes, of a network the model can read, as the network
+    planner picks them; else ``score``; ``report["pick"]`` says which); the
     report's ``top1`` is that rule's first grasp per item, and ``top1_by`` holds the first grasp of
     every rule that applies (``score`` only with a score head). ``draws``: separate inputs per item, each
     a fresh rotation about gravity, point sample (and view) of the same object (the dataset's
@@ -279,9 +280,10 @@ def evaluate_grasp(
 
     # the learned pick reads the cleared hypotheses of one input's cloud (what it was fitted on)
     learned = clear_mm is not None and int(inputs) == 1
-    if pick in AFTER_CLEARING and not learned:
-        raise TouchgraspError(f"pick rule {pick!r} was fitted on cleared hypotheses of one input: give clear_mm "
-                              f"(--clear) and one input per draw (found {'inputs ' + str(inputs) if clear_mm is not None else 'no clearing'})")
+    if (pick in AFTER_CLEARING or pick_model is not None) and not learned:
+        raise TouchgraspError(f"the learned pick (pick rule 'learned', its model) was fitted on cleared hypotheses of "
+                              f"one input: give clear_mm (--clear) and one input per draw (found "
+                              f"{'inputs ' + str(inputs) if clear_mm is not None else 'no clearing'})")
     learned_model = None
     if learned:
         from touchgrasp.models.ranker import RankerError, load_pick
@@ -300,13 +302,16 @@ def evaluate_grasp(
         try:
             learned_model.check_network(model)
         except RankerError:
-            if pick == "learned":
+            if pick == "learned" or pick_model is not None:
                 raise
             learned_model = None  # a network it cannot read: its row is left out, the values stored
-    if pick is None:  # the planner's pick: the learned one of cleared hypotheses, where it applies
-        pick = "learned" if learned_model is not None else "score"
     ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views, source,
                             jitter_mm)
+    if pick is None:
+        # the planner's pick: the learned one where it was confirmed (cleared hypotheses of clean
+        # full clouds with the annotation's codes), else the score head's
+        confirmed = cfg["data"]["observation"] == "full" and float(cfg["data"]["jitter"]) == 0.0 and seg_checkpoint is None
+        pick = "learned" if learned_model is not None and confirmed else "score"
     if grasps_out is not None:
         # refuse before the work, not after the first batch
         for bi, task in ds.items:
@@ -618,7 +623,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--pick", default=None, choices=[r for r in PICK_RULES if r not in AFTER_CLEARING],
                     help="how each item's K grasps are ordered (and --grasps-out written); every rule's top-1 row is "
                          "reported (the learned pick's in the --clear rows). Default: the learned pick in the --clear "
-                         "rows where the model can read the network, the score head's elsewhere")
+                         "rows of full clouds with --jitter 0 where the model can read the network, the score head's "
+                         "elsewhere")
     ap.add_argument("--draws", type=int, default=1,
                     help="separate inputs per item (fresh rotation and sample each), each picked from on its own, their rates pooled: steadier top-1 rates")
     ap.add_argument("--inputs", type=int, default=1,

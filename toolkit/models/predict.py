@@ -127,9 +127,13 @@ def predict_grasps(
     if ck["config"]["model"]["kind"] != "grasp":
         raise TouchgraspError(f"{checkpoint}: a {ck['config']['model']['kind']} network, not a grasp network")
     model.to(dev)
+    learned_model = None
     if rank_by is None:
-        rank_by = _default_rank(model, clear_mm, optimise_steps, observation, seg_checkpoint, pick_model)
-    if rank and rank_by == "learned":
+        rank_by, learned_model = _default_rank(model, clear_mm, optimise_steps, observation, seg_checkpoint, pick_model)
+    if pick_model is not None and rank_by != "learned":
+        raise TouchgraspError(f"--pick-model is the model of --rank-by learned, which does not apply here "
+                              f"(ranking by {rank_by!r})")
+    if rank and rank_by == "learned" and learned_model is None:
         from touchgrasp.models.ranker import load_pick
 
         learned_model = load_pick(pick_model)
@@ -214,20 +218,22 @@ def predict_grasps(
     )
 
 
-def _default_rank(model, clear_mm, optimise_steps: int, observation: str, seg_checkpoint, pick_model) -> str:
-    """``learned`` where it was confirmed (docs/benchmarks.md, "The learned pick": cleared grasps of
-    full clouds with the annotation's codes, of a network the model can read), else ``total``."""
+def _default_rank(model, clear_mm, optimise_steps: int, observation: str, seg_checkpoint, pick_model):
+    """(``learned``, its LearnedPick) where it was confirmed (docs/benchmarks.md, "The learned pick":
+    cleared grasps of full clouds with the annotation's codes, of a network the model can read),
+    else (``total``, None)."""
     if clear_mm is None or optimise_steps > 0 or observation != "full" or seg_checkpoint is not None:
-        return "total"
+        return "total", None
     from touchgrasp.models.ranker import RankerError, load_pick
 
     try:
-        load_pick(pick_model).check_network(model)
+        learned = load_pick(pick_model)
+        learned.check_network(model)
     except RankerError:
         if pick_model is not None:  # a model named on purpose must be readable
             raise
-        return "total"
-    return "learned"
+        return "total", None
+    return "learned", learned
 
 
 def _clear(batch: dict, q, R, T, margin_mm: float, hand):

@@ -4,7 +4,7 @@ The training data are pairs of folders: grasp sets written by the evaluation wit
 item, each hypothesis carrying its ``pick_<feature>`` values and its mesh metrics, and the
 simulation of every one of their grasps::
 
-    touchgrasp eval-model WEIGHTS --data BUNDLE --clear 1 --jitter 0 --grasps-out G
+    touchgrasp eval-model WEIGHTS --data BUNDLE --clear 1 --jitter 0 --pick score --grasps-out G
     touchgrasp evaluate G -o S                      # every grasp, not --first
     python -m touchgrasp.models.ranker_fit cv G1:S1 G2:S2 ... [--code]
     python -m touchgrasp.models.ranker_fit fit G1:S1 G2:S2 ... -o pick.safetensors [--code]
@@ -12,9 +12,9 @@ simulation of every one of their grasps::
 Labels: the grasp's SAPIEN success, and (``--code``) the set's ``code_satisfaction`` metric (mesh).
 Each simulation report must be of the very set file (its ``grasps_sha256``), so labels cannot be
 paired with other grasps. ``cv`` holds out one pair (a bundle of objects) per fold, fits on the
-others and reports the held-out picks against each item's first hypothesis (the sets' own order,
-the score head's for sets written with the default pick): wins, losses and a one-sided sign test,
-with the mean code satisfaction and QM>0 of both.
+others and reports the held-out picks against each item's score-head pick (the network's own;
+its lowest stored ``pick_score``, whatever order the sets were written in): wins, losses and a
+one-sided sign test, with the mean code satisfaction and QM>0 of both.
 """
 from __future__ import annotations
 
@@ -119,7 +119,8 @@ def first_by(utility: np.ndarray, table: dict, rows: np.ndarray) -> dict[str, in
 
 def cross_validate(table: dict, code: bool = False, seed: int = 0) -> dict:
     """Each group (pair) held out in turn: the held-out items' picks of a model fitted on the
-    other groups, against each item's first hypothesis (index 0)."""
+    other groups, against each item's score-head pick (its lowest ``score`` value, ties to the
+    set's order)."""
     from touchgrasp.models.compare import sign_test
 
     groups = sorted(set(table["group"].tolist()))
@@ -131,7 +132,8 @@ def cross_validate(table: dict, code: bool = False, seed: int = 0) -> dict:
         train = {k: (v[~test] if v.ndim else v) for k, v in table.items()}
         model = fit(train, code, seed)
         picked.update(first_by(model.utility(table["X"][test]), table, np.nonzero(test)[0]))
-    own = {str(table["item"][r]): int(r) for r in np.nonzero(table["index"] == 0)[0]}
+    # the baseline is the score head's pick (the lowest score value), whatever order the sets have
+    own = first_by(-table["X"][:, FEATURES.index("score")], table, np.arange(len(table["X"])))
     items = sorted(own)
     s = table["success"]
     wins = sum(bool(s[picked[i]]) and not bool(s[own[i]]) for i in items)
@@ -176,18 +178,22 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--force", action="store_true", help="fit: replace --out")
     a = ap.parse_args(argv)
     try:
+        if a.mode == "fit":  # refuse before the work, not after it
+            from touchgrasp.io import check_writable
+
+            if not a.out:
+                raise TouchgraspError("fit needs -o OUT.safetensors")
+            check_writable(a.out, a.force)
         table = training_table(_pairs(a.pairs))
         if a.mode == "cv":
             r = cross_validate(table, a.code, a.seed)
             print(f"{len(set(table['group'].tolist()))}-fold CV by folder, {r['items']} items: the learned pick "
-                  f"{r['learned']} against the first hypothesis's {r['own']} ({r['wins']} won, {r['losses']} lost, "
+                  f"{r['learned']} against the score head's pick's {r['own']} ({r['wins']} won, {r['losses']} lost, "
                   f"one-sided p = {r['p']:.2g}; {r['changed']} changed; ceiling {r['ceiling']}); code satisfaction "
                   f"{r['code_learned']:.3f} against {r['code_own']:.3f}; QM>0 (mesh) {100 * r['qm_pos_learned']:.1f} % "
                   f"against {100 * r['qm_pos_own']:.1f} %")
             print(json.dumps(r))
             return
-        if not a.out:
-            raise TouchgraspError("fit needs -o OUT.safetensors")
         model = fit(table, a.code, a.seed)
         model.training["data"] = a.note
         path = model.save(a.out, overwrite=a.force)

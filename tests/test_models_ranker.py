@@ -129,8 +129,8 @@ def test_features_against_brute_force():
 
 
 def _fake_pairs(tmp_path, n_items=24, K=4, seed=0):
-    """Two (sets, simulation) folders whose success follows ``attraction`` < 0: the set's first
-    hypothesis (the 'own pick') is a coin flip, so a fitted pick can only win by reading it."""
+    """Two (sets, simulation) folders whose success follows ``attraction`` < 0: the score head's
+    pick (the lowest ``score`` value) is a coin flip, so a fitted pick can only win by reading it."""
     rng = np.random.default_rng(seed)
     pairs = []
     for p in range(2):
@@ -164,6 +164,16 @@ def test_training_table_checks_and_cross_validation(tmp_path):
     # the learned pick finds the successes the own pick misses (it was fitted on other folders)
     assert r["wins"] > r["losses"] + 10 and r["learned"] > r["own"], r
     assert r["ceiling"] >= r["learned"]
+    # the baseline is the score head's pick, by loops here, whatever the sets' order
+    own = 0
+    for item in sorted(set(table["item"].tolist())):
+        rows = np.nonzero(table["item"] == item)[0]
+        own += bool(table["success"][rows[np.argmin(table["X"][rows, 0])]])
+    assert r["own"] == own
+    shuffled = dict(table)
+    perm = np.random.default_rng(3).permutation(len(table["X"]))
+    shuffled = {k: (v[perm] if getattr(v, "ndim", 0) else v) for k, v in table.items()}
+    assert cross_validate(shuffled)["own"] == own
     model = fit(table, code=True)
     assert sorted(model.models) == ["code", "success"] and model.training["hypotheses"] == len(table["X"])
     out = tmp_path / "pick.safetensors"
@@ -186,6 +196,10 @@ def test_training_table_checks_and_cross_validation(tmp_path):
         training_table(pairs[1:])
     with pytest.raises(SystemExit, match="GRASPS:SIMULATION"):
         main(["cv", g0])
+    with pytest.raises(SystemExit, match="exists"):  # before the data are read
+        main(["fit", f"{tmp_path / 'none'}:{tmp_path / 'none'}", "-o", str(out)])
+    with pytest.raises(SystemExit, match="for fit"):
+        main(["cv", f"{g0}:{s0}", "-o", str(tmp_path / "x.safetensors")])
 
 
 def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headless_run, objects, pick_model,  # noqa: F811
@@ -204,6 +218,7 @@ def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headl
     # not where it was confirmed: not cleared, or the config's jittered clouds
     assert evaluate_grasp(run, "all", annotations=objects[:1], quiet=True)["pick"] == "score"
     assert evaluate_grasp(run, "all", **dict(kw, jitter_mm=2.0))["pick"] == "score"
+    assert evaluate_grasp(run, "all", **dict(kw, observation="partial"))["pick"] == "score"
     model = LearnedPick.load(pick_model)
     for f in sorted((tmp_path / "own").glob("*.npz")):
         own, by = GraspSet.load(f), GraspSet.load(tmp_path / "learned" / f.name)
@@ -213,7 +228,7 @@ def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headl
         np.testing.assert_allclose(by.q[0], own.q[int(np.argmax(u))], atol=1e-6)  # the same cleared hypothesis
         np.testing.assert_allclose(np.sort(by.q[:, 0]), np.sort(own.q[:, 0]), atol=1e-6)  # all of them, reordered
         np.testing.assert_allclose(np.sort(by.metrics["pick_score"]), np.sort(own.metrics["pick_score"]), rtol=1e-6)
-    for refused, words in ((dict(clear_mm=None), "clear"), (dict(inputs=2), "inputs")):
+    for refused, words in ((dict(clear_mm=None), "no clearing"), (dict(inputs=2), "inputs 2")):
         with pytest.raises(TouchgraspError, match=words):
             evaluate_grasp(run, "all", pick="learned", **dict(kw, **refused))
         with pytest.raises(TouchgraspError, match=words):  # a model named where it cannot apply

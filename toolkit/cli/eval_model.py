@@ -60,6 +60,8 @@ def command(checkpoint, split, observation, seg, data, max_objects, refine, opti
     else:
         if clear_mm is not None:
             raise click.UsageError(f"--clear moves grasps: {checkpoint} is a {kind} network")
+        if pick is not None or pick_model is not None:
+            raise click.UsageError(f"--pick and --pick-model order grasps: {checkpoint} is a {kind} network")
         rep = ev.evaluate_seg(ck_path(checkpoint), split, observation=observation, device=device, seed=seed,
                               source=source, max_objects=max_objects, quiet=quiet, jitter_mm=jitter_mm)
     click.echo(ev.report_markdown([rep]), nl=False)

@@ -114,6 +114,9 @@ def predict_grasps(
     if rank_by == "learned" and rank and (clear_mm is None or optimise_steps > 0):
         raise TouchgraspError("rank_by 'learned' was fitted on cleared grasps: keep the clearing (no --no-clear) "
                               "and do not --optimise")
+    if pick_model is not None and (not rank or rank_by not in (None, "learned")):
+        raise TouchgraspError(f"--pick-model is the model of --rank-by learned, which does not apply here "
+                              f"({'no ranking' if not rank else f'ranking by {rank_by!r}'})")
     check_non_negative(max_object_depth_mm, "the object depth bound (--max-object-depth)", "mm")
     check_squeeze(squeeze)
     check_clear(clear_mm)
@@ -129,8 +132,9 @@ def predict_grasps(
     model.to(dev)
     learned_model = None
     if rank_by is None:
-        rank_by, learned_model = _default_rank(model, clear_mm, optimise_steps, observation, seg_checkpoint, pick_model)
-    if pick_model is not None and rank_by != "learned":
+        rank_by, learned_model = ("total", None) if not rank else _default_rank(
+            model, clear_mm, optimise_steps, observation, seg_checkpoint, pick_model)
+    if pick_model is not None and rank_by != "learned":  # the default did not resolve to it
         raise TouchgraspError(f"--pick-model is the model of --rank-by learned, which does not apply here "
                               f"(ranking by {rank_by!r})")
     if rank and rank_by == "learned" and learned_model is None:

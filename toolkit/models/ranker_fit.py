@@ -178,6 +178,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--force", action="store_true", help="fit: replace --out")
     a = ap.parse_args(argv)
     try:
+        if a.mode == "cv" and (a.out or a.note or a.force):
+            raise TouchgraspError("-o, --note and --force are for fit; cv writes nothing")
         if a.mode == "fit":  # refuse before the work, not after it
             from touchgrasp.io import check_writable
 

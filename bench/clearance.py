@@ -66,7 +66,7 @@ def main() -> None:
     solid = HandSolid(hand)
     print(f"# {a.object} / {task}, {card}, K = {model.K}, margin {a.margin} mm")
     from touchgrasp.models.pick import score_values
-    from touchgrasp.models.ranker import hypothesis_features, load_pick
+    from touchgrasp.models.ranker import batch_features, load_pick
 
     learned = load_pick()
     print("| inputs | grasps | network forward (s) | clearing (s) | clearing / forward | learned pick (s) | "
@@ -94,12 +94,8 @@ def main() -> None:
 
         t_fwd, t_clear = timed(forward, dev), timed(clear, dev)
         qc, Tc, info = result["r"]
-        points = b["points"].float() @ b["rotation_z"].float() + b["centre"].float()[:, None]
-        normals = b["normals"].float() @ b["rotation_z"].float()
-
         def pick():
-            return learned.utility(hypothesis_features(qc, R, Tc, score_values(out), points, normals, b["touch"],
-                                                       hand, solid))
+            return learned.utility(batch_features(b, None, qc, R, Tc, score_values(out), hand, solid))
 
         t_pick = timed(pick, dev)
         moved = int((info["steps"] > 0).sum())

@@ -62,11 +62,11 @@ def first_by(prob: np.ndarray, names: list[str]) -> dict[str, int]:
 
 
 def paired(base: dict[str, bool], other: dict[str, bool]) -> str:
-    import math
+    from touchgrasp.models.compare import sign_test
 
     w = sum(other[n] and not base[n] for n in base)
     lost = sum(base[n] and not other[n] for n in base)
-    p = sum(math.comb(w + lost, k) for k in range(w, w + lost + 1)) / 2 ** (w + lost) if w + lost else 1.0
+    p = sign_test(w, lost)
     return f"{sum(other.values())} against {sum(base.values())} of {len(base)}: {w} won, {lost} lost (one-sided p = {p:.2g})"
 
 

@@ -36,7 +36,7 @@ def hypotheses(weights: str, data: str, jitter_mm: float | None = None,
     cloud pick values (``score`` the negated log-softmax, ``attraction``, ``qm`` as −ε,
     ``penetration`` in mm, ``palm_distance`` from the cloud's centroid in mm); with ``clear_mm``,
     of the hypotheses cleared as the evaluation clears them."""
-    from touchgrasp.models.clearance import clear_network_grasps
+    from touchgrasp.models.clearance import clear_network_grasps, mesh_frame_cloud
     from touchgrasp.models.evaluate import _draws, _eval_dataset, predict_hypotheses
     from touchgrasp.hand.solid import HandSolid
     from touchgrasp.models.pick import HypothesisPicker, cloud_penetration
@@ -54,9 +54,7 @@ def hypotheses(weights: str, data: str, jitter_mm: float | None = None,
     for _, group in _draws(ds, 16, 1, 1):
         b = group[0]
         q, R, T, values = predict_hypotheses(model, group, None, None, picker, also)  # the sets' order
-        # the input cloud in the mesh frame, where predict_hypotheses returns the grasps
-        rz, centre = b["rotation_z"].float(), b["centre"].float()[:, None]
-        points, normals = b["points"].float() @ rz + centre, b["normals"].float() @ rz
+        points, normals = mesh_frame_cloud(b)  # where predict_hypotheses returns the grasps
         B, K = q.shape[:2]
         if clear_mm is not None:
             q, T, _ = clear_network_grasps(group, q, R, T, clear_mm, hand, solid)

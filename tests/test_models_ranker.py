@@ -235,6 +235,10 @@ def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headl
             evaluate_grasp(run, "all", **dict(kw, **refused))
     with pytest.raises(RankerError, match="score head"):
         evaluate_grasp(headless_run, "all", pick="learned", **kw)
+    from touchgrasp.models.pick import HypothesisPicker
+
+    with pytest.raises(TouchgraspError, match="cleared hypotheses"):  # never on the raw hypotheses
+        HypothesisPicker("learned")
     with pytest.raises(RankerError, match="8 hypotheses per input, the grasp network gives 3"):
         # the shipped model was fitted on the shipped network's K
         evaluate_grasp(run, "all", pick="learned", **dict(kw, pick_model=None))

@@ -168,6 +168,14 @@ def clear_grasps(hand, q, R, T, points, normals, margin_mm: float = CLEAR_MARGIN
     return qv.detach(), Tv.detach(), info
 
 
+def mesh_frame_cloud(batch: dict):
+    """(points, normals) [B,N,3] of a collated batch's input clouds in the annotation's mesh frame,
+    where ``models.evaluate.predict_hypotheses`` returns the grasps (undoing the rotation about
+    gravity and the centring of the network's input)."""
+    rz = batch["rotation_z"].float()
+    return batch["points"].float() @ rz + batch["centre"].float()[:, None], batch["normals"].float() @ rz
+
+
 def clear_network_grasps(batches: list[dict], q, R, T, margin_mm: float, hand, solid=None):
     """(q, T) [B,K,...] of a network's grasps (mesh frame, as ``models.evaluate.predict_hypotheses``
     returns them) cleared of each item's input cloud: the points of all its inputs (``batches``,
@@ -175,8 +183,7 @@ def clear_network_grasps(batches: list[dict], q, R, T, margin_mm: float, hand, s
     the mesh frame. Returns (q, T, info) as :func:`clear_grasps` does, info's entries [B,K]."""
     import torch
 
-    clouds = [(b["points"].float() @ b["rotation_z"].float() + b["centre"].float()[:, None],
-               b["normals"].float() @ b["rotation_z"].float()) for b in batches]
+    clouds = [mesh_frame_cloud(b) for b in batches]
     points, normals = torch.cat([c[0] for c in clouds], 1), torch.cat([c[1] for c in clouds], 1)
     B, K = q.shape[:2]
     qc, Tc, info = clear_grasps(hand, q.reshape(B * K, -1), R.reshape(B * K, 3, 3), T.reshape(B * K, 3),

@@ -363,7 +363,7 @@ def evaluate_grasp(
             q, T, _ = clear_network_grasps(group, q, R, T, clear_mm, *clearing)
         if learned:
             q, R, T, values, features = _pick_after_clearing(learned_model, clearing, batch,
-                                                             batch["touch"] if touch is None else touch[0],
+                                                             None if touch is None else touch[0],
                                                              q, R, T, values, pick == "learned")
         if optimise_steps > 0:
             q, R, T = _optimise_batch(ds, batch, q, R, T, int(optimise_steps), seed, dev)
@@ -424,15 +424,13 @@ def _optimise_batch(ds, batch: dict, q, R, T, steps: int, seed: int, dev):
 def _pick_after_clearing(model, clearing, batch: dict, touch, q, R, T, values: dict, first: bool):
     """The cleared hypotheses [B,K] with the learned rule's values added (``model``, a
     ranker.LearnedPick, or None for none), computed on them and on the input cloud mapped to the
-    mesh frame with the touch bits the network was fed, in its order when ``first`` (the
+    mesh frame with the touch bits the network was fed (None: the batch's), in its order when ``first`` (the
     evaluation's pick); and their FEATURES [B,K,F] in the order returned. ``clearing``: the
     clearing's (hand, solid)."""
     from touchgrasp.models.pick import reorder
-    from touchgrasp.models.ranker import hypothesis_features
+    from touchgrasp.models.ranker import batch_features
 
-    rz, centre = batch["rotation_z"].float(), batch["centre"].float()[:, None]
-    points, normals = batch["points"].float() @ rz + centre, batch["normals"].float() @ rz
-    X = hypothesis_features(q, R, T, values["score"], points, normals, touch, *clearing)
+    X = batch_features(batch, touch, q, R, T, values["score"], *clearing)
     if model is None:
         return q, R, T, values, X
     values = dict(values, learned=-torch.as_tensor(model.utility(X), dtype=torch.float32, device=q.device))

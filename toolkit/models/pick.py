@@ -17,7 +17,8 @@
   split (docs/benchmarks.md, "Choosing a pick rule on held-out objects").
 - ``learned``: the highest utility of the learned pick (touchgrasp.models.ranker: trees over eight
   mesh-free values of each hypothesis, fitted on simulated outcomes). It was fitted on hypotheses
-  cleared at the planner's 1 mm, so the evaluation and predict apply it after clearing only.
+  cleared at the planner's 1 mm, so the evaluation and predict apply it after clearing only (a
+  HypothesisPicker refuses it).
 
 ``predict_hypotheses`` pools the hypotheses of several inputs of an item (``inputs``); the score
 head's logits are then compared as log-softmax within each input.
@@ -118,44 +119,29 @@ def reorder(out: dict[str, torch.Tensor], order: torch.Tensor) -> dict[str, torc
 class HypothesisPicker:
     """Orders the network's hypotheses by one of PICK_RULES (the hand model is built once)."""
 
-    def __init__(self, rule: str = "score", device="cpu", hand=None, model=None):
-        """``hand``: a HandModel to use instead of building one (the rules that pose the hand).
-        ``model``: the ``learned`` rule's model file (default: the shipped one)."""
+    def __init__(self, rule: str = "score", device="cpu", hand=None):
+        """``hand``: a HandModel to use instead of building one (the rules that pose the hand)."""
         if rule not in PICK_RULES:
             raise TouchgraspError(f"pick rule {rule!r}: choose one of {', '.join(PICK_RULES)}")
+        if rule in AFTER_CLEARING:  # it orders cleared hypotheses: the evaluation and predict apply it
+            raise TouchgraspError(f"pick rule {rule!r} orders cleared hypotheses: use evaluate_grasp(pick={rule!r}, "
+                                  f"clear_mm=...) or predict_grasps(rank_by={rule!r}), not a picker")
         self.rule = rule
         self.hand = None
-        self.learned = None
-        if rule != "score":
+        if rule in ("attraction", "qm", "closing"):
             from touchgrasp.hand.model import HandModel
 
             self.hand = hand if hand is not None else HandModel.shadow(device=torch.device(device))
-        if rule == "learned":
-            from touchgrasp.hand.solid import HandSolid
-            from touchgrasp.models.ranker import load_pick
-
-            self.learned = load_pick(model)
-            self.solid = HandSolid(self.hand)
 
     def values(self, out: dict[str, torch.Tensor], points: torch.Tensor, touch: torch.Tensor,
                normals: torch.Tensor | None = None, known: dict | None = None) -> torch.Tensor:
         """[B,K]: the rule's value per hypothesis, lower first: the negated score (log-softmax over
         K) for ``score``, −ε for ``qm`` (which needs the cloud's ``normals``), the cloud attraction
-        of closing hypotheses and +inf for the others for ``closing``, the negated utility for
-        ``learned`` (which needs the normals too). ``known``: values of the rules already computed
-        for ``out`` ({rule: [B,K]}), used instead of computing them again (``closing`` is made of
-        ``attraction`` and ``qm``; ``learned`` reads ``score`` there when ``out`` has no logits)."""
+        of closing hypotheses and +inf for the others for ``closing``. ``known``: values of the
+        rules already computed for ``out`` ({rule: [B,K]}), used instead of computing them again
+        (``closing`` is made of ``attraction`` and ``qm``)."""
         if self.rule == "score":
             return score_values(out)
-        if self.rule == "learned":
-            if normals is None:
-                raise TouchgraspError("pick rule 'learned' needs the input cloud's normals")
-            from touchgrasp.models.ranker import hypothesis_features
-
-            score = (known or {}).get("score")  # the score rule's values, when ``out`` has no logits left
-            X = hypothesis_features(out["q"], out["R"], out["T"], score_values(out) if score is None else score,
-                                    points, normals, touch, self.hand, self.solid)
-            return -torch.as_tensor(self.learned.utility(X), dtype=torch.float32, device=out["q"].device)
         known = dict(known or {})
         missing = [r for r in (("attraction", "qm") if self.rule == "closing" else (self.rule,)) if r not in known]
         if "qm" in missing and normals is None:

@@ -254,12 +254,9 @@ def _learned_values(batch: dict, touch, q, R, T, score, hand, model) -> dict[str
     ``pick_<feature>`` [P·K] of the cleared predictions [P,K,...] (mesh frame), each on its own
     pass's cloud."""
     from touchgrasp.hand.solid import HandSolid
-    from touchgrasp.models.ranker import FEATURES, hypothesis_features
+    from touchgrasp.models.ranker import FEATURES, batch_features
 
-    rz, centre = batch["rotation_z"].float(), batch["centre"].float()[:, None]
-    points, normals = batch["points"].float() @ rz + centre, batch["normals"].float() @ rz
-    X = hypothesis_features(q, R, T, score, points, normals, batch["touch"] if touch is None else touch, hand,
-                            HandSolid(hand))
+    X = batch_features(batch, touch, q, R, T, score, hand, HandSolid(hand))
     X = X.reshape(-1, X.shape[-1])
     out = {f"pick_{f}": X[:, i] for i, f in enumerate(FEATURES)}
     out["pick_utility"] = model.utility(X)

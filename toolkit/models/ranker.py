@@ -99,6 +99,16 @@ def hypothesis_features(q, R, T, score, points, normals, touch, hand=None, solid
     return sanitise(X)
 
 
+def batch_features(batch: dict, touch, q, R, T, score, hand=None, solid=None) -> np.ndarray:
+    """[B,K,F] FEATURES of grasps q [B,K,22], R, T in the mesh frame (as the evaluation and
+    predict clear them) on the input clouds of a collated ``batch`` (one row per input), with the
+    touch bits the network was fed (None: the batch's)."""
+    from touchgrasp.models.clearance import mesh_frame_cloud
+
+    points, normals = mesh_frame_cloud(batch)
+    return hypothesis_features(q, R, T, score, points, normals, batch["touch"] if touch is None else touch, hand, solid)
+
+
 def sanitise(X: np.ndarray) -> np.ndarray:
     """The features as the model was fitted on them: cloud QM can be NaN on degenerate contacts,
     and the trees are fitted and read on finite numbers only."""

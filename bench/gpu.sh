@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Every GPU benchmark of docs/benchmarks.md in one go, for a bare GPU node (torch, numpy, scipy
 # installed; the rest from wheels), each step under its own time limit and printing as it goes:
-#   bash bench/gpu.sh [WHEEL_DIR] [BUNDLE] [FIRST] [TRAIN_BUNDLE]
-#   # default .whl, runs/bottle.npz, 1, runs/clouds2b.npz
+#   bash bench/gpu.sh [WHEEL_DIR] [BUNDLE] [FIRST] [TRAIN_BUNDLE] [LAST]
+#   # default .whl, runs/bottle.npz, 1, runs/clouds2b.npz, every step
 # WHEEL_DIR: ../shared/tools/device-wheels.sh output (warp-slim.tar.xz + pyyaml tqdm click
 # trimesh wheels). BUNDLE: a cloud bundle with bottle_000 (`python -m touchgrasp.models.data
 # runs/bottle.npz --source DIR --views 1`, DIR holding bottle_000.usdc and a split.json).
-# FIRST: the number of the first step to run, so that two 10-minute calls can share the list.
+# FIRST, LAST: the numbers of the first and last steps to run, so that calls of 10 minutes can
+# share the list (step 1, the grasp network's, takes ~4 minutes).
 # TRAIN_BUNDLE: training objects for the grasp network's bench (`python -m touchgrasp.models.data
 # runs/clouds2b.npz --views 2 --splits train`, 4.8 MiB: it fits one call beside the wheels).
 set -u
@@ -16,6 +17,7 @@ wheels=${1:-.whl}
 bundle=${2:-runs/bottle.npz}
 first=${3:-1}
 train_bundle=${4:-runs/clouds2b.npz}
+last=${5:-99}
 site=${TMPDIR:-/tmp}/touchgrasp-site
 mkdir -p "$site"
 if [ -f "$wheels/warp-slim.tar.xz" ] && [ ! -d "$site/warp" ]; then tar -xJf "$wheels/warp-slim.tar.xz" -C "$site"; fi
@@ -27,8 +29,8 @@ source "$(dirname "$0")/uninstalled.sh"
 quiet() { grep -v -i "warning\|DeprecationWarning\|^ *warn\|Warp CUDA error"; }
 start=$(date +%s)
 n=0
-# step NAME: prints the header and succeeds when this step is to run (number >= FIRST)
-step() { n=$((n + 1)); [ "$n" -ge "$first" ] || return 1; echo; echo "=== [$(( $(date +%s) - start )) s] $n. $1"; }
+# step NAME: prints the header and succeeds when this step is to run (FIRST <= number <= LAST)
+step() { n=$((n + 1)); [ "$n" -ge "$first" ] && [ "$n" -le "$last" ] || return 1; echo; echo "=== [$(( $(date +%s) - start )) s] $n. $1"; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 # most wanted first: the time limits add up to ~20 min, more than one 10-minute call (FIRST)
 step "grasp network: training and inference" && for c in grasp grasp_cpu_distil3; do

@@ -40,6 +40,15 @@ def pick_model(tmp_path_factory):
     return fit(training_table(_fake_pairs(tmp, K=3)), code=True).save(tmp / "pick.safetensors")
 
 
+@pytest.fixture(scope="module")
+def partial_pick_model(tmp_path_factory):
+    """The same made-up fit, declared for single views."""
+    from touchgrasp.models.ranker_fit import fit, training_table
+
+    tmp = tmp_path_factory.mktemp("pick_partial")
+    return fit(training_table(_fake_pairs(tmp, K=3)), code=True, observation="partial").save(tmp / "pick.safetensors")
+
+
 def _data(n=2000, seed=0):
     rng = np.random.default_rng(seed)
     X = rng.normal(size=(n, len(FEATURES)))
@@ -89,8 +98,24 @@ def test_model_file_round_trip_and_refusals(tmp_path):
         LearnedPick.load(tmp_path / "other.safetensors")
     with pytest.raises(RankerError, match="features"):
         LearnedPick({"success": TreeEnsemble.from_sklearn(clf)}, features=FEATURES[:-1])
+    # the clouds it is for: files without the key are the full-cloud fits; others are refused
+    assert back.observations == ("full",)
+    with pytest.raises(RankerError, match="observations"):
+        LearnedPick({"success": TreeEnsemble.from_sklearn(clf)}, training={"observations": ["depth"]})
     with pytest.raises(RankerError, match="8 needed"):
         back.utility(X[:, :3])
+
+
+def test_each_shipped_model_declares_its_observation():
+    from touchgrasp.models.ranker import OBSERVATIONS, SHIPPED_FILES, load_pick, shipped_path
+
+    for obs in OBSERVATIONS:
+        if obs in SHIPPED_FILES:
+            assert obs in LearnedPick.load(shipped_path(obs)).observations
+            assert obs in load_pick(None, obs).observations
+        else:
+            with pytest.raises(RankerError, match=f"no learned pick is shipped for '{obs}'"):
+                load_pick(None, obs)
 
 
 def test_features_against_brute_force():
@@ -200,13 +225,20 @@ def test_training_table_checks_and_cross_validation(tmp_path):
         main(["fit", f"{tmp_path / 'none'}:{tmp_path / 'none'}", "-o", str(out)])
     with pytest.raises(SystemExit, match="for fit"):
         main(["cv", f"{g0}:{s0}", "-o", str(tmp_path / "x.safetensors")])
+    with pytest.raises(SystemExit, match="for fit"):
+        main(["cv", f"{g0}:{s0}", "--observation", "partial"])
+    assert model.training["observations"] == ["full"]
+    assert fit(table, observation="partial").observations == ("partial",)
+    with pytest.raises(RankerError, match="observation 'depth'"):
+        fit(table, observation="depth")
 
 
 def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headless_run, objects, pick_model,  # noqa: F811
-                                                                     tmp_path):
+                                                                     partial_pick_model, tmp_path):
     """With clearing, the sets carry each hypothesis's values (its flexion is its own q's); the learned pick
     (the default there) puts first the hypothesis of highest utility; it is refused without clearing, with two
-    inputs, with a network without a score head and with a model of another K."""
+    inputs, with a network without a score head, with a model of another K and on clouds of another
+    observation than the model's."""
     from touchgrasp.models.evaluate import evaluate_grasp
 
     kw = dict(annotations=objects[:1], quiet=True, clear_mm=1.0, pick_model=pick_model, observation="full", jitter_mm=0.0)
@@ -218,7 +250,13 @@ def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headl
     # not where it was confirmed: not cleared, or the config's jittered clouds
     assert evaluate_grasp(run, "all", annotations=objects[:1], quiet=True)["pick"] == "score"
     assert evaluate_grasp(run, "all", **dict(kw, jitter_mm=2.0))["pick"] == "score"
-    assert evaluate_grasp(run, "all", **dict(kw, observation="partial"))["pick"] == "score"
+    # a model is used on the observation it was fitted on only, and is the default there
+    with pytest.raises(RankerError, match="fitted on full clouds, given 'partial'"):
+        evaluate_grasp(run, "all", **dict(kw, observation="partial"))
+    partial = evaluate_grasp(run, "all", **dict(kw, observation="partial", pick_model=partial_pick_model))
+    assert partial["pick"] == "learned" and partial["observation"] == "partial"
+    with pytest.raises(RankerError, match="fitted on partial clouds, given 'full'"):
+        evaluate_grasp(run, "all", **dict(kw, pick_model=partial_pick_model))
     model = LearnedPick.load(pick_model)
     for f in sorted((tmp_path / "own").glob("*.npz")):
         own, by = GraspSet.load(f), GraspSet.load(tmp_path / "learned" / f.name)
@@ -250,7 +288,7 @@ def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headl
     assert "pick_score" in GraspSet.load(next((tmp_path / "noscore").glob("*.npz"))).metrics
 
 
-def test_predict_rank_by_learned(run, object_file, pick_model, tmp_path):  # noqa: F811
+def test_predict_rank_by_learned(run, object_file, pick_model, partial_pick_model, tmp_path):  # noqa: F811
     """--rank-by learned: the set is in descending utility, which is the model's on the stored
     values; with --no-clear it is refused before anything is written; it is the default where it
     applies; the CLI's choices are the API's."""
@@ -295,6 +333,12 @@ def test_predict_rank_by_learned(run, object_file, pick_model, tmp_path):  # noq
     assert "loss_total" in m and "pick_utility" not in m
     rank = next(p for p in predict_cli.command.params if p.name == "rank_by")
     assert tuple(rank.type.choices) == PREDICT_RANKS
+    # a single view is ranked by a model of single views only
+    r = CliRunner().invoke(cli, base + ["-o", str(tmp_path / "bad.npz"), "--observation", "partial"])
+    assert r.exit_code != 0 and "fitted on full clouds" in r.output, r.output
+    r = CliRunner().invoke(cli, base[:-1] + [str(partial_pick_model), "-o", str(tmp_path / "p.npz"), "--observation", "partial"])
+    assert r.exit_code == 0, r.output
+    assert "pick_utility" in GraspSet.load(tmp_path / "p.npz").metrics
 
 
 def test_stored_models_with_bad_trees_or_links_are_refused(tmp_path):

@@ -236,9 +236,10 @@ def evaluate_grasp(
     grasp per item is then the optimiser's first, valid ones by energy). Data: ``annotations`` when
     given, else ``source`` ("bundled", a folder, a cloud bundle), else the training run's
     source. ``pick``: the rule that orders each item's K grasps (touchgrasp.models.pick; default
-    None: ``learned`` where it was confirmed, cleared hypotheses of one input of clean full clouds
-    (``jitter_mm=0``) with the annotation's codes, of a network the model can read, as the network
-    planner picks them; else ``score``; ``report["pick"]`` says which); the
+    None: ``learned`` where it was confirmed, cleared hypotheses of one input of clean clouds
+    (``jitter_mm=0``) with the annotation's codes, of an observation with a shipped model
+    (ranker.SHIPPED_FILES) and a network the model can read, as the network planner picks them;
+    else ``score``; ``report["pick"]`` says which); the
     report's ``top1`` is that rule's first grasp per item, and ``top1_by`` holds the first grasp of
     every rule that applies (``score`` only with a score head). ``draws``: separate inputs per item, each
     a fresh rotation about gravity, point sample (and view) of the same object (the dataset's
@@ -258,7 +259,8 @@ def evaluate_grasp(
     for ``learned`` (touchgrasp.models.ranker), which is fitted on cleared hypotheses: it orders
     them after clearing, and only with ``clear_mm`` and one input; its values (``pick_<feature>``)
     are then stored with each hypothesis in the ``grasps_out`` sets, to fit it anew.
-    ``pick_model``: the learned pick's model file (default: the shipped one).
+    ``pick_model``: the learned pick's model file (default: the shipped one of the observation);
+    it must be fitted on the evaluation's observation.
     ``jitter_mm``: the std of the Gaussian noise added to each input point, in millimetres; None
     keeps the training config's ``data.jitter`` (2 mm for the shipped configs), as every table of
     docs/benchmarks.md was made; 0 gives the clean clouds touchgrasp predict feeds. Only the
@@ -284,33 +286,33 @@ def evaluate_grasp(
         raise TouchgraspError(f"the learned pick (pick rule 'learned', its model) was fitted on cleared hypotheses of "
                               f"one input: give clear_mm (--clear) and one input per draw (found "
                               f"{'inputs ' + str(inputs) if clear_mm is not None else 'no clearing'})")
-    learned_model = None
-    if learned:
-        from touchgrasp.models.ranker import RankerError, load_pick
+    from touchgrasp.models.ranker import RankerError, load_pick
 
-        try:
-            learned_model = load_pick(pick_model)
-        except RankerError:
-            if pick == "learned" or pick_model is not None:
-                raise
-            # an installation without the model: its values are still stored with the sets (to
-            # fit one), its row is left out
+    learned_model = None
+    if learned and pick_model is not None:
+        learned_model = load_pick(pick_model)  # a file named on purpose: its errors before the network loads
     dev = pick_device(device)
     model, ck = model_from_checkpoint(checkpoint)
     model.to(dev)
-    if learned_model is not None:
+    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views, source,
+                            jitter_mm)
+    if learned:
         try:
+            if learned_model is None:  # the shipped model of these clouds' observation
+                learned_model = load_pick(None, cfg["data"]["observation"])
+            learned_model.check_observation(cfg["data"]["observation"])
             learned_model.check_network(model)
         except RankerError:
             if pick == "learned" or pick_model is not None:
                 raise
-            learned_model = None  # a network it cannot read: its row is left out, the values stored
-    ds, cfg = _eval_dataset(ck, split, observation, seed, annotations, max_objects, views, source,
-                            jitter_mm)
+            # no model for these clouds or this network: its row is left out, its values are still
+            # stored with the sets (to fit one)
+            learned_model = None
     if pick is None:
         # the planner's pick: the learned one where it was confirmed (cleared hypotheses of clean
-        # full clouds with the annotation's codes), else the score head's
-        confirmed = cfg["data"]["observation"] == "full" and float(cfg["data"]["jitter"]) == 0.0 and seg_checkpoint is None
+        # clouds with the annotation's codes, of the observation its model was fitted on), else
+        # the score head's
+        confirmed = float(cfg["data"]["jitter"]) == 0.0 and seg_checkpoint is None
         pick = "learned" if learned_model is not None and confirmed else "score"
     if grasps_out is not None:
         # refuse before the work, not after the first batch

@@ -47,6 +47,9 @@ from touchgrasp.sim.closing import PLANNER_SQUEEZE, check_squeeze, squeeze_targe
 from touchgrasp.models.config import RANK_TERMS
 
 PREDICT_RANKS = (*RANK_TERMS, "learned")
+# the observations where predict's default ranking is the learned pick: confirmed against ``total``
+# there (docs/benchmarks.md, "The learned pick"), apart from the evaluation's own confirmation
+PREDICT_LEARNED = ("full",)
 
 
 def network_method(seg: bool = False, refine_steps: int = 0, clear_mm: float | None = None,
@@ -140,7 +143,8 @@ def predict_grasps(
     if rank and rank_by == "learned" and learned_model is None:
         from touchgrasp.models.ranker import load_pick
 
-        learned_model = load_pick(pick_model)
+        learned_model = load_pick(pick_model, observation)
+        learned_model.check_observation(observation)
         learned_model.check_network(model)
     seg = None
     if seg_checkpoint is not None:
@@ -224,14 +228,15 @@ def predict_grasps(
 
 def _default_rank(model, clear_mm, optimise_steps: int, observation: str, seg_checkpoint, pick_model):
     """(``learned``, its LearnedPick) where it was confirmed (docs/benchmarks.md, "The learned pick":
-    cleared grasps of full clouds with the annotation's codes, of a network the model can read),
-    else (``total``, None)."""
-    if clear_mm is None or optimise_steps > 0 or observation != "full" or seg_checkpoint is not None:
-        return "total", None
+    cleared grasps with the annotation's codes, of an observation with a shipped model and of a
+    network the model can read), else (``total``, None)."""
     from touchgrasp.models.ranker import RankerError, load_pick
 
+    if clear_mm is None or optimise_steps > 0 or seg_checkpoint is not None or observation not in PREDICT_LEARNED:
+        return "total", None
     try:
-        learned = load_pick(pick_model)
+        learned = load_pick(pick_model, observation)
+        learned.check_observation(observation)
         learned.check_network(model)
     except RankerError:
         if pick_model is not None:  # a model named on purpose must be readable

@@ -55,10 +55,21 @@ class RankerError(TouchgraspError, ValueError):
     """A learned pick model that is missing, malformed, or given values it was not fitted on."""
 
 
-def shipped_path() -> Path:
+OBSERVATIONS = ("full", "partial")
+# the shipped model of each observation where one was confirmed (docs/benchmarks.md, "The learned
+# pick"); an observation without one has no learned default
+SHIPPED_FILES = {"full": "pick.safetensors"}
+
+
+def shipped_path(observation: str = "full") -> Path:
+    """The shipped model file for clouds of ``observation``; RankerError where none is shipped."""
     from touchgrasp.models.weights import WEIGHTS_DIR
 
-    return WEIGHTS_DIR / "pick.safetensors"
+    if observation not in SHIPPED_FILES:
+        raise RankerError(f"no learned pick is shipped for {observation!r} clouds (shipped: "
+                          f"{', '.join(SHIPPED_FILES)}); fit one with `python -m touchgrasp.models.ranker_fit fit "
+                          f"--observation {observation}` and name it")
+    return WEIGHTS_DIR / SHIPPED_FILES[observation]
 
 
 def hypothesis_features(q, R, T, score, points, normals, touch, hand=None, solid=None) -> np.ndarray:
@@ -244,6 +255,23 @@ class LearnedPick:
                 raise RankerError(f"{source or 'learned pick'}: model {name!r} reads feature {m.num_features - 1}, "
                                   f"beyond the {len(FEATURES)} there are")
         self.models, self.features, self.training, self.source = models, tuple(features), training or {}, source
+        bad = [o for o in self.observations if o not in OBSERVATIONS]
+        if bad:
+            raise RankerError(f"{source or 'learned pick'}: observations {bad}: each one of {', '.join(OBSERVATIONS)}")
+
+    @property
+    def observations(self) -> tuple[str, ...]:
+        """The clouds it is meant for (``training["observations"]``, those of its training data);
+        files written before that key were all fitted on full clouds."""
+        return tuple(self.training.get("observations", ["full"]))
+
+    def check_observation(self, observation: str) -> None:
+        """Refuses clouds of another observation than the model's: a single view hides the far side,
+        so the values of its hypotheses are distributed otherwise than on full clouds."""
+        if observation not in self.observations:
+            raise RankerError(f"{self.source or 'learned pick'}: fitted on {', '.join(self.observations)} clouds, "
+                              f"given {observation!r} ones (fit one on them: ranker_fit fit --observation "
+                              f"{observation})")
 
     def check_network(self, model) -> None:
         """Refuses a grasp network the values cannot describe as they did when fitting: one without
@@ -286,11 +314,11 @@ class LearnedPick:
 
     @classmethod
     def load(cls, path: str | os.PathLike | None = None) -> "LearnedPick":
-        """A stored learned pick (default: the shipped one)."""
+        """A stored learned pick (default: the shipped one of full clouds)."""
         from safetensors import safe_open
         from safetensors.numpy import load_file
 
-        path = Path(path) if path is not None else shipped_path()
+        path = Path(path) if path is not None else shipped_path("full")
         if not path.is_file():
             raise RankerError(f"{path}: no learned pick model (fit one with `python -m touchgrasp.models.ranker_fit fit`)")
         try:
@@ -316,10 +344,11 @@ class LearnedPick:
 _SHIPPED: dict[str, LearnedPick] = {}
 
 
-def load_pick(path=None) -> LearnedPick:
-    """``LearnedPick.load``, the shipped model read once per process."""
+def load_pick(path=None, observation: str = "full") -> LearnedPick:
+    """``LearnedPick.load`` of ``path``, or (None) the shipped model for ``observation`` clouds,
+    read once per process; RankerError where none is shipped for it."""
     if path is not None:
         return LearnedPick.load(path)
-    if "shipped" not in _SHIPPED:
-        _SHIPPED["shipped"] = LearnedPick.load(None)
-    return _SHIPPED["shipped"]
+    if observation not in _SHIPPED:
+        _SHIPPED[observation] = LearnedPick.load(shipped_path(observation))
+    return _SHIPPED[observation]

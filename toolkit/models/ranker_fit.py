@@ -7,7 +7,7 @@ simulation of every one of their grasps::
     touchgrasp eval-model WEIGHTS --data BUNDLE --clear 1 --jitter 0 --pick score --grasps-out G
     touchgrasp evaluate G -o S                      # every grasp, not --first
     python -m touchgrasp.models.ranker_fit cv G1:S1 G2:S2 ... [--code]
-    python -m touchgrasp.models.ranker_fit fit G1:S1 G2:S2 ... -o pick.safetensors [--code]
+    python -m touchgrasp.models.ranker_fit fit G1:S1 G2:S2 ... -o pick.safetensors [--code] [--observation partial]
 
 Labels: the grasp's SAPIEN success, and (``--code``) the set's ``code_satisfaction`` metric (mesh).
 Each simulation report must be of the very set file (its ``grasps_sha256``), so labels cannot be
@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from touchgrasp.errors import TouchgraspError
-from touchgrasp.models.ranker import FEATURES, LearnedPick, RankerError, TreeEnsemble, sanitise
+from touchgrasp.models.ranker import FEATURES, OBSERVATIONS, LearnedPick, RankerError, TreeEnsemble, sanitise
 
 
 def training_table(pairs: list[tuple[str, str]]) -> dict[str, np.ndarray]:
@@ -88,13 +88,16 @@ def training_table(pairs: list[tuple[str, str]]) -> dict[str, np.ndarray]:
     return out
 
 
-def fit(table: dict, code: bool = False, seed: int = 0) -> LearnedPick:
+def fit(table: dict, code: bool = False, seed: int = 0, observation: str = "full") -> LearnedPick:
     """The learned pick fitted on ``table`` (training_table): a classifier of success and, with
     ``code``, a regressor of code satisfaction (scikit-learn's HistGradientBoosting, its default
-    settings, ``random_state`` = ``seed``)."""
+    settings, ``random_state`` = ``seed``), for clouds of ``observation`` (the sets' own: they do
+    not record it)."""
     import sklearn
     from sklearn.ensemble import HistGradientBoostingClassifier, HistGradientBoostingRegressor
 
+    if observation not in OBSERVATIONS:
+        raise RankerError(f"observation {observation!r}: one of {', '.join(OBSERVATIONS)}")
     y = table["success"].astype(int)
     if len(set(y.tolist())) < 2:
         raise RankerError("the training data need both simulated successes and failures")
@@ -105,7 +108,8 @@ def fit(table: dict, code: bool = False, seed: int = 0) -> LearnedPick:
     training = {"hypotheses": int(len(y)), "items": int(len(set(table["item"].tolist()))),
                 "hypotheses_per_input": int(table["K"]),
                 "success_rate": float(y.mean()), "seed": int(seed), "scikit_learn": sklearn.__version__,
-                "estimator": "HistGradientBoosting (default settings)", "labels": sorted(models)}
+                "estimator": "HistGradientBoosting (default settings)", "labels": sorted(models),
+                "observations": [observation]}
     return LearnedPick(models, FEATURES, training)
 
 
@@ -176,10 +180,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("-o", "--out", help="fit: the model file to write (safetensors)")
     ap.add_argument("--note", default="", help="fit: what the data are (stored with the model, e.g. their seeds)")
     ap.add_argument("--force", action="store_true", help="fit: replace --out")
+    ap.add_argument("--observation", choices=OBSERVATIONS, help="fit: the clouds the sets were evaluated on "
+                    "(eval-model --observation; default full), the only ones the model is then used on")
     a = ap.parse_args(argv)
     try:
-        if a.mode == "cv" and (a.out or a.note or a.force):
-            raise TouchgraspError("-o, --note and --force are for fit; cv writes nothing")
+        if a.mode == "cv" and (a.out or a.note or a.force or a.observation):
+            raise TouchgraspError("-o, --note, --force and --observation are for fit; cv writes nothing")
         if a.mode == "fit":  # refuse before the work, not after it
             from touchgrasp.io import check_writable
 
@@ -196,7 +202,7 @@ def main(argv: list[str] | None = None) -> None:
                   f"against {100 * r['qm_pos_own']:.1f} %")
             print(json.dumps(r))
             return
-        model = fit(table, a.code, a.seed)
+        model = fit(table, a.code, a.seed, a.observation or "full")
         model.training["data"] = a.note
         path = model.save(a.out, overwrite=a.force)
         print(f"{path}: {model.training['hypotheses']} hypotheses of {model.training['items']} items, "

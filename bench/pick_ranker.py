@@ -37,7 +37,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from pick_sim import hypotheses, simulated  # noqa: E402
 
-FEATURES = ("score", "attraction", "qm", "penetration", "inside_hand", "inside_solid", "palm_distance")
+from touchgrasp.models.ranker import FEATURES as RANKER_FEATURES  # noqa: E402
+
+# the shipped rule's values in its order; pick_sim's hypotheses carry all but flexion, which is q's
+FEATURES = tuple(f for f in RANKER_FEATURES if f != "flexion")
+assert RANKER_FEATURES == (*FEATURES, "flexion"), "bench/pick_ranker.py appends flexion last"
 
 
 def features(items: dict) -> tuple[np.ndarray, list[str]]:

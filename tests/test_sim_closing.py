@@ -258,3 +258,18 @@ def test_the_planners_squeeze_holds_a_bottle_the_protocols_default_lets_slip(tmp
     planner = execute_grasp(s, names, q, R, T, q_pregrasp=pre, q_squeeze=sq)
     assert not default["success"] and planner["success"], (default["success"], planner["success"])
     assert planner["penetration_mm"] == default["penetration_mm"]  # the placement is the same
+
+
+def test_the_module_commands_squeeze_arguments():
+    """--squeeze RAD, --protocol-squeeze (None), the planner's default, and never both."""
+    import argparse
+
+    from touchgrasp.sim.closing import PLANNER_SQUEEZE, add_squeeze_arguments, squeeze_argument
+
+    ap = argparse.ArgumentParser()
+    add_squeeze_arguments(ap, "help")
+    assert squeeze_argument(ap.parse_args([])) == PLANNER_SQUEEZE
+    assert squeeze_argument(ap.parse_args(["--squeeze", "0.3"])) == 0.3
+    assert squeeze_argument(ap.parse_args(["--protocol-squeeze"])) is None
+    with pytest.raises(SystemExit):
+        ap.parse_args(["--squeeze", "0.3", "--protocol-squeeze"])

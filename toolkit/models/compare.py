@@ -29,7 +29,7 @@ from pathlib import Path
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.io import write_text_atomic
 from touchgrasp.models.clearance import PLANNER_CLEAR_MM, check_clear
-from touchgrasp.sim.closing import PLANNER_SQUEEZE, check_squeeze
+from touchgrasp.sim.closing import PLANNER_SQUEEZE, add_squeeze_arguments, check_squeeze, squeeze_argument
 
 COMPARE_SCHEMA = "touchgrasp.models.compare/1"
 
@@ -163,10 +163,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--resume", action="store_true")
-    sq = ap.add_mutually_exclusive_group()
-    sq.add_argument("--squeeze", type=float, default=PLANNER_SQUEEZE,
-                    help="the planner's squeeze in both networks' sets (rad along the closing direction)")
-    sq.add_argument("--protocol-squeeze", action="store_true", help="no planner squeeze: the protocol's default")
+    add_squeeze_arguments(ap, "the planner's squeeze in both networks' sets (rad along the closing direction)")
     cl = ap.add_mutually_exclusive_group()
     cl.add_argument("--clear", type=float, default=PLANNER_CLEAR_MM,
                     help="clear both networks' grasps out of the input cloud to within MM (touchgrasp predict's)")
@@ -175,7 +172,7 @@ def main(argv: list[str] | None = None) -> None:
     cats = [c.strip() for c in a.categories.split(",") if c.strip()] or None
     try:
         r = compare(a.a, a.b, a.out, parse_seeds(a.seeds), cats, views=a.views, workers=a.workers, seed=a.seed,
-                    resume=a.resume, quiet=False, squeeze=None if a.protocol_squeeze else a.squeeze,
+                    resume=a.resume, quiet=False, squeeze=squeeze_argument(a),
                     clear_mm=None if a.no_clear else a.clear)
     except TouchgraspError as e:
         raise SystemExit(f"error: {e}") from None

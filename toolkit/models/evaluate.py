@@ -36,7 +36,7 @@ from touchgrasp.errors import TouchgraspError, check_non_negative
 from touchgrasp.io import check_writable, write_text_atomic
 from touchgrasp.models.data import collate
 from touchgrasp.models.clearance import check_clear, clear_network_grasps
-from touchgrasp.sim.closing import PLANNER_SQUEEZE, check_squeeze, squeeze_targets
+from touchgrasp.sim.closing import PLANNER_SQUEEZE, add_squeeze_arguments, check_squeeze, squeeze_argument, squeeze_targets
 
 
 
@@ -631,18 +631,14 @@ def main(argv: list[str] | None = None) -> None:
                     help="test-time augmentation: each draw of an item is N inputs whose hypotheses are pooled before the pick")
     ap.add_argument("--data", default=None,
                     help="data source: bundled, a folder of annotations or a cloud bundle (default: the run's own)")
-    sq = ap.add_mutually_exclusive_group()
-    sq.add_argument("--squeeze", type=float, default=PLANNER_SQUEEZE,
-                    help="the q_squeeze of the --grasps-out sets, rad along the closing direction (touchgrasp predict's)")
-    sq.add_argument("--protocol-squeeze", action="store_true",
-                    help="--grasps-out sets carry no q_pregrasp / q_squeeze: the simulation protocol's defaults apply")
+    add_squeeze_arguments(ap, "the q_squeeze of the --grasps-out sets, rad along the closing direction (touchgrasp predict's)")
     ap.add_argument("--jitter", type=float, default=None,
                     help="std of the noise on each input point, mm (default: the training config's data.jitter, as "
                          "every table of docs/benchmarks.md; 0: the clean clouds touchgrasp predict feeds)")
     ap.add_argument("-o", "--out", required=True)
     ap.add_argument("--force", action="store_true")
     a = ap.parse_args(argv)
-    squeeze = None if a.protocol_squeeze else a.squeeze
+    squeeze = squeeze_argument(a)
     splits, obs = a.splits.split(","), a.observations.split(",")
     # what every row shares: the data, its draws and inputs, and the pick
     common = dict(device=a.device, seed=a.seed, max_objects=a.max_objects, quiet=True, source=a.data, pick=a.pick,

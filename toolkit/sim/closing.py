@@ -138,3 +138,18 @@ def squeeze_targets(joint_names, q, squeeze: float | None) -> tuple[np.ndarray |
     if squeeze is None:
         return None, None
     return closing_targets(list(joint_names), np.asarray(q, dtype=np.float64), float(squeeze))
+
+
+def add_squeeze_arguments(parser, help_squeeze: str) -> None:
+    """The argparse pair of the module commands that write planner sets: ``--squeeze RAD``
+    (default PLANNER_SQUEEZE) or ``--protocol-squeeze`` (none); read back by :func:`squeeze_argument`.
+    (The click commands have theirs in touchgrasp.cli._common.)"""
+    sq = parser.add_mutually_exclusive_group()
+    sq.add_argument("--squeeze", type=float, default=PLANNER_SQUEEZE, help=help_squeeze)
+    sq.add_argument("--protocol-squeeze", action="store_true",
+                    help="the sets carry no q_pregrasp / q_squeeze: the simulation protocol's defaults apply")
+
+
+def squeeze_argument(args) -> float | None:
+    """The squeeze that :func:`add_squeeze_arguments` parsed: None with ``--protocol-squeeze``."""
+    return None if args.protocol_squeeze else args.squeeze

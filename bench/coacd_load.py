@@ -42,11 +42,17 @@ def main() -> None:
             t0 = time.perf_counter()
             runs[threads] = load_objects(paths, config, a.seed, threads)
             times[threads] = time.perf_counter() - t0
-    same = all(
+    # load_objects gives an object's error in its place: report it, compare the loaded ones
+    failed = {t: sorted(p.stem for p in paths if isinstance(r[p], Exception)) for t, r in runs.items()}
+    loaded = [p for p in paths if not any(isinstance(r[p], Exception) for r in runs.values())]
+    same = failed[1] == failed[a.threads] and all(
         len(runs[1][p].hulls) == len(runs[a.threads][p].hulls)
         and all(np.array_equal(x, y) for x, y in zip(runs[1][p].hulls, runs[a.threads][p].hulls))
-        for p in paths
+        for p in loaded
     )
+    for t, names in failed.items():
+        for n in names:
+            print(f"# {t} thread(s): {n} failed to load: {runs[t][next(p for p in paths if p.stem == n)]}")
     print(f"# {len(paths)} bundled objects ({', '.join(p.stem for p in paths)}), {platform.machine()} CPU, {os.cpu_count()} cores")
     print("| threads | wall (s) | s per object | speed-up |")
     print("|---:|---:|---:|---:|")

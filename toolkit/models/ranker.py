@@ -22,7 +22,9 @@ Stored model: a safetensors file (``format`` = ``touchgrasp-pick/1``) of each en
 arrays (``<model>.feature``, ``.threshold``, ``.left``, ``.right``, ``.leaf``, ``.missing_left``,
 ``.value``, ``.tree_start``, ``.baseline``) with JSON metadata (``features``, ``models``,
 ``links``, ``training``). The trees are evaluated here in numpy: scikit-learn fits them, and is
-not needed to use them. The shipped file is ``toolkit/models/weights/pick.safetensors``.
+not needed to use them. The shipped files are ``toolkit/models/weights/pick.safetensors`` (full
+clouds) and ``pick_partial.safetensors`` (single views), each fitted on its observation and used
+on it only (``training["observations"]``, SHIPPED_FILES).
 """
 from __future__ import annotations
 
@@ -58,7 +60,7 @@ class RankerError(TouchgraspError, ValueError):
 OBSERVATIONS = ("full", "partial")
 # the shipped model of each observation where one was confirmed (docs/benchmarks.md, "The learned
 # pick"); an observation without one has no learned default
-SHIPPED_FILES = {"full": "pick.safetensors"}
+SHIPPED_FILES = {"full": "pick.safetensors", "partial": "pick_partial.safetensors"}
 
 
 def shipped_path(observation: str = "full") -> Path:

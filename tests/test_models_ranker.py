@@ -106,13 +106,20 @@ def test_model_file_round_trip_and_refusals(tmp_path):
         back.utility(X[:, :3])
 
 
-def test_each_shipped_model_declares_its_observation():
-    from touchgrasp.models.ranker import OBSERVATIONS, SHIPPED_FILES, load_pick, shipped_path
+def test_each_shipped_model_declares_its_observation_and_reads_the_shipped_network():
+    from touchgrasp.models.ranker import OBSERVATIONS, SHIPPED_FILES, load_pick, network_fingerprint, shipped_path
+    from touchgrasp.models.train import model_from_checkpoint
+    from touchgrasp.models.weights import shipped
 
+    network, _ = model_from_checkpoint(shipped("grasp"))
     for obs in OBSERVATIONS:
         if obs in SHIPPED_FILES:
             assert obs in LearnedPick.load(shipped_path(obs)).observations
-            assert obs in load_pick(None, obs).observations
+            model = load_pick(None, obs)
+            assert obs in model.observations
+            # fitted on the shipped network's hypotheses, which it reads
+            assert model.training["network_sha256"] == network_fingerprint(network)
+            model.check_network(network)
         else:
             with pytest.raises(RankerError, match=f"no learned pick is shipped for '{obs}'"):
                 load_pick(None, obs)
@@ -179,7 +186,7 @@ def _fake_pairs(tmp_path, n_items=24, K=4, seed=0):
     return pairs
 
 
-def test_training_table_checks_and_cross_validation(tmp_path):
+def test_training_table_checks_and_cross_validation(tmp_path, run):  # noqa: F811
     from touchgrasp.models.ranker_fit import cross_validate, fit, main, training_table
 
     pairs = _fake_pairs(tmp_path)
@@ -202,7 +209,9 @@ def test_training_table_checks_and_cross_validation(tmp_path):
     model = fit(table, code=True)
     assert sorted(model.models) == ["code", "success"] and model.training["hypotheses"] == len(table["X"])
     out = tmp_path / "pick.safetensors"
-    main(["fit", *(f"{g}:{s}" for g, s in pairs), "-o", str(out), "--note", "toys"])
+    with pytest.raises(SystemExit, match="--network"):  # which network's hypotheses they are
+        main(["fit", *(f"{g}:{s}" for g, s in pairs), "-o", str(out)])
+    main(["fit", *(f"{g}:{s}" for g, s in pairs), "-o", str(out), "--note", "toys", "--network", str(run)])
     assert LearnedPick.load(out).training["data"] == "toys"
     # a simulation of another file, a first-only simulation and sets without the values are refused
     g0, s0 = pairs[0]
@@ -222,11 +231,12 @@ def test_training_table_checks_and_cross_validation(tmp_path):
     with pytest.raises(SystemExit, match="GRASPS:SIMULATION"):
         main(["cv", g0])
     with pytest.raises(SystemExit, match="exists"):  # before the data are read
-        main(["fit", f"{tmp_path / 'none'}:{tmp_path / 'none'}", "-o", str(out)])
+        main(["fit", f"{tmp_path / 'none'}:{tmp_path / 'none'}", "-o", str(out), "--network", str(run)])
     with pytest.raises(SystemExit, match="for fit"):
         main(["cv", f"{g0}:{s0}", "-o", str(tmp_path / "x.safetensors")])
-    with pytest.raises(SystemExit, match="for fit"):
-        main(["cv", f"{g0}:{s0}", "--observation", "partial"])
+    for flag, value in (("--observation", "partial"), ("--network", str(run))):
+        with pytest.raises(SystemExit, match="for fit"):
+            main(["cv", f"{g0}:{s0}", flag, value])
     assert model.training["observations"] == ["full"]
     assert fit(table, observation="partial").observations == ("partial",)
     with pytest.raises(RankerError, match="observation 'depth'"):
@@ -282,6 +292,24 @@ def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headl
         evaluate_grasp(run, "all", pick="learned", **dict(kw, pick_model=None))
     with pytest.raises(RankerError, match="score head"):  # a model named for a network it cannot read
         evaluate_grasp(headless_run, "all", **kw)
+    # a model that records its network is refused for another one (here: the same weights perturbed)
+    from touchgrasp.models.ranker import network_fingerprint
+    from touchgrasp.models.train import load_checkpoint, model_from_checkpoint
+    from touchgrasp.models.weights import export
+
+    mine = LearnedPick.load(pick_model)
+    mine.training["network_sha256"] = network_fingerprint(model_from_checkpoint(run)[0])
+    mine_path = mine.save(tmp_path / "mine.safetensors")
+    assert evaluate_grasp(run, "all", **dict(kw, pick_model=mine_path))["pick"] == "learned"
+    ck = load_checkpoint(run)
+    # the same tensors through a weights file read the same; one changed weight does not
+    assert network_fingerprint(model_from_checkpoint(export(ck, tmp_path / "same.safetensors"))[0]) == \
+        mine.training["network_sha256"]
+    name = next(k for k, v in ck["model"].items() if v.is_floating_point())
+    ck["model"][name] = ck["model"][name] + 1e-3
+    other = export(ck, tmp_path / "other.safetensors")
+    with pytest.raises(RankerError, match="another grasp network"):
+        evaluate_grasp(other, "all", **dict(kw, pick_model=mine_path))
     # with the shipped model, such a network keeps its values and loses only the learned row
     plain = evaluate_grasp(headless_run, "all", grasps_out=tmp_path / "noscore", **dict(kw, pick_model=None))
     assert "learned" not in plain["top1_by"]

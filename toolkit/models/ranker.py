@@ -122,6 +122,19 @@ def batch_features(batch: dict, touch, q, R, T, score, hand=None, solid=None) ->
     return hypothesis_features(q, R, T, score, points, normals, batch["touch"] if touch is None else touch, hand, solid)
 
 
+def network_fingerprint(model) -> str:
+    """sha256 of a network's state (every tensor's name, dtype, shape and bytes, in name order): the
+    same weights give the same value whatever file or device they were loaded from."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for name, t in sorted(model.state_dict().items()):
+        t = t.detach().cpu().contiguous()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
 def sanitise(X: np.ndarray) -> np.ndarray:
     """The features as the model was fitted on them: cloud QM can be NaN on degenerate contacts,
     and the trees are fitted and read on finite numbers only."""
@@ -277,8 +290,10 @@ class LearnedPick:
 
     def check_network(self, model) -> None:
         """Refuses a grasp network the values cannot describe as they did when fitting: one without
-        a score head (the ``score`` value would be the hypothesis's index) or with another number of
-        hypotheses per input (the log-softmax is over them)."""
+        a score head (the ``score`` value would be the hypothesis's index), with another number of
+        hypotheses per input (the log-softmax is over them), or, where the model records the network
+        it was fitted on (``training["network_sha256"]``, network_fingerprint), another network:
+        another network's hypotheses succeed and fail otherwise for the same values."""
         if getattr(model, "scorer", None) is None:
             raise RankerError(f"{self.source or 'learned pick'}: the grasp network has no score head, whose "
                               "value the learned pick reads")
@@ -286,6 +301,11 @@ class LearnedPick:
         if K is not None and int(K) != int(model.K):
             raise RankerError(f"{self.source or 'learned pick'}: fitted on {K} hypotheses per input, the grasp "
                               f"network gives {model.K}")
+        want = self.training.get("network_sha256")
+        if want is not None and network_fingerprint(model) != want:
+            raise RankerError(f"{self.source or 'learned pick'}: fitted on the hypotheses of another grasp network "
+                              f"({self.training.get('network', want[:12])}); fit one on this network's "
+                              "(python -m touchgrasp.models.ranker_fit fit --network WEIGHTS)")
 
     def utility(self, X: np.ndarray) -> np.ndarray:
         """[...] the rule's value of feature rows X [..., F], higher first: P(success), times the

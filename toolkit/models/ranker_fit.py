@@ -7,7 +7,8 @@ simulation of every one of their grasps::
     touchgrasp eval-model WEIGHTS --data BUNDLE --clear 1 --jitter 0 --pick score --grasps-out G
     touchgrasp evaluate G -o S                      # every grasp, not --first
     python -m touchgrasp.models.ranker_fit cv G1:S1 G2:S2 ... [--code]
-    python -m touchgrasp.models.ranker_fit fit G1:S1 G2:S2 ... -o pick.safetensors [--code] [--observation partial]
+    python -m touchgrasp.models.ranker_fit fit G1:S1 G2:S2 ... --network WEIGHTS -o pick.safetensors [--code]
+        [--observation partial]
 
 Labels: the grasp's SAPIEN success, and (``--code``) the set's ``code_satisfaction`` metric (mesh).
 Each simulation report must be of the very set file (its ``grasps_sha256``), so labels cannot be
@@ -88,11 +89,12 @@ def training_table(pairs: list[tuple[str, str]]) -> dict[str, np.ndarray]:
     return out
 
 
-def fit(table: dict, code: bool = False, seed: int = 0, observation: str = "full") -> LearnedPick:
+def fit(table: dict, code: bool = False, seed: int = 0, observation: str = "full", network=None) -> LearnedPick:
     """The learned pick fitted on ``table`` (training_table): a classifier of success and, with
     ``code``, a regressor of code satisfaction (scikit-learn's HistGradientBoosting, its default
-    settings, ``random_state`` = ``seed``), for clouds of ``observation`` (the sets' own: they do
-    not record it)."""
+    settings, ``random_state`` = ``seed``), for clouds of ``observation`` and, with ``network``
+    (the weights file whose hypotheses the sets hold), that network only; neither is recorded by
+    the sets themselves."""
     import sklearn
     from sklearn.ensemble import HistGradientBoostingClassifier, HistGradientBoostingRegressor
 
@@ -110,6 +112,11 @@ def fit(table: dict, code: bool = False, seed: int = 0, observation: str = "full
                 "success_rate": float(y.mean()), "seed": int(seed), "scikit_learn": sklearn.__version__,
                 "estimator": "HistGradientBoosting (default settings)", "labels": sorted(models),
                 "observations": [observation]}
+    if network is not None:
+        from touchgrasp.models.ranker import network_fingerprint
+        from touchgrasp.models.train import model_from_checkpoint
+
+        training.update(network=str(network), network_sha256=network_fingerprint(model_from_checkpoint(network)[0]))
     return LearnedPick(models, FEATURES, training)
 
 
@@ -180,17 +187,23 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("-o", "--out", help="fit: the model file to write (safetensors)")
     ap.add_argument("--note", default="", help="fit: what the data are (stored with the model, e.g. their seeds)")
     ap.add_argument("--force", action="store_true", help="fit: replace --out")
+    ap.add_argument("--network", help="fit: the grasp weights whose hypotheses the sets hold (required); the model is "
+                    "then refused for any other network")
     ap.add_argument("--observation", choices=OBSERVATIONS, help="fit: the clouds the sets were evaluated on "
                     "(eval-model --observation; default full), the only ones the model is then used on")
     a = ap.parse_args(argv)
     try:
-        if a.mode == "cv" and (a.out or a.note or a.force or a.observation):
-            raise TouchgraspError("-o, --note, --force and --observation are for fit; cv writes nothing")
+        if a.mode == "cv" and (a.out or a.note or a.force or a.observation or a.network):
+            raise TouchgraspError("-o, --note, --force, --observation and --network are for fit; cv writes nothing")
         if a.mode == "fit":  # refuse before the work, not after it
             from touchgrasp.io import check_writable
 
             if not a.out:
                 raise TouchgraspError("fit needs -o OUT.safetensors")
+            if not a.network:
+                raise TouchgraspError("fit needs --network WEIGHTS, the grasp network whose hypotheses the sets hold")
+            if not Path(a.network).exists():
+                raise TouchgraspError(f"{a.network}: no such grasp network (--network)")
             check_writable(a.out, a.force)
         table = training_table(_pairs(a.pairs))
         if a.mode == "cv":
@@ -202,7 +215,7 @@ def main(argv: list[str] | None = None) -> None:
                   f"against {100 * r['qm_pos_own']:.1f} %")
             print(json.dumps(r))
             return
-        model = fit(table, a.code, a.seed, a.observation or "full")
+        model = fit(table, a.code, a.seed, a.observation or "full", a.network)
         model.training["data"] = a.note
         path = model.save(a.out, overwrite=a.force)
         print(f"{path}: {model.training['hypotheses']} hypotheses of {model.training['items']} items, "

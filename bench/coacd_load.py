@@ -58,7 +58,7 @@ def main() -> None:
     print("|---:|---:|---:|---:|")
     for threads in (1, a.threads):
         print(f"| {threads} | {times[threads]:.1f} | {times[threads] / len(paths):.2f} | {times[1] / times[threads]:.2f}x |")
-    print(f"same convex parts: {same}")
+    print(f"same convex parts: {same} ({len(loaded)} of {len(paths)} objects compared)")
 
 
 if __name__ == "__main__":

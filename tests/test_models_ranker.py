@@ -211,8 +211,18 @@ def test_training_table_checks_and_cross_validation(tmp_path, run):  # noqa: F81
     out = tmp_path / "pick.safetensors"
     with pytest.raises(SystemExit, match="--network"):  # which network's hypotheses they are
         main(["fit", *(f"{g}:{s}" for g, s in pairs), "-o", str(out)])
-    main(["fit", *(f"{g}:{s}" for g, s in pairs), "-o", str(out), "--note", "toys", "--network", str(run)])
-    assert LearnedPick.load(out).training["data"] == "toys"
+    with pytest.raises(SystemExit, match="3 hypotheses per input, the sets hold 4"):  # not that network's
+        main(["fit", *(f"{g}:{s}" for g, s in pairs), "-o", str(out), "--network", str(run)])
+    with pytest.raises(SystemExit, match="no such grasp network"):
+        main(["fit", *(f"{g}:{s}" for g, s in pairs), "-o", str(out), "--network", str(tmp_path / "none")])
+    (tmp_path / "k3").mkdir()
+    k3 = _fake_pairs(tmp_path / "k3", K=3)
+    main(["fit", *(f"{g}:{s}" for g, s in k3), "-o", str(out), "--note", "toys", "--network", str(run)])
+    from touchgrasp.models.ranker import network_fingerprint
+    from touchgrasp.models.train import model_from_checkpoint
+
+    stored = LearnedPick.load(out).training
+    assert stored["data"] == "toys" and stored["network_sha256"] == network_fingerprint(model_from_checkpoint(run)[0])
     # a simulation of another file, a first-only simulation and sets without the values are refused
     g0, s0 = pairs[0]
     rep = json.loads((tmp_path / "s0" / "toy_0__hold.json").read_text())
@@ -244,7 +254,7 @@ def test_training_table_checks_and_cross_validation(tmp_path, run):  # noqa: F81
 
 
 def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headless_run, objects, pick_model,  # noqa: F811
-                                                                     partial_pick_model, tmp_path):
+                                                                     partial_pick_model, tmp_path, monkeypatch):
     """With clearing, the sets carry each hypothesis's values (its flexion is its own q's); the learned pick
     (the default there) puts first the hypothesis of highest utility; it is refused without clearing, with two
     inputs, with a network without a score head, with a model of another K and on clouds of another
@@ -267,6 +277,19 @@ def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headl
     assert partial["pick"] == "learned" and partial["observation"] == "partial"
     with pytest.raises(RankerError, match="fitted on partial clouds, given 'full'"):
         evaluate_grasp(run, "all", **dict(kw, pick_model=partial_pick_model))
+    with pytest.raises(RankerError, match="given 'full'"):  # no observation given: the run's config's
+        evaluate_grasp(run, "all", **{k: v for k, v in dict(kw, pick_model=partial_pick_model).items() if k != "observation"})
+    # the shipped single-view model (here one that reads this network) is the default there, and
+    # the full one is not used on single views; one that cannot read the network leaves the score head
+    from touchgrasp.models import ranker
+
+    assert evaluate_grasp(run, "all", **dict(kw, observation="partial", pick_model=None))["pick"] == "score"
+    monkeypatch.setitem(ranker._SHIPPED, "partial", LearnedPick.load(partial_pick_model))
+    monkeypatch.setitem(ranker._SHIPPED, "full", LearnedPick.load(pick_model))
+    assert evaluate_grasp(run, "all", **dict(kw, observation="partial", pick_model=None))["pick"] == "learned"
+    assert evaluate_grasp(run, "all", **dict(kw, pick_model=None))["pick"] == "learned"
+    assert evaluate_grasp(run, "all", **dict(kw, pick_model=None, refine_steps=1))["pick"] == "score"
+    monkeypatch.undo()
     model = LearnedPick.load(pick_model)
     for f in sorted((tmp_path / "own").glob("*.npz")):
         own, by = GraspSet.load(f), GraspSet.load(tmp_path / "learned" / f.name)
@@ -316,7 +339,7 @@ def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headl
     assert "pick_score" in GraspSet.load(next((tmp_path / "noscore").glob("*.npz"))).metrics
 
 
-def test_predict_rank_by_learned(run, object_file, pick_model, partial_pick_model, tmp_path):  # noqa: F811
+def test_predict_rank_by_learned(run, object_file, pick_model, partial_pick_model, tmp_path, monkeypatch):  # noqa: F811
     """--rank-by learned: the set is in descending utility, which is the model's on the stored
     values; with --no-clear it is refused before anything is written; it is the default where it
     applies; the CLI's choices are the API's."""
@@ -367,6 +390,16 @@ def test_predict_rank_by_learned(run, object_file, pick_model, partial_pick_mode
     r = CliRunner().invoke(cli, base[:-1] + [str(partial_pick_model), "-o", str(tmp_path / "p.npz"), "--observation", "partial"])
     assert r.exit_code == 0, r.output
     assert "pick_utility" in GraspSet.load(tmp_path / "p.npz").metrics
+    # with shipped models that read this network, the default is learned on full clouds only
+    from touchgrasp.models import ranker
+
+    monkeypatch.setitem(ranker._SHIPPED, "partial", LearnedPick.load(partial_pick_model))
+    monkeypatch.setitem(ranker._SHIPPED, "full", LearnedPick.load(pick_model))
+    for obs, learned in (("full", True), ("partial", False)):
+        name = tmp_path / f"shipped_{obs}.npz"
+        r = CliRunner().invoke(cli, shipped + ["-o", str(name), "--observation", obs])
+        assert r.exit_code == 0, r.output
+        assert ("pick_utility" in GraspSet.load(name).metrics) == learned, obs
 
 
 def test_stored_models_with_bad_trees_or_links_are_refused(tmp_path):

@@ -236,7 +236,7 @@ def evaluate_grasp(
     grasp per item is then the optimiser's first, valid ones by energy). Data: ``annotations`` when
     given, else ``source`` ("bundled", a folder, a cloud bundle), else the training run's
     source. ``pick``: the rule that orders each item's K grasps (touchgrasp.models.pick; default
-    None: ``learned`` where it was confirmed, cleared hypotheses of one input of clean clouds
+    None: ``learned`` where it was confirmed, cleared (unrefined) hypotheses of one input of clean clouds
     (``jitter_mm=0``) with the annotation's codes, of an observation with a shipped model
     (ranker.SHIPPED_FILES) and a network the model can read, as the network planner picks them;
     else ``score``; ``report["pick"]`` says which); the
@@ -291,6 +291,8 @@ def evaluate_grasp(
     learned_model = None
     if learned and pick_model is not None:
         learned_model = load_pick(pick_model)  # a file named on purpose: its errors before the network loads
+        if observation is not None:
+            learned_model.check_observation(observation)
     dev = pick_device(device)
     model, ck = model_from_checkpoint(checkpoint)
     model.to(dev)
@@ -312,7 +314,7 @@ def evaluate_grasp(
         # the planner's pick: the learned one where it was confirmed (cleared hypotheses of clean
         # clouds with the annotation's codes, of the observation its model was fitted on), else
         # the score head's
-        confirmed = float(cfg["data"]["jitter"]) == 0.0 and seg_checkpoint is None
+        confirmed = float(cfg["data"]["jitter"]) == 0.0 and seg_checkpoint is None and not refine_steps
         pick = "learned" if learned_model is not None and confirmed else "score"
     if grasps_out is not None:
         # refuse before the work, not after the first batch
@@ -623,8 +625,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--pick", default=None, choices=[r for r in PICK_RULES if r not in AFTER_CLEARING],
                     help="how each item's K grasps are ordered (and --grasps-out written); every rule's top-1 row is "
                          "reported (the learned pick's in the --clear rows). Default: the learned pick in the --clear "
-                         "rows of full clouds with --jitter 0 where the model can read the network, the score head's "
-                         "elsewhere")
+                         "rows with --jitter 0, on each observation with a shipped model that can read the network "
+                         "(full and partial), the score head's elsewhere")
     ap.add_argument("--draws", type=int, default=1,
                     help="separate inputs per item (fresh rotation and sample each), each picked from on its own, their rates pooled: steadier top-1 rates")
     ap.add_argument("--inputs", type=int, default=1,

@@ -92,9 +92,9 @@ def predict_grasps(
     """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by ``rank_by`` on the
     annotation (config.RANK_TERMS: ``total``, the weighted sum of the semantic losses, one of its
     terms, or ``qm``, the force-closure ε), best first, or by the learned pick (``learned``, of
-    the cleared grasps only). The default (None) is ``learned`` for cleared grasps of full clouds
-    with the annotation's codes, of a network the model can read (where it was confirmed), else
-    ``total``; every term is stored as the metric
+    the cleared grasps only). The default (None) is ``learned`` for cleared, unrefined grasps of
+    full clouds (PREDICT_LEARNED) with the annotation's codes, of a network the model can read
+    (where it was confirmed), else ``total``; every term is stored as the metric
     ``loss_<term>`` (with ``qm``, the shared metrics of quality.metrics too). With
     ``max_object_depth_mm``, grasps deeper than that in ``object_penetration_mm`` come last
     (in the same order among themselves). ``squeeze``: the set's q_pregrasp / q_squeeze
@@ -102,7 +102,8 @@ def predict_grasps(
     ``clear_mm`` (default PLANNER_CLEAR_MM): each prediction is first moved out of the cloud it was
     predicted from to within that depth (touchgrasp.models.clearance), and ranked as cleared;
     None keeps them as predicted. Not with ``optimise_steps``: its repair phase clears on the mesh.
-    ``pick_model``: the model file of ``rank_by="learned"`` (default: the shipped one)."""
+    ``pick_model``: the model file of ``rank_by="learned"`` (default: the shipped one of
+    ``observation``), fitted on clouds of ``observation``."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.hand.model import HandModel
@@ -136,10 +137,11 @@ def predict_grasps(
     learned_model = None
     if rank_by is None:
         rank_by, learned_model = ("total", None) if not rank else _default_rank(
-            model, clear_mm, optimise_steps, observation, seg_checkpoint, pick_model)
+            model, clear_mm, optimise_steps, observation, seg_checkpoint, pick_model, refine_steps)
     if pick_model is not None and rank_by != "learned":  # the default did not resolve to it
-        raise TouchgraspError(f"--pick-model is the model of --rank-by learned, which does not apply here "
-                              f"(ranking by {rank_by!r})")
+        raise TouchgraspError(f"--pick-model is the model of --rank-by learned, which is not the default here "
+                              f"(ranking by {rank_by!r}: the learned default is for cleared, unrefined grasps of "
+                              f"{', '.join(PREDICT_LEARNED)} clouds without --seg); give --rank-by learned to rank by it")
     if rank and rank_by == "learned" and learned_model is None:
         from touchgrasp.models.ranker import load_pick
 
@@ -226,13 +228,15 @@ def predict_grasps(
     )
 
 
-def _default_rank(model, clear_mm, optimise_steps: int, observation: str, seg_checkpoint, pick_model):
+def _default_rank(model, clear_mm, optimise_steps: int, observation: str, seg_checkpoint, pick_model,
+                  refine_steps: int = 0):
     """(``learned``, its LearnedPick) where it was confirmed (docs/benchmarks.md, "The learned pick":
-    cleared grasps with the annotation's codes, of an observation with a shipped model and of a
-    network the model can read), else (``total``, None)."""
+    cleared, unrefined grasps with the annotation's codes, of an observation in PREDICT_LEARNED and
+    of a network the model can read), else (``total``, None)."""
     from touchgrasp.models.ranker import RankerError, load_pick
 
-    if clear_mm is None or optimise_steps > 0 or seg_checkpoint is not None or observation not in PREDICT_LEARNED:
+    if (clear_mm is None or optimise_steps > 0 or refine_steps > 0 or seg_checkpoint is not None
+            or observation not in PREDICT_LEARNED):
         return "total", None
     try:
         learned = load_pick(pick_model, observation)

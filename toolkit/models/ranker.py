@@ -67,11 +67,18 @@ def shipped_path(observation: str = "full") -> Path:
     """The shipped model file for clouds of ``observation``; RankerError where none is shipped."""
     from touchgrasp.models.weights import WEIGHTS_DIR
 
+    if observation not in OBSERVATIONS:
+        raise RankerError(_other_observation(observation))
     if observation not in SHIPPED_FILES:
         raise RankerError(f"no learned pick is shipped for {observation!r} clouds (shipped: "
                           f"{', '.join(SHIPPED_FILES)}); fit one with `python -m touchgrasp.models.ranker_fit fit "
                           f"--observation {observation}` and name it")
     return WEIGHTS_DIR / SHIPPED_FILES[observation]
+
+
+def _other_observation(observation) -> str:
+    return (f"{observation!r} clouds: a learned pick is fitted on and used for one of "
+            f"{', '.join(OBSERVATIONS)} only (a 'mixed' evaluation has no learned pick)")
 
 
 def hypothesis_features(q, R, T, score, points, normals, touch, hand=None, solid=None) -> np.ndarray:
@@ -124,11 +131,16 @@ def batch_features(batch: dict, touch, q, R, T, score, hand=None, solid=None) ->
 
 def network_fingerprint(model) -> str:
     """sha256 of a network's state (every tensor's name, dtype, shape and bytes, in name order): the
-    same weights give the same value whatever file or device they were loaded from."""
+    same weights give the same value whatever file or device they were loaded from. It is of the
+    tensors as they are: the same network cast to another dtype (``model.half()``) or wrapped
+    (DataParallel's ``module.`` names) reads as another one."""
     import hashlib
 
     h = hashlib.sha256()
     for name, t in sorted(model.state_dict().items()):
+        if not isinstance(t, torch.Tensor):  # a module's extra state: by its text
+            h.update(f"{name}|{t!r}|".encode())
+            continue
         t = t.detach().cpu().contiguous()
         h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
         h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
@@ -270,9 +282,10 @@ class LearnedPick:
                 raise RankerError(f"{source or 'learned pick'}: model {name!r} reads feature {m.num_features - 1}, "
                                   f"beyond the {len(FEATURES)} there are")
         self.models, self.features, self.training, self.source = models, tuple(features), training or {}, source
-        bad = [o for o in self.observations if o not in OBSERVATIONS]
-        if bad:
-            raise RankerError(f"{source or 'learned pick'}: observations {bad}: each one of {', '.join(OBSERVATIONS)}")
+        obs = self.training.get("observations", ["full"])
+        if not isinstance(obs, list) or not obs or any(o not in OBSERVATIONS for o in obs):
+            raise RankerError(f"{source or 'learned pick'}: observations {obs!r}: a non-empty list, each one of "
+                              f"{', '.join(OBSERVATIONS)}")
 
     @property
     def observations(self) -> tuple[str, ...]:
@@ -283,10 +296,13 @@ class LearnedPick:
     def check_observation(self, observation: str) -> None:
         """Refuses clouds of another observation than the model's: a single view hides the far side,
         so the values of its hypotheses are distributed otherwise than on full clouds."""
+        if observation not in OBSERVATIONS:
+            raise RankerError(f"{self.source or 'learned pick'}: {_other_observation(observation)}")
         if observation not in self.observations:
+            hint = (f"leave the model out for the shipped one of them, {SHIPPED_FILES[observation]}, or fit one"
+                    if observation in SHIPPED_FILES else "fit one on them")
             raise RankerError(f"{self.source or 'learned pick'}: fitted on {', '.join(self.observations)} clouds, "
-                              f"given {observation!r} ones (fit one on them: ranker_fit fit --observation "
-                              f"{observation})")
+                              f"given {observation!r} ones ({hint}: ranker_fit fit --observation {observation})")
 
     def check_network(self, model) -> None:
         """Refuses a grasp network the values cannot describe as they did when fitting: one without
@@ -302,10 +318,11 @@ class LearnedPick:
             raise RankerError(f"{self.source or 'learned pick'}: fitted on {K} hypotheses per input, the grasp "
                               f"network gives {model.K}")
         want = self.training.get("network_sha256")
-        if want is not None and network_fingerprint(model) != want:
+        got = network_fingerprint(model) if want is not None else None
+        if want is not None and got != want:
             raise RankerError(f"{self.source or 'learned pick'}: fitted on the hypotheses of another grasp network "
-                              f"({self.training.get('network', want[:12])}); fit one on this network's "
-                              "(python -m touchgrasp.models.ranker_fit fit --network WEIGHTS)")
+                              f"({self.training.get('network', '?')}, fingerprint {want[:12]}; this one is {got[:12]}); "
+                              "fit one on this network's (python -m touchgrasp.models.ranker_fit fit --network WEIGHTS)")
 
     def utility(self, X: np.ndarray) -> np.ndarray:
         """[...] the rule's value of feature rows X [..., F], higher first: P(success), times the
@@ -368,7 +385,8 @@ _SHIPPED: dict[str, LearnedPick] = {}
 
 def load_pick(path=None, observation: str = "full") -> LearnedPick:
     """``LearnedPick.load`` of ``path``, or (None) the shipped model for ``observation`` clouds,
-    read once per process; RankerError where none is shipped for it."""
+    read once per process; RankerError where none is shipped for it. A named file is not checked
+    against ``observation`` here (its users call ``check_observation`` once the clouds are known)."""
     if path is not None:
         return LearnedPick.load(path)
     if observation not in _SHIPPED:

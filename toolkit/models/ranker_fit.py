@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from touchgrasp.errors import TouchgraspError
-from touchgrasp.models.ranker import FEATURES, OBSERVATIONS, LearnedPick, RankerError, TreeEnsemble, sanitise
+from touchgrasp.models.ranker import (FEATURES, OBSERVATIONS, LearnedPick, RankerError, TreeEnsemble, network_fingerprint,
+                                      sanitise)
 
 
 def training_table(pairs: list[tuple[str, str]]) -> dict[str, np.ndarray]:
@@ -100,6 +101,11 @@ def fit(table: dict, code: bool = False, seed: int = 0, observation: str = "full
 
     if observation not in OBSERVATIONS:
         raise RankerError(f"observation {observation!r}: one of {', '.join(OBSERVATIONS)}")
+    if network is not None:  # the API may leave it out: such a model applies to any network of its K
+        net = grasp_network(network)
+        if int(net.K) != int(table["K"]):
+            raise RankerError(f"{network}: a network of {net.K} hypotheses per input, the sets hold {int(table['K'])}: "
+                              "not the network whose hypotheses they are")
     y = table["success"].astype(int)
     if len(set(y.tolist())) < 2:
         raise RankerError("the training data need both simulated successes and failures")
@@ -113,11 +119,23 @@ def fit(table: dict, code: bool = False, seed: int = 0, observation: str = "full
                 "estimator": "HistGradientBoosting (default settings)", "labels": sorted(models),
                 "observations": [observation]}
     if network is not None:
-        from touchgrasp.models.ranker import network_fingerprint
-        from touchgrasp.models.train import model_from_checkpoint
-
-        training.update(network=str(network), network_sha256=network_fingerprint(model_from_checkpoint(network)[0]))
+        training.update(network=str(network), network_sha256=network_fingerprint(net))
     return LearnedPick(models, FEATURES, training)
+
+
+def grasp_network(path):
+    """The grasp network of a weights file, checkpoint or run folder (``--network``), refusing others."""
+    from touchgrasp.models.train import model_from_checkpoint
+
+    try:
+        net, ck = model_from_checkpoint(path)
+    except TouchgraspError:
+        raise
+    except Exception as e:  # a foreign or truncated file
+        raise RankerError(f"{path}: not a readable grasp network ({e})") from None
+    if ck["config"]["model"]["kind"] != "grasp":
+        raise RankerError(f"{path}: a {ck['config']['model']['kind']} network, not a grasp network (--network)")
+    return net
 
 
 def first_by(utility: np.ndarray, table: dict, rows: np.ndarray) -> dict[str, int]:
@@ -204,6 +222,7 @@ def main(argv: list[str] | None = None) -> None:
                 raise TouchgraspError("fit needs --network WEIGHTS, the grasp network whose hypotheses the sets hold")
             if not Path(a.network).exists():
                 raise TouchgraspError(f"{a.network}: no such grasp network (--network)")
+            grasp_network(a.network)  # readable, and a grasp network: before the data are read
             check_writable(a.out, a.force)
         table = training_table(_pairs(a.pairs))
         if a.mode == "cv":

@@ -289,6 +289,7 @@ def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headl
     assert evaluate_grasp(run, "all", **dict(kw, observation="partial", pick_model=None))["pick"] == "learned"
     assert evaluate_grasp(run, "all", **dict(kw, pick_model=None))["pick"] == "learned"
     assert evaluate_grasp(run, "all", **dict(kw, pick_model=None, refine_steps=1))["pick"] == "score"
+    assert evaluate_grasp(run, "all", **dict(kw, pick_model=None, clear_mm=2.0))["pick"] == "score"  # another margin
     monkeypatch.undo()
     model = LearnedPick.load(pick_model)
     for f in sorted((tmp_path / "own").glob("*.npz")):
@@ -395,11 +396,12 @@ def test_predict_rank_by_learned(run, object_file, pick_model, partial_pick_mode
 
     monkeypatch.setitem(ranker._SHIPPED, "partial", LearnedPick.load(partial_pick_model))
     monkeypatch.setitem(ranker._SHIPPED, "full", LearnedPick.load(pick_model))
-    for obs, learned in (("full", True), ("partial", False)):
-        name = tmp_path / f"shipped_{obs}.npz"
-        r = CliRunner().invoke(cli, shipped + ["-o", str(name), "--observation", obs])
+    for extra, learned in ((["--observation", "full"], True), (["--observation", "partial"], False),
+                           (["--clear", "2"], False)):
+        name = tmp_path / f"shipped_{'_'.join(extra)}.npz"
+        r = CliRunner().invoke(cli, shipped + ["-o", str(name)] + extra)
         assert r.exit_code == 0, r.output
-        assert ("pick_utility" in GraspSet.load(name).metrics) == learned, obs
+        assert ("pick_utility" in GraspSet.load(name).metrics) == learned, extra
 
 
 def test_stored_models_with_bad_trees_or_links_are_refused(tmp_path):

@@ -20,7 +20,7 @@ from touchgrasp.models.config import RANK_TERMS
 @click.option("--optimise", "optimise", type=click.IntRange(min=0), default=0, show_default=True,
               help="Then run the synthesis optimiser's late schedule (contact settling, repair) for N steps from them.")
 @click.option("--rank-by", "rank_by", type=click.Choice((*RANK_TERMS, "learned")), default=None,
-              help="What orders the grasps, best first: a semantic loss term on the annotation (lowest first), qm, the force-closure ε on its mesh (highest first; grasps without closure after, by the total loss), or learned, the learned pick of the cleared grasps from the cloud alone (docs/models.md). Default: learned for cleared grasps of full clouds with the annotation's codes (where it was confirmed), else total.")
+              help="What orders the grasps, best first: a semantic loss term on the annotation (lowest first), qm, the force-closure ε on its mesh (highest first; grasps without closure after, by the total loss), or learned, the learned pick of the cleared grasps from the cloud alone (docs/models.md). Default: learned for unrefined grasps cleared at the default 1 mm of full clouds with the annotation's codes (where it was confirmed), else total.")
 @click.option("--pick-model", "pick_model", type=click.Path(exists=True, dir_okay=False), default=None,
               help="The model file of --rank-by learned (python -m touchgrasp.models.ranker_fit fit), fitted on the clouds of --observation. Default: the shipped one of that observation. On single views learned is not the default ranking: give --rank-by learned too.")
 @click.option("--max-object-depth", "max_object_depth", type=float, default=None,

@@ -35,7 +35,7 @@ import torch
 from touchgrasp.errors import TouchgraspError, check_non_negative
 from touchgrasp.io import check_writable, write_text_atomic
 from touchgrasp.models.data import collate
-from touchgrasp.models.clearance import check_clear, clear_network_grasps
+from touchgrasp.models.clearance import PLANNER_CLEAR_MM, check_clear, clear_network_grasps
 from touchgrasp.sim.closing import PLANNER_SQUEEZE, add_squeeze_arguments, check_squeeze, squeeze_argument, squeeze_targets
 
 
@@ -236,7 +236,8 @@ def evaluate_grasp(
     grasp per item is then the optimiser's first, valid ones by energy). Data: ``annotations`` when
     given, else ``source`` ("bundled", a folder, a cloud bundle), else the training run's
     source. ``pick``: the rule that orders each item's K grasps (touchgrasp.models.pick; default
-    None: ``learned`` where it was confirmed, cleared (unrefined) hypotheses of one input of clean clouds
+    None: ``learned`` where it was confirmed, unrefined hypotheses cleared at 1 mm
+    (PLANNER_CLEAR_MM) of one input of clean clouds
     (``jitter_mm=0``) with the annotation's codes, of an observation with a shipped model
     (ranker.SHIPPED_FILES) and a network the model can read, as the network planner picks them;
     else ``score``; ``report["pick"]`` says which); the
@@ -283,6 +284,9 @@ def evaluate_grasp(
     # the learned pick reads the cleared hypotheses of one input's cloud (what it was fitted on)
     learned = clear_mm is not None and int(inputs) == 1
     if (pick in AFTER_CLEARING or pick_model is not None) and not learned:
+        if optimise_steps > 0:
+            raise TouchgraspError("the learned pick (pick rule 'learned', its model) orders the network's cleared "
+                                  "hypotheses, not the optimiser's grasps (--optimise)")
         raise TouchgraspError(f"the learned pick (pick rule 'learned', its model) was fitted on cleared hypotheses of "
                               f"one input: give clear_mm (--clear) and one input per draw (found "
                               f"{'inputs ' + str(inputs) if clear_mm is not None else 'no clearing'})")
@@ -314,7 +318,9 @@ def evaluate_grasp(
         # the planner's pick: the learned one where it was confirmed (cleared hypotheses of clean
         # clouds with the annotation's codes, of the observation its model was fitted on), else
         # the score head's
-        confirmed = float(cfg["data"]["jitter"]) == 0.0 and seg_checkpoint is None and not refine_steps
+        # (the models were fitted on unrefined hypotheses cleared at the planner's margin)
+        confirmed = (float(cfg["data"]["jitter"]) == 0.0 and seg_checkpoint is None and not refine_steps
+                     and clear_mm is not None and float(clear_mm) == PLANNER_CLEAR_MM)
         pick = "learned" if learned_model is not None and confirmed else "score"
     if grasps_out is not None:
         # refuse before the work, not after the first batch

@@ -48,7 +48,8 @@ from touchgrasp.models.config import RANK_TERMS
 
 PREDICT_RANKS = (*RANK_TERMS, "learned")
 # the observations where predict's default ranking is the learned pick: confirmed against ``total``
-# there (docs/benchmarks.md, "The learned pick"), apart from the evaluation's own confirmation
+# there (docs/benchmarks.md, "The learned pick"), apart from the evaluation's own confirmation; on
+# single views ``total``, which reads the whole mesh, held more ("The learned pick of single views")
 PREDICT_LEARNED = ("full",)
 
 
@@ -92,8 +93,8 @@ def predict_grasps(
     """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by ``rank_by`` on the
     annotation (config.RANK_TERMS: ``total``, the weighted sum of the semantic losses, one of its
     terms, or ``qm``, the force-closure ε), best first, or by the learned pick (``learned``, of
-    the cleared grasps only). The default (None) is ``learned`` for cleared, unrefined grasps of
-    full clouds (PREDICT_LEARNED) with the annotation's codes, of a network the model can read
+    the cleared grasps only). The default (None) is ``learned`` for unrefined grasps cleared at
+    the default 1 mm of full clouds (PREDICT_LEARNED) with the annotation's codes, of a network the model can read
     (where it was confirmed), else ``total``; every term is stored as the metric
     ``loss_<term>`` (with ``qm``, the shared metrics of quality.metrics too). With
     ``max_object_depth_mm``, grasps deeper than that in ``object_penetration_mm`` come last
@@ -138,10 +139,14 @@ def predict_grasps(
     if rank_by is None:
         rank_by, learned_model = ("total", None) if not rank else _default_rank(
             model, clear_mm, optimise_steps, observation, seg_checkpoint, pick_model, refine_steps)
-    if pick_model is not None and rank_by != "learned":  # the default did not resolve to it
+    if pick_model is not None and rank_by != "learned":
+        # a model named without --rank-by must be used, or the user believes it ranked the set
+        fix = ("give --rank-by learned to rank by it" if clear_mm is not None and not optimise_steps else
+               "the learned pick needs the clearing and no --optimise")
         raise TouchgraspError(f"--pick-model is the model of --rank-by learned, which is not the default here "
-                              f"(ranking by {rank_by!r}: the learned default is for cleared, unrefined grasps of "
-                              f"{', '.join(PREDICT_LEARNED)} clouds without --seg); give --rank-by learned to rank by it")
+                              f"(ranking by {rank_by!r}: the learned default is for grasps cleared at "
+                              f"{PLANNER_CLEAR_MM:g} mm, unrefined, of {', '.join(PREDICT_LEARNED)} clouds without --seg "
+                              f"or --optimise); {fix}")
     if rank and rank_by == "learned" and learned_model is None:
         from touchgrasp.models.ranker import load_pick
 
@@ -230,14 +235,15 @@ def predict_grasps(
 
 def _default_rank(model, clear_mm, optimise_steps: int, observation: str, seg_checkpoint, pick_model,
                   refine_steps: int = 0):
-    """(``learned``, its LearnedPick) where it was confirmed (docs/benchmarks.md, "The learned pick":
-    cleared, unrefined grasps with the annotation's codes, of an observation in PREDICT_LEARNED and
-    of a network the model can read), else (``total``, None)."""
+    """(``learned``, its LearnedPick) where it was confirmed (docs/benchmarks.md, "The learned pick"
+    and "The learned pick of single views": unrefined grasps cleared at PLANNER_CLEAR_MM with the
+    annotation's codes, of an observation in PREDICT_LEARNED and of a network the model can read),
+    else (``total``, None)."""
     from touchgrasp.models.ranker import RankerError, load_pick
 
-    if (clear_mm is None or optimise_steps > 0 or refine_steps > 0 or seg_checkpoint is not None
-            or observation not in PREDICT_LEARNED):
-        return "total", None
+    if (clear_mm is None or float(clear_mm) != PLANNER_CLEAR_MM or optimise_steps > 0 or refine_steps > 0
+            or seg_checkpoint is not None or observation not in PREDICT_LEARNED):
+        return "total", None  # the models were fitted on grasps cleared at the planner's margin only
     try:
         learned = load_pick(pick_model, observation)
         learned.check_observation(observation)

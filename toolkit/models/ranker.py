@@ -59,7 +59,7 @@ class RankerError(TouchgraspError, ValueError):
 
 OBSERVATIONS = ("full", "partial")
 # the shipped model of each observation where one was confirmed (docs/benchmarks.md, "The learned
-# pick"); an observation without one has no learned default
+# pick" and "The learned pick of single views"); an observation without one has no learned default
 SHIPPED_FILES = {"full": "pick.safetensors", "partial": "pick_partial.safetensors"}
 
 
@@ -69,7 +69,7 @@ def shipped_path(observation: str = "full") -> Path:
 
     if observation not in OBSERVATIONS:
         raise RankerError(_other_observation(observation))
-    if observation not in SHIPPED_FILES:
+    if observation not in SHIPPED_FILES:  # every observation ships one today; kept for a new one
         raise RankerError(f"no learned pick is shipped for {observation!r} clouds (shipped: "
                           f"{', '.join(SHIPPED_FILES)}); fit one with `python -m touchgrasp.models.ranker_fit fit "
                           f"--observation {observation}` and name it")

@@ -35,7 +35,7 @@ import torch
 from touchgrasp.errors import TouchgraspError, check_non_negative
 from touchgrasp.io import check_writable, write_text_atomic
 from touchgrasp.models.data import collate
-from touchgrasp.models.clearance import PLANNER_CLEAR_MM, check_clear, clear_network_grasps
+from touchgrasp.models.clearance import check_clear, clear_network_grasps
 from touchgrasp.sim.closing import PLANNER_SQUEEZE, add_squeeze_arguments, check_squeeze, squeeze_argument, squeeze_targets
 
 
@@ -290,7 +290,7 @@ def evaluate_grasp(
         raise TouchgraspError(f"the learned pick (pick rule 'learned', its model) was fitted on cleared hypotheses of "
                               f"one input: give clear_mm (--clear) and one input per draw (found "
                               f"{'inputs ' + str(inputs) if clear_mm is not None else 'no clearing'})")
-    from touchgrasp.models.ranker import RankerError, load_pick
+    from touchgrasp.models.ranker import RankerError, fitted_conditions, load_pick
 
     learned_model = None
     if learned and pick_model is not None:
@@ -304,10 +304,9 @@ def evaluate_grasp(
                             jitter_mm)
     if learned:
         try:
-            if learned_model is None:  # the shipped model of these clouds' observation
-                learned_model = load_pick(None, cfg["data"]["observation"])
-            learned_model.check_observation(cfg["data"]["observation"])
-            learned_model.check_network(model)
+            # the named model, or the shipped one of these clouds' observation
+            learned_model = (learned_model or load_pick(None, cfg["data"]["observation"])).check(
+                model, cfg["data"]["observation"])
         except RankerError:
             if pick == "learned" or pick_model is not None:
                 raise
@@ -315,12 +314,9 @@ def evaluate_grasp(
             # stored with the sets (to fit one)
             learned_model = None
     if pick is None:
-        # the planner's pick: the learned one where it was confirmed (cleared hypotheses of clean
-        # clouds with the annotation's codes, of the observation its model was fitted on), else
-        # the score head's
-        # (the models were fitted on unrefined hypotheses cleared at the planner's margin)
-        confirmed = (float(cfg["data"]["jitter"]) == 0.0 and seg_checkpoint is None and not refine_steps
-                     and clear_mm is not None and float(clear_mm) == PLANNER_CLEAR_MM)
+        # the planner's pick: the learned one where it was confirmed (what its models were fitted
+        # on, from clean clouds of the observation its model was fitted on), else the score head's
+        confirmed = float(cfg["data"]["jitter"]) == 0.0 and fitted_conditions(clear_mm, refine_steps, seg_checkpoint)
         pick = "learned" if learned_model is not None and confirmed else "score"
     if grasps_out is not None:
         # refuse before the work, not after the first batch

@@ -150,9 +150,7 @@ def predict_grasps(
     if rank and rank_by == "learned" and learned_model is None:
         from touchgrasp.models.ranker import load_pick
 
-        learned_model = load_pick(pick_model, observation)
-        learned_model.check_observation(observation)
-        learned_model.check_network(model)
+        learned_model = load_pick(pick_model, observation).check(model, observation)
     seg = None
     if seg_checkpoint is not None:
         seg, _ = _load(seg_checkpoint, "seg")
@@ -239,15 +237,13 @@ def _default_rank(model, clear_mm, optimise_steps: int, observation: str, seg_ch
     and "The learned pick of single views": unrefined grasps cleared at PLANNER_CLEAR_MM with the
     annotation's codes, of an observation in PREDICT_LEARNED and of a network the model can read),
     else (``total``, None)."""
-    from touchgrasp.models.ranker import RankerError, load_pick
+    from touchgrasp.models.ranker import RankerError, fitted_conditions, load_pick
 
-    if (clear_mm is None or float(clear_mm) != PLANNER_CLEAR_MM or optimise_steps > 0 or refine_steps > 0
-            or seg_checkpoint is not None or observation not in PREDICT_LEARNED):
-        return "total", None  # the models were fitted on grasps cleared at the planner's margin only
+    if (not fitted_conditions(clear_mm, refine_steps, seg_checkpoint) or optimise_steps > 0
+            or observation not in PREDICT_LEARNED):
+        return "total", None
     try:
-        learned = load_pick(pick_model, observation)
-        learned.check_observation(observation)
-        learned.check_network(model)
+        learned = load_pick(pick_model, observation).check(model, observation)
     except RankerError:
         if pick_model is not None:  # a model named on purpose must be readable
             raise

@@ -129,6 +129,15 @@ def batch_features(batch: dict, touch, q, R, T, score, hand=None, solid=None) ->
     return hypothesis_features(q, R, T, score, points, normals, batch["touch"] if touch is None else touch, hand, solid)
 
 
+def fitted_conditions(clear_mm, refine_steps: int, seg_checkpoint) -> bool:
+    """Whether hypotheses are of the kind the shipped models were fitted on and confirmed for, as
+    far as the evaluation and predict share it: unrefined, cleared at the planner's margin, with
+    the annotation's codes (each caller adds its own: clean input, no optimiser, observation)."""
+    from touchgrasp.models.clearance import PLANNER_CLEAR_MM
+
+    return clear_mm is not None and float(clear_mm) == PLANNER_CLEAR_MM and not refine_steps and seg_checkpoint is None
+
+
 def network_fingerprint(model) -> str:
     """sha256 of a network's state (every tensor's name, dtype, shape and bytes, in name order): the
     same weights give the same value whatever file or device they were loaded from. It is of the
@@ -304,6 +313,12 @@ class LearnedPick:
             raise RankerError(f"{self.source or 'learned pick'}: fitted on {', '.join(self.observations)} clouds, "
                               f"given {observation!r} ones ({hint}: ranker_fit fit --observation {observation})")
 
+    def check(self, network, observation: str) -> "LearnedPick":
+        """Itself, after check_observation and check_network: what every use of a model asks."""
+        self.check_observation(observation)
+        self.check_network(network)
+        return self
+
     def check_network(self, model) -> None:
         """Refuses a grasp network the values cannot describe as they did when fitting: one without
         a score head (the ``score`` value would be the hypothesis's index), with another number of
@@ -386,7 +401,7 @@ _SHIPPED: dict[str, LearnedPick] = {}
 def load_pick(path=None, observation: str = "full") -> LearnedPick:
     """``LearnedPick.load`` of ``path``, or (None) the shipped model for ``observation`` clouds,
     read once per process; RankerError where none is shipped for it. A named file is not checked
-    against ``observation`` here (its users call ``check_observation`` once the clouds are known)."""
+    against ``observation`` here (its users call ``check`` or ``check_observation`` once the clouds are known)."""
     if path is not None:
         return LearnedPick.load(path)
     if observation not in _SHIPPED:

@@ -43,4 +43,5 @@ step "penetration, node grids" && timeout 150 python bench/penetration.py --devi
 step "hand kinematics" &&  timeout 120 python bench/fk.py --device cuda --batch-sizes 1,1024,65536 --min-time 0.3 2>&1 | quiet
 step "hand as a solid (object-in-hand depth), CUDA against CPU" && timeout 150 python bench/hand_solid.py --device cuda --batches 256,4096,16384 --points 512 2>&1 | quiet
 step "kernels, coherent" && timeout 60 python bench/kernels.py --device cuda --coherent --faces 10000 2>&1 | quiet | tail -6
-step "done"
+# the end, whatever steps ran (a LAST below the final step still says the call finished)
+echo; echo "=== [$(( $(date +%s) - start )) s] done (steps $first-$(( last < n ? last : n )) of $n)"

@@ -88,3 +88,22 @@ def test_an_empty_subset_is_an_empty_set(tmp_path):
     empty = gs.subset([])
     assert len(empty) == 0 and empty.q.shape == (0, len(JOINTS)) and empty.metrics["qm"].shape == (0,)
     assert len(GraspSet.load(empty.save(tmp_path / "e.npz"))) == 0
+
+
+def test_provenance_is_plain_text_read_back_and_kept_by_subsets(tmp_path):
+    gs = grasp_set(provenance={"observation": "partial", "network_sha256": "ab" * 32})
+    path = gs.save(tmp_path / "g.npz")
+    with np.load(path, allow_pickle=False) as z:  # plain strings, readable without touchgrasp
+        assert str(z["provenance/observation"]) == "partial" and str(z["provenance/network_sha256"]) == "ab" * 32
+    back = GraspSet.load(path)
+    assert back.provenance == {"observation": "partial", "network_sha256": "ab" * 32}
+    assert back.subset([1, 0]).provenance == back.provenance
+    assert GraspSet.load(grasp_set().save(tmp_path / "none.npz")).provenance == {}  # optional
+    with pytest.raises(GraspFileError, match="provenance name 'a/b'"):
+        grasp_set(provenance={"a/b": "x"})
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["provenance/observation"] = np.zeros(3)  # not one string
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(GraspFileError, match="bad.npz: provenance/observation must be one string"):
+        GraspSet.load(tmp_path / "bad.npz")

@@ -160,9 +160,11 @@ def test_features_against_brute_force():
     assert np.all(col["qm"] == 1.0)
 
 
-def _fake_pairs(tmp_path, n_items=24, K=4, seed=0):
+def _fake_pairs(tmp_path, n_items=24, K=4, seed=0, provenance=None):
     """Two (sets, simulation) folders whose success follows ``attraction`` < 0: the score head's
-    pick (the lowest ``score`` value) is a coin flip, so a fitted pick can only win by reading it."""
+    pick (the lowest ``score`` value) is a coin flip, so a fitted pick can only win by reading it.
+    ``provenance``: what the sets record of their making (none by default, as sets written before
+    they recorded it)."""
     rng = np.random.default_rng(seed)
     pairs = []
     for p in range(2):
@@ -176,7 +178,7 @@ def _fake_pairs(tmp_path, n_items=24, K=4, seed=0):
             metrics.update(code_satisfaction=rng.uniform(size=K), qm=rng.normal(size=K))
             gs = GraspSet(object=f"toy_{i}", task="hold", code=0, joint_names=[f"J{j}" for j in range(22)],
                           q=np.zeros((K, 22)), R=np.tile(np.eye(3), (K, 1, 1)), T=np.zeros((K, 3)), metrics=metrics,
-                          method="network+clear1mm")
+                          method="network+clear1mm", provenance=provenance or {})
             f = gd / f"toy_{i}__hold.npz"
             gs.save(f)
             rep = {"grasps_sha256": hashlib.sha256(f.read_bytes()).hexdigest(),
@@ -251,6 +253,63 @@ def test_training_table_checks_and_cross_validation(tmp_path, run):  # noqa: F81
     assert fit(table, observation="partial").observations == ("partial",)
     with pytest.raises(RankerError, match="observation 'depth'"):
         fit(table, observation="depth")
+
+
+def test_fit_takes_the_network_and_observation_the_sets_record(run, objects, object_file, tmp_path):  # noqa: F811
+    """The network planner's sets record their clouds and network (read back with numpy); fit takes
+    both from them with no flags, refuses flags that disagree and sets of two networks; the
+    fingerprint is the same through wrappers and another precision, not for rounded weights."""
+    import copy
+
+    from touchgrasp.dataset import load
+    from touchgrasp.models.evaluate import evaluate_grasp
+    from touchgrasp.models.predict import predict_grasps
+    from touchgrasp.models.ranker import network_fingerprint
+    from touchgrasp.models.ranker_fit import fit, main, training_table
+    from touchgrasp.models.train import load_checkpoint, model_from_checkpoint
+    from touchgrasp.models.weights import export
+
+    net = model_from_checkpoint(run)[0]
+    sha = network_fingerprint(net)
+    evaluate_grasp(run, "all", annotations=objects[:1], quiet=True, clear_mm=1.0, observation="partial",
+                   jitter_mm=0.0, pick="score", grasps_out=tmp_path / "ev")
+    with np.load(next((tmp_path / "ev").glob("*.npz")), allow_pickle=False) as z:
+        assert {k[len("provenance/"):]: str(z[k]) for k in z.files if k.startswith("provenance/")} == {
+            "observation": "partial", "network": str(run), "network_sha256": sha, "input_jitter_mm": "0",
+            "codes": "annotation"}
+    gs = predict_grasps(load(object_file), "hold", 2, checkpoint=run, device="cpu")
+    assert gs.provenance["network_sha256"] == sha and gs.provenance["observation"] == "full"
+
+    prov = {"observation": "partial", "network": str(run), "network_sha256": sha, "input_jitter_mm": "0",
+            "codes": "annotation"}
+    (tmp_path / "rec").mkdir()
+    pairs = [f"{g}:{s}" for g, s in _fake_pairs(tmp_path / "rec", K=3, provenance=prov)]
+    out = tmp_path / "pick.safetensors"
+    main(["fit", *pairs, "-o", str(out)])  # neither --network nor --observation
+    t = LearnedPick.load(out).training
+    assert (t["network_sha256"], t["network"], t["observations"]) == (sha, str(run), ["partial"])
+    assert (t["input_jitter_mm"], t["codes"]) == ("0", "annotation")
+    main(["fit", *pairs, "-o", str(out), "--force", "--network", str(run), "--observation", "partial"])  # agreeing
+    with pytest.raises(SystemExit, match="hypotheses of partial clouds, not full"):
+        main(["fit", *pairs, "-o", str(out), "--force", "--observation", "full"])
+    ck = load_checkpoint(run)
+    name = next(k for k, v in ck["model"].items() if v.is_floating_point())
+    ck["model"][name] = ck["model"][name] + 1e-3
+    other = export(ck, tmp_path / "other.safetensors")
+    with pytest.raises(SystemExit, match="not the network of the sets' hypotheses"):
+        main(["fit", *pairs, "-o", str(out), "--force", "--network", str(other)])
+    (tmp_path / "two").mkdir()
+    two = _fake_pairs(tmp_path / "two", K=3, provenance=dict(prov, network_sha256="0" * 64))
+    with pytest.raises(RankerError, match="two network_sha256 values"):
+        fit(training_table([tuple(pairs[0].split(":", 1)), two[0]]))
+    (tmp_path / "mixed").mkdir()
+    mixed = _fake_pairs(tmp_path / "mixed", K=3, provenance=dict(prov, observation="mixed"))
+    with pytest.raises(RankerError, match="'mixed' clouds"):
+        fit(training_table(mixed))
+    # the same values wrapped or in double precision are the same network; rounded to half, another
+    assert network_fingerprint(torch.nn.DataParallel(net)) == sha
+    assert network_fingerprint(copy.deepcopy(net).double()) == sha
+    assert network_fingerprint(copy.deepcopy(net).half()) != sha
 
 
 def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headless_run, objects, pick_model,  # noqa: F811

@@ -20,6 +20,8 @@ key                    shape/type  meaning
 ``q_pregrasp``         f4 [N,J]    optional: opened fingers for the approach
 ``q_squeeze``          f4 [N,J]    optional: the planner's finger targets after contact
 ``metric/<name>``      f8 [N]      optional per-grasp metrics (names in quality.metrics)
+``provenance/<name>``  str ()      optional: what made the set (e.g. ``observation``,
+                                   ``network_sha256``), for consumers that must refuse others
 =====================  ==========  =====================================================
 """
 from __future__ import annotations
@@ -36,6 +38,7 @@ from touchgrasp.io import atomic_path
 
 SCHEMA_VERSION = 1
 _METRIC_PREFIX = "metric/"
+_PROVENANCE_PREFIX = "provenance/"
 ROTATION_TOLERANCE = 1e-3  # float32 files and 6D-to-matrix conversions stay far below it
 
 
@@ -54,6 +57,9 @@ class GraspSet:
     q_pregrasp: np.ndarray | None = None
     q_squeeze: np.ndarray | None = None
     metrics: dict[str, np.ndarray] = field(default_factory=dict)
+    # what made the set, beyond ``method``: text values by name (the network planner writes
+    # ``observation``, ``network_sha256``, ``input_jitter_mm``, ``codes``)
+    provenance: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.code = SemanticCode.coerce(self.code)
@@ -66,6 +72,7 @@ class GraspSet:
             if v is not None:
                 setattr(self, name, np.asarray(v, dtype=np.float32))
         self.metrics = {k: np.asarray(v, dtype=np.float64) for k, v in self.metrics.items()}
+        self.provenance = {str(k): str(v) for k, v in self.provenance.items()}
         problems = self.problems()
         if problems:
             raise GraspFileError("invalid grasp set: " + "; ".join(problems))
@@ -89,6 +96,9 @@ class GraspSet:
         for k, v in self.metrics.items():
             if v.shape != (n,):
                 errs.append(f"metric {k!r} must be [N]={n}, found {v.shape}")
+        for k in self.provenance:
+            if not k or "/" in k:
+                errs.append(f"provenance name {k!r} must be non-empty and without '/'")
         for name in ("q", "R", "T"):
             if not np.all(np.isfinite(getattr(self, name))):
                 errs.append(f"{name} has NaN or infinite values")
@@ -111,7 +121,7 @@ class GraspSet:
             method=self.method, seed=self.seed,
             q_pregrasp=None if self.q_pregrasp is None else self.q_pregrasp[idx],
             q_squeeze=None if self.q_squeeze is None else self.q_squeeze[idx],
-            metrics={k: v[idx] for k, v in self.metrics.items()},
+            metrics={k: v[idx] for k, v in self.metrics.items()}, provenance=dict(self.provenance),
         )
 
     # files --------------------------------------------------------------------------------
@@ -136,6 +146,8 @@ class GraspSet:
             arrays["q_squeeze"] = self.q_squeeze
         for k, v in self.metrics.items():
             arrays[_METRIC_PREFIX + k] = v
+        for k, v in self.provenance.items():
+            arrays[_PROVENANCE_PREFIX + k] = np.array(v)
         path = Path(path)
         if path.suffix != ".npz":
             raise GraspFileError(f"{path}: a grasp set is written as .npz")
@@ -175,6 +187,15 @@ class GraspSet:
                 q_pregrasp=data.get("q_pregrasp"),
                 q_squeeze=data.get("q_squeeze"),
                 metrics={k[len(_METRIC_PREFIX):]: v for k, v in data.items() if k.startswith(_METRIC_PREFIX)},
+                provenance={k[len(_PROVENANCE_PREFIX):]: _text(k, v) for k, v in data.items()
+                            if k.startswith(_PROVENANCE_PREFIX)},
             )
         except GraspFileError as e:
             raise GraspFileError(f"{path}: {e}") from None
+
+
+def _text(key: str, value: np.ndarray) -> str:
+    """A provenance entry read back: one string, else the file is refused (load names the file)."""
+    if value.shape != () or value.dtype.kind != "U":
+        raise GraspFileError(f"{key} must be one string, found {value.dtype} {value.shape}")
+    return str(value)

@@ -351,6 +351,10 @@ def evaluate_grasp(
         clearing = (hand, HandSolid(hand))
     per: dict[str, list] = {}
     method = network_method(seg is not None, refine_steps, clear_mm, optimise_steps)  # of the --grasps-out sets
+    provenance = None
+    if grasps_out is not None:
+        provenance = set_provenance(model, checkpoint, cfg["data"]["observation"], float(cfg["data"]["jitter"]) * 1000.0,
+                                    seg is not None)
     if optimise_steps > 0:
         pick_rules = ["optimiser"]  # its own order (valid first, then by energy) decides
     top: dict[str, dict[str, list]] = {r: {} for r in pick_rules}  # each rule's first grasp per item
@@ -391,7 +395,7 @@ def evaluate_grasp(
 
                     m = dict(m, **{f"pick_{f}": features[b, :, i] for i, f in enumerate(FEATURES)})
                 _write_item_grasps(grasps_out, ds, ii, q[b], R[b], T[b], m, overwrite, method, seed,
-                                   "" if annotations is not None else cfg["data"]["source"], squeeze)
+                                   "" if annotations is not None else cfg["data"]["source"], squeeze, provenance)
             div.append(diversity(q[b].cpu(), R[b].cpu(), T[b].cpu()))
             item += 1
     summary = summarise(per)
@@ -454,11 +458,24 @@ def _item_grasps_path(folder, name: str, task: str) -> Path:
     return Path(folder) / f"{name}__{task}.npz"
 
 
+def set_provenance(model, checkpoint, observation: str, jitter_mm: float, seg: bool) -> dict[str, str]:
+    """What a network planner's grasp set records of its making (GraspSet.provenance): the clouds'
+    ``observation``, the grasp network (``network``, as named, and ``network_sha256``,
+    ranker.network_fingerprint), the ``input_jitter_mm`` of its input and whose ``codes`` it
+    was fed (``annotation`` or ``segmentation``); what the learned pick's fit checks the sets by."""
+    from touchgrasp.models.ranker import network_fingerprint
+
+    return {"observation": str(observation), "network": str(checkpoint) if checkpoint is not None else "shipped",
+            "network_sha256": network_fingerprint(model), "input_jitter_mm": f"{float(jitter_mm):g}",
+            "codes": "segmentation" if seg else "annotation"}
+
+
 def _write_item_grasps(folder, ds, item: int, q, R, T, metrics: dict, overwrite: bool, method: str, seed: int,
-                       source="", squeeze: float | None = None) -> None:
+                       source="", squeeze: float | None = None, provenance: dict | None = None) -> None:
     """One item's grasps as a grasp set; it names the object's annotation file when the data
     ``source`` has one, so that ``touchgrasp evaluate`` finds the object with no flags, and
-    carries the planner's pre-grasp and squeeze (touchgrasp.sim.closing.squeeze_targets)."""
+    carries the planner's pre-grasp and squeeze (touchgrasp.sim.closing.squeeze_targets) and
+    ``provenance`` (set_provenance)."""
     from touchgrasp.grasps import GraspSet
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import annotation_file
@@ -473,6 +490,7 @@ def _write_item_grasps(folder, ds, item: int, q, R, T, metrics: dict, overwrite:
         joint_names=list(FINGER_JOINT_NAMES), q=q.cpu().numpy(), R=R.cpu().numpy(), T=T.cpu().numpy(),
         q_pregrasp=q_pre, q_squeeze=q_sq,
         method=method, seed=seed, metrics={k: np.asarray(v, dtype=np.float64) for k, v in metrics.items()},
+        provenance=provenance or {},
     )
     gs.save(_item_grasps_path(folder, ann.name, task), overwrite=overwrite)
 

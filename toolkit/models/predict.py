@@ -108,7 +108,7 @@ def predict_grasps(
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.hand.model import HandModel
-    from touchgrasp.models.evaluate import predict_hypotheses, predicted_touch
+    from touchgrasp.models.evaluate import predict_hypotheses, predicted_touch, set_provenance
     from touchgrasp.models.losses import GraspObjective
     from touchgrasp.models.train import pick_device
 
@@ -204,6 +204,7 @@ def predict_grasps(
         order = np.concatenate([order[~deep], order[deep]])
     order = order[:num]
     method = network_method(seg is not None, refine_steps, clear_mm)
+    provenance = set_provenance(model, checkpoint, observation, 0.0, seg is not None)  # predict's clouds are clean
     if optimise_steps > 0:
         # the synthesis optimiser's late schedule (settling, repair) from the network's grasps:
         # a planner of its own ("network+optimise"), reported apart from the raw network
@@ -217,6 +218,7 @@ def predict_grasps(
                         init=(q.cpu().numpy()[order], R.cpu().numpy()[order], T.cpu().numpy()[order]),
                         annotation_path=annotation_path,
                         method=network_method(seg is not None, refine_steps, clear_mm, optimise_steps))
+        gs = dataclasses.replace(gs, provenance=provenance)
         return gs if squeeze is not None else dataclasses.replace(gs, q_pregrasp=None, q_squeeze=None)
     q_out = q.cpu().numpy()[order]
     q_pre, q_sq = squeeze_targets(FINGER_JOINT_NAMES, q_out, squeeze)
@@ -227,7 +229,7 @@ def predict_grasps(
         method=method,
         seed=seed,
         q_pregrasp=q_pre, q_squeeze=q_sq,
-        metrics={k: v[order] for k, v in metrics.items()},
+        metrics={k: v[order] for k, v in metrics.items()}, provenance=provenance,
     )
 
 

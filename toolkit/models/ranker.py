@@ -140,20 +140,35 @@ def fitted_conditions(clear_mm, refine_steps: int, seg_checkpoint) -> bool:
 
 def network_fingerprint(model) -> str:
     """sha256 of a network's state (every tensor's name, dtype, shape and bytes, in name order): the
-    same weights give the same value whatever file or device they were loaded from. It is of the
-    tensors as they are: the same network cast to another dtype (``model.half()``) or wrapped
-    (DataParallel's ``module.`` names) reads as another one."""
+    same weights give the same value whatever file or device they were loaded from. Wrappers and
+    precision do not make another network: the names are read without DataParallel's and
+    DistributedDataParallel's ``module.`` and torch.compile's ``_orig_mod.`` prefixes, and floating
+    tensors as float32, so the same values held in another precision read alike (a network rounded
+    to half precision holds other values, and reads as another network)."""
     import hashlib
 
     h = hashlib.sha256()
-    for name, t in sorted(model.state_dict().items()):
+    for name, t in sorted((_plain_name(k), v) for k, v in model.state_dict().items()):
         if not isinstance(t, torch.Tensor):  # a module's extra state: by its text
             h.update(f"{name}|{t!r}|".encode())
             continue
-        t = t.detach().cpu().contiguous()
+        t = t.detach().cpu()
+        if t.is_floating_point():
+            t = t.float()
+        t = t.contiguous()
         h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
         h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
     return h.hexdigest()
+
+
+_WRAPPER_PREFIXES = ("module.", "_orig_mod.")
+
+
+def _plain_name(name: str) -> str:
+    """A state-dict name without the prefixes wrappers add (any number, in any order)."""
+    while name.startswith(_WRAPPER_PREFIXES):
+        name = name.split(".", 1)[1]
+    return name
 
 
 def sanitise(X: np.ndarray) -> np.ndarray:

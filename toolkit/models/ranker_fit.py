@@ -7,8 +7,11 @@ simulation of every one of their grasps::
     touchgrasp eval-model WEIGHTS --data BUNDLE --clear 1 --jitter 0 --pick score --grasps-out G
     touchgrasp evaluate G -o S                      # every grasp, not --first
     python -m touchgrasp.models.ranker_fit cv G1:S1 G2:S2 ... [--code]
-    python -m touchgrasp.models.ranker_fit fit G1:S1 G2:S2 ... --network WEIGHTS -o pick.safetensors [--code]
-        [--observation partial]
+    python -m touchgrasp.models.ranker_fit fit G1:S1 G2:S2 ... -o pick.safetensors [--code]
+
+The sets record the clouds' observation and the network's fingerprint (GraspSet.provenance), and
+the model takes both from them; sets written before they did need ``--network WEIGHTS`` (and
+``--observation partial`` for single views). Given, both must agree with what the sets record.
 
 Labels: the grasp's SAPIEN success, and (``--code``) the set's ``code_satisfaction`` metric (mesh).
 Each simulation report must be of the very set file (its ``grasps_sha256``), so labels cannot be
@@ -20,6 +23,7 @@ one-sided sign test, with the mean code satisfaction and QM>0 of both.
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 from pathlib import Path
@@ -42,6 +46,8 @@ def training_table(pairs: list[tuple[str, str]]) -> dict[str, np.ndarray]:
 
     cols: dict[str, list] = {k: [] for k in ("X", "success", "code", "qm", "item", "index", "group")}
     sizes: set[int] = set()
+    # {provenance name: {value: the first file recording it}}, "" for the sets that record none
+    provenance: dict[str, dict[str, str]] = {k: {} for k in PROVENANCE}
     for g, (sets, sims) in enumerate(pairs):
         files = sorted(Path(sets).glob("*.npz"))
         if not files:
@@ -58,6 +64,8 @@ def training_table(pairs: list[tuple[str, str]]) -> dict[str, np.ndarray]:
             if "+clear" not in gs.method:  # the rule is for the planner's cleared hypotheses
                 raise RankerError(f"{f}: method {gs.method!r} is not of cleared hypotheses (+clear)")
             sizes.add(len(gs))
+            for k in PROVENANCE:
+                provenance[k].setdefault(gs.provenance.get(k, ""), str(f))
             report = Path(sims) / f"{f.stem}.json"
             if not report.is_file():
                 raise RankerError(f"{report}: no simulation report for {f} (run touchgrasp evaluate {sets} -o {sims})")
@@ -87,25 +95,55 @@ def training_table(pairs: list[tuple[str, str]]) -> dict[str, np.ndarray]:
     out = {k: (np.concatenate(v) if k != "item" else np.array(v)) for k, v in cols.items()}
     out["X"] = sanitise(out["X"])
     out["K"] = np.array(sizes.pop())
+    out["provenance"] = provenance
     return out
 
 
-def fit(table: dict, code: bool = False, seed: int = 0, observation: str = "full", network=None) -> LearnedPick:
+# what the sets' provenance (evaluate.set_provenance) must agree on, and what a fit records of it
+PROVENANCE = ("observation", "network_sha256", "network", "input_jitter_mm", "codes")
+
+
+def recorded(table: dict, name: str) -> tuple[str | None, str | None]:
+    """(the value the sets record for provenance ``name``, the first file recording it), (None, None)
+    where none records it; refuses sets that record two values (a model is of one kind of
+    hypotheses). Sets that record nothing are taken to agree (written before sets recorded it)."""
+    seen = {v: f for v, f in table.get("provenance", {}).get(name, {}).items() if v}
+    if len(seen) > 1:
+        (a, fa), (b, fb) = list(seen.items())[:2]
+        raise RankerError(f"the sets record two {name} values ({a!r} in {fa}, {b!r} in {fb}); fit one model "
+                          "on the hypotheses of one network and one observation")
+    return next(iter(seen.items()), (None, None))
+
+
+def fit(table: dict, code: bool = False, seed: int = 0, observation: str | None = None, network=None) -> LearnedPick:
     """The learned pick fitted on ``table`` (training_table): a classifier of success and, with
     ``code``, a regressor of code satisfaction (scikit-learn's HistGradientBoosting, its default
-    settings, ``random_state`` = ``seed``), for clouds of ``observation`` and, with ``network``
-    (the weights file whose hypotheses the sets hold), that network only; neither is recorded by
-    the sets themselves."""
+    settings, ``random_state`` = ``seed``), for clouds of ``observation`` and the hypotheses of
+    the grasp network ``network`` (its weights file) only. Both default to what the sets record
+    (GraspSet.provenance; sets without a record: full clouds, any network of their K); given, they
+    must agree with the record, else the sets are of other clouds or another network."""
     import sklearn
     from sklearn.ensemble import HistGradientBoostingClassifier, HistGradientBoostingRegressor
 
-    if observation not in OBSERVATIONS:
+    if observation is not None and observation not in OBSERVATIONS:
         raise RankerError(f"observation {observation!r}: one of {', '.join(OBSERVATIONS)}")
+    rec_obs, obs_file = recorded(table, "observation")
+    if rec_obs is not None and rec_obs not in OBSERVATIONS:
+        raise RankerError(f"{obs_file}: sets of {rec_obs!r} clouds; the learned pick is fitted on one of "
+                          f"{', '.join(OBSERVATIONS)} (eval-model --observation)")
+    if observation is not None and rec_obs is not None and observation != rec_obs:
+        raise RankerError(f"{obs_file}: hypotheses of {rec_obs} clouds, not {observation} (--observation)")
+    observation = observation or rec_obs or "full"
+    rec_sha, sha_file = recorded(table, "network_sha256")
     if network is not None:  # the API may leave it out: such a model applies to any network of its K
         net = grasp_network(network)
         if int(net.K) != int(table["K"]):
             raise RankerError(f"{network}: a network of {net.K} hypotheses per input, the sets hold {int(table['K'])}: "
                               "not the network whose hypotheses they are")
+        sha = network_fingerprint(net)
+        if rec_sha is not None and sha != rec_sha:
+            raise RankerError(f"{network}: not the network of the sets' hypotheses ({sha_file} records fingerprint "
+                              f"{rec_sha[:12]}, this network is {sha[:12]})")
     y = table["success"].astype(int)
     if len(set(y.tolist())) < 2:
         raise RankerError("the training data need both simulated successes and failures")
@@ -118,17 +156,31 @@ def fit(table: dict, code: bool = False, seed: int = 0, observation: str = "full
                 "success_rate": float(y.mean()), "seed": int(seed), "scikit_learn": sklearn.__version__,
                 "estimator": "HistGradientBoosting (default settings)", "labels": sorted(models),
                 "observations": [observation]}
+    for k in ("input_jitter_mm", "codes"):  # what the sets were made with, where they say
+        v, _ = recorded(table, k)
+        if v is not None:
+            training[k] = v
     if network is not None:
-        training.update(network=str(network), network_sha256=network_fingerprint(net))
+        training.update(network=str(network), network_sha256=sha)
+    elif rec_sha is not None:
+        training.update(network=recorded(table, "network")[0] or "?", network_sha256=rec_sha)
     return LearnedPick(models, FEATURES, training)
 
 
 def grasp_network(path):
-    """The grasp network of a weights file, checkpoint or run folder (``--network``), refusing others."""
+    """The grasp network of a weights file, checkpoint or run folder (``--network``), refusing others;
+    read once per file version (the CLI checks it before reading the data, fit uses it after)."""
+    p = Path(path)
+    st = p.stat() if p.exists() else None
+    return _grasp_network(str(p.resolve()), st and (st.st_mtime_ns, st.st_size), str(path))
+
+
+@functools.lru_cache(maxsize=2)
+def _grasp_network(resolved: str, version, path: str):
     from touchgrasp.models.train import model_from_checkpoint
 
     try:
-        net, ck = model_from_checkpoint(path)
+        net, ck = model_from_checkpoint(resolved)
     except TouchgraspError:
         raise
     except Exception as e:  # a foreign or truncated file
@@ -158,7 +210,7 @@ def cross_validate(table: dict, code: bool = False, seed: int = 0) -> dict:
     picked: dict[str, int] = {}
     for g in groups:
         test = table["group"] == g
-        train = {k: (v[~test] if v.ndim else v) for k, v in table.items()}
+        train = {k: (v[~test] if isinstance(v, np.ndarray) and v.ndim else v) for k, v in table.items()}
         model = fit(train, code, seed)
         picked.update(first_by(model.utility(table["X"][test]), table, np.nonzero(test)[0]))
     # the baseline is the score head's pick (the lowest score value), whatever order the sets have
@@ -205,10 +257,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("-o", "--out", help="fit: the model file to write (safetensors)")
     ap.add_argument("--note", default="", help="fit: what the data are (stored with the model, e.g. their seeds)")
     ap.add_argument("--force", action="store_true", help="fit: replace --out")
-    ap.add_argument("--network", help="fit: the grasp weights whose hypotheses the sets hold (required); the model is "
-                    "then refused for any other network")
+    ap.add_argument("--network", help="fit: the grasp weights whose hypotheses the sets hold (required where the sets "
+                    "do not record their network's fingerprint; checked against it where they do); the model is then "
+                    "refused for any other network")
     ap.add_argument("--observation", choices=OBSERVATIONS, help="fit: the clouds the sets were evaluated on "
-                    "(eval-model --observation; default full), the only ones the model is then used on")
+                    "(eval-model --observation; default: what the sets record, else full), the only ones the model is "
+                    "then used on")
     a = ap.parse_args(argv)
     try:
         if a.mode == "cv" and (a.out or a.note or a.force or a.observation or a.network):
@@ -218,13 +272,16 @@ def main(argv: list[str] | None = None) -> None:
 
             if not a.out:
                 raise TouchgraspError("fit needs -o OUT.safetensors")
-            if not a.network:
-                raise TouchgraspError("fit needs --network WEIGHTS, the grasp network whose hypotheses the sets hold")
-            if not Path(a.network).exists():
-                raise TouchgraspError(f"{a.network}: no such grasp network (--network)")
-            grasp_network(a.network)  # readable, and a grasp network: before the data are read
+            if a.network:
+                if not Path(a.network).exists():
+                    raise TouchgraspError(f"{a.network}: no such grasp network (--network)")
+                grasp_network(a.network)  # readable, and a grasp network: before the data are read
             check_writable(a.out, a.force)
         table = training_table(_pairs(a.pairs))
+        if a.mode == "fit" and not a.network and recorded(table, "network_sha256")[0] is None:
+            first = next(iter(table["provenance"]["network_sha256"].values()))
+            raise TouchgraspError(f"fit needs --network WEIGHTS, the grasp network whose hypotheses the sets hold: "
+                                  f"{first} and the others do not record it")
         if a.mode == "cv":
             r = cross_validate(table, a.code, a.seed)
             print(f"{len(set(table['group'].tolist()))}-fold CV by folder, {r['items']} items: the learned pick "
@@ -234,7 +291,7 @@ def main(argv: list[str] | None = None) -> None:
                   f"against {100 * r['qm_pos_own']:.1f} %")
             print(json.dumps(r))
             return
-        model = fit(table, a.code, a.seed, a.observation or "full", a.network)
+        model = fit(table, a.code, a.seed, a.observation, a.network)
         model.training["data"] = a.note
         path = model.save(a.out, overwrite=a.force)
         print(f"{path}: {model.training['hypotheses']} hypotheses of {model.training['items']} items, "

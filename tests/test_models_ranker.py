@@ -279,6 +279,11 @@ def test_fit_takes_the_network_and_observation_the_sets_record(run, objects, obj
             "codes": "annotation"}
     gs = predict_grasps(load(object_file), "hold", 2, checkpoint=run, device="cpu")
     assert gs.provenance["network_sha256"] == sha and gs.provenance["observation"] == "full"
+    # a checkpoint passed as read (stable_bank's network mode) is named by its config, not dumped
+    from touchgrasp.models.evaluate import set_provenance
+
+    named = set_provenance(net, load_checkpoint(run), "full", 0.0, False)["network"]
+    assert named.startswith("a checkpoint of config") and len(named) < 80
 
     prov = {"observation": "partial", "network": str(run), "network_sha256": sha, "input_jitter_mm": "0",
             "codes": "annotation"}
@@ -288,7 +293,7 @@ def test_fit_takes_the_network_and_observation_the_sets_record(run, objects, obj
     main(["fit", *pairs, "-o", str(out)])  # neither --network nor --observation
     t = LearnedPick.load(out).training
     assert (t["network_sha256"], t["network"], t["observations"]) == (sha, str(run), ["partial"])
-    assert (t["input_jitter_mm"], t["codes"]) == ("0", "annotation")
+    assert (t["input_jitter_mm"], t["codes"]) == (["0"], ["annotation"])
     main(["fit", *pairs, "-o", str(out), "--force", "--network", str(run), "--observation", "partial"])  # agreeing
     with pytest.raises(SystemExit, match="hypotheses of partial clouds, not full"):
         main(["fit", *pairs, "-o", str(out), "--force", "--observation", "full"])
@@ -302,6 +307,20 @@ def test_fit_takes_the_network_and_observation_the_sets_record(run, objects, obj
     two = _fake_pairs(tmp_path / "two", K=3, provenance=dict(prov, network_sha256="0" * 64))
     with pytest.raises(RankerError, match="two network_sha256 values"):
         fit(training_table([tuple(pairs[0].split(":", 1)), two[0]]))
+    # the same network under two names, with two input noises: one model, both recorded
+    (tmp_path / "renamed").mkdir()
+    renamed = _fake_pairs(tmp_path / "renamed", K=3, provenance=dict(prov, network="shipped", input_jitter_mm="2"))
+    t = fit(training_table([tuple(pairs[0].split(":", 1)), renamed[0]])).training
+    assert t["network_sha256"] == sha and t["network"] == ", ".join(sorted(["shipped", str(run)])) and t["input_jitter_mm"] == ["0", "2"]
+    # sets without a record beside recorded ones: only with the flags that speak for them
+    (tmp_path / "old").mkdir()
+    old = _fake_pairs(tmp_path / "old", K=3)
+    mix = training_table([tuple(pairs[0].split(":", 1)), old[0]])
+    with pytest.raises(RankerError, match="does not record its observation.*give --observation"):
+        fit(mix)
+    with pytest.raises(RankerError, match="does not record its network_sha256.*give --network"):
+        fit(mix, observation="partial")
+    assert fit(mix, observation="partial", network=run).training["network_sha256"] == sha
     (tmp_path / "mixed").mkdir()
     mixed = _fake_pairs(tmp_path / "mixed", K=3, provenance=dict(prov, observation="mixed"))
     with pytest.raises(RankerError, match="'mixed' clouds"):

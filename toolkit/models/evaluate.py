@@ -460,12 +460,19 @@ def _item_grasps_path(folder, name: str, task: str) -> Path:
 
 def set_provenance(model, checkpoint, observation: str, jitter_mm: float, seg: bool) -> dict[str, str]:
     """What a network planner's grasp set records of its making (GraspSet.provenance): the clouds'
-    ``observation``, the grasp network (``network``, as named, and ``network_sha256``,
+    ``observation``, the grasp network (``network``, as named, ``shipped``, or the config of a
+    checkpoint passed as read, and ``network_sha256``,
     ranker.network_fingerprint), the ``input_jitter_mm`` of its input and whose ``codes`` it
     was fed (``annotation`` or ``segmentation``); what the learned pick's fit checks the sets by."""
     from touchgrasp.models.ranker import network_fingerprint
 
-    return {"observation": str(observation), "network": str(checkpoint) if checkpoint is not None else "shipped",
+    if checkpoint is None:
+        name = "shipped"
+    elif isinstance(checkpoint, dict):  # read by the caller (stable_bank's network mode): its config names it
+        name = f"a checkpoint of config {checkpoint.get('config', {}).get('name', '?')}"
+    else:
+        name = str(checkpoint)
+    return {"observation": str(observation), "network": name,
             "network_sha256": network_fingerprint(model), "input_jitter_mm": f"{float(jitter_mm):g}",
             "codes": "segmentation" if seg else "annotation"}
 

@@ -23,7 +23,6 @@ one-sided sign test, with the mean code satisfaction and QM>0 of both.
 from __future__ import annotations
 
 import argparse
-import functools
 import hashlib
 import json
 from pathlib import Path
@@ -99,44 +98,59 @@ def training_table(pairs: list[tuple[str, str]]) -> dict[str, np.ndarray]:
     return out
 
 
-# what the sets' provenance (evaluate.set_provenance) must agree on, and what a fit records of it
-PROVENANCE = ("observation", "network_sha256", "network", "input_jitter_mm", "codes")
+# what the sets' provenance (evaluate.set_provenance) must agree on (one model is of one network's
+# hypotheses of one kind of cloud), and what a fit records of the rest
+AGREEING = ("observation", "network_sha256")
+PROVENANCE = AGREEING + ("network", "input_jitter_mm", "codes")
 
 
-def recorded(table: dict, name: str) -> tuple[str | None, str | None]:
-    """(the value the sets record for provenance ``name``, the first file recording it), (None, None)
-    where none records it; refuses sets that record two values (a model is of one kind of
-    hypotheses). Sets that record nothing are taken to agree (written before sets recorded it)."""
-    seen = {v: f for v, f in table.get("provenance", {}).get(name, {}).items() if v}
-    if len(seen) > 1:
-        (a, fa), (b, fb) = list(seen.items())[:2]
+def recorded(table: dict, name: str, given: bool = False) -> tuple[str | None, str | None]:
+    """(the value the sets record for provenance ``name`` of AGREEING, the first file recording it),
+    (None, None) where none records it. Refuses sets that record two values, and a mix of sets
+    that record it and sets that do not (written before sets recorded it) unless the flag for it
+    was ``given``: the flag then speaks for the sets without a record."""
+    seen = table.get("provenance", {}).get(name, {})
+    values = {v: f for v, f in seen.items() if v}
+    if len(values) > 1:
+        (a, fa), (b, fb) = list(values.items())[:2]
         raise RankerError(f"the sets record two {name} values ({a!r} in {fa}, {b!r} in {fb}); fit one model "
-                          "on the hypotheses of one network and one observation")
-    return next(iter(seen.items()), (None, None))
+                          f"per {'network' if name == 'network_sha256' else name}")
+    if values and "" in seen and not given:
+        flag = "--network WEIGHTS" if name == "network_sha256" else "--observation"
+        raise RankerError(f"{seen['']} does not record its {name}, {next(iter(values.values()))} does: give {flag} "
+                          "for the sets without a record")
+    return next(iter(values.items()), (None, None))
 
 
-def fit(table: dict, code: bool = False, seed: int = 0, observation: str | None = None, network=None) -> LearnedPick:
+def described(table: dict, name: str) -> list[str]:
+    """The distinct values the sets record for provenance ``name`` (what they were made with), sorted."""
+    return sorted(v for v in table.get("provenance", {}).get(name, {}) if v)
+
+
+def fit(table: dict, code: bool = False, seed: int = 0, observation: str | None = None, network=None, *,
+        network_model=None) -> LearnedPick:
     """The learned pick fitted on ``table`` (training_table): a classifier of success and, with
     ``code``, a regressor of code satisfaction (scikit-learn's HistGradientBoosting, its default
     settings, ``random_state`` = ``seed``), for clouds of ``observation`` and the hypotheses of
-    the grasp network ``network`` (its weights file) only. Both default to what the sets record
-    (GraspSet.provenance; sets without a record: full clouds, any network of their K); given, they
-    must agree with the record, else the sets are of other clouds or another network."""
+    the grasp network ``network`` (its weights file; ``network_model``: that network, where the
+    caller has read it) only. Both default to what the sets record (GraspSet.provenance; sets
+    without any record: full clouds, any network of their K); given, they must agree with the
+    record, and speak for sets without one."""
     import sklearn
     from sklearn.ensemble import HistGradientBoostingClassifier, HistGradientBoostingRegressor
 
     if observation is not None and observation not in OBSERVATIONS:
         raise RankerError(f"observation {observation!r}: one of {', '.join(OBSERVATIONS)}")
-    rec_obs, obs_file = recorded(table, "observation")
+    rec_obs, obs_file = recorded(table, "observation", given=observation is not None)
     if rec_obs is not None and rec_obs not in OBSERVATIONS:
         raise RankerError(f"{obs_file}: sets of {rec_obs!r} clouds; the learned pick is fitted on one of "
                           f"{', '.join(OBSERVATIONS)} (eval-model --observation)")
     if observation is not None and rec_obs is not None and observation != rec_obs:
         raise RankerError(f"{obs_file}: hypotheses of {rec_obs} clouds, not {observation} (--observation)")
     observation = observation or rec_obs or "full"
-    rec_sha, sha_file = recorded(table, "network_sha256")
+    rec_sha, sha_file = recorded(table, "network_sha256", given=network is not None)
     if network is not None:  # the API may leave it out: such a model applies to any network of its K
-        net = grasp_network(network)
+        net = network_model if network_model is not None else grasp_network(network)
         if int(net.K) != int(table["K"]):
             raise RankerError(f"{network}: a network of {net.K} hypotheses per input, the sets hold {int(table['K'])}: "
                               "not the network whose hypotheses they are")
@@ -157,30 +171,21 @@ def fit(table: dict, code: bool = False, seed: int = 0, observation: str | None 
                 "estimator": "HistGradientBoosting (default settings)", "labels": sorted(models),
                 "observations": [observation]}
     for k in ("input_jitter_mm", "codes"):  # what the sets were made with, where they say
-        v, _ = recorded(table, k)
-        if v is not None:
-            training[k] = v
+        if described(table, k):
+            training[k] = described(table, k)
     if network is not None:
         training.update(network=str(network), network_sha256=sha)
-    elif rec_sha is not None:
-        training.update(network=recorded(table, "network")[0] or "?", network_sha256=rec_sha)
+    elif rec_sha is not None:  # the names the sets give it (one network may be named several ways)
+        training.update(network=", ".join(described(table, "network")) or "?", network_sha256=rec_sha)
     return LearnedPick(models, FEATURES, training)
 
 
 def grasp_network(path):
-    """The grasp network of a weights file, checkpoint or run folder (``--network``), refusing others;
-    read once per file version (the CLI checks it before reading the data, fit uses it after)."""
-    p = Path(path)
-    st = p.stat() if p.exists() else None
-    return _grasp_network(str(p.resolve()), st and (st.st_mtime_ns, st.st_size), str(path))
-
-
-@functools.lru_cache(maxsize=2)
-def _grasp_network(resolved: str, version, path: str):
+    """The grasp network of a weights file, checkpoint or run folder (``--network``), refusing others."""
     from touchgrasp.models.train import model_from_checkpoint
 
     try:
-        net, ck = model_from_checkpoint(resolved)
+        net, ck = model_from_checkpoint(path)
     except TouchgraspError:
         raise
     except Exception as e:  # a foreign or truncated file
@@ -275,7 +280,7 @@ def main(argv: list[str] | None = None) -> None:
             if a.network:
                 if not Path(a.network).exists():
                     raise TouchgraspError(f"{a.network}: no such grasp network (--network)")
-                grasp_network(a.network)  # readable, and a grasp network: before the data are read
+                net = grasp_network(a.network)  # readable, and a grasp network: before the data are read
             check_writable(a.out, a.force)
         table = training_table(_pairs(a.pairs))
         if a.mode == "fit" and not a.network and recorded(table, "network_sha256")[0] is None:
@@ -291,7 +296,7 @@ def main(argv: list[str] | None = None) -> None:
                   f"against {100 * r['qm_pos_own']:.1f} %")
             print(json.dumps(r))
             return
-        model = fit(table, a.code, a.seed, a.observation, a.network)
+        model = fit(table, a.code, a.seed, a.observation, a.network, network_model=net if a.network else None)
         model.training["data"] = a.note
         path = model.save(a.out, overwrite=a.force)
         print(f"{path}: {model.training['hypotheses']} hypotheses of {model.training['items']} items, "

@@ -129,6 +129,14 @@ def test_rerun_refuses_to_overwrite(demo):
     assert (out / "grasps.npz").read_bytes() == before
 
 
+def test_a_refused_object_or_task_leaves_no_folder(tmp_path):
+    for extra, words in ((["--object", "spaceship"], "no bundled object"), (["--task", "grab"], "grab")):
+        out = tmp_path / extra[1]
+        r = CliRunner().invoke(cli, ["demo", "--out", str(out), "--num", "2", "--quiet", *extra])
+        assert r.exit_code != 0 and words in r.output, r.output
+        assert not out.exists()
+
+
 def test_auto_planner_takes_the_network_only_when_it_reaches_the_seed_row():
     """The shipped weights carry their test-split figures (read here with plain safetensors);
     `--planner auto` runs the network only when the raw full-cloud row reaches the seed's."""

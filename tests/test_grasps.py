@@ -39,6 +39,15 @@ def test_saved_file_is_plain_npz_with_the_documented_keys(tmp_path):
     assert back.seed == 7 and back.method == "optimise/functional" and str(back.code) == str(gs.code)
 
 
+def test_outputs_under_a_file_or_onto_a_folder_are_refused_before_writing(tmp_path):
+    (tmp_path / "report.csv").write_text("x")
+    with pytest.raises(TouchgraspError, match="report.csv is a file, not a folder"):
+        grasp_set().save(tmp_path / "report.csv" / "sub" / "g.npz")
+    (tmp_path / "out.npz").mkdir()
+    with pytest.raises(TouchgraspError, match="out.npz: is a folder"):
+        grasp_set().save(tmp_path / "out.npz", overwrite=True)
+
+
 def test_no_overwrite_without_asking(tmp_path):
     path = grasp_set().save(tmp_path / "g.npz")
     before = path.read_bytes()
@@ -71,8 +80,17 @@ def test_bad_files_name_the_file(tmp_path):
         GraspSet.load(tmp_path / "none.npz")
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"not a zip")
-    with pytest.raises(GraspFileError, match="junk.npz: not a readable"):
+    with pytest.raises(GraspFileError, match="junk.npz: not an .npz grasp file"):
         GraspSet.load(junk)
+    renamed = tmp_path / "report.npz"
+    renamed.write_text('{"grasps": []}')  # not numpy's advice to unpickle it
+    with pytest.raises(GraspFileError, match="report.npz: not an .npz grasp file") as e:
+        GraspSet.load(renamed)
+    assert "pickle" not in str(e.value)
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(grasp_set().save(tmp_path / "whole.npz").read_bytes()[:100])
+    with pytest.raises(GraspFileError, match="truncated.npz: not a readable"):
+        GraspSet.load(truncated)
     old = tmp_path / "old.npz"
     np.savez(old, schema_version=np.array(SCHEMA_VERSION + 1), q=np.zeros((1, 3)))
     with pytest.raises(GraspFileError, match=f"old.npz: grasp-set schema version {SCHEMA_VERSION + 1}"):

@@ -273,6 +273,7 @@ def test_cli_evaluate_folder_refuses_bad_input_before_work_and_records_a_crash(a
     args = ["evaluate", str(grasps_dir), "--objects", str(objects_dir), "-o", str(out), "--workers", "0", "--quiet"]
     res = CliRunner().invoke(cli, args)
     assert res.exit_code == 2 and "no_such_object" in res.output and "not found" in res.output
+    assert "c.npz" in res.output  # which of the folder's sets
     assert not out.exists()
     # a set whose decomposition crashes at run time: recorded, counted as failures, the others run
     big = ObjectAnnotation("big_bottle", ann.category, ann.vertices * 1.1, ann.faces, ann.tasks, ann.source, ann.license)
@@ -341,3 +342,18 @@ def test_folder_objects_load_in_parallel_like_one_at_a_time(ann, tmp_path, monke
             np.testing.assert_array_equal(h, r)
     assert isinstance(loaded[paths[2]], SimulationError) and "flat" in str(loaded[paths[2]])
     assert isinstance(serial[paths[2]], SimulationError)
+
+
+def test_find_object_tries_each_place_once_and_the_default_folder_without_objects(tmp_path):
+    from touchgrasp.sim.object import find_object
+    from touchgrasp.sim.scene import SimulationError
+
+    (tmp_path / "bundled").mkdir()
+    (tmp_path / "bundled" / "mug_001.usda").write_text("#usda 1.0\n")
+    # a stale annotation path: the default folder (the CLI's bundled objects) finds it by name
+    assert find_object("mug_001", "gone/mug_001.usda", None, base=tmp_path, default_dir=tmp_path / "bundled") == \
+        tmp_path / "bundled" / "mug_001.usda"
+    with pytest.raises(SimulationError) as e:
+        find_object("cup_002", "cup_002.usda", tmp_path, base=tmp_path)  # base and objects_dir are one folder
+    tried = str(e.value).split("tried ", 1)[1].split(", ")
+    assert len(tried) == len(set(tried)) and str(tmp_path / "cup_002.usda") in tried

@@ -279,6 +279,12 @@ def test_not_usd_and_truncated(tmp_path):
     (tmp_path / "mesh.obj").write_text("v 0 0 0\n")
     with pytest.raises(AnnotationError, match="not a USD file"):
         load(tmp_path / "mesh.obj")
+    scene = Usd.Stage.CreateNew(str(tmp_path / "scene.usda"))  # what export-usd writes: /World
+    scene.SetDefaultPrim(UsdGeom.Xform.Define(scene, "/World").GetPrim())
+    UsdGeom.Mesh.Define(scene, "/World/Object/Mesh")
+    scene.GetRootLayer().Save()
+    with pytest.raises(AnnotationError, match=r"scene\.usda: a scene .*not an object annotation"):
+        load(tmp_path / "scene.usda")
 
 
 def test_rewrite_same_path_reads_new_content(tmp_path):

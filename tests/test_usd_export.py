@@ -470,3 +470,35 @@ def test_report_without_contact_positions(case, tmp_path):
     contacts, metrics, _ = read_report(path, case[0])
     assert contacts is None
     np.testing.assert_array_equal(metrics["sim/num_contacts"], [3.0, 3.0, 3.0])
+
+
+def test_read_report_refuses_another_objects_report_and_fills_unsimulated_grasps(case, tmp_path):
+    """A report of another object or task, or of another version of the file, is refused; one of
+    the first grasps only (evaluate --first) leaves the others NaN, noted as not simulated."""
+    import hashlib
+    import json
+
+    from touchgrasp.usd.inputs import read_report
+
+    gs = case[0]
+    path = tmp_path / "r.json"
+    first = {"grasp_set": {"object": "test_box", "task": "press"}, "grasps": [{"index": 0, "success": True}]}
+    path.write_text(json.dumps(first))
+    contacts, metrics, notes = read_report(path, gs)
+    assert metrics["sim/success"][0] == 1.0 and np.all(np.isnan(metrics["sim/success"][1:]))
+    assert contacts is None and all("not simulated" in notes[i]["error"] for i in (1, 2)) and "error" not in notes[0]
+    for key, value in (("object", "electric_drill_000"), ("task", "use")):
+        path.write_text(json.dumps(dict(first, grasp_set=dict(first["grasp_set"], **{key: value}))))
+        with pytest.raises(TouchgraspError, match=f"a report of {key} '{value}'"):
+            read_report(path, gs)
+    saved = gs.save(tmp_path / "g.npz")
+    sha = hashlib.sha256(saved.read_bytes()).hexdigest()
+    path.write_text(json.dumps(dict(first, grasps_sha256=sha)))
+    read_report(path, gs, grasps_path=saved)  # of this very file
+    path.write_text(json.dumps(dict(first, grasps_sha256="0" * 64)))
+    with pytest.raises(TouchgraspError, match="another version"):
+        read_report(path, gs, grasps_path=saved)
+    for bad, msg in (([{"index": 3, "success": True}], "index 3"), ([{"index": 0}, {"index": 0}], "two records")):
+        path.write_text(json.dumps({"grasps": bad}))
+        with pytest.raises(TouchgraspError, match=msg):
+            read_report(path, gs)

@@ -12,9 +12,18 @@ from touchgrasp.errors import TouchgraspError
 
 
 def check_writable(path: str | os.PathLike, overwrite: bool) -> Path:
+    """``path`` as a Path, refusing one that exists (unless ``overwrite``), is a folder, or lies
+    under a file: the checks a writer makes before its work, so that none is lost to them."""
     path = Path(path)
+    if path.is_dir():
+        raise TouchgraspError(f"{path}: is a folder, not a file to write")
     if path.exists() and not overwrite:
         raise TouchgraspError(f"{path}: exists; pass overwrite=True (CLI: --force) to replace it")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:  # the folder it would be created in
+        parent = parent.parent
+    if parent.exists() and not parent.is_dir():
+        raise TouchgraspError(f"{path}: {parent} is a file, not a folder to write into")
     return path
 
 
@@ -38,8 +47,11 @@ def atomic_path(path: str | os.PathLike, overwrite: bool = False) -> Iterator[Pa
     The temporary name keeps the suffix, so writers that choose a format by extension work.
     """
     path = check_writable(path, overwrite)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    except OSError as e:  # a read-only or full disk, no permission: the path's problem, said as such
+        raise TouchgraspError(f"{path}: cannot write here ({e.strerror or e})") from None
     os.close(fd)
     tmp_path = Path(tmp)
     # mkstemp creates files 0600; give the result the permissions a plain open() would.

@@ -127,12 +127,12 @@ def split_cmd(target: Path, seed: int, test_fraction: float, output: Path, force
 
 @command.command("sample")
 @click.argument("target", type=click.Path(path_type=Path))
-@click.option("-n", "--num-points", "n", type=int, default=2048, show_default=True)
+@click.option("-n", "--num-points", "n", type=click.IntRange(min=1), default=2048, show_default=True)
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
               help="Samples file (.npz) to write.")
 @click.option("--task", default=None, help="Task to sample (default: each object's first task).")
 @click.option("--all-tasks", is_flag=True, help="One row per task of every object.")
-@click.option("--per-area", type=int, default=256, show_default=True,
+@click.option("--per-area", type=click.IntRange(min=0), default=256, show_default=True,
               help="Points per area in area_points (0: none).")
 @seed_option
 @force_option

@@ -307,9 +307,11 @@ def command(out_dir, object_name, task, num, planner, steps, seed, force, quiet)
         # Checked before any work: a run of minutes must not fail at its last stage.
         raise TouchgraspError(f"{out}: holds {', '.join(existing)} from an earlier run; pass --force "
                               "to replace them, or choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
     stages = _Stages(quiet)
+    # the object and its task are resolved before anything is written: a refused name or task
+    # leaves no folder behind (the object's file is the first write, and makes the folder)
     ann, task, _ = stages.run("object", stage_object, out, object_name, task, seed, force)
+    out.mkdir(parents=True, exist_ok=True)
     for line in area_table(ann, task):
         click.echo(line) if not quiet else None
     grasps = report = contacts = None

@@ -14,9 +14,9 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option, sque
 @click.option("--observation", type=click.Choice(["full", "partial"]), default=None, help="Observation mode (default: the one trained on).")
 @click.option("--seg", "seg", type=click.Path(exists=True), default=None, help="Segmentation checkpoint: feed the grasp network predicted codes (end to end).")
 @click.option("--data", "data", type=click.Path(exists=True), default=None, help="Folder of annotation USD files, or a cloud bundle .npz, instead of the bundled dataset.")
-@click.option("--max-objects", type=int, default=0, help="Evaluate the first N objects only (0 = all).")
-@click.option("--refine", type=int, default=0, show_default=True, help="Refine the network's grasps for N steps on the losses first (reported as such).")
-@click.option("--optimise", type=int, default=0, show_default=True, help="Hand the network's grasps to the synthesis optimiser for N steps (planner network+optimise, reported as such).")
+@click.option("--max-objects", type=click.IntRange(min=0), default=0, help="Evaluate the first N objects only (0 = all).")
+@click.option("--refine", type=click.IntRange(min=0), default=0, show_default=True, help="Refine the network's grasps for N steps on the losses first (reported as such).")
+@click.option("--optimise", type=click.IntRange(min=0), default=0, show_default=True, help="Hand the network's grasps to the synthesis optimiser for N steps (planner network+optimise, reported as such).")
 # the rules of touchgrasp.models.pick.PICK_RULES, spelled out: importing it loads torch at start-up
 @click.option("--pick", type=click.Choice(["score", "attraction", "qm", "closing", "learned"]), default=None,
               help="How each item's K grasps are ordered (and --grasps-out written): the network's score head, the lowest attraction on the input cloud, the highest force-closure QM on it, the hypotheses closing on it first by attraction, or learned, the learned pick of the cleared hypotheses (needs --clear and one input). Default: learned with --clear 1 and --jitter 0 with the annotation's codes and no --refine, on clouds of an observation with a shipped model (one input, a network the model can read: where it was confirmed, as the network planner picks), else score. Every rule's top-1 row is reported.")
@@ -46,6 +46,8 @@ def command(checkpoint, split, observation, seg, data, max_objects, refine, opti
     if (squeeze is not None or protocol_squeeze) and grasps_out is None:
         raise click.UsageError("--squeeze and --protocol-squeeze set the targets of the --grasps-out sets; pass --grasps-out")
     squeeze = squeeze_value(squeeze, protocol_squeeze)
+    if out:
+        ev.report_paths(out, force)  # refused before the evaluation, not after it
     ck = load_checkpoint(checkpoint)
     # the bundled dataset unless --data names another: the path a run was trained from (often
     # a cloud bundle of that machine) need not exist where its weights are evaluated

@@ -19,7 +19,7 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
                    "grasp sets: a folder, receiving <set>.json/.csv per set and summary.json.")
 @click.option("--csv", "csv_path", type=click.Path(dir_okay=False, path_type=Path),
               help="Where to write the CSV instead (default: the report's name with .csv).")
-@click.option("--workers", type=int, default=None,
+@click.option("--workers", type=click.IntRange(min=0), default=None,
               help="Worker processes, one scene each (default: CPU count; 0 runs in this process).")
 @click.option("--hand-urdf", type=click.Path(dir_okay=False, path_type=Path),
               help="Shadow Hand URDF (default: the shipped one).")
@@ -27,7 +27,7 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
               help="Stop a held direction once the object is at rest under the load and cannot leave "
                    "the bounds before the end (the default), or run every direction for the full 2 s "
                    "(see docs/evaluation.md).")
-@click.option("--first", type=int, default=None,
+@click.option("--first", type=click.IntRange(min=1), default=None,
               help="Evaluate only the first N grasps of each set (a set is ordered best first: "
                    "--first 1 gives the top-1's success).")
 @click.option("--resume", is_flag=True,
@@ -46,6 +46,7 @@ def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, rest_exit
     from touchgrasp.grasps import GraspSet
     from touchgrasp.io import check_writable
     from touchgrasp.sim import SimConfig, SimulationError, evaluate_grasps, find_object, load_sim_object, write_report
+    from touchgrasp.usd.inputs import bundled_objects_dir  # by name, as export-usd and review look them up
 
     config = SimConfig(rest_exit=bool(rest_exit))
     if first is not None and first < 1:
@@ -62,7 +63,7 @@ def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, rest_exit
     gs = GraspSet.load(grasps)
     if first is not None and first < len(gs):
         gs = gs.subset(list(range(first)))
-    path = find_object(gs.object, gs.annotation, objects_dir, base=grasps.parent)
+    path = find_object(gs.object, gs.annotation, objects_dir, base=grasps.parent, default_dir=bundled_objects_dir())
     if not quiet:
         click.echo(f"object {gs.object}: {path}", err=True)
     obj = load_sim_object(path, config, seed=seed)
@@ -88,6 +89,7 @@ def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, rest_exit
 
 def _folder(grasps_dir, objects_dir, out_dir, workers, hand_urdf, config, first, resume, seed, force, quiet):
     from touchgrasp.sim.folder import evaluate_folder
+    from touchgrasp.usd.inputs import bundled_objects_dir
 
     def on_set(name, entry):
         if entry["error"]:
@@ -97,7 +99,8 @@ def _folder(grasps_dir, objects_dir, out_dir, workers, hand_urdf, config, first,
                        f"top-1 {'succeeds' if entry['top1_success'] else 'fails'}", err=True)
 
     result = evaluate_folder(grasps_dir, out_dir, objects_dir, config, workers=workers, seed=seed, hand_urdf=hand_urdf,
-                             first=first, resume=resume, overwrite=force, on_set=on_set)
+                             first=first, resume=resume, overwrite=force, on_set=on_set,
+                             default_objects_dir=bundled_objects_dir())
     s = result["summary"]
     rate = "n/a" if s["success_rate"] is None else f"{100 * s['success_rate']:.1f}%"
     click.echo(f"{s['num_sets']} sets, {s['num_grasps']} grasps: success {s['num_success']} ({rate}), "

@@ -29,11 +29,14 @@ def command(grasps, objects_dir, output, report, analytic_contacts, physics, han
     from touchgrasp.usd import export_scene
     from touchgrasp.usd.inputs import load_annotation, read_report
 
+    from touchgrasp.io import check_writable
+
+    check_writable(output, force)  # before the work, not after it
     gs = GraspSet.load(grasps)
     ann = load_annotation(gs, grasps, objects_dir)
     contacts = None
     if report:
-        contacts, metrics, _ = read_report(report, gs)
+        contacts, metrics, _ = read_report(report, gs, grasps_path=grasps)
         gs.metrics.update(metrics)
     source = "simulation"
     if contacts is None and analytic_contacts:

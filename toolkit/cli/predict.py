@@ -16,7 +16,7 @@ from touchgrasp.models.config import RANK_TERMS
 @click.option("--checkpoint", type=click.Path(exists=True), default=None, help="Grasp network (default: the shipped weights).")
 @click.option("--seg", "seg", type=click.Path(exists=True), default=None, help="Segmentation network: predict the codes from the bare cloud instead of reading the annotation's.")
 @click.option("--observation", type=click.Choice(["full", "partial"]), default="full", show_default=True)
-@click.option("--refine", type=int, default=0, show_default=True, help="Refine the network's grasps for N steps on the semantic losses.")
+@click.option("--refine", type=click.IntRange(min=0), default=0, show_default=True, help="Refine the network's grasps for N steps on the semantic losses.")
 @click.option("--optimise", "optimise", type=click.IntRange(min=0), default=0, show_default=True,
               help="Then run the synthesis optimiser's late schedule (contact settling, repair) for N steps from them.")
 @click.option("--rank-by", "rank_by", type=click.Choice((*RANK_TERMS, "learned")), default=None,

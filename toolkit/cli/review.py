@@ -34,11 +34,15 @@ def command(grasps, report, objects_dir, output, spawn, friction_cones, analytic
 
     if output is None and not spawn:
         raise TouchgraspError("review: give -o review.rrd or --spawn")
+    if output is not None:
+        from touchgrasp.io import check_writable
+
+        check_writable(output, force)  # before the work, not after it
     gs = GraspSet.load(grasps)
     ann = load_annotation(gs, grasps, objects_dir)
     contacts, metrics, notes = (None, None, None)
     if report:
-        contacts, metrics, notes = read_report(report, gs)
+        contacts, metrics, notes = read_report(report, gs, grasps_path=grasps)
     analytic = quality_contacts(gs, ann) if analytic_contacts else None
     out = write_review(output, gs, ann, hand=pose_hand(gs, meshes=hand_meshes), contacts=contacts,
                        metrics=metrics, notes=notes, analytic=analytic, friction_cones=friction_cones,

@@ -15,7 +15,7 @@ from touchgrasp.cli._common import force_option, quiet_option
 @click.option("--data", "data", type=click.Path(exists=True), default=None, help="Folder of annotation USD files (with split.json), or a cloud bundle .npz (python -m touchgrasp.models.data), instead of the bundled dataset.")
 @click.option("--seed", type=int, default=None, help="Random seed (default: the config's, 0).")
 @click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
-@click.option("--epochs", type=int, default=None, help="Override train.epochs.")
+@click.option("--epochs", type=click.IntRange(min=1), default=None, help="Override train.epochs.")
 @click.option("--time-budget", "time_budget", type=float, default=None,
               help="Override train.time_budget_min (minutes of training; 0 = run the planned epochs).")
 @click.option("--init", "init", type=click.Path(exists=True), default=None,

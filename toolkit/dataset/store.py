@@ -220,6 +220,9 @@ def _read(path: Path) -> tuple[ObjectAnnotation | None, list[str]]:
         return None, ["no defaultPrim (expected /Object)"]
     mesh_prim = root.GetChild("Mesh")
     if not mesh_prim or not mesh_prim.IsA(UsdGeom.Mesh):
+        if str(root.GetPath()) == "/World":  # touchgrasp export-usd writes scenes under /World
+            return None, ["a scene (defaultPrim /World, as touchgrasp export-usd writes), not an object "
+                          "annotation (defaultPrim /Object with its Mesh)"]
         return None, [f"no Mesh under the defaultPrim (expected {root.GetPath()}/Mesh)"]
     mesh = UsdGeom.Mesh(mesh_prim)
 

@@ -609,12 +609,21 @@ def report_markdown(reports: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_reports(reports: list[dict], out: str | os.PathLike, overwrite: bool = False) -> tuple[Path, Path]:
-    """``out``.md and ``out``.json (``out`` without suffix, or with either suffix)."""
+def report_paths(out: str | os.PathLike, overwrite: bool = False) -> tuple[Path, Path]:
+    """(``out``.md, ``out``.json) for ``out`` without suffix or with either, refused as
+    check_writable refuses them: callers check before the evaluation, not after it."""
     base = Path(out)
     if base.suffix in (".md", ".json"):
         base = base.with_suffix("")
     md, js = base.with_suffix(".md"), base.with_suffix(".json")
+    for p in (md, js):
+        check_writable(p, overwrite)
+    return md, js
+
+
+def write_reports(reports: list[dict], out: str | os.PathLike, overwrite: bool = False) -> tuple[Path, Path]:
+    """``out``.md and ``out``.json (``out`` without suffix, or with either suffix)."""
+    md, js = report_paths(out, overwrite)
     write_text_atomic(md, report_markdown(reports), overwrite=overwrite)
     write_text_atomic(js, json.dumps(reports, indent=1) + "\n", overwrite=overwrite)
     return md, js

@@ -93,10 +93,12 @@ def evaluate_folder(
     resume: bool = False,
     overwrite: bool = False,
     on_set: Callable[[str, dict], None] | None = None,
+    default_objects_dir: str | os.PathLike | None = None,
 ) -> dict:
     """Evaluate every ``*.npz`` grasp set of ``grasps_dir`` (sorted by name) into ``out_dir``;
     returns the summary (also written to ``out_dir/summary.json``). ``first``: only each set's
     first grasps. ``on_set(name, entry)`` is called as each set finishes (progress).
+    ``default_objects_dir``: searched by name without ``objects_dir`` (find_object).
 
     Bad input is refused before any work: an unreadable set, an object that cannot be found, an
     existing report without ``resume`` or ``overwrite``. A set that fails while it runs (CoACD
@@ -115,7 +117,11 @@ def evaluate_folder(
     jobs = []
     for f in files:
         gs = GraspSet.load(f)
-        jobs.append((f, gs, find_object(gs.object, gs.annotation, objects_dir, base=f.parent), _selection(len(gs), first)))
+        try:
+            path = find_object(gs.object, gs.annotation, objects_dir, base=f.parent, default_dir=default_objects_dir)
+        except SimulationError as e:  # which of the folder's sets, not only which object
+            raise SimulationError(f"{f}: {e}") from None
+        jobs.append((f, gs, path, _selection(len(gs), first)))
     summary_path = out_dir / SUMMARY_NAME
     for f, *_ in jobs:
         for path in (out_dir / f"{f.stem}.json", out_dir / f"{f.stem}.csv"):

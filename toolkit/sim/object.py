@@ -296,12 +296,13 @@ def _read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def find_object(name: str, annotation: str = "", objects_dir: str | os.PathLike | None = None,
-                base: str | os.PathLike | None = None) -> Path:
+                base: str | os.PathLike | None = None, default_dir: str | os.PathLike | None = None) -> Path:
     """Where the object of a grasp set lives: its annotation path, else ``objects_dir/name.*``.
 
     ``annotation`` is tried as given, then relative to ``base`` (the grasp file's folder) and
     ``objects_dir``. In ``objects_dir`` the names tried are ``name.usda|.usdc|.usd``, a folder
-    ``name/`` (YCB layout) and ``name.obj|.stl|.ply|...``.
+    ``name/`` (YCB layout) and ``name.obj|.stl|.ply|...``. ``default_dir`` (the bundled objects,
+    for the CLI) is searched the same way when ``objects_dir`` is not given.
     """
     candidates: list[Path] = []
     if annotation:
@@ -311,15 +312,15 @@ def find_object(name: str, annotation: str = "", objects_dir: str | os.PathLike 
             candidates += [Path(b) / a for b in (base, objects_dir) if b]
         if objects_dir:
             candidates.append(Path(objects_dir) / a.name)
-    if objects_dir:
-        d = Path(objects_dir)
+    for folder in [objects_dir] if objects_dir else [default_dir] if default_dir else []:
+        d = Path(folder)
         candidates += [d / f"{name}{suffix}" for suffix in _USD_SUFFIXES]
         candidates.append(d / name)
         candidates += [d / f"{name}{suffix}" for suffix in _MESH_SUFFIXES]
     for c in candidates:
         if c.exists():
             return c
-    tried = candidates
+    tried = list(dict.fromkeys(candidates))  # each path once (a relative annotation can repeat one)
     hint = "" if objects_dir else " (pass --objects DIR)"
     raise SimulationError(
         f"object {name!r}: not found{hint}; tried {', '.join(str(t) for t in tried) or 'nothing'}"

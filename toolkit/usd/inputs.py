@@ -90,13 +90,16 @@ def _contacts_of(entry: dict, where: str) -> GraspContacts | None:
 SIM_PREFIX = "sim/"
 
 
-def read_report(path: str | os.PathLike, grasps: GraspSet, prefix: str = SIM_PREFIX):
+def read_report(path: str | os.PathLike, grasps: GraspSet, prefix: str = SIM_PREFIX, grasps_path=None):
     """(contacts per grasp or None, metrics name -> [N], notes per grasp: name -> text) from an
     evaluation report for ``grasps``; contacts is None when no record carries any.
 
     Metric names get ``prefix`` (``sim/success``, ``sim/penetration_mm``): the simulation's
     figures never mix with the grasp file's own metrics of the same name (``penetration_mm`` of
-    the analytic check)."""
+    the analytic check). A report of another object or task is refused, and so is one whose
+    ``grasps_sha256`` (written by ``touchgrasp evaluate`` on a folder) is not of ``grasps_path``.
+    Records are matched by their ``index``: a report of some grasps only (``evaluate --first N``)
+    leaves the others NaN, with the note that they were not simulated."""
     path = Path(path)
     if not path.is_file():
         raise TouchgraspError(f"{path}: no such report")
@@ -108,10 +111,21 @@ def read_report(path: str | os.PathLike, grasps: GraspSet, prefix: str = SIM_PRE
     if not isinstance(entries, list):
         raise TouchgraspError(f"{path}: a report is a JSON object with a 'grasps' list")
     n = len(grasps)
-    if len(entries) != n:
-        raise TouchgraspError(f"{path}: {len(entries)} grasps in the report, {n} in the grasp set "
-                              f"of {grasps.object!r}; was it evaluated from this file?")
-    contacts = [_contacts_of(e, f"{path}: grasp {i}") for i, e in enumerate(entries)]
+    of = report.get("grasp_set") if isinstance(report.get("grasp_set"), dict) else {}
+    for key, mine in (("object", grasps.object), ("task", grasps.task)):
+        theirs = of.get(key)
+        if theirs is not None and mine and str(theirs) != str(mine):
+            raise TouchgraspError(f"{path}: a report of {key} {theirs!r}, the grasp set is of {mine!r}; "
+                                  "give the report of this grasp file")
+    sha = report.get("grasps_sha256")
+    if sha and grasps_path is not None and Path(grasps_path).is_file():
+        import hashlib
+
+        if hashlib.sha256(Path(grasps_path).read_bytes()).hexdigest() != sha:
+            raise TouchgraspError(f"{path}: simulated another version of {grasps_path} (grasps_sha256 differs); "
+                                  "evaluate the file again")
+    entries = _by_index(entries, n, path, grasps.object)
+    contacts = [None if e is None else _contacts_of(e, f"{path}: grasp {i}") for i, e in enumerate(entries)]
     if all(c is None for c in contacts):
         contacts = None  # a report without contact positions: nothing to draw, not "no contacts"
     flat: list[dict[str, float]] = []
@@ -119,6 +133,10 @@ def read_report(path: str | os.PathLike, grasps: GraspSet, prefix: str = SIM_PRE
     for e in entries:
         values: dict[str, float] = {}
         note: dict[str, str] = {}
+        if e is None:  # a grasp the report did not run: no figures, and a note saying why
+            flat.append(values)
+            notes.append({"error": "not simulated (the report is of some grasps only: evaluate --first)"})
+            continue
         for k, v in e.items():
             if k in ("index", "grasp", "contacts"):
                 continue
@@ -137,6 +155,26 @@ def read_report(path: str | os.PathLike, grasps: GraspSet, prefix: str = SIM_PRE
     # A value a grasp lacks (an errored grasp, a null) is NaN: judged as failing, not as 0.
     metrics = {prefix + k: np.array([v.get(k, np.nan) for v in flat], dtype=np.float64) for k in names}
     return contacts, metrics, notes
+
+
+def _by_index(entries: list, n: int, path: Path, name: str) -> list:
+    """The report's records in the grasp set's order, None for a grasp it does not hold. Records
+    without an ``index`` must be one per grasp, in order."""
+    if not any(isinstance(e, dict) and "index" in e for e in entries):
+        if len(entries) != n:
+            raise TouchgraspError(f"{path}: {len(entries)} grasps in the report, {n} in the grasp set "
+                                  f"of {name!r}; was it evaluated from this file?")
+        return list(entries)
+    out: list = [None] * n
+    for e in entries:
+        i = e.get("index") if isinstance(e, dict) else None
+        if not isinstance(i, int) or isinstance(i, bool) or not 0 <= i < n:
+            raise TouchgraspError(f"{path}: a record with index {i!r}, the grasp set of {name!r} has {n} grasps; "
+                                  "was it evaluated from this file?")
+        if out[i] is not None:
+            raise TouchgraspError(f"{path}: two records of grasp {i}")
+        out[i] = e
+    return out
 
 
 def as_grasp_contacts(found) -> list[GraspContacts]:

@@ -33,7 +33,8 @@ class _Group(click.Group):
         try:
             return super().invoke(ctx)
         except TouchgraspError as e:
-            click.secho(f"error: {e}", fg="red", err=True)
+            # the library's hint names both spellings; on the command line only the flag applies
+            click.secho(f"error: {e}".replace("pass overwrite=True (CLI: --force)", "pass --force"), fg="red", err=True)
             sys.exit(2)
 
 

@@ -228,6 +228,9 @@ def test_file_level_errors(workdir):
     r = write(workdir, BASE.replace('"box"', '"spaceship"') + "[[tasks.use.areas]]\nname='a'\ncode=0\nselect={type='all'}\n")
     with pytest.raises(RecipeError, match=r"r\.toml:2: unknown category 'spaceship'"):
         annotate(r)
+    r = write(workdir, BASE.replace('category = "box"', '') + "[[tasks.use.areas]]\nname='a'\ncode=0\nselect={type='all'}\n")
+    with pytest.raises(RecipeError, match=r"r\.toml: no 'category' key"):
+        annotate(r)
     r = write(workdir, BASE + "colour = 'red'\n[[tasks.use.areas]]\nname='a'\ncode=0\nselect={type='all'}\n")
     with pytest.raises(RecipeError, match=r"r\.toml:7: \[mesh\]: unknown key\(s\) colour"):
         annotate(r)

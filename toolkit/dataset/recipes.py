@@ -304,6 +304,8 @@ def annotate(recipe: Recipe | str | os.PathLike, ycb_root=None) -> ObjectAnnotat
     r = recipe if isinstance(recipe, Recipe) else read_recipe(recipe)
     d = r.data
     category = d.get("category")
+    if category is None:
+        raise r.error(f"no 'category' key; give one of {', '.join(CATEGORIES)}", None)
     if category not in CATEGORIES:
         raise r.error(f"unknown category {category!r}; known: {', '.join(CATEGORIES)}",
                       r.line_of_key("category"))

@@ -15,6 +15,12 @@ SAPIEN is imported only when a scene is built.
 """
 from __future__ import annotations
 
+import warnings
+
+# SAPIEN warns on import that it falls back to its own Vulkan loader; only its renderer uses
+# Vulkan, the physics here never does, and the note came once per worker process
+warnings.filterwarnings("ignore", message="Failed to find system libvulkan", category=UserWarning)
+
 from touchgrasp.sim.batch import REPORT_SCHEMA, evaluate_grasps, report_csv, write_report
 from touchgrasp.sim.folder import FOLDER_SCHEMA, evaluate_folder
 from touchgrasp.sim.object import SimObject, convex_decomposition, find_object, load_sim_object, sim_object

@@ -149,6 +149,9 @@ def test_cli_evaluate(ann, tmp_path):
     assert res.exit_code == 0, res.output
     report = json.loads(out.read_text())
     assert [g["success"] for g in report["grasps"]] == [True, False]
+    import hashlib
+
+    assert report["grasps_sha256"] == hashlib.sha256(grasps.read_bytes()).hexdigest()  # of the file it ran
     assert set(report["grasps"][0]["directions"]) == {"+x", "-x", "+y", "-y", "+z", "-z"}
     with open(tmp_path / "report.csv", newline="") as f:
         assert len(list(csv.DictReader(f))) == 2

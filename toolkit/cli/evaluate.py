@@ -71,6 +71,10 @@ def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, rest_exit
         workers = max(1, min(os.cpu_count() or 1, len(gs)))
     report = evaluate_grasps(gs, obj, config, workers=workers, seed=seed, hand_urdf=hand_urdf,
                              progress=not quiet)
+    # which grasp file the report is of (as a folder's reports say), so export-usd and review can tell
+    import hashlib
+
+    report["grasps_sha256"] = hashlib.sha256(grasps.read_bytes()).hexdigest()
     written = write_report(report, output, csv_path, overwrite=force)
     s = report["summary"]
 

@@ -161,9 +161,13 @@ class GraspSet:
         path = Path(path)
         if not path.is_file():
             raise GraspFileError(f"{path}: no such grasp file")
-        with open(path, "rb") as f:  # numpy reads other files as pickles and advises unpickling them
-            if f.read(4) not in (b"PK\x03\x04", b"PK\x05\x06"):  # a zip archive (an empty one: its end record)
-                raise GraspFileError(f"{path}: not an .npz grasp file (a grasp set is a numpy .npz archive)")
+        try:
+            with open(path, "rb") as f:  # numpy reads other files as pickles and advises unpickling them
+                magic = f.read(4)
+        except OSError as e:
+            raise GraspFileError(f"{path}: cannot read ({e.strerror or e})") from None
+        if magic not in (b"PK\x03\x04", b"PK\x05\x06"):  # a zip archive (an empty one: its end record)
+            raise GraspFileError(f"{path}: not an .npz grasp file (a grasp set is a numpy .npz archive)")
         try:
             with np.load(path, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}

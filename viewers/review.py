@@ -33,6 +33,7 @@ from touchgrasp.codes import PARTS
 from touchgrasp.errors import TouchgraspError
 from touchgrasp.grasps import GraspSet
 from touchgrasp.io import check_writable
+from touchgrasp.usd.inputs import NOT_SIMULATED, SIM_PREFIX
 from touchgrasp.usd.scene import GraspContacts as Contacts
 
 TIMELINE = "grasp"
@@ -380,6 +381,9 @@ def log_review(
         for k, v in values.items():
             rec.log("metrics/" + "/".join(rr.escape_entity_path_part(p) for p in k.split("/")),
                     rr.Scalars(v))
+        if notes is not None and notes[i].get("error") == NOT_SIMULATED:
+            # a grasp the report did not run is not judged on the simulation's criteria (NaN would fail them)
+            values = {k: v for k, v in values.items() if not k.startswith(SIM_PREFIX)}
         rec.log("summary", rr.TextDocument(summary_markdown(grasps, i, values,
                                                             notes=None if notes is None else notes[i]),
                                            media_type=rr.MediaType.MARKDOWN))

@@ -60,6 +60,10 @@ def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, rest_exit
         raise SimulationError("--resume is for a folder of grasp sets; one set is rerun with --force")
     check_writable(output, force)
     check_writable(csv_path or output.with_suffix(".csv"), force)
+    import hashlib
+
+    # the bytes the grasps are read from, hashed before the run (a file rewritten meanwhile is not it)
+    grasps_sha256 = hashlib.sha256(grasps.read_bytes()).hexdigest() if grasps.is_file() else ""
     gs = GraspSet.load(grasps)
     if first is not None and first < len(gs):
         gs = gs.subset(list(range(first)))
@@ -71,10 +75,7 @@ def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, rest_exit
         workers = max(1, min(os.cpu_count() or 1, len(gs)))
     report = evaluate_grasps(gs, obj, config, workers=workers, seed=seed, hand_urdf=hand_urdf,
                              progress=not quiet)
-    # which grasp file the report is of (as a folder's reports say), so export-usd and review can tell
-    import hashlib
-
-    report["grasps_sha256"] = hashlib.sha256(grasps.read_bytes()).hexdigest()
+    report["grasps_sha256"] = grasps_sha256  # which grasp file it is of (as a folder's reports say)
     written = write_report(report, output, csv_path, overwrite=force)
     s = report["summary"]
 

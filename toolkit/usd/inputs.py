@@ -88,6 +88,8 @@ def _contacts_of(entry: dict, where: str) -> GraspContacts | None:
 
 
 SIM_PREFIX = "sim/"
+# the note of a grasp a report did not run (evaluate --first): no figures, not a failure
+NOT_SIMULATED = "not simulated (the report is of some grasps only: evaluate --first)"
 
 
 def read_report(path: str | os.PathLike, grasps: GraspSet, prefix: str = SIM_PREFIX, grasps_path=None):
@@ -135,7 +137,7 @@ def read_report(path: str | os.PathLike, grasps: GraspSet, prefix: str = SIM_PRE
         note: dict[str, str] = {}
         if e is None:  # a grasp the report did not run: no figures, and a note saying why
             flat.append(values)
-            notes.append({"error": "not simulated (the report is of some grasps only: evaluate --first)"})
+            notes.append({"error": NOT_SIMULATED})
             continue
         for k, v in e.items():
             if k in ("index", "grasp", "contacts"):

@@ -433,6 +433,8 @@ def test_predict_rank_by_learned(run, object_file, pick_model, partial_pick_mode
     gs = GraspSet.load(out)
     u = gs.metrics["pick_utility"]
     assert len(gs) == 6 and np.all(np.diff(u) <= 0)
+    tie = np.diff(u) == 0  # ties in the score head's order (its lower value first), as the evaluation's
+    assert np.all(np.diff(gs.metrics["pick_score"])[tie] >= 0)
     X = np.stack([gs.metrics[f"pick_{k}"] for k in FEATURES], 1)
     np.testing.assert_allclose(LearnedPick.load(pick_model).utility(X), u, atol=1e-12)
     np.testing.assert_allclose(gs.metrics["pick_flexion"], gs.q.mean(1), rtol=1e-5)

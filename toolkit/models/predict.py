@@ -180,7 +180,8 @@ def predict_grasps(
     q, R, T = q.reshape(-1, q.shape[-1]), R.reshape(-1, 3, 3), T.reshape(-1, 3)
     order = np.arange(q.shape[0])
     if learned:
-        order = np.argsort(-metrics["pick_utility"], kind="stable")
+        # ties (trees give equal values to alike hypotheses) in the score head's order, as the evaluation's
+        order = np.lexsort((metrics["pick_score"], -metrics["pick_utility"]))
     elif rank:
         b = {k: v[:1].expand(q.shape[0], *v.shape[1:]) for k, v in batch.items()}
         # grasps are already in the mesh frame: score them there (identity rotation, no centre)

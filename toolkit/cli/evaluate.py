@@ -49,8 +49,6 @@ def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, rest_exit
     from touchgrasp.usd.inputs import bundled_objects_dir  # by name, as export-usd and review look them up
 
     config = SimConfig(rest_exit=bool(rest_exit))
-    if first is not None and first < 1:
-        raise SimulationError(f"--first must be at least 1, found {first}")
     if grasps.is_dir():
         if csv_path is not None:
             raise SimulationError("--csv names one file: for a folder of grasp sets each CSV is written beside its report")

@@ -280,9 +280,9 @@ def test_fit_takes_the_network_and_observation_the_sets_record(run, objects, obj
     gs = predict_grasps(load(object_file), "hold", 2, checkpoint=run, device="cpu")
     assert gs.provenance["network_sha256"] == sha and gs.provenance["observation"] == "full"
     # a checkpoint passed as read (stable_bank's network mode) is named by its config, not dumped
-    from touchgrasp.models.evaluate import set_provenance
+    from touchgrasp.models.evaluate import network_provenance
 
-    named = set_provenance(net, load_checkpoint(run), "full", 0.0, False)["network"]
+    named = network_provenance(net, load_checkpoint(run), "full", 0.0, False)["network"]
     assert named.startswith("a checkpoint of config") and len(named) < 80
 
     prov = {"observation": "partial", "network": str(run), "network_sha256": sha, "input_jitter_mm": "0",

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import tempfile
 import threading
@@ -9,6 +10,11 @@ from pathlib import Path
 from typing import Iterator
 
 from touchgrasp.errors import TouchgraspError
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """The sha256 of a file's bytes, hex: how a report names the grasp file it was run on."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def check_writable(path: str | os.PathLike, overwrite: bool) -> Path:

@@ -44,7 +44,7 @@ def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, rest_exit
     10 x mass along each of +-x, +-y, +-z (docs/evaluation.md states the protocol).
     """
     from touchgrasp.grasps import GraspSet
-    from touchgrasp.io import check_writable
+    from touchgrasp.io import check_writable, file_sha256
     from touchgrasp.sim import SimConfig, SimulationError, evaluate_grasps, find_object, load_sim_object, write_report
     from touchgrasp.usd.inputs import bundled_objects_dir  # by name, as export-usd and review look them up
 
@@ -58,11 +58,8 @@ def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, rest_exit
         raise SimulationError("--resume is for a folder of grasp sets; one set is rerun with --force")
     check_writable(output, force)
     check_writable(csv_path or output.with_suffix(".csv"), force)
-    import hashlib
-
-    # the bytes the grasps are read from, hashed before the run (a file rewritten meanwhile is not it)
-    grasps_sha256 = hashlib.sha256(grasps.read_bytes()).hexdigest() if grasps.is_file() else ""
     gs = GraspSet.load(grasps)
+    grasps_sha256 = file_sha256(grasps)  # before the run: a file rewritten meanwhile is not the one run
     if first is not None and first < len(gs):
         gs = gs.subset(list(range(first)))
     path = find_object(gs.object, gs.annotation, objects_dir, base=grasps.parent, default_dir=bundled_objects_dir())

@@ -353,7 +353,7 @@ def evaluate_grasp(
     method = network_method(seg is not None, refine_steps, clear_mm, optimise_steps)  # of the --grasps-out sets
     provenance = None
     if grasps_out is not None:
-        provenance = set_provenance(model, checkpoint, cfg["data"]["observation"], float(cfg["data"]["jitter"]) * 1000.0,
+        provenance = network_provenance(model, checkpoint, cfg["data"]["observation"], float(cfg["data"]["jitter"]) * 1000.0,
                                     seg is not None)
     if optimise_steps > 0:
         pick_rules = ["optimiser"]  # its own order (valid first, then by energy) decides
@@ -458,7 +458,7 @@ def _item_grasps_path(folder, name: str, task: str) -> Path:
     return Path(folder) / f"{name}__{task}.npz"
 
 
-def set_provenance(model, checkpoint, observation: str, jitter_mm: float, seg: bool) -> dict[str, str]:
+def network_provenance(model, checkpoint, observation: str, jitter_mm: float, seg: bool) -> dict[str, str]:
     """What a network planner's grasp set records of its making (GraspSet.provenance): the clouds'
     ``observation``, the grasp network (``network``, as named, ``shipped``, or the config of a
     checkpoint passed as read, and ``network_sha256``,
@@ -482,7 +482,7 @@ def _write_item_grasps(folder, ds, item: int, q, R, T, metrics: dict, overwrite:
     """One item's grasps as a grasp set; it names the object's annotation file when the data
     ``source`` has one, so that ``touchgrasp evaluate`` finds the object with no flags, and
     carries the planner's pre-grasp and squeeze (touchgrasp.sim.closing.squeeze_targets) and
-    ``provenance`` (set_provenance)."""
+    ``provenance`` (network_provenance)."""
     from touchgrasp.grasps import GraspSet
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import annotation_file

@@ -108,7 +108,7 @@ def predict_grasps(
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.hand.model import HandModel
-    from touchgrasp.models.evaluate import predict_hypotheses, predicted_touch, set_provenance
+    from touchgrasp.models.evaluate import predict_hypotheses, predicted_touch, network_provenance
     from touchgrasp.models.losses import GraspObjective
     from touchgrasp.models.train import pick_device
 
@@ -205,7 +205,7 @@ def predict_grasps(
         order = np.concatenate([order[~deep], order[deep]])
     order = order[:num]
     method = network_method(seg is not None, refine_steps, clear_mm)
-    provenance = set_provenance(model, checkpoint, observation, 0.0, seg is not None)  # predict's clouds are clean
+    provenance = network_provenance(model, checkpoint, observation, 0.0, seg is not None)  # predict's clouds are clean
     if optimise_steps > 0:
         # the synthesis optimiser's late schedule (settling, repair) from the network's grasps:
         # a planner of its own ("network+optimise"), reported apart from the raw network

@@ -23,15 +23,21 @@ one-sided sign test, with the mean code satisfaction and QM>0 of both.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 from pathlib import Path
 
 import numpy as np
 
 from touchgrasp.errors import TouchgraspError
+from touchgrasp.io import file_sha256
 from touchgrasp.models.ranker import (FEATURES, OBSERVATIONS, LearnedPick, RankerError, TreeEnsemble, network_fingerprint,
                                       sanitise)
+
+
+# what the sets' provenance (evaluate.network_provenance) must agree on (one model is of one network's
+# hypotheses of one kind of cloud), and what a fit records of the rest
+AGREEING = ("observation", "network_sha256")
+PROVENANCE = AGREEING + ("network", "input_jitter_mm", "codes")
 
 
 def training_table(pairs: list[tuple[str, str]]) -> dict[str, np.ndarray]:
@@ -72,7 +78,7 @@ def training_table(pairs: list[tuple[str, str]]) -> dict[str, np.ndarray]:
                 rep = json.loads(report.read_text(encoding="utf-8"))
             except ValueError as e:
                 raise RankerError(f"{report}: not a JSON simulation report ({e})") from None
-            if rep.get("grasps_sha256") != hashlib.sha256(f.read_bytes()).hexdigest():
+            if rep.get("grasps_sha256") != file_sha256(f):
                 raise RankerError(f"{report}: simulated another file than {f} (grasps_sha256 differs)")
             rows = rep.get("grasps", [])
             if [r.get("index") for r in rows] != list(range(len(gs))):
@@ -96,12 +102,6 @@ def training_table(pairs: list[tuple[str, str]]) -> dict[str, np.ndarray]:
     out["K"] = np.array(sizes.pop())
     out["provenance"] = provenance
     return out
-
-
-# what the sets' provenance (evaluate.set_provenance) must agree on (one model is of one network's
-# hypotheses of one kind of cloud), and what a fit records of the rest
-AGREEING = ("observation", "network_sha256")
-PROVENANCE = AGREEING + ("network", "input_jitter_mm", "codes")
 
 
 def recorded(table: dict, name: str, given: bool = False) -> tuple[str | None, str | None]:
@@ -269,6 +269,7 @@ def main(argv: list[str] | None = None) -> None:
                     "(eval-model --observation; default: what the sets record, else full), the only ones the model is "
                     "then used on")
     a = ap.parse_args(argv)
+    net = None  # the --network, read once
     try:
         if a.mode == "cv" and (a.out or a.note or a.force or a.observation or a.network):
             raise TouchgraspError("-o, --note, --force, --observation and --network are for fit; cv writes nothing")
@@ -296,7 +297,7 @@ def main(argv: list[str] | None = None) -> None:
                   f"against {100 * r['qm_pos_own']:.1f} %")
             print(json.dumps(r))
             return
-        model = fit(table, a.code, a.seed, a.observation, a.network, network_model=net if a.network else None)
+        model = fit(table, a.code, a.seed, a.observation, a.network, network_model=net)
         model.training["data"] = a.note
         path = model.save(a.out, overwrite=a.force)
         print(f"{path}: {model.training['hypotheses']} hypotheses of {model.training['items']} items, "

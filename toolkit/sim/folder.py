@@ -14,14 +14,13 @@ grasps counting as failures, and the others go on.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
 from typing import Callable
 
 from touchgrasp.grasps import GraspSet
-from touchgrasp.io import check_writable, write_text_atomic
+from touchgrasp.io import check_writable, file_sha256, write_text_atomic
 from touchgrasp.sim.batch import evaluate_grasp_sets, write_report
 from touchgrasp.sim.object import find_object, load_sim_object
 from touchgrasp.sim.scene import SimConfig, SimulationError
@@ -32,10 +31,6 @@ SUMMARY_NAME = "summary.json"
 
 def _selection(n: int, first: int | None) -> list[int]:
     return list(range(n if first is None else min(int(first), n)))
-
-
-def _file_sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _reusable(report_path: Path, config: SimConfig, seed: int, expected: list[int], grasps_sha256: str) -> dict:
@@ -137,7 +132,7 @@ def evaluate_folder(
         entry: dict = {"name": f.stem, "object": gs.object, "task": gs.task}
         entries.append(entry)
         if resume and report_path.exists():
-            _count(entry, _reusable(report_path, config, seed, chosen, _file_sha256(f)))
+            _count(entry, _reusable(report_path, config, seed, chosen, file_sha256(f)))
             continue
         pending.append((len(entries) - 1, gs if len(chosen) == len(gs) else gs.subset(chosen), object_path))
     total = sum(len(gs) for _, gs, _ in pending)
@@ -156,7 +151,7 @@ def evaluate_folder(
         k = to_run[j][0]
         f = jobs[k][0]
         # which grasp file the report is of, so that a resume never reuses a stale one
-        report["grasps_sha256"] = _file_sha256(f)
+        report["grasps_sha256"] = file_sha256(f)
         write_report(report, out_dir / f"{f.stem}.json", overwrite=True)
         _count(entries[k], report)
         if on_set is not None:

@@ -121,9 +121,9 @@ def read_report(path: str | os.PathLike, grasps: GraspSet, prefix: str = SIM_PRE
                                   "give the report of this grasp file")
     sha = report.get("grasps_sha256")
     if sha and grasps_path is not None and Path(grasps_path).is_file():
-        import hashlib
+        from touchgrasp.io import file_sha256
 
-        if hashlib.sha256(Path(grasps_path).read_bytes()).hexdigest() != sha:
+        if file_sha256(grasps_path) != sha:
             raise TouchgraspError(f"{path}: simulated another version of {grasps_path} (grasps_sha256 differs); "
                                   "evaluate the file again")
     entries = _by_index(entries, n, path, grasps.object)

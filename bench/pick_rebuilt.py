@@ -5,11 +5,10 @@ executing one. This bench measures that pick against the learned pick on sets wh
 hypothesis was simulated on the true mesh (docs/benchmarks.md, "Simulating on the cloud's own
 shape"):
 
-- the shape: open3d's Poisson surface (``--depth``, default 7) of a 2,048-point surface sample of
-  the object's mesh with its face normals (seed 0; the full cloud the network sees, which the
-  evaluation does not store), decimated to ``--faces`` (1,500), cut into convex parts by the
-  protocol's CoACD, with the protocol's density on its own volume. Poisson runs in a child
-  process: open3d has crashed the interpreter on one object;
+- the shape: touchgrasp.sim.rehearsal's, open3d's Poisson surface (``--depth``, default 7) of a
+  2,048-point surface sample of the object's mesh with its face normals (seed 0; a full cloud,
+  which the evaluation does not store), decimated to ``--faces`` (1,500), cut into convex parts by
+  the protocol's CoACD, with the protocol's density on its own volume;
 - each hypothesis of the set (the evaluation's ``--grasps-out`` sets, written with ``--clear 1
   --pick score``, with their pre-grasp and squeeze) under the simulation protocol on that shape;
 - the learned pick fitted (touchgrasp.models.ranker_fit, ``--code``) on the ``--train`` pairs, so
@@ -27,45 +26,26 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-_POISSON = r"""
-import sys, numpy as np, open3d as o3d, trimesh
-from touchgrasp.dataset import load
-ann = load(sys.argv[1])
-m = trimesh.Trimesh(ann.vertices, ann.faces, process=False)
-pts, fid = trimesh.sample.sample_surface(m, 2048, seed=0)
-pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-pc.normals = o3d.utility.Vector3dVector(m.face_normals[fid])
-# one thread: PoissonRecon with several gives other floats each run, and other outcomes
-mesh, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=int(sys.argv[3]), n_threads=1)
-# no density crop: it opens holes, and CoACD's manifold preprocessing of an open mesh takes minutes
-mesh = mesh.simplify_quadric_decimation(int(sys.argv[4]))
-mesh.remove_degenerate_triangles()
-mesh.remove_unreferenced_vertices()
-np.savez(sys.argv[2], v=np.asarray(mesh.vertices), f=np.asarray(mesh.triangles))
-"""
-
-
 def rebuilt_shape(annotation: str, depth: int, faces: int):
-    """(vertices, faces) of the Poisson surface of the object's cloud, at ``depth`` then one less;
-    None when both fail."""
-    for d in (depth, depth - 1):
-        with tempfile.TemporaryDirectory() as tmp:
-            out = Path(tmp) / "shape.npz"
-            r = subprocess.run([sys.executable, "-c", _POISSON, annotation, str(out), str(d), str(faces)],
-                               capture_output=True, text=True)
-            if r.returncode == 0:
-                z = np.load(out)
-                return z["v"], z["f"]
-        print(f"  {annotation}: Poisson failed at depth {d} (exit {r.returncode})", file=sys.stderr)
-    return None
+    """(vertices, faces) of the rebuilt shape of the object's full cloud
+    (touchgrasp.sim.rehearsal, depth then one less); None when both fail."""
+    from touchgrasp.dataset import load
+    from touchgrasp.sim.rehearsal import full_cloud
+    from touchgrasp.sim.rehearsal import rebuilt_shape as poisson
+    from touchgrasp.sim.scene import SimulationError
+
+    ann = load(annotation)
+    try:
+        return poisson(*full_cloud(ann.vertices, ann.faces, seed=0), depth=depth, faces=faces)[:2]
+    except SimulationError as e:
+        print(f"  {annotation}: {e}", file=sys.stderr)
+        return None
 
 
 def _seeds(text: str | None):

@@ -22,7 +22,7 @@ COMMAND_MODULES = [
     "export_usd",
     "review",
     "train", "eval_model", "predict",
-    "evaluate",
+    "evaluate", "rehearse",
     "hand",
     "synthesize",
 ]

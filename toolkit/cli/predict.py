@@ -27,14 +27,18 @@ from touchgrasp.models.config import RANK_TERMS
               help="Put grasps whose object surface lies deeper than this many mm inside the hand's collision primitives "
                    "(object_penetration_mm) after the others: such grasps fail in simulation at placement; 5 is the "
                    "tested value (docs/models.md). Default: off.")
+@click.option("--rehearse", is_flag=True,
+              help="Then try the ranked grasps, best first, in SAPIEN on a shape rebuilt from a full cloud of the object "
+                   "(Poisson, CoACD, the simulation protocol) until N hold there, and put those first (full clouds only; "
+                   "seconds an object; docs/models.md, \"Rehearsal\").")
 @squeeze_options
 @clear_options
 @click.option("--device", default="auto", show_default=True)
 @seed_option
 @force_option
 @quiet_option
-def command(object_path, task, num, out, checkpoint, seg, observation, refine, optimise, rank_by, pick_model, max_object_depth, squeeze,
-            protocol_squeeze, clear, no_clear, device, seed, force, quiet):
+def command(object_path, task, num, out, checkpoint, seg, observation, refine, optimise, rank_by, pick_model, max_object_depth, rehearse,
+            squeeze, protocol_squeeze, clear, no_clear, device, seed, force, quiet):
     """Predict N grasps for OBJECT.usda and TASK; write them as a grasp set."""
     from touchgrasp.dataset import load
     from touchgrasp.io import check_writable
@@ -48,7 +52,8 @@ def command(object_path, task, num, out, checkpoint, seg, observation, refine, o
     gs = predict_grasps(ann, task, num, checkpoint=checkpoint, seg_checkpoint=seg, observation=observation,
                         device=device, seed=seed, annotation_path=str(object_path), refine_steps=refine,
                         optimise_steps=optimise, rank_by=rank_by, max_object_depth_mm=max_object_depth,
-                        squeeze=squeeze, clear_mm=clear_mm, pick_model=pick_model)  # fmt: skip
+                        squeeze=squeeze, clear_mm=clear_mm, pick_model=pick_model,
+                        rehearse=rehearse)  # fmt: skip
     gs.save(out, overwrite=force)
     if not quiet:
         click.echo(f"{out}: {len(gs)} grasps of {gs.object} / {gs.task} ({gs.method})")

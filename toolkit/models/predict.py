@@ -89,6 +89,7 @@ def predict_grasps(
     squeeze: float | None = PLANNER_SQUEEZE,
     clear_mm: float | None = PLANNER_CLEAR_MM,
     pick_model=None,
+    rehearse: bool = False,
 ) -> GraspSet:
     """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by ``rank_by`` on the
     annotation (config.RANK_TERMS: ``total``, the weighted sum of the semantic losses, one of its
@@ -104,7 +105,10 @@ def predict_grasps(
     predicted from to within that depth (touchgrasp.models.clearance), and ranked as cleared;
     None keeps them as predicted. Not with ``optimise_steps``: its repair phase clears on the mesh.
     ``pick_model``: the model file of ``rank_by="learned"`` (default: the shipped one of
-    ``observation``), fitted on clouds of ``observation``."""
+    ``observation``), fitted on clouds of ``observation``. ``rehearse``: then try the ranked grasps,
+    best first, in simulation on a shape rebuilt from a full cloud of the object until ``num`` hold
+    there, and put those first (touchgrasp.sim.rehearsal; full clouds only, needs SAPIEN and
+    CoACD)."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.hand.model import HandModel
@@ -125,6 +129,9 @@ def predict_grasps(
     check_non_negative(max_object_depth_mm, "the object depth bound (--max-object-depth)", "mm")
     check_squeeze(squeeze)
     check_clear(clear_mm)
+    if rehearse and observation != "full":
+        raise TouchgraspError(f"--rehearse rebuilds the object's shape from a full cloud; a {observation} view hides "
+                              f"the far side that a grasp closes on (use --observation full)")
     if optimise_steps > 0:
         clear_mm = None  # the optimiser's repair phase clears its grasps on the mesh itself
     t = ann.task(task)
@@ -203,7 +210,7 @@ def predict_grasps(
             metrics["object_penetration_mm"] = object_depth_mm(single, q, R, T, hand)
         deep = metrics["object_penetration_mm"][order] > float(max_object_depth_mm)
         order = np.concatenate([order[~deep], order[deep]])
-    order = order[:num]
+    order_all, order = order, order[:num]
     method = network_method(seg is not None, refine_steps, clear_mm)
     provenance = network_provenance(model, checkpoint, observation, 0.0, seg is not None)  # predict's clouds are clean
     if optimise_steps > 0:
@@ -220,10 +227,13 @@ def predict_grasps(
                         annotation_path=annotation_path,
                         method=network_method(seg is not None, refine_steps, clear_mm, optimise_steps))
         gs = dataclasses.replace(gs, provenance=provenance)
-        return gs if squeeze is not None else dataclasses.replace(gs, q_pregrasp=None, q_squeeze=None)
+        gs = gs if squeeze is not None else dataclasses.replace(gs, q_pregrasp=None, q_squeeze=None)
+        return _rehearsed(gs, ann, num, seed) if rehearse else gs
+    if rehearse:
+        order = order_all  # every ranked candidate may be tried, in the ranking's order
     q_out = q.cpu().numpy()[order]
     q_pre, q_sq = squeeze_targets(FINGER_JOINT_NAMES, q_out, squeeze)
-    return GraspSet(
+    gs = GraspSet(
         object=ann.name, task=t.name, code=max(t.codes, key=lambda c: bin(int(c)).count("1")),
         joint_names=list(FINGER_JOINT_NAMES), q=q_out, R=R.cpu().numpy()[order],
         T=T.cpu().numpy()[order], annotation=annotation_path,
@@ -232,6 +242,25 @@ def predict_grasps(
         q_pregrasp=q_pre, q_squeeze=q_sq,
         metrics={k: v[order] for k, v in metrics.items()}, provenance=provenance,
     )
+    return _rehearsed(gs, ann, num, seed) if rehearse else gs
+
+
+def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int) -> GraspSet:
+    """The first ``num`` of ``gs`` after its rehearsal on the shape rebuilt from a full cloud of
+    ``ann`` (touchgrasp.sim.rehearsal); without a shape, the ranking's first ``num``."""
+    import sys
+
+    from touchgrasp.sim.rehearsal import full_cloud, rebuilt_object, rehearse
+    from touchgrasp.sim.scene import SimulationError
+
+    points, normals = full_cloud(ann.vertices, ann.faces, seed=seed)
+    try:
+        shape = rebuilt_object(ann.name, points, normals, seed=seed)
+    except SimulationError as e:
+        print(f"object {ann.name!r}: no rebuilt shape to rehearse on ({e}); the ranking's order stands", file=sys.stderr)
+        shape = None
+    out = rehearse(gs, shape, want=num, seed=seed)
+    return out.subset(np.arange(min(num, len(out))))
 
 
 def _default_rank(model, clear_mm, optimise_steps: int, observation: str, seg_checkpoint, pick_model,

@@ -283,6 +283,23 @@ def load_sim_object(path: str | os.PathLike, config: SimConfig | None = None, se
     )
 
 
+def object_mesh(path: str | os.PathLike) -> tuple[str, np.ndarray, np.ndarray]:
+    """(name, vertices, faces) of an object file as load_sim_object reads it, without its convex
+    parts (for what needs the surface alone: a cloud sampled from it)."""
+    path = Path(path)
+    if path.is_dir():
+        return path.name, *_read_mesh(path / "mesh.obj")
+    if path.suffix.lower() in _USD_SUFFIXES:
+        from touchgrasp.dataset import store
+
+        ann = store.load(path)
+        return ann.name, np.asarray(ann.vertices, np.float64), np.asarray(ann.faces, np.int64)
+    if path.suffix.lower() in _MESH_SUFFIXES:
+        return path.stem, *_read_mesh(path)
+    raise SimulationError(f"{path}: unknown object file (expected an annotation {'/'.join(_USD_SUFFIXES)}, a mesh "
+                          f"{'/'.join(_MESH_SUFFIXES)} or a folder with mesh.obj)")
+
+
 def _read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
     import trimesh
 

@@ -1,0 +1,146 @@
+"""Rehearsal on a shape rebuilt from a full cloud (touchgrasp.sim.rehearsal).
+
+References: the analytic surface of a box and of a sphere (the cloud and the rebuilt shape), and
+the hand-made bottle grasp of test_sim.py, which holds on the true bottle, moved 5 cm off it,
+where it touches nothing.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from touchgrasp.grasps import GraspSet
+from touchgrasp.sim.rehearsal import full_cloud, rebuilt_shape, rehearse
+from touchgrasp.sim.scene import SimulationError
+
+
+def test_full_cloud_lies_on_the_box_with_outward_normals():
+    box = trimesh.creation.box(extents=(0.1, 0.06, 0.04))
+    pts, nrm = full_cloud(box.vertices, box.faces, points=500, seed=3)
+    half = np.array([0.05, 0.03, 0.02])
+    # every point on one face plane, its normal that face's outward axis
+    on_face = np.abs(np.abs(pts) - half) < 1e-9
+    assert pts.shape == nrm.shape == (500, 3) and np.all(on_face.any(axis=1))
+    assert np.allclose(np.linalg.norm(nrm, axis=1), 1.0)
+    axis = np.abs(nrm).argmax(axis=1)
+    assert np.all(on_face[np.arange(500), axis])
+    assert np.all(np.sign(nrm[np.arange(500), axis]) == np.sign(pts[np.arange(500), axis]))
+    again, _ = full_cloud(box.vertices, box.faces, points=500, seed=3)
+    assert np.array_equal(pts, again)  # the seed fixes the sample
+
+
+def test_rebuilt_shape_of_a_sphere_cloud_is_the_sphere():
+    r = 0.04
+    rng = np.random.default_rng(0)
+    n = rng.normal(size=(2048, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    v, f, depth = rebuilt_shape(r * n, n, depth=7, faces=1500)
+    assert depth == 7 and len(f) <= 1500
+    radius = np.linalg.norm(v, axis=1)
+    assert np.abs(radius - r).max() < 0.002  # 5 % of the radius
+    mesh = trimesh.Trimesh(v, f, process=False)
+    assert abs(mesh.volume - 4 / 3 * np.pi * r**3) < 0.05 * 4 / 3 * np.pi * r**3
+    again = rebuilt_shape(r * n, n, depth=7, faces=1500)
+    assert np.array_equal(v, again[0]) and np.array_equal(f, again[1])  # one thread: the same shape each run
+
+
+def test_rebuilt_shape_refuses_a_bad_cloud():
+    with pytest.raises(SimulationError, match="one normal each"):
+        rebuilt_shape(np.zeros((100, 3)), np.zeros((99, 3)))
+    pts = np.ones((100, 3))
+    pts[0, 0] = np.nan
+    with pytest.raises(SimulationError, match="NaN"):
+        rebuilt_shape(pts, np.ones((100, 3)))
+
+
+def _set(grasps) -> GraspSet:
+    from test_sim import JOINTS
+
+    q = np.stack([g[1] for g in grasps])
+    return GraspSet(object="bottle_000", task="hold", code=0b1, joint_names=JOINTS, q=q,
+                    R=np.stack([g[2] for g in grasps]), T=np.stack([g[3] for g in grasps]), method="hand",
+                    metrics={"rank": np.arange(len(grasps), dtype=float)})
+
+
+def test_without_a_shape_the_order_stands():
+    from test_sim import hand_made_grasp
+
+    gs = _set([hand_made_grasp(), hand_made_grasp((0.0, 0.05, 0.0))])
+    out = rehearse(gs, None)
+    assert np.array_equal(out.metrics["rank"], [0, 1]) and np.all(np.isnan(out.metrics["rehearsal_holds"]))
+    assert out.method == "hand+rehearse" and out.provenance["rehearsal"].startswith("none")
+    with pytest.raises(SimulationError, match="at least one"):
+        rehearse(gs, None, want=0)
+
+
+@pytest.fixture(scope="module")
+def rebuilt_bottle(tmp_path_factory):
+    pytest.importorskip("sapien")
+    pytest.importorskip("coacd")
+    from test_sim import bottle_annotation
+
+    from touchgrasp.sim.rehearsal import rebuilt_object
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("TOUCHGRASP_CACHE", str(tmp_path_factory.mktemp("cache")))
+        ann = bottle_annotation()
+        pts, nrm = full_cloud(ann.vertices, ann.faces, seed=0)
+        yield ann, rebuilt_object(ann.name, pts, nrm)
+
+
+def test_the_grasp_that_holds_comes_first_and_the_rest_is_not_tried(rebuilt_bottle):
+    from test_sim import hand_made_grasp
+
+    ann, shape = rebuilt_bottle
+    assert shape.name == "bottle_000_rebuilt" and "Poisson depth" in shape.source
+    # the rebuilt bottle has the true bottle's size: its volume within 5 % of the mesh's
+    true_volume = trimesh.Trimesh(ann.vertices, ann.faces, process=False).volume
+    assert abs(trimesh.Trimesh(shape.vertices, shape.faces, process=False).volume - true_volume) < 0.05 * true_volume
+    away = (0.0, 0.05 / np.sqrt(2), 0.05 / np.sqrt(2))  # test_sim's grasp that touches nothing
+    gs = _set([hand_made_grasp(away), hand_made_grasp(), hand_made_grasp(away)])
+    out = rehearse(gs, shape, want=1, workers=1)
+    assert np.array_equal(out.metrics["rank"], [1, 0, 2])
+    holds = out.metrics["rehearsal_holds"]
+    assert holds[0] == 1.0 and holds[1] == 0.0 and np.isnan(holds[2])
+    assert np.array_equal(out.q[0], gs.q[1]) and "convex parts" in out.provenance["rehearsal"]
+
+
+def test_a_folder_is_rehearsed_resumed_and_guarded(rebuilt_bottle, tmp_path):
+    from test_sim import hand_made_grasp
+
+    from touchgrasp.io import file_sha256
+    from touchgrasp.sim.rehearsal import rehearse_folder
+
+    ann, _ = rebuilt_bottle
+    objects = tmp_path / "objects"
+    objects.mkdir()
+    trimesh.Trimesh(ann.vertices, ann.faces, process=False).export(objects / "bottle_000.obj")
+    src = tmp_path / "sets"
+    src.mkdir()
+    gs = _set([hand_made_grasp(), hand_made_grasp((0.0, 0.05, 0.0))])
+    gs.save(src / "bottle_000__hold.npz")
+    out = tmp_path / "out"
+    seen = []
+    written = rehearse_folder(src, out, objects, on_set=lambda name, g: seen.append(name))
+    assert [p.name for p in written] == ["bottle_000__hold.npz"] and seen == ["bottle_000__hold"]
+    back = GraspSet.load(out / "bottle_000__hold.npz")
+    assert back.provenance["rehearsed_from_sha256"] == file_sha256(src / "bottle_000__hold.npz")
+    assert back.metrics["rehearsal_holds"][0] == 1.0 and np.isnan(back.metrics["rehearsal_holds"][1])
+    assert rehearse_folder(src, out, objects, resume=True) == []  # done: nothing rerun
+    with pytest.raises(SimulationError, match="pass overwrite=True"):
+        rehearse_folder(src, out, objects)
+    gs.subset([1, 0]).save(src / "bottle_000__hold.npz", overwrite=True)  # another file under that name
+    with pytest.raises(SimulationError, match="was not rehearsed from"):
+        rehearse_folder(src, out, objects, resume=True)
+    with pytest.raises(SimulationError, match="would replace the sets"):
+        rehearse_folder(src, src, objects)
+
+
+def test_predict_refuses_rehearsal_of_a_single_view():
+    from touchgrasp.errors import TouchgraspError
+    from touchgrasp.models.predict import predict_grasps
+    from touchgrasp.objects import generate
+
+    with pytest.raises(TouchgraspError, match="full cloud"):
+        predict_grasps(generate("bottle", seed=0), None, 1, observation="partial", rehearse=True)

@@ -1,0 +1,55 @@
+"""`touchgrasp rehearse`: reorder grasp sets by a rehearsal in SAPIEN on the shape rebuilt from a
+full cloud of each object (touchgrasp.sim.rehearsal)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from touchgrasp.cli._common import force_option, quiet_option, seed_option
+
+
+@click.command("rehearse")
+@click.argument("grasps", type=click.Path(exists=True, path_type=Path))
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
+              help="The rehearsed set (.npz); for a folder of sets, a folder receiving them under their names.")
+@click.option("--objects", "objects_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Folder of objects named as the sets' objects (default: each set's annotation, then the bundled ones).")
+@click.option("-n", "want", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Try the grasps in order until this many hold on the rebuilt shape; they come first.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Simulation processes (grasps tried at a time: the larger of this and -n).")
+@click.option("--resume", is_flag=True, help="For a folder: keep the sets already rehearsed from the same files.")
+@seed_option
+@force_option
+@quiet_option
+def command(grasps, output, objects_dir, want, workers, resume, seed, force, quiet):
+    """Try each set's grasps, best first, in simulation on a shape rebuilt from a full cloud of the
+    object (2,048 surface points with normals; Poisson, CoACD, the simulation protocol) and put
+    the first N that hold there first.
+
+    The cloud stands for a full scan: the true mesh is not simulated. Execute the result with
+    `touchgrasp evaluate OUT --first 1`.
+    """
+    from touchgrasp.io import check_writable
+    from touchgrasp.sim.rehearsal import rehearse_file, rehearse_folder
+    from touchgrasp.sim.scene import SimulationError
+    from touchgrasp.usd.inputs import bundled_objects_dir
+
+    def say(name, gs):
+        if not quiet:
+            h = gs.metrics["rehearsal_holds"]
+            click.echo(f"{name}: {int((h == 1).sum())} of {int((h == h).sum())} tried hold on the rebuilt shape", err=True)
+
+    if grasps.is_dir():
+        written = rehearse_folder(grasps, output, objects_dir, want, None, workers, seed, resume, force,
+                                  bundled_objects_dir(), say)
+        click.echo(f"wrote {len(written)} rehearsed sets to {output}")
+        return
+    if resume:
+        raise SimulationError("--resume is for a folder of grasp sets; one set is rerun with --force")
+    check_writable(output, force)
+    gs = rehearse_file(grasps, objects_dir, want, None, workers, seed, bundled_objects_dir())
+    say(grasps.stem, gs)
+    gs.save(output, overwrite=force)
+    click.echo(f"wrote {output}")

@@ -1,0 +1,206 @@
+"""Rehearsal before execution: run the candidate grasps in simulation on a shape rebuilt from a
+full cloud of the object, and execute the first that holds there.
+
+A planner that sees the whole object (a full cloud: a fused scan, or the network planner's full
+observation) can rebuild a closed surface from it and try its grasps on that surface before the
+real hand moves. The shape is open3d's screened Poisson surface of the cloud and its normals
+(``depth``, on one thread: several give other floats, and other outcomes, on every run),
+decimated to ``faces`` triangles and cut into convex parts by the simulation protocol's CoACD,
+with the protocol's density on its own volume. Each grasp runs under the protocol
+(touchgrasp.sim.protocol) on that shape; nothing of the true mesh is read.
+
+The grasps are tried in the set's order (best first) until ``want`` hold; the set comes back with
+those first, in their order, then the others in theirs, and the metric ``rehearsal_holds`` (1 held
+on the rebuilt shape, 0 failed there, NaN not tried). On the development sets a hypothesis that
+held on the rebuilt shape held on the true mesh for 94 % of them (docs/benchmarks.md,
+"Simulating on the cloud's own shape"). A single view hides the object's far side, which the
+Poisson surface would close with a guess: rehearsal is for full clouds only.
+"""
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from touchgrasp.grasps import GraspSet
+from touchgrasp.sim.scene import SimConfig, SimulationError
+
+# the shape's recipe, as it was measured (docs/benchmarks.md): a 2,048-point cloud, Poisson at
+# depth 7 (6 when 7 fails), 1,500 faces
+CLOUD_POINTS = 2048
+POISSON_DEPTH = 7
+REBUILT_FACES = 1500
+
+# the child interpreter: open3d's Poisson has crashed the interpreter on one object; a crash here
+# must cost that object's rehearsal, not the run
+_POISSON_CHILD = r"""
+import sys, numpy as np, open3d as o3d
+z = np.load(sys.argv[1])
+pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(z["points"]))
+pc.normals = o3d.utility.Vector3dVector(z["normals"])
+mesh, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=int(sys.argv[3]), n_threads=1)
+# no density crop: it opens holes, and CoACD's manifold preprocessing of an open mesh takes minutes
+mesh = mesh.simplify_quadric_decimation(int(sys.argv[4]))
+mesh.remove_degenerate_triangles()
+mesh.remove_unreferenced_vertices()
+np.savez(sys.argv[2], vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.triangles))
+"""
+
+
+def full_cloud(vertices, faces, points: int = CLOUD_POINTS, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(points [P,3], unit normals [P,3]): a uniform sample of the mesh's surface with the normals
+    of the faces sampled, as a full observation of the object gives them."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=False)
+    if len(mesh.faces) == 0 or mesh.area <= 0:
+        raise SimulationError("the mesh has no surface to sample a cloud from")
+    pts, face = trimesh.sample.sample_surface(mesh, int(points), seed=int(seed))
+    return np.asarray(pts, np.float64), np.asarray(mesh.face_normals[face], np.float64)
+
+
+def rebuilt_shape(points, normals, depth: int = POISSON_DEPTH, faces: int = REBUILT_FACES
+                  ) -> tuple[np.ndarray, np.ndarray, int]:
+    """(vertices, faces, the depth used) of the Poisson surface of a cloud with normals, at
+    ``depth`` or, where that fails, one less; SimulationError when both fail."""
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    normals = np.asarray(normals, np.float64).reshape(-1, 3)
+    if len(points) < 16 or normals.shape != points.shape:
+        raise SimulationError(f"a rebuilt shape needs a cloud of at least 16 points with one normal each, "
+                              f"found {len(points)} points and {len(normals)} normals")
+    if not (np.all(np.isfinite(points)) and np.all(np.isfinite(normals))):
+        raise SimulationError("the cloud to rebuild a shape from has NaN or infinite values")
+    why = []
+    with tempfile.TemporaryDirectory(prefix="touchgrasp-rebuild-") as tmp:
+        src = Path(tmp) / "cloud.npz"
+        np.savez(src, points=points, normals=normals)
+        for d in (int(depth), int(depth) - 1):
+            dst = Path(tmp) / f"shape{d}.npz"
+            run = subprocess.run([sys.executable, "-c", _POISSON_CHILD, str(src), str(dst), str(d), str(int(faces))],
+                                 capture_output=True, text=True)
+            if run.returncode == 0 and dst.is_file():
+                with np.load(dst) as z:
+                    v, f = z["vertices"], z["faces"]
+                if len(v) >= 4 and len(f) >= 4:
+                    return v, f, d
+                why.append(f"depth {d}: {len(f)} faces")
+            else:
+                lines = [ln for ln in (run.stderr or "").splitlines() if ln.strip()]
+                why.append(f"depth {d}: exit {run.returncode}" + (f" ({lines[-1].strip()[:200]})" if lines else ""))
+    raise SimulationError("the Poisson surface of the cloud failed (" + "; ".join(why) + ")")
+
+
+def rebuilt_object(name: str, points, normals, config: SimConfig | None = None, seed: int = 0):
+    """The SimObject ``<name>_rebuilt``: rebuilt_shape of the cloud, CoACD parts (cached by the
+    shape's hash, like every object's), the protocol's density on its own volume."""
+    from touchgrasp.sim.object import sim_object
+
+    v, f, depth = rebuilt_shape(points, normals)
+    return sim_object(f"{name}_rebuilt", v, f, config=config, seed=seed,
+                      source=f"Poisson depth {depth} of a {len(np.asarray(points).reshape(-1, 3))}-point cloud, "
+                             f"{len(f)} faces")
+
+
+def rehearse(grasps: GraspSet, shape, want: int = 1, config: SimConfig | None = None, workers: int = 1,
+             seed: int = 0) -> GraspSet:
+    """``grasps`` reordered by their rehearsal on ``shape`` (a SimObject, e.g. rebuilt_object):
+    tried in their order, ``max(want, workers)`` at a time, until ``want`` have held; those first,
+    then the rest, each part in the set's order. ``shape=None`` (no shape could be built) keeps
+    the order and marks nothing tried. The set's method gains ``+rehearse``; the metric
+    ``rehearsal_holds`` says what each grasp did there."""
+    from touchgrasp.sim.batch import evaluate_grasps
+
+    if want < 1:
+        raise SimulationError(f"rehearsal wants at least one grasp to hold, found {want}")
+    n = len(grasps)
+    holds = np.full(n, np.nan)
+    step = max(int(want), int(workers), 1)
+    start = 0
+    while shape is not None and start < n and np.nansum(holds) < want:
+        idx = list(range(start, min(n, start + step)))
+        report = evaluate_grasps(grasps, shape, config, workers=workers, seed=seed, indices=idx)
+        for g in report["grasps"]:
+            holds[int(g["index"])] = 1.0 if g.get("success") else 0.0  # an error is a grasp that did not hold
+        start += step
+    held = np.flatnonzero(holds == 1.0)
+    order = np.concatenate([held, np.setdiff1d(np.arange(n), held)]).astype(np.int64)
+    out = grasps.subset(order)
+    metrics = dict(out.metrics, rehearsal_holds=holds[order])
+    provenance = dict(out.provenance, rehearsal="none: no shape could be rebuilt" if shape is None else
+                      f"{shape.name}: {shape.source}, {len(shape.hulls)} convex parts")
+    return dataclasses.replace(out, method=f"{grasps.method}+rehearse" if grasps.method else "rehearse",
+                               metrics=metrics, provenance=provenance)
+
+
+def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | None = None, workers: int = 1,
+                  seed: int = 0, default_objects_dir=None, shapes: dict | None = None) -> GraspSet:
+    """The grasp set at ``path`` rehearsed on the shape rebuilt from a full cloud (``CLOUD_POINTS``
+    surface samples, ``seed``) of its object (found as ``touchgrasp evaluate`` finds it). The
+    cloud stands for a full scan: only the cloud and its normals reach the shape. ``shapes``: a
+    cache {object file: SimObject or None} shared by the sets of one object. The provenance
+    ``rehearsed_from_sha256`` names the file rehearsed."""
+    from touchgrasp.io import file_sha256
+    from touchgrasp.sim.object import find_object, object_mesh
+
+    path = Path(path)
+    gs = GraspSet.load(path)
+    sha = file_sha256(path)
+    obj = find_object(gs.object, gs.annotation, objects_dir, base=path.parent, default_dir=default_objects_dir)
+    shapes = {} if shapes is None else shapes
+    key = str(Path(obj).resolve())
+    if key not in shapes:
+        name, v, f = object_mesh(obj)
+        points, normals = full_cloud(v, f, seed=seed)
+        try:
+            shapes[key] = rebuilt_object(name, points, normals, config, seed)
+        except SimulationError as e:  # the learned order stands; the set says why nothing was tried
+            print(f"{path}: no rebuilt shape ({e}); the set keeps its order", file=sys.stderr)
+            shapes[key] = None
+    out = rehearse(gs, shapes[key], want, config, workers, seed)
+    return dataclasses.replace(out, provenance=dict(out.provenance, rehearsed_from_sha256=sha))
+
+
+def rehearse_folder(grasps_dir, out_dir, objects_dir=None, want: int = 1, config: SimConfig | None = None,
+                    workers: int = 1, seed: int = 0, resume: bool = False, overwrite: bool = False,
+                    default_objects_dir=None, on_set=None) -> list[Path]:
+    """rehearse_file for every ``*.npz`` of ``grasps_dir`` (sorted) into ``out_dir`` (same names),
+    each written when it is done (atomically). ``resume`` keeps the sets already there that were
+    rehearsed from the same file (``rehearsed_from_sha256``); another file there is refused
+    without ``overwrite``, before any work. ``on_set(name, GraspSet)`` as each set is written."""
+    from touchgrasp.io import file_sha256
+
+    grasps_dir, out_dir = Path(grasps_dir), Path(out_dir)
+    if not grasps_dir.is_dir():
+        raise SimulationError(f"{grasps_dir}: not a folder of grasp sets")
+    files = sorted(grasps_dir.glob("*.npz"))
+    if not files:
+        raise SimulationError(f"{grasps_dir}: no grasp set (*.npz) in this folder")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise SimulationError(f"{out_dir}: exists and is not a folder")
+    if out_dir.resolve() == grasps_dir.resolve():
+        raise SimulationError(f"{out_dir}: the rehearsed sets would replace the sets they are made from; "
+                              f"choose another folder")
+    todo = []
+    for f in files:
+        target = out_dir / f.name
+        if target.exists() and not overwrite:
+            done = resume and GraspSet.load(target).provenance.get("rehearsed_from_sha256") == file_sha256(f)
+            if not done:
+                raise SimulationError(f"{target}: exists" + (" and was not rehearsed from " + str(f) if resume else "")
+                                      + "; pass overwrite=True (CLI: --force)"
+                                      + ("" if resume else " or resume=True (CLI: --resume)"))
+            continue
+        todo.append(f)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    shapes: dict = {}
+    written = []
+    for f in todo:
+        gs = rehearse_file(f, objects_dir, want, config, workers, seed, default_objects_dir, shapes)
+        written.append(gs.save(out_dir / f.name, overwrite=True))
+        if on_set is not None:
+            on_set(f.stem, gs)
+    return written

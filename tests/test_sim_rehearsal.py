@@ -69,7 +69,7 @@ def test_without_a_shape_the_order_stands():
     gs = _set([hand_made_grasp(), hand_made_grasp((0.0, 0.05, 0.0))])
     out = rehearse(gs, None)
     assert np.array_equal(out.metrics["rank"], [0, 1]) and np.all(np.isnan(out.metrics["rehearsal_holds"]))
-    assert out.method == "hand+rehearse" and out.provenance["rehearsal"].startswith("none")
+    assert out.method == "hand" and out.provenance["rehearsal"].startswith("none")  # nothing was tried
     with pytest.raises(SimulationError, match="at least one"):
         rehearse(gs, None, want=0)
 
@@ -128,10 +128,12 @@ def test_a_folder_is_rehearsed_resumed_and_guarded(rebuilt_bottle, tmp_path):
     assert back.provenance["rehearsed_from_sha256"] == file_sha256(src / "bottle_000__hold.npz")
     assert back.metrics["rehearsal_holds"][0] == 1.0 and np.isnan(back.metrics["rehearsal_holds"][1])
     assert rehearse_folder(src, out, objects, resume=True) == []  # done: nothing rerun
+    with pytest.raises(SimulationError, match="is not a rehearsal of .* with -n 2"):
+        rehearse_folder(src, out, objects, want=2, resume=True)  # other settings are not resumed
     with pytest.raises(SimulationError, match="pass overwrite=True"):
         rehearse_folder(src, out, objects)
     gs.subset([1, 0]).save(src / "bottle_000__hold.npz", overwrite=True)  # another file under that name
-    with pytest.raises(SimulationError, match="was not rehearsed from"):
+    with pytest.raises(SimulationError, match="is not a rehearsal of .*sets.bottle_000__hold.npz with -n 1"):
         rehearse_folder(src, out, objects, resume=True)
     with pytest.raises(SimulationError, match="would replace the sets"):
         rehearse_folder(src, src, objects)
@@ -144,3 +146,61 @@ def test_predict_refuses_rehearsal_of_a_single_view():
 
     with pytest.raises(TouchgraspError, match="full cloud"):
         predict_grasps(generate("bottle", seed=0), None, 1, observation="partial", rehearse=True)
+
+
+def test_a_set_without_a_shape_is_tried_again_on_resume(rebuilt_bottle, tmp_path, monkeypatch):
+    from test_sim import hand_made_grasp
+
+    from touchgrasp.sim import rehearsal
+    from touchgrasp.sim.rehearsal import NO_SHAPE, rehearse_folder
+
+    ann, _ = rebuilt_bottle
+    objects = tmp_path / "objects"
+    objects.mkdir()
+    trimesh.Trimesh(ann.vertices, ann.faces, process=False).export(objects / "bottle_000.obj")
+    src = tmp_path / "sets"
+    src.mkdir()
+    _set([hand_made_grasp((0.0, 0.05, 0.05)), hand_made_grasp()]).save(src / "bottle_000__hold.npz")
+
+    def no_shape(*a, **k):
+        raise SimulationError("the Poisson surface of the cloud failed (test)")
+
+    with monkeypatch.context() as mp:
+        mp.setattr(rehearsal, "rebuilt_object", no_shape)
+        rehearse_folder(src, tmp_path / "out", objects)
+    first = GraspSet.load(tmp_path / "out" / "bottle_000__hold.npz")
+    assert first.provenance["rehearsal"] == NO_SHAPE and np.array_equal(first.metrics["rank"], [0, 1])
+    assert [p.name for p in rehearse_folder(src, tmp_path / "out", objects, resume=True)] == ["bottle_000__hold.npz"]
+    again = GraspSet.load(tmp_path / "out" / "bottle_000__hold.npz")
+    assert np.array_equal(again.metrics["rank"], [1, 0]) and again.method == "hand+rehearse"
+
+
+def test_predict_rehearses_every_ranked_candidate_and_keeps_n(monkeypatch):
+    """predict --rehearse tries the whole ranking, not only the first N, and returns N: a stub
+    shape on which every third candidate holds stands for the simulation."""
+    import types
+
+    from touchgrasp.models.predict import predict_grasps
+    from touchgrasp.objects import generate
+    from touchgrasp.sim import batch, rehearsal
+
+    tried = []
+
+    def fake_evaluate(grasps, shape, config=None, workers=1, seed=0, indices=(), **k):
+        tried.append((grasps, list(indices)))
+        return {"grasps": [{"index": i, "success": i % 3 == 2} for i in indices]}
+
+    monkeypatch.setattr(rehearsal, "check_dependencies", lambda: None)
+    monkeypatch.setattr(rehearsal, "rebuilt_object",
+                        lambda name, *a, **k: types.SimpleNamespace(name=name + "_rebuilt", source="stub", hulls=[0]))
+    monkeypatch.setattr(batch, "evaluate_grasps", fake_evaluate)
+    ann = generate("bottle", seed=0)
+    plain = predict_grasps(ann, None, 2, device="cpu")
+    got = predict_grasps(ann, None, 2, device="cpu", rehearse=True)
+    ranked = tried[0][0]  # the whole ranking, as rehearsal saw it
+    assert len(ranked) == 16 and np.array_equal(ranked.q[:2], plain.q)  # the same candidates, the same order
+    assert [i for _, idx in tried for i in idx] == [0, 1, 2, 3, 4, 5]  # in order, until two held
+    assert len(got) == 2 and np.array_equal(got.q, ranked.q[[2, 5]])
+    assert np.array_equal(got.metrics["rehearsal_holds"], [1.0, 1.0])
+    assert np.array_equal(got.metrics["pick_utility"], ranked.metrics["pick_utility"][[2, 5]])
+    assert got.method == plain.method + "+rehearse"

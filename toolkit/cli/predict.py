@@ -30,7 +30,8 @@ from touchgrasp.models.config import RANK_TERMS
 @click.option("--rehearse", is_flag=True,
               help="Then try the ranked grasps, best first, in SAPIEN on a shape rebuilt from a full cloud of the object "
                    "(Poisson, CoACD, the simulation protocol) until N hold there, and put those first (full clouds only; "
-                   "seconds an object; docs/models.md, \"Rehearsal\").")
+                   "seconds an object; with --optimise, among the N optimised grasps; docs/models.md, \"Rehearsal before "
+                   "execution\").")
 @squeeze_options
 @clear_options
 @click.option("--device", default="auto", show_default=True)

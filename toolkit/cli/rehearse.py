@@ -48,6 +48,10 @@ def command(grasps, output, objects_dir, want, workers, resume, seed, force, qui
         return
     if resume:
         raise SimulationError("--resume is for a folder of grasp sets; one set is rerun with --force")
+    if output.exists() and output.resolve() == grasps.resolve():
+        raise SimulationError(f"{output}: the rehearsed set would replace the set it is made from; choose another file")
+    if output.suffix != ".npz":
+        raise SimulationError(f"{output}: a grasp set is written as .npz")
     check_writable(output, force)
     gs = rehearse_file(grasps, objects_dir, want, None, workers, seed, bundled_objects_dir())
     say(grasps.stem, gs)

@@ -107,8 +107,8 @@ def predict_grasps(
     ``pick_model``: the model file of ``rank_by="learned"`` (default: the shipped one of
     ``observation``), fitted on clouds of ``observation``. ``rehearse``: then try the ranked grasps,
     best first, in simulation on a shape rebuilt from a full cloud of the object until ``num`` hold
-    there, and put those first (touchgrasp.sim.rehearsal; full clouds only, needs SAPIEN and
-    CoACD)."""
+    there, and put those first (touchgrasp.sim.rehearsal; full clouds only, needs SAPIEN, CoACD
+    and open3d); with ``optimise_steps``, among the ``num`` optimised grasps only."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.hand.model import HandModel
@@ -132,6 +132,10 @@ def predict_grasps(
     if rehearse and observation != "full":
         raise TouchgraspError(f"--rehearse rebuilds the object's shape from a full cloud; a {observation} view hides "
                               f"the far side that a grasp closes on (use --observation full)")
+    if rehearse:
+        from touchgrasp.sim.rehearsal import check_dependencies
+
+        check_dependencies()
     if optimise_steps > 0:
         clear_mm = None  # the optimiser's repair phase clears its grasps on the mesh itself
     t = ann.task(task)
@@ -253,9 +257,8 @@ def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int) -> Gras
     from touchgrasp.sim.rehearsal import full_cloud, rebuilt_object, rehearse
     from touchgrasp.sim.scene import SimulationError
 
-    points, normals = full_cloud(ann.vertices, ann.faces, seed=seed)
     try:
-        shape = rebuilt_object(ann.name, points, normals, seed=seed)
+        shape = rebuilt_object(ann.name, *full_cloud(ann.vertices, ann.faces, seed=seed), seed=seed)
     except SimulationError as e:
         print(f"object {ann.name!r}: no rebuilt shape to rehearse on ({e}); the ranking's order stands", file=sys.stderr)
         shape = None

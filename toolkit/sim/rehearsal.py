@@ -34,6 +34,8 @@ from touchgrasp.sim.scene import SimConfig, SimulationError
 CLOUD_POINTS = 2048
 POISSON_DEPTH = 7
 REBUILT_FACES = 1500
+# the provenance ``rehearsal`` of a set whose object had no rebuilt shape (nothing tried)
+NO_SHAPE = "none: no shape could be rebuilt"
 
 # the child interpreter: open3d's Poisson has crashed the interpreter on one object; a crash here
 # must cost that object's rehearsal, not the run
@@ -49,6 +51,17 @@ mesh.remove_degenerate_triangles()
 mesh.remove_unreferenced_vertices()
 np.savez(sys.argv[2], vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.triangles))
 """
+
+
+def check_dependencies() -> None:
+    """Refuse, before any work, a rehearsal that could only fail on every object: the rebuilt
+    shape needs open3d (Poisson) and CoACD (its convex parts); without them every set would keep
+    its order as if no shape could be built."""
+    import importlib.util
+
+    missing = [m for m in ("open3d", "coacd", "sapien") if importlib.util.find_spec(m) is None]
+    if missing:
+        raise SimulationError(f"rehearsal needs {', '.join(missing)} (pip install 'touchgrasp[sim,vision]')")
 
 
 def full_cloud(vertices, faces, points: int = CLOUD_POINTS, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -130,10 +143,12 @@ def rehearse(grasps: GraspSet, shape, want: int = 1, config: SimConfig | None = 
     order = np.concatenate([held, np.setdiff1d(np.arange(n), held)]).astype(np.int64)
     out = grasps.subset(order)
     metrics = dict(out.metrics, rehearsal_holds=holds[order])
-    provenance = dict(out.provenance, rehearsal="none: no shape could be rebuilt" if shape is None else
-                      f"{shape.name}: {shape.source}, {len(shape.hulls)} convex parts")
-    return dataclasses.replace(out, method=f"{grasps.method}+rehearse" if grasps.method else "rehearse",
-                               metrics=metrics, provenance=provenance)
+    provenance = dict(out.provenance, rehearsal=NO_SHAPE if shape is None else
+                      f"{shape.name}: {shape.source}, {len(shape.hulls)} convex parts",
+                      rehearsal_want=str(int(want)), rehearsal_seed=str(int(seed)))
+    # the method names what was done: without a shape nothing was tried, the order is the set's
+    method = grasps.method if shape is None else (f"{grasps.method}+rehearse" if grasps.method else "rehearse")
+    return dataclasses.replace(out, method=method, metrics=metrics, provenance=provenance)
 
 
 def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | None = None, workers: int = 1,
@@ -146,21 +161,27 @@ def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | Non
     from touchgrasp.io import file_sha256
     from touchgrasp.sim.object import find_object, object_mesh
 
+    check_dependencies()
     path = Path(path)
     gs = GraspSet.load(path)
     sha = file_sha256(path)
-    obj = find_object(gs.object, gs.annotation, objects_dir, base=path.parent, default_dir=default_objects_dir)
+    try:
+        obj = find_object(gs.object, gs.annotation, objects_dir, base=path.parent, default_dir=default_objects_dir)
+    except SimulationError as e:
+        raise SimulationError(f"{path}: {e}") from None
     shapes = {} if shapes is None else shapes
-    key = str(Path(obj).resolve())
+    key = (str(Path(obj).resolve()), int(seed))
     if key not in shapes:
         name, v, f = object_mesh(obj)
-        points, normals = full_cloud(v, f, seed=seed)
         try:
-            shapes[key] = rebuilt_object(name, points, normals, config, seed)
-        except SimulationError as e:  # the learned order stands; the set says why nothing was tried
+            shapes[key] = rebuilt_object(name, *full_cloud(v, f, seed=seed), config, seed)
+        except SimulationError as e:  # the set's order stands; its provenance says nothing was tried
             print(f"{path}: no rebuilt shape ({e}); the set keeps its order", file=sys.stderr)
             shapes[key] = None
-    out = rehearse(gs, shapes[key], want, config, workers, seed)
+    try:
+        out = rehearse(gs, shapes[key], want, config, workers, seed)
+    except SimulationError as e:
+        raise SimulationError(f"{path}: {e}") from None
     return dataclasses.replace(out, provenance=dict(out.provenance, rehearsed_from_sha256=sha))
 
 
@@ -184,16 +205,25 @@ def rehearse_folder(grasps_dir, out_dir, objects_dir=None, want: int = 1, config
     if out_dir.resolve() == grasps_dir.resolve():
         raise SimulationError(f"{out_dir}: the rehearsed sets would replace the sets they are made from; "
                               f"choose another folder")
+    from touchgrasp.sim.object import find_object
+
+    check_dependencies()
     todo = []
     for f in files:
+        gs = GraspSet.load(f)  # every set readable and its object found before any work
+        try:
+            find_object(gs.object, gs.annotation, objects_dir, base=f.parent, default_dir=default_objects_dir)
+        except SimulationError as e:
+            raise SimulationError(f"{f}: {e}") from None
         target = out_dir / f.name
         if target.exists() and not overwrite:
-            done = resume and GraspSet.load(target).provenance.get("rehearsed_from_sha256") == file_sha256(f)
-            if not done:
-                raise SimulationError(f"{target}: exists" + (" and was not rehearsed from " + str(f) if resume else "")
-                                      + "; pass overwrite=True (CLI: --force)"
+            state = _rehearsal_state(GraspSet.load(target), file_sha256(f), want, seed) if resume else None
+            if state == "done":
+                continue
+            if state != "retry":
+                raise SimulationError(f"{target}: exists" + (" and is not a rehearsal of " + str(f) + f" with -n {want}, "
+                                      f"--seed {seed}" if resume else "") + "; pass overwrite=True (CLI: --force)"
                                       + ("" if resume else " or resume=True (CLI: --resume)"))
-            continue
         todo.append(f)
     out_dir.mkdir(parents=True, exist_ok=True)
     shapes: dict = {}
@@ -204,3 +234,13 @@ def rehearse_folder(grasps_dir, out_dir, objects_dir=None, want: int = 1, config
         if on_set is not None:
             on_set(f.stem, gs)
     return written
+
+
+def _rehearsal_state(gs: GraspSet, sha: str, want: int, seed: int) -> str | None:
+    """``done`` where ``gs`` is a rehearsal of the file of ``sha`` with these settings, ``retry``
+    where it is one whose object had no shape (tried again), else None (another set)."""
+    p = gs.provenance
+    if (p.get("rehearsed_from_sha256") != sha or p.get("rehearsal_want") != str(int(want))
+            or p.get("rehearsal_seed") != str(int(seed))):
+        return None
+    return "retry" if p.get("rehearsal", NO_SHAPE) == NO_SHAPE else "done"

@@ -106,20 +106,24 @@ def test_the_grasp_that_holds_comes_first_and_the_rest_is_not_tried(rebuilt_bott
     assert np.array_equal(out.q[0], gs.q[1]) and "convex parts" in out.provenance["rehearsal"]
 
 
+def _folders(ann, gs: GraspSet, tmp_path):
+    """(objects folder with the bottle as bottle_000.obj, sets folder with ``gs`` as its hold set)."""
+    objects, src = tmp_path / "objects", tmp_path / "sets"
+    objects.mkdir()
+    src.mkdir()
+    trimesh.Trimesh(ann.vertices, ann.faces, process=False).export(objects / "bottle_000.obj")
+    gs.save(src / "bottle_000__hold.npz")
+    return objects, src
+
+
 def test_a_folder_is_rehearsed_resumed_and_guarded(rebuilt_bottle, tmp_path):
     from test_sim import hand_made_grasp
 
     from touchgrasp.io import file_sha256
     from touchgrasp.sim.rehearsal import rehearse_folder
 
-    ann, _ = rebuilt_bottle
-    objects = tmp_path / "objects"
-    objects.mkdir()
-    trimesh.Trimesh(ann.vertices, ann.faces, process=False).export(objects / "bottle_000.obj")
-    src = tmp_path / "sets"
-    src.mkdir()
     gs = _set([hand_made_grasp(), hand_made_grasp((0.0, 0.05, 0.0))])
-    gs.save(src / "bottle_000__hold.npz")
+    objects, src = _folders(rebuilt_bottle[0], gs, tmp_path)
     out = tmp_path / "out"
     seen = []
     written = rehearse_folder(src, out, objects, on_set=lambda name, g: seen.append(name))
@@ -154,13 +158,7 @@ def test_a_set_without_a_shape_is_tried_again_on_resume(rebuilt_bottle, tmp_path
     from touchgrasp.sim import rehearsal
     from touchgrasp.sim.rehearsal import NO_SHAPE, rehearse_folder
 
-    ann, _ = rebuilt_bottle
-    objects = tmp_path / "objects"
-    objects.mkdir()
-    trimesh.Trimesh(ann.vertices, ann.faces, process=False).export(objects / "bottle_000.obj")
-    src = tmp_path / "sets"
-    src.mkdir()
-    _set([hand_made_grasp((0.0, 0.05, 0.05)), hand_made_grasp()]).save(src / "bottle_000__hold.npz")
+    objects, src = _folders(rebuilt_bottle[0], _set([hand_made_grasp((0.0, 0.05, 0.05)), hand_made_grasp()]), tmp_path)
 
     def no_shape(*a, **k):
         raise SimulationError("the Poisson surface of the cloud failed (test)")

@@ -76,6 +76,16 @@ def load_objects(paths: list, config: SimConfig, seed: int, threads: int) -> dic
         return dict(zip(unique, pool.map(one, unique)))
 
 
+def grasp_files(grasps_dir: Path) -> list[Path]:
+    """The ``*.npz`` grasp sets of a folder, sorted by name; an error for no folder or no set."""
+    if not grasps_dir.is_dir():
+        raise SimulationError(f"{grasps_dir}: not a folder of grasp sets")
+    files = sorted(grasps_dir.glob("*.npz"))
+    if not files:
+        raise SimulationError(f"{grasps_dir}: no grasp set (*.npz) in this folder")
+    return files
+
+
 def evaluate_folder(
     grasps_dir: str | os.PathLike,
     out_dir: str | os.PathLike,
@@ -99,11 +109,7 @@ def evaluate_folder(
     existing report without ``resume`` or ``overwrite``. A set that fails while it runs (CoACD
     or the simulation) is recorded with its error and the others go on."""
     grasps_dir, out_dir = Path(grasps_dir), Path(out_dir)
-    if not grasps_dir.is_dir():
-        raise SimulationError(f"{grasps_dir}: not a folder of grasp sets")
-    files = sorted(grasps_dir.glob("*.npz"))
-    if not files:
-        raise SimulationError(f"{grasps_dir}: no grasp set (*.npz) in this folder")
+    files = grasp_files(grasps_dir)
     if first is not None and int(first) < 1:
         raise SimulationError(f"--first must be at least 1, found {first}")
     if out_dir.exists() and not out_dir.is_dir():

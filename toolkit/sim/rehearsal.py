@@ -193,13 +193,10 @@ def rehearse_folder(grasps_dir, out_dir, objects_dir=None, want: int = 1, config
     rehearsed from the same file (``rehearsed_from_sha256``); another file there is refused
     without ``overwrite``, before any work. ``on_set(name, GraspSet)`` as each set is written."""
     from touchgrasp.io import file_sha256
+    from touchgrasp.sim.folder import grasp_files
 
     grasps_dir, out_dir = Path(grasps_dir), Path(out_dir)
-    if not grasps_dir.is_dir():
-        raise SimulationError(f"{grasps_dir}: not a folder of grasp sets")
-    files = sorted(grasps_dir.glob("*.npz"))
-    if not files:
-        raise SimulationError(f"{grasps_dir}: no grasp set (*.npz) in this folder")
+    files = grasp_files(grasps_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise SimulationError(f"{out_dir}: exists and is not a folder")
     if out_dir.resolve() == grasps_dir.resolve():

@@ -10,7 +10,8 @@ Modules: ``scene`` (SimConfig, the hand, the SAPIEN scene), ``object`` (CoACD, m
 grasp: placement, close + squeeze, six external forces), ``contacts``
 (simulated contacts by part, ε, code satisfaction, penetration), ``batch`` (the crash-tolerant
 process pool, the report and its JSON/CSV files), ``folder`` (a folder of grasp sets: a report
-per set and a summary, resumable), ``worker`` (the pool's worker process).
+per set and a summary, resumable), ``worker`` (the pool's worker process), ``rehearsal`` (a
+set tried on a shape rebuilt from a full cloud, those that hold first).
 SAPIEN is imported only when a scene is built.
 """
 from __future__ import annotations

@@ -5,7 +5,7 @@ executing one. This bench measures that pick against the learned pick on sets wh
 hypothesis was simulated on the true mesh (docs/benchmarks.md, "Simulating on the cloud's own
 shape"):
 
-- the shape: touchgrasp.sim.rehearsal's, open3d's Poisson surface (``--depth``, default 7) of a
+- the shape (touchgrasp.sim.rehearsal): open3d's Poisson surface (``--depth``, default 7) of a
   2,048-point surface sample of the object's mesh with its face normals (seed 0; a full cloud,
   which the evaluation does not store), decimated to ``--faces`` (1,500), cut into convex parts by
   the protocol's CoACD, with the protocol's density on its own volume;

@@ -202,3 +202,45 @@ def test_predict_rehearses_every_ranked_candidate_and_keeps_n(monkeypatch):
     assert np.array_equal(got.metrics["rehearsal_holds"], [1.0, 1.0])
     assert np.array_equal(got.metrics["pick_utility"], ranked.metrics["pick_utility"][[2, 5]])
     assert got.method == plain.method + "+rehearse"
+
+
+def test_the_order_does_not_depend_on_how_many_are_tried_at_once(monkeypatch):
+    """With 4 workers, 4 grasps are tried at once and two of them hold: only the first N (1) moves
+    up, as with one worker; the simulation errors are counted."""
+    import types
+
+    from test_sim import hand_made_grasp
+
+    from touchgrasp.sim import batch
+
+    def fake_evaluate(grasps, shape, config=None, workers=1, seed=0, indices=(), **k):
+        return {"grasps": [{"index": i, "success": i in (2, 3), "error": "timeout" if i == 0 else None}
+                           for i in indices]}
+
+    monkeypatch.setattr(batch, "evaluate_grasps", fake_evaluate)
+    gs = _set([hand_made_grasp((0.0, 0.0, 0.001 * i)) for i in range(6)])
+    shape = types.SimpleNamespace(name="stub", source="stub", hulls=[0])
+    one, four = rehearse(gs, shape, workers=1), rehearse(gs, shape, workers=4)
+    assert np.array_equal(one.metrics["rank"], [2, 0, 1, 3, 4, 5]) and np.array_equal(four.metrics["rank"], one.metrics["rank"])
+    assert np.array_equal(four.metrics["rehearsal_holds"], [1, 0, 0, 1, np.nan, np.nan], equal_nan=True)
+    assert four.provenance["rehearsal_errors"] == "1" and four.provenance["rehearsal_tried"] == "4"
+
+
+def test_a_set_of_single_views_is_refused(tmp_path):
+    pytest.importorskip("sapien")
+    pytest.importorskip("coacd")
+    pytest.importorskip("open3d")
+    from test_sim import hand_made_grasp
+
+    from touchgrasp.sim.rehearsal import rehearse_file, rehearse_folder
+
+    gs = _set([hand_made_grasp()])
+    gs.provenance["observation"] = "partial"
+    src = tmp_path / "sets"
+    src.mkdir()
+    gs.save(src / "bottle_000__hold.npz")
+    with pytest.raises(SimulationError, match="planned from partial views"):
+        rehearse_folder(src, tmp_path / "out")
+    with pytest.raises(SimulationError, match="planned from partial views"):
+        rehearse_file(src / "bottle_000__hold.npz")
+    assert not (tmp_path / "out").exists()  # refused before any work

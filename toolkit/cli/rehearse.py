@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
+import numpy as np
 
 from touchgrasp.cli._common import force_option, quiet_option, seed_option
 
@@ -19,14 +20,18 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
               help="Try the grasps in order until this many hold on the rebuilt shape; they come first.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Simulation processes (grasps tried at a time: the larger of this and -n).")
-@click.option("--resume", is_flag=True, help="For a folder: keep the sets already rehearsed from the same files.")
+@click.option("--resume", is_flag=True,
+              help="For a folder: keep the sets already rehearsed from the same files with the same -n and --seed "
+                   "(and the same objects: not checked); sets that had no shape, or whose every simulation failed, "
+                   "are tried again.")
 @seed_option
 @force_option
 @quiet_option
 def command(grasps, output, objects_dir, want, workers, resume, seed, force, quiet):
     """Try each set's grasps, best first, in simulation on a shape rebuilt from a full cloud of the
     object (2,048 surface points with normals; Poisson, CoACD, the simulation protocol) and put
-    the first N that hold there first.
+    the first N that hold there first, the others after them in their order. Sets planned from
+    single views are refused.
 
     The cloud stands for a full scan: the true mesh is not simulated. Execute the result with
     `touchgrasp evaluate OUT --first 1`.
@@ -37,14 +42,21 @@ def command(grasps, output, objects_dir, want, workers, resume, seed, force, qui
     from touchgrasp.usd.inputs import bundled_objects_dir
 
     def say(name, gs):
-        if not quiet:
-            h = gs.metrics["rehearsal_holds"]
-            click.echo(f"{name}: {int((h == 1).sum())} of {int((h == h).sum())} tried hold on the rebuilt shape", err=True)
+        if quiet:
+            return
+        h = gs.metrics["rehearsal_holds"]
+        if not np.isfinite(h).any():
+            click.echo(f"{name}: no shape could be rebuilt; the order is kept", err=True)
+        else:
+            click.echo(f"{name}: {int((h == 1).sum())} of {int(np.isfinite(h).sum())} tried hold on the rebuilt shape",
+                       err=True)
 
     if grasps.is_dir():
+        total = len(list(grasps.glob("*.npz")))
         written = rehearse_folder(grasps, output, objects_dir, want, None, workers, seed, resume, force,
                                   bundled_objects_dir(), say)
-        click.echo(f"wrote {len(written)} rehearsed sets to {output}")
+        click.echo(f"wrote {len(written)} rehearsed sets to {output}" +
+                   (f" ({total - len(written)} already there kept)" if total > len(written) else ""))
         return
     if resume:
         raise SimulationError("--resume is for a folder of grasp sets; one set is rerun with --force")

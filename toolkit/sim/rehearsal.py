@@ -55,8 +55,8 @@ np.savez(sys.argv[2], vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.
 
 def check_dependencies() -> None:
     """Refuse, before any work, a rehearsal that could only fail on every object: the rebuilt
-    shape needs open3d (Poisson) and CoACD (its convex parts); without them every set would keep
-    its order as if no shape could be built."""
+    shape needs open3d (Poisson) and CoACD (its convex parts), the simulation SAPIEN; without them
+    every set would keep its order as if no shape could be built."""
     import importlib.util
 
     missing = [m for m in ("open3d", "coacd", "sapien") if importlib.util.find_spec(m) is None]
@@ -121,10 +121,12 @@ def rebuilt_object(name: str, points, normals, config: SimConfig | None = None, 
 def rehearse(grasps: GraspSet, shape, want: int = 1, config: SimConfig | None = None, workers: int = 1,
              seed: int = 0) -> GraspSet:
     """``grasps`` reordered by their rehearsal on ``shape`` (a SimObject, e.g. rebuilt_object):
-    tried in their order, ``max(want, workers)`` at a time, until ``want`` have held; those first,
-    then the rest, each part in the set's order. ``shape=None`` (no shape could be built) keeps
-    the order and marks nothing tried. The set's method gains ``+rehearse``; the metric
-    ``rehearsal_holds`` says what each grasp did there."""
+    tried in their order, ``max(want, workers)`` at a time, until ``want`` have held; the first
+    ``want`` that held first, then the rest, each part in the set's order (so the order does not
+    depend on ``workers``). ``shape=None`` (no shape could be built) keeps the order and marks
+    nothing tried. The set's method gains ``+rehearse`` where a shape was tried; the metric
+    ``rehearsal_holds`` says what each grasp did there (a simulation error counts as not held,
+    and the provenance ``rehearsal_errors`` counts them)."""
     from touchgrasp.sim.batch import evaluate_grasps
 
     if want < 1:
@@ -132,20 +134,25 @@ def rehearse(grasps: GraspSet, shape, want: int = 1, config: SimConfig | None = 
     n = len(grasps)
     holds = np.full(n, np.nan)
     step = max(int(want), int(workers), 1)
-    start = 0
+    start = errors = 0
     while shape is not None and start < n and np.nansum(holds) < want:
         idx = list(range(start, min(n, start + step)))
         report = evaluate_grasps(grasps, shape, config, workers=workers, seed=seed, indices=idx)
         for g in report["grasps"]:
             holds[int(g["index"])] = 1.0 if g.get("success") else 0.0  # an error is a grasp that did not hold
+            errors += bool(g.get("error"))
         start += step
-    held = np.flatnonzero(holds == 1.0)
+    if errors:
+        print(f"{grasps.object} / {grasps.task}: {errors} of {int(np.isfinite(holds).sum())} rehearsal simulations "
+              f"failed with an error (counted as not held)", file=sys.stderr)
+    held = np.flatnonzero(holds == 1.0)[: int(want)]
     order = np.concatenate([held, np.setdiff1d(np.arange(n), held)]).astype(np.int64)
     out = grasps.subset(order)
     metrics = dict(out.metrics, rehearsal_holds=holds[order])
     provenance = dict(out.provenance, rehearsal=NO_SHAPE if shape is None else
                       f"{shape.name}: {shape.source}, {len(shape.hulls)} convex parts",
-                      rehearsal_want=str(int(want)), rehearsal_seed=str(int(seed)))
+                      rehearsal_want=str(int(want)), rehearsal_seed=str(int(seed)), rehearsal_errors=str(errors),
+                      rehearsal_tried=str(int(np.isfinite(holds).sum())))
     # the method names what was done: without a shape nothing was tried, the order is the set's
     method = grasps.method if shape is None else (f"{grasps.method}+rehearse" if grasps.method else "rehearse")
     return dataclasses.replace(out, method=method, metrics=metrics, provenance=provenance)
@@ -164,6 +171,7 @@ def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | Non
     check_dependencies()
     path = Path(path)
     gs = GraspSet.load(path)
+    _check_observation(gs, path)
     sha = file_sha256(path)
     try:
         obj = find_object(gs.object, gs.annotation, objects_dir, base=path.parent, default_dir=default_objects_dir)
@@ -207,7 +215,8 @@ def rehearse_folder(grasps_dir, out_dir, objects_dir=None, want: int = 1, config
     check_dependencies()
     todo = []
     for f in files:
-        gs = GraspSet.load(f)  # every set readable and its object found before any work
+        gs = GraspSet.load(f)  # every set readable, of a full cloud, its object found, before any work
+        _check_observation(gs, f)
         try:
             find_object(gs.object, gs.annotation, objects_dir, base=f.parent, default_dir=default_objects_dir)
         except SimulationError as e:
@@ -233,11 +242,22 @@ def rehearse_folder(grasps_dir, out_dir, objects_dir=None, want: int = 1, config
     return written
 
 
+def _check_observation(gs: GraspSet, path) -> None:
+    """Refuse a set planned from a single view: its rehearsal on a full cloud would use what that
+    planner never saw (as predict refuses ``--rehearse`` with ``--observation partial``)."""
+    if gs.provenance.get("observation", "full") != "full":
+        raise SimulationError(f"{path}: planned from {gs.provenance['observation']} views; rehearsal rebuilds the "
+                              f"object from a full cloud, which that planner did not have")
+
+
 def _rehearsal_state(gs: GraspSet, sha: str, want: int, seed: int) -> str | None:
     """``done`` where ``gs`` is a rehearsal of the file of ``sha`` with these settings, ``retry``
-    where it is one whose object had no shape (tried again), else None (another set)."""
+    where it is one whose object had no shape or whose every simulation failed with an error
+    (tried again), else None (another set). The objects folder is not compared: a resumed run
+    must name the same objects."""
     p = gs.provenance
     if (p.get("rehearsed_from_sha256") != sha or p.get("rehearsal_want") != str(int(want))
             or p.get("rehearsal_seed") != str(int(seed))):
         return None
-    return "retry" if p.get("rehearsal", NO_SHAPE) == NO_SHAPE else "done"
+    all_failed = p.get("rehearsal_tried", "0") != "0" and p.get("rehearsal_errors") == p.get("rehearsal_tried")
+    return "retry" if p.get("rehearsal", NO_SHAPE) == NO_SHAPE or all_failed else "done"

@@ -252,17 +252,10 @@ def predict_grasps(
 def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int) -> GraspSet:
     """The first ``num`` of ``gs`` after its rehearsal on the shape rebuilt from a full cloud of
     ``ann`` (touchgrasp.sim.rehearsal); without a shape, the ranking's first ``num``."""
-    import sys
+    from touchgrasp.sim.rehearsal import rehearse, shape_or_none
 
-    from touchgrasp.sim.rehearsal import full_cloud, rebuilt_object, rehearse
-    from touchgrasp.sim.scene import SimulationError
-
-    try:
-        shape = rebuilt_object(ann.name, *full_cloud(ann.vertices, ann.faces, seed=seed), seed=seed)
-    except SimulationError as e:
-        print(f"object {ann.name!r}: no rebuilt shape to rehearse on ({e}); the ranking's order stands", file=sys.stderr)
-        shape = None
-    out = rehearse(gs, shape, want=num, seed=seed)
+    out = rehearse(gs, shape_or_none(ann.name, ann.vertices, ann.faces, seed=seed, where=f"object {ann.name!r}"),
+                   want=num, seed=seed)
     return out.subset(np.arange(min(num, len(out))))
 
 

@@ -277,10 +277,7 @@ def load_sim_object(path: str | os.PathLike, config: SimConfig | None = None, se
     if path.suffix.lower() in _MESH_SUFFIXES:
         v, f = _read_mesh(path)
         return sim_object(path.stem, v, f, None, config, seed, source=str(path))
-    raise SimulationError(
-        f"{path}: unknown object file (expected an annotation {'/'.join(_USD_SUFFIXES)}, a mesh "
-        f"{'/'.join(_MESH_SUFFIXES)} or a folder with mesh.obj)"
-    )
+    raise _unknown_object(path)
 
 
 def object_mesh(path: str | os.PathLike) -> tuple[str, np.ndarray, np.ndarray]:
@@ -296,8 +293,12 @@ def object_mesh(path: str | os.PathLike) -> tuple[str, np.ndarray, np.ndarray]:
         return ann.name, np.asarray(ann.vertices, np.float64), np.asarray(ann.faces, np.int64)
     if path.suffix.lower() in _MESH_SUFFIXES:
         return path.stem, *_read_mesh(path)
-    raise SimulationError(f"{path}: unknown object file (expected an annotation {'/'.join(_USD_SUFFIXES)}, a mesh "
-                          f"{'/'.join(_MESH_SUFFIXES)} or a folder with mesh.obj)")
+    raise _unknown_object(path)
+
+
+def _unknown_object(path: Path) -> SimulationError:
+    return SimulationError(f"{path}: unknown object file (expected an annotation {'/'.join(_USD_SUFFIXES)}, a mesh "
+                           f"{'/'.join(_MESH_SUFFIXES)} or a folder with mesh.obj)")
 
 
 def _read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:

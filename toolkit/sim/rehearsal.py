@@ -118,6 +118,16 @@ def rebuilt_object(name: str, points, normals, config: SimConfig | None = None, 
                              f"{len(f)} faces")
 
 
+def shape_or_none(name: str, vertices, faces, config: SimConfig | None = None, seed: int = 0, where: str = ""):
+    """rebuilt_object of a full cloud (``seed``) of the mesh, or None where no shape can be
+    built: rehearse then keeps the set's order and says so (a note on stderr, ``where`` first)."""
+    try:
+        return rebuilt_object(name, *full_cloud(vertices, faces, seed=seed), config, seed)
+    except SimulationError as e:
+        print(f"{where or name}: no rebuilt shape ({e}); the set keeps its order", file=sys.stderr)
+        return None
+
+
 def rehearse(grasps: GraspSet, shape, want: int = 1, config: SimConfig | None = None, workers: int = 1,
              seed: int = 0) -> GraspSet:
     """``grasps`` reordered by their rehearsal on ``shape`` (a SimObject, e.g. rebuilt_object):
@@ -180,12 +190,7 @@ def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | Non
     shapes = {} if shapes is None else shapes
     key = (str(Path(obj).resolve()), int(seed))
     if key not in shapes:
-        name, v, f = object_mesh(obj)
-        try:
-            shapes[key] = rebuilt_object(name, *full_cloud(v, f, seed=seed), config, seed)
-        except SimulationError as e:  # the set's order stands; its provenance says nothing was tried
-            print(f"{path}: no rebuilt shape ({e}); the set keeps its order", file=sys.stderr)
-            shapes[key] = None
+        shapes[key] = shape_or_none(*object_mesh(obj), config, seed, where=str(path))
     try:
         out = rehearse(gs, shapes[key], want, config, workers, seed)
     except SimulationError as e:

@@ -295,6 +295,23 @@ def test_cli_evaluate_folder_refuses_bad_input_before_work_and_records_a_crash(a
     assert summary["summary"]["num_success"] == 2 and not (out / "c.json").exists()
 
 
+def test_run_in_order_stops_once_enough_and_keeps_each_record(ann, bottle, inline):
+    """run_in_order until the first grasp's record is in: with one worker (or none) that is all
+    that runs; with two, the second grasp starts beside it and is abandoned or finished. Every
+    record it returns is the one the full single-process run gives."""
+    from touchgrasp.sim.batch import run_in_order
+
+    gs = grasp_set(ann)
+    for workers in (0, 1, 2):
+        records = run_in_order(gs, bottle, lambda r: 0 in r, workers=workers, directions=FAST_DIRECTIONS)
+        assert 0 in records and (workers == 2 or sorted(records) == [0])
+        for i, rec in records.items():
+            assert json.dumps(rec, sort_keys=True) == json.dumps(inline["grasps"][i], sort_keys=True)
+    assert run_in_order(gs, bottle, lambda r: True) == {}  # nothing needed, nothing run
+    everything = run_in_order(gs, bottle, lambda r: False, workers=2, directions=FAST_DIRECTIONS)
+    assert [everything[i]["success"] for i in range(4)] == [True, False, True, False]
+
+
 def test_grasp_sets_through_one_pool_give_each_sets_own_report(ann, bottle):
     """evaluate_grasp_sets (one pool, workers switching objects between tasks) against
     evaluate_grasps run set by set in this process: the same reports, key for key."""

@@ -184,20 +184,25 @@ def test_predict_rehearses_every_ranked_candidate_and_keeps_n(monkeypatch):
 
     tried = []
 
-    def fake_evaluate(grasps, shape, config=None, workers=1, seed=0, indices=(), **k):
-        tried.append((grasps, list(indices)))
-        return {"grasps": [{"index": i, "success": i % 3 == 2} for i in indices]}
+    def fake_run(grasps, shape, enough, config=None, workers=1, **k):
+        records = {}
+        tried.append((grasps, records))
+        for i in range(len(grasps)):
+            records[i] = {"index": i, "success": i % 3 == 2, "error": None}
+            if enough(records):
+                break
+        return records
 
     monkeypatch.setattr(rehearsal, "check_dependencies", lambda: None)
     monkeypatch.setattr(rehearsal, "rebuilt_object",
                         lambda name, *a, **k: types.SimpleNamespace(name=name + "_rebuilt", source="stub", hulls=[0]))
-    monkeypatch.setattr(batch, "evaluate_grasps", fake_evaluate)
+    monkeypatch.setattr(batch, "run_in_order", fake_run)
     ann = generate("bottle", seed=0)
     plain = predict_grasps(ann, None, 2, device="cpu")
     got = predict_grasps(ann, None, 2, device="cpu", rehearse=True)
     ranked = tried[0][0]  # the whole ranking, as rehearsal saw it
     assert len(ranked) == 16 and np.array_equal(ranked.q[:2], plain.q)  # the same candidates, the same order
-    assert [i for _, idx in tried for i in idx] == [0, 1, 2, 3, 4, 5]  # in order, until two held
+    assert list(tried[0][1]) == [0, 1, 2, 3, 4, 5]  # in order, until two held
     assert len(got) == 2 and np.array_equal(got.q, ranked.q[[2, 5]])
     assert np.array_equal(got.metrics["rehearsal_holds"], [1.0, 1.0])
     assert np.array_equal(got.metrics["pick_utility"], ranked.metrics["pick_utility"][[2, 5]])
@@ -205,25 +210,35 @@ def test_predict_rehearses_every_ranked_candidate_and_keeps_n(monkeypatch):
 
 
 def test_the_order_does_not_depend_on_how_many_are_tried_at_once(monkeypatch):
-    """With 4 workers, 4 grasps are tried at once and two of them hold: only the first N (1) moves
-    up, as with one worker; the simulation errors are counted."""
+    """With 4 workers, 4 grasps run at once and two of them hold: only the first N (1) moves up,
+    and what is recorded stops at the grasp that decided, as with one worker; the simulation
+    errors are counted. (A stub pool: every grasp of a round of ``workers`` finishes before
+    ``enough`` is asked again.)"""
     import types
 
     from test_sim import hand_made_grasp
 
     from touchgrasp.sim import batch
 
-    def fake_evaluate(grasps, shape, config=None, workers=1, seed=0, indices=(), **k):
-        return {"grasps": [{"index": i, "success": i in (2, 3), "error": "timeout" if i == 0 else None}
-                           for i in indices]}
+    def fake_run(grasps, shape, enough, config=None, workers=1, **k):
+        records = {}
+        for start in range(0, len(grasps), workers):
+            for i in range(start, min(len(grasps), start + workers)):
+                records[i] = {"index": i, "success": i in (2, 3), "error": "timeout" if i == 0 else None}
+            if enough(records):
+                break
+        return records
 
-    monkeypatch.setattr(batch, "evaluate_grasps", fake_evaluate)
+    monkeypatch.setattr(batch, "run_in_order", fake_run)
     gs = _set([hand_made_grasp((0.0, 0.0, 0.001 * i)) for i in range(6)])
     shape = types.SimpleNamespace(name="stub", source="stub", hulls=[0])
     one, four = rehearse(gs, shape, workers=1), rehearse(gs, shape, workers=4)
     assert np.array_equal(one.metrics["rank"], [2, 0, 1, 3, 4, 5]) and np.array_equal(four.metrics["rank"], one.metrics["rank"])
-    assert np.array_equal(four.metrics["rehearsal_holds"], [1, 0, 0, 1, np.nan, np.nan], equal_nan=True)
-    assert four.provenance["rehearsal_errors"] == "1" and four.provenance["rehearsal_tried"] == "4"
+    for out in (one, four):  # grasp 3 ran with 4 workers, and held: not read
+        assert np.array_equal(out.metrics["rehearsal_holds"], [1, 0, 0, np.nan, np.nan, np.nan], equal_nan=True)
+        assert out.provenance["rehearsal_errors"] == "1" and out.provenance["rehearsal_tried"] == "3"
+    two = rehearse(gs, shape, want=2, workers=4)  # the second to hold decides
+    assert np.array_equal(two.metrics["rank"], [2, 3, 0, 1, 4, 5]) and two.provenance["rehearsal_tried"] == "4"
 
 
 def test_a_set_of_single_views_is_refused(tmp_path):

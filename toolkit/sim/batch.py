@@ -134,7 +134,10 @@ def _death_message(proc) -> str:
 
 
 def _run_pool(tasks: list[dict], init: dict, workers: int, crash_indices: frozenset,
-              grasp_timeout: float, on_result: Callable[[dict], None]) -> None:
+              grasp_timeout: float, on_result: Callable[[dict], None],
+              stop: Callable[[], bool] | None = None) -> None:
+    """Run ``tasks`` in their order, ``on_result`` for each; once ``stop()`` is true (asked after
+    each result) nothing more is sent and the grasps still running are abandoned."""
     import multiprocessing as mp
     from multiprocessing.connection import wait
 
@@ -144,6 +147,8 @@ def _run_pool(tasks: list[dict], init: dict, workers: int, crash_indices: frozen
     consecutive_deaths = 0
     try:
         while pool and (pending or any(w.task is not None for w in pool)):
+            if stop is not None and stop():
+                break
             for w in pool:
                 if w.ready and w.task is None and pending:
                     w.send(pending.pop())
@@ -187,7 +192,8 @@ def _run_pool(tasks: list[dict], init: dict, workers: int, crash_indices: frozen
                     pool[pool.index(w)] = _Worker(ctx, init, crash_indices)
     finally:
         for w in pool:
-            w.stop()
+            # a worker still running an abandoned grasp is not waited for
+            w.kill() if w.task is not None else w.stop()
 
 
 # --- the evaluation ---------------------------------------------------------------------------
@@ -319,6 +325,46 @@ def evaluate_grasp_sets(
         if reports[j] is None:  # a set without grasps, or one whose grasps never all came back
             finish(j)
     return reports  # type: ignore[return-value]
+
+
+def run_in_order(
+    grasps: GraspSet,
+    sim_object,
+    enough: Callable[[dict[int, dict]], bool],
+    config: SimConfig | None = None,
+    workers: int = 1,
+    hand_urdf: str | os.PathLike | None = None,
+    directions: Iterable[str] | None = None,
+    grasp_timeout: float = DEFAULT_GRASP_TIMEOUT,
+) -> dict[int, dict]:
+    """Execute the grasps of ``grasps`` in their order through one pool of ``workers`` (0: in this
+    process) until ``enough(records)`` is true, ``records`` being {index: record} of the grasps
+    finished so far (the records of :func:`evaluate_grasps`' report; ``directions`` as there).
+    Returns those records.
+    Once it is true nothing more starts and the grasps still running are abandoned (their
+    workers killed), so which grasps finished beyond the ones ``enough`` needed depends on the
+    timing: a caller that must not depend on ``workers`` reads only the ones it needed. One pool
+    start for the whole run, where a pool per batch of ``workers`` grasps pays ~1.4 s each."""
+    config = config or SimConfig()
+    _, tasks, init = _prepare(grasps, sim_object, config, hand_urdf, directions, None)
+    records: dict[int, dict] = {}
+
+    def on_result(r: dict) -> None:
+        records[int(r["index"])] = _normalise(r)
+
+    if not tasks or enough(records):
+        return records
+    if workers <= 0:
+        from touchgrasp.sim.worker import Runner
+
+        runner = Runner(**init)
+        for t in tasks:
+            on_result(runner.run(t))
+            if enough(records):
+                break
+        return records
+    _run_pool(tasks, init, int(workers), frozenset(), float(grasp_timeout), on_result, stop=lambda: enough(records))
+    return records
 
 
 def _normalise(r: dict) -> dict:

@@ -131,27 +131,30 @@ def shape_or_none(name: str, vertices, faces, config: SimConfig | None = None, s
 def rehearse(grasps: GraspSet, shape, want: int = 1, config: SimConfig | None = None, workers: int = 1,
              seed: int = 0) -> GraspSet:
     """``grasps`` reordered by their rehearsal on ``shape`` (a SimObject, e.g. rebuilt_object):
-    tried in their order, ``max(want, workers)`` at a time, until ``want`` have held; the first
-    ``want`` that held first, then the rest, each part in the set's order (so the order does not
-    depend on ``workers``). ``shape=None`` (no shape could be built) keeps the order and marks
-    nothing tried. The set's method gains ``+rehearse`` where a shape was tried; the metric
-    ``rehearsal_holds`` says what each grasp did there (a simulation error counts as not held,
-    and the provenance ``rehearsal_errors`` counts them)."""
-    from touchgrasp.sim.batch import evaluate_grasps
+    tried in their order through one pool of ``workers``, until ``want`` have held; the first
+    ``want`` that held first, then the rest, each part in the set's order. What is recorded stops
+    at the grasp that decided (the ``want``-th to hold, or the last): the set, its metric
+    ``rehearsal_holds`` and its provenance do not depend on ``workers``. ``shape=None`` (no shape
+    could be built) keeps the order and marks nothing tried. The set's method gains ``+rehearse``
+    where a shape was tried; the metric ``rehearsal_holds`` says what each grasp did there (1
+    held, 0 did not, NaN not tried; a simulation error counts as not held, and the provenance
+    ``rehearsal_errors`` counts them). ``seed`` is recorded: the shape's CoACD seed is its own."""
+    from touchgrasp.sim import batch
 
     if want < 1:
         raise SimulationError(f"rehearsal wants at least one grasp to hold, found {want}")
     n = len(grasps)
     holds = np.full(n, np.nan)
-    step = max(int(want), int(workers), 1)
-    start = errors = 0
-    while shape is not None and start < n and np.nansum(holds) < want:
-        idx = list(range(start, min(n, start + step)))
-        report = evaluate_grasps(grasps, shape, config, workers=workers, seed=seed, indices=idx)
-        for g in report["grasps"]:
-            holds[int(g["index"])] = 1.0 if g.get("success") else 0.0  # an error is a grasp that did not hold
-            errors += bool(g.get("error"))
-        start += step
+    errors = 0
+    if shape is not None and n:
+        records = batch.run_in_order(grasps, shape, lambda r: _decided(r, n, want) is not None, config,
+                                     workers=max(int(workers), 1))
+        last = _decided(records, n, want)
+        if last is None:  # the pool returns a record for every grasp it was given: a bug if not
+            raise SimulationError(f"the rehearsal of {grasps.object} / {grasps.task} stopped before it was decided")
+        for i in range(last + 1):  # the grasps beyond the deciding one may have run too: not read
+            holds[i] = 1.0 if records[i]["success"] else 0.0  # an error is a grasp that did not hold
+            errors += bool(records[i].get("error"))
     if errors:
         print(f"{grasps.object} / {grasps.task}: {errors} of {int(np.isfinite(holds).sum())} rehearsal simulations "
               f"failed with an error (counted as not held)", file=sys.stderr)
@@ -166,6 +169,20 @@ def rehearse(grasps: GraspSet, shape, want: int = 1, config: SimConfig | None = 
     # the method names what was done: without a shape nothing was tried, the order is the set's
     method = grasps.method if shape is None else (f"{grasps.method}+rehearse" if grasps.method else "rehearse")
     return dataclasses.replace(out, method=method, metrics=metrics, provenance=provenance)
+
+
+def _decided(records: dict, n: int, want: int) -> int | None:
+    """The index of the grasp that decides a rehearsal once ``records`` ({index: record}) hold
+    every grasp up to it: the ``want``-th to hold in the set's order, or the last grasp; None
+    while one before it is still missing."""
+    held = 0
+    for i in range(n):
+        if i not in records:
+            return None
+        held += bool(records[i]["success"])
+        if held >= want:
+            return i
+    return n - 1
 
 
 def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | None = None, workers: int = 1,

@@ -273,12 +273,15 @@ def test_fit_takes_the_network_and_observation_the_sets_record(run, objects, obj
     sha = network_fingerprint(net)
     evaluate_grasp(run, "all", annotations=objects[:1], quiet=True, clear_mm=1.0, observation="partial",
                    jitter_mm=0.0, pick="score", grasps_out=tmp_path / "ev")
+    from touchgrasp.shapes import shape_signature
+
     with np.load(next((tmp_path / "ev").glob("*.npz")), allow_pickle=False) as z:
         assert {k[len("provenance/"):]: str(z[k]) for k in z.files if k.startswith("provenance/")} == {
             "observation": "partial", "network": str(run), "network_sha256": sha, "input_jitter_mm": "0",
-            "codes": "annotation"}
+            "codes": "annotation", "object_shape": shape_signature(objects[0].vertices, objects[0].faces)}
     gs = predict_grasps(load(object_file), "hold", 2, checkpoint=run, device="cpu")
     assert gs.provenance["network_sha256"] == sha and gs.provenance["observation"] == "full"
+    assert gs.provenance["object_shape"] == shape_signature(load(object_file).vertices, load(object_file).faces)
     # a checkpoint passed as read (stable_bank's network mode) is named by its config, not dumped
     from touchgrasp.models.evaluate import network_provenance
 

@@ -44,6 +44,9 @@ def test_grasp_set_contract(small_run, stapler, tmp_path):
         assert np.allclose(gs.q[:, names.index(f"{f}J1")], gs.q[:, names.index(f"{f}J2")])
     for k in ("energy", "qm", "penetration_mm", "code_satisfaction", "doc_cm"):
         assert gs.metrics[k].shape == (8,)
+    from touchgrasp.shapes import shape_signature
+
+    assert gs.provenance == {"object_shape": shape_signature(stapler.vertices, stapler.faces)}  # checked on execution
     path = gs.save(tmp_path / "g.npz")
     with np.load(path, allow_pickle=False) as z:
         assert "q_pregrasp" in z.files and "metric/qm" in z.files

@@ -46,6 +46,7 @@ def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, rest_exit
     from touchgrasp.grasps import GraspSet
     from touchgrasp.io import check_writable, file_sha256
     from touchgrasp.sim import SimConfig, SimulationError, evaluate_grasps, find_object, load_sim_object, write_report
+    from touchgrasp.sim.object import check_object_file
     from touchgrasp.usd.inputs import bundled_objects_dir  # by name, as export-usd and review look them up
 
     config = SimConfig(rest_exit=bool(rest_exit))
@@ -65,6 +66,7 @@ def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, rest_exit
     path = find_object(gs.object, gs.annotation, objects_dir, base=grasps.parent, default_dir=bundled_objects_dir())
     if not quiet:
         click.echo(f"object {gs.object}: {path}", err=True)
+    check_object_file(gs, path)  # the shape the set was planned on, not only its name
     obj = load_sim_object(path, config, seed=seed)
     if workers is None:
         workers = max(1, min(os.cpu_count() or 1, len(gs)))

@@ -486,6 +486,7 @@ def _write_item_grasps(folder, ds, item: int, q, R, T, metrics: dict, overwrite:
     from touchgrasp.grasps import GraspSet
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import annotation_file
+    from touchgrasp.shapes import PROVENANCE_KEY, shape_signature
 
     bi, task = ds.items[item]
     ann = ds.banks[bi].annotation
@@ -497,7 +498,8 @@ def _write_item_grasps(folder, ds, item: int, q, R, T, metrics: dict, overwrite:
         joint_names=list(FINGER_JOINT_NAMES), q=q.cpu().numpy(), R=R.cpu().numpy(), T=T.cpu().numpy(),
         q_pregrasp=q_pre, q_squeeze=q_sq,
         method=method, seed=seed, metrics={k: np.asarray(v, dtype=np.float64) for k, v in metrics.items()},
-        provenance=provenance or {},
+        # the shape planned on, which the executing stages check (touchgrasp.shapes)
+        provenance={**(provenance or {}), PROVENANCE_KEY: shape_signature(ann.vertices, ann.faces)},
     )
     gs.save(_item_grasps_path(folder, ann.name, task), overwrite=overwrite)
 

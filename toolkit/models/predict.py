@@ -40,6 +40,7 @@ from touchgrasp.dataset.annotation import ObjectAnnotation
 from touchgrasp.errors import TouchgraspError, check_non_negative
 from touchgrasp.grasps import GraspSet
 from touchgrasp.models.clearance import PLANNER_CLEAR_MM, check_clear
+from touchgrasp.shapes import PROVENANCE_KEY, shape_signature
 from touchgrasp.sim.closing import PLANNER_SQUEEZE, check_squeeze, squeeze_targets
 
 # what can order predict's grasps: the annotation's semantic losses and QM (config.RANK_TERMS),
@@ -217,6 +218,7 @@ def predict_grasps(
     order_all, order = order, order[:num]
     method = network_method(seg is not None, refine_steps, clear_mm)
     provenance = network_provenance(model, checkpoint, observation, 0.0, seg is not None)  # predict's clouds are clean
+    provenance[PROVENANCE_KEY] = shape_signature(ann.vertices, ann.faces)  # checked where the set is executed
     if optimise_steps > 0:
         # the synthesis optimiser's late schedule (settling, repair) from the network's grasps:
         # a planner of its own ("network+optimise"), reported apart from the raw network

@@ -296,6 +296,24 @@ def object_mesh(path: str | os.PathLike) -> tuple[str, np.ndarray, np.ndarray]:
     raise _unknown_object(path)
 
 
+def check_object_file(grasps, path: str | os.PathLike, meshes: dict | None = None) -> None:
+    """Refuse the object file ``path`` for ``grasps`` when the set records the shape it was
+    planned on (provenance ``object_shape``, touchgrasp.shapes) and this is another; before any
+    CoACD or simulation. ``meshes``: a cache {path: (vertices, faces)} for many sets."""
+    from touchgrasp.shapes import PROVENANCE_KEY, check_shape
+
+    if not grasps.provenance.get(PROVENANCE_KEY):
+        return
+    key = str(path)
+    if meshes is None or key not in meshes:
+        mesh = object_mesh(path)[1:]
+        if meshes is not None:
+            meshes[key] = mesh
+    else:
+        mesh = meshes[key]
+    check_shape(grasps, *mesh, where=key)
+
+
 def _unknown_object(path: Path) -> SimulationError:
     return SimulationError(f"{path}: unknown object file (expected an annotation {'/'.join(_USD_SUFFIXES)}, a mesh "
                            f"{'/'.join(_MESH_SUFFIXES)} or a folder with mesh.obj)")

@@ -193,6 +193,7 @@ def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | Non
     cache {object file: SimObject or None} shared by the sets of one object. The provenance
     ``rehearsed_from_sha256`` names the file rehearsed."""
     from touchgrasp.io import file_sha256
+    from touchgrasp.shapes import ShapeMismatchError, check_shape
     from touchgrasp.sim.object import find_object, object_mesh
 
     check_dependencies()
@@ -202,12 +203,14 @@ def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | Non
     sha = file_sha256(path)
     try:
         obj = find_object(gs.object, gs.annotation, objects_dir, base=path.parent, default_dir=default_objects_dir)
-    except SimulationError as e:
-        raise SimulationError(f"{path}: {e}") from None
+        mesh = object_mesh(obj)
+        check_shape(gs, *mesh[1:], where=str(obj))  # the shape the set was planned on, not only its name
+    except (SimulationError, ShapeMismatchError) as e:
+        raise type(e)(f"{path}: {e}") from None
     shapes = {} if shapes is None else shapes
     key = (str(Path(obj).resolve()), int(seed))
     if key not in shapes:
-        shapes[key] = shape_or_none(*object_mesh(obj), config, seed, where=str(path))
+        shapes[key] = shape_or_none(*mesh, config, seed, where=str(path))
     try:
         out = rehearse(gs, shapes[key], want, config, workers, seed)
     except SimulationError as e:
@@ -232,17 +235,20 @@ def rehearse_folder(grasps_dir, out_dir, objects_dir=None, want: int = 1, config
     if out_dir.resolve() == grasps_dir.resolve():
         raise SimulationError(f"{out_dir}: the rehearsed sets would replace the sets they are made from; "
                               f"choose another folder")
-    from touchgrasp.sim.object import find_object
+    from touchgrasp.shapes import ShapeMismatchError
+    from touchgrasp.sim.object import check_object_file, find_object
 
     check_dependencies()
     todo = []
+    meshes: dict = {}
     for f in files:
-        gs = GraspSet.load(f)  # every set readable, of a full cloud, its object found, before any work
+        gs = GraspSet.load(f)  # every set readable, of a full cloud, its object found and its shape, before any work
         _check_observation(gs, f)
         try:
-            find_object(gs.object, gs.annotation, objects_dir, base=f.parent, default_dir=default_objects_dir)
-        except SimulationError as e:
-            raise SimulationError(f"{f}: {e}") from None
+            check_object_file(gs, find_object(gs.object, gs.annotation, objects_dir, base=f.parent,
+                                              default_dir=default_objects_dir), meshes)
+        except (SimulationError, ShapeMismatchError) as e:
+            raise type(e)(f"{f}: {e}") from None
         target = out_dir / f.name
         if target.exists() and not overwrite:
             state = _rehearsal_state(GraspSet.load(target), file_sha256(f), want, seed) if resume else None

@@ -28,6 +28,7 @@ import torch
 
 from touchgrasp.codes import PARTS, SemanticCode, touch_bits_matrix
 from touchgrasp.errors import TouchgraspError
+from touchgrasp.shapes import PROVENANCE_KEY, shape_signature
 from touchgrasp.sim.closing import PLANNER_SQUEEZE, check_squeeze, squeeze_targets
 
 MODES = ("functional", "stable")
@@ -758,5 +759,7 @@ def synthesize(
         joint_names=model.joint_names, q=q, R=R, T=T, annotation=str(annotation_path),
         method=method or f"optimise/{mode}", seed=seed,
         q_pregrasp=q_pre, q_squeeze=q_sq, metrics=metrics,
+        # the shape planned on, which the executing stages check (touchgrasp.shapes)
+        provenance={PROVENANCE_KEY: shape_signature(annotation.vertices, annotation.faces)},
     )  # fmt: skip
     return gs.subset(order)

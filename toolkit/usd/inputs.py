@@ -57,8 +57,11 @@ def find_annotation(grasps: GraspSet, grasps_path: str | os.PathLike | None = No
 
 def load_annotation(grasps: GraspSet, grasps_path=None, objects_dir=None):
     from touchgrasp.dataset import load
+    from touchgrasp.shapes import check_shape
 
-    ann = load(find_annotation(grasps, grasps_path, objects_dir))
+    path = find_annotation(grasps, grasps_path, objects_dir)
+    ann = load(path)
+    check_shape(grasps, ann.vertices, ann.faces, where=str(path))  # the shape the set was planned on, not only its name
     if grasps.task and grasps.task not in ann.tasks:
         raise TouchgraspError(
             f"object {ann.name!r} has no task {grasps.task!r} (tasks: {', '.join(ann.tasks)}); "

@@ -91,10 +91,39 @@ def test_evaluate_refuses_another_object_of_the_name_before_any_work(two_bottles
     one = sets / f"{ann.name}__hold.npz"
     for src, out in ((one, tmp_path / "r.json"), (sets, tmp_path / "sim")):
         res = CliRunner().invoke(cli, ["evaluate", str(src), "--objects", str(other), "-o", str(out), "--quiet"])
-        assert res.exit_code != 0 and "not the object the grasps of" in res.output and "surface area" in res.output
+        assert res.exit_code == 2 and "is the shape its grasps were planned on" in res.output and "surface area" in res.output
+        assert f"{ann.name}__hold.npz: object" in res.output  # the set, then the files of its name and why
         assert not out.exists()
-    assert "__hold.npz" in CliRunner().invoke(
-        cli, ["evaluate", str(sets), "--objects", str(other), "-o", str(tmp_path / "sim"), "--quiet"]).output
+
+
+def test_the_lookup_passes_over_a_file_of_another_shape(two_bottles, tmp_path, monkeypatch):
+    """A set whose annotation entry, relative to the working folder, names another shape there:
+    the lookup gives way to --objects, where the shape it was planned on is; where no file of the
+    name is that shape, each is named with why; an unreadable candidate or a faceless mesh is not
+    the shape either, and a malformed record is refused."""
+    from touchgrasp.dataset import store
+    from touchgrasp.sim.object import find_object
+
+    ann, sets, other = two_bottles
+    gs = GraspSet.load(sets / f"{ann.name}__hold.npz")
+    right = tmp_path / "right"
+    right.mkdir()
+    store.save(ann, right / f"{ann.name}.usdc")
+    monkeypatch.chdir(other)  # the annotation entry names other/<name>.usda from here
+    gs.annotation = f"{ann.name}.usda"
+    shape = gs.provenance[PROVENANCE_KEY]
+    assert find_object(gs.object, gs.annotation, right).resolve() == other / f"{ann.name}.usda"  # by name only: the first
+    assert find_object(gs.object, gs.annotation, right, shape=shape) == right / f"{ann.name}.usdc"
+    with pytest.raises(ShapeMismatchError, match=r"no file of that name is the shape .*other/bottle_000.usda \(surface"):
+        find_object(gs.object, gs.annotation, other, shape=shape)
+    (right / f"{ann.name}.usdc").unlink()
+    (right / f"{ann.name}.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\n")  # no faces
+    (right / f"{ann.name}.stl").write_text("not a mesh")
+    with pytest.raises(ShapeMismatchError) as e:
+        find_object(gs.object, "", right, shape=shape)
+    assert "bottle_000.obj (" in str(e.value) and "bottle_000.stl (" in str(e.value)
+    with pytest.raises(ShapeMismatchError, match="not a shape signature"):
+        find_object(gs.object, gs.annotation, right, shape="area_m2=1")
 
 
 def test_rehearse_and_export_refuse_another_object_of_the_name(two_bottles, tmp_path):
@@ -109,6 +138,6 @@ def test_rehearse_and_export_refuse_another_object_of_the_name(two_bottles, tmp_
     pytest.importorskip("open3d")
     from touchgrasp.sim.rehearsal import rehearse_folder
 
-    with pytest.raises(ShapeMismatchError, match=r"__hold\.npz: .*not the object"):
+    with pytest.raises(ShapeMismatchError, match=r"__hold\.npz: object 'bottle_000': no file of that name is the shape"):
         rehearse_folder(sets, tmp_path / "out", objects_dir=other)
     assert not (tmp_path / "out").exists()

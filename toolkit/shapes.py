@@ -6,12 +6,14 @@ else by name in ``--objects`` or among the bundled objects. A name is not a shap
 on a user's own ``bottle_003`` would otherwise be simulated on the bundled ``bottle_003`` and
 give a figure of another object. The planners therefore record the provenance ``object_shape``
 (:func:`shape_signature`: surface area, bounding-box extents and the surface's centroid, in the
-object frame the grasps are in), and the executing stages refuse an object whose mesh does not
-match it (:func:`check_shape`).
+object frame the grasps are in), and the executing stages take only an object file whose mesh
+matches it (:func:`shape_mismatch`; :func:`check_shape` for a mesh in hand).
 
 The signature is geometric, not a hash of the arrays: the same surface read from USD, OBJ or a
-cloud bundle (float32 or float16, vertices merged or reordered) matches it, while two procedural
-objects of other dimensions, or a mesh moved by a millimetre, do not.
+cloud bundle (in float32 or lower precision, vertices merged or reordered) matches it, while two
+procedural objects of other dimensions, or a mesh moved by a millimetre, do not. The executing
+stages look the object up with the signature (touchgrasp.sim.object.find_object's ``shape``): the
+first file of the set's name that is its shape is used.
 """
 from __future__ import annotations
 
@@ -20,8 +22,9 @@ import numpy as np
 from touchgrasp.errors import TouchgraspError
 
 PROVENANCE_KEY = "object_shape"
-# how far a mesh may be from the signature and still be the object planned on: float16 storage
-# moves vertices by up to ~1e-4 m at 0.3 m; different objects of one generator differ by mm
+# how far a mesh may be from the signature and still be the object planned on: float32 storage
+# moves vertices by ~1e-8 m, float16 by up to ~1e-4 m at 0.3 m; different objects of one
+# generator differ by millimetres
 AREA_RTOL = 0.01
 LENGTH_ATOL_M = 0.001
 
@@ -34,7 +37,7 @@ def _measures(vertices, faces) -> tuple[float, np.ndarray, np.ndarray]:
     v = np.asarray(vertices, np.float64).reshape(-1, 3)
     f = np.asarray(faces, np.int64).reshape(-1, 3)
     if len(v) == 0 or len(f) == 0:
-        raise TouchgraspError("a shape signature needs a mesh with faces")
+        raise ShapeMismatchError("a shape signature needs a mesh with faces")
     tri = v[f]
     areas = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     area = float(areas.sum())
@@ -61,14 +64,16 @@ def _parse(text: str) -> tuple[float, np.ndarray, np.ndarray]:
         if ext.shape != (3,) or cen.shape != (3,):
             raise ValueError
     except (KeyError, ValueError):
-        raise TouchgraspError(f"provenance {PROVENANCE_KEY} {text!r} is not a shape signature "
-                              f"(area_m2=A extents_m=X,Y,Z centroid_m=X,Y,Z)") from None
+        raise ShapeMismatchError(f"the set's provenance {PROVENANCE_KEY} {text!r} is not a shape signature "
+                                 f"(area_m2=A extents_m=X,Y,Z centroid_m=X,Y,Z)") from None
     return area, ext, cen
 
 
 def shape_mismatch(signature: str, vertices, faces) -> str | None:
     """Why the mesh is not the shape of ``signature`` (a sentence), or None where it is."""
     area0, ext0, cen0 = _parse(signature)
+    if len(np.asarray(faces).reshape(-1, 3)) == 0:
+        return "a mesh without faces"
     area, ext, cen = _measures(vertices, faces)
     why = []
     if abs(area - area0) > AREA_RTOL * max(area0, 1e-12):

@@ -46,7 +46,7 @@ def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, rest_exit
     from touchgrasp.grasps import GraspSet
     from touchgrasp.io import check_writable, file_sha256
     from touchgrasp.sim import SimConfig, SimulationError, evaluate_grasps, find_object, load_sim_object, write_report
-    from touchgrasp.sim.object import check_object_file
+    from touchgrasp.shapes import PROVENANCE_KEY as SHAPE_KEY, ShapeMismatchError
     from touchgrasp.usd.inputs import bundled_objects_dir  # by name, as export-usd and review look them up
 
     config = SimConfig(rest_exit=bool(rest_exit))
@@ -63,10 +63,13 @@ def command(grasps, objects_dir, output, csv_path, workers, hand_urdf, rest_exit
     grasps_sha256 = file_sha256(grasps)  # before the run: a file rewritten meanwhile is not the one run
     if first is not None and first < len(gs):
         gs = gs.subset(list(range(first)))
-    path = find_object(gs.object, gs.annotation, objects_dir, base=grasps.parent, default_dir=bundled_objects_dir())
+    try:  # the file of the shape the set was planned on, not only of its name
+        path = find_object(gs.object, gs.annotation, objects_dir, base=grasps.parent, default_dir=bundled_objects_dir(),
+                           shape=gs.provenance.get(SHAPE_KEY))
+    except ShapeMismatchError as e:
+        raise ShapeMismatchError(f"{grasps}: {e}") from None
     if not quiet:
         click.echo(f"object {gs.object}: {path}", err=True)
-    check_object_file(gs, path)  # the shape the set was planned on, not only its name
     obj = load_sim_object(path, config, seed=seed)
     if workers is None:
         workers = max(1, min(os.cpu_count() or 1, len(gs)))

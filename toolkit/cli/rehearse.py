@@ -19,7 +19,7 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
 @click.option("-n", "want", type=click.IntRange(min=1), default=1, show_default=True,
               help="Try the grasps in order until this many hold on the rebuilt shape; they come first.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Simulation processes (grasps tried at a time: the larger of this and -n).")
+              help="Simulation processes of the one pool: grasps run at a time, in the set's order.")
 @click.option("--resume", is_flag=True,
               help="For a folder: keep the sets already rehearsed from the same files with the same -n and --seed "
                    "(and the same objects: not checked); sets that had no shape, or whose every simulation failed, "

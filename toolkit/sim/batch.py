@@ -192,8 +192,8 @@ def _run_pool(tasks: list[dict], init: dict, workers: int, crash_indices: frozen
                     pool[pool.index(w)] = _Worker(ctx, init, crash_indices)
     finally:
         for w in pool:
-            # a worker still running an abandoned grasp is not waited for
-            w.kill() if w.task is not None else w.stop()
+            # a worker running an abandoned grasp, or still starting, is not waited for
+            w.kill() if w.task is not None or not w.ready else w.stop()
 
 
 # --- the evaluation ---------------------------------------------------------------------------

@@ -22,8 +22,8 @@ from typing import Callable
 from touchgrasp.grasps import GraspSet
 from touchgrasp.io import check_writable, file_sha256, write_text_atomic
 from touchgrasp.sim.batch import evaluate_grasp_sets, write_report
-from touchgrasp.shapes import ShapeMismatchError
-from touchgrasp.sim.object import check_object_file, find_object, load_sim_object
+from touchgrasp.shapes import PROVENANCE_KEY as SHAPE_KEY, ShapeMismatchError
+from touchgrasp.sim.object import find_object, load_sim_object
 from touchgrasp.sim.scene import SimConfig, SimulationError
 
 FOLDER_SCHEMA = "touchgrasp.sim.folder/1"
@@ -117,12 +117,12 @@ def evaluate_folder(
         raise SimulationError(f"{out_dir}: exists and is not a folder (a folder of grasp sets writes a folder of reports)")
     config = config or SimConfig()
     jobs = []
-    meshes: dict = {}  # each object's surface read once for the shape checks
+    meshes: dict = {}  # each object file's surface read once for the shape checks
     for f in files:
         gs = GraspSet.load(f)
         try:
-            path = find_object(gs.object, gs.annotation, objects_dir, base=f.parent, default_dir=default_objects_dir)
-            check_object_file(gs, path, meshes)
+            path = find_object(gs.object, gs.annotation, objects_dir, base=f.parent, default_dir=default_objects_dir,
+                               shape=gs.provenance.get(SHAPE_KEY), meshes=meshes)
         except (SimulationError, ShapeMismatchError) as e:  # which of the folder's sets, not only which object
             raise type(e)(f"{f}: {e}") from None
         jobs.append((f, gs, path, _selection(len(gs), first)))

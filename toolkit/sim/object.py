@@ -296,24 +296,6 @@ def object_mesh(path: str | os.PathLike) -> tuple[str, np.ndarray, np.ndarray]:
     raise _unknown_object(path)
 
 
-def check_object_file(grasps, path: str | os.PathLike, meshes: dict | None = None) -> None:
-    """Refuse the object file ``path`` for ``grasps`` when the set records the shape it was
-    planned on (provenance ``object_shape``, touchgrasp.shapes) and this is another; before any
-    CoACD or simulation. ``meshes``: a cache {path: (vertices, faces)} for many sets."""
-    from touchgrasp.shapes import PROVENANCE_KEY, check_shape
-
-    if not grasps.provenance.get(PROVENANCE_KEY):
-        return
-    key = str(path)
-    if meshes is None or key not in meshes:
-        mesh = object_mesh(path)[1:]
-        if meshes is not None:
-            meshes[key] = mesh
-    else:
-        mesh = meshes[key]
-    check_shape(grasps, *mesh, where=key)
-
-
 def _unknown_object(path: Path) -> SimulationError:
     return SimulationError(f"{path}: unknown object file (expected an annotation {'/'.join(_USD_SUFFIXES)}, a mesh "
                            f"{'/'.join(_MESH_SUFFIXES)} or a folder with mesh.obj)")
@@ -332,13 +314,20 @@ def _read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def find_object(name: str, annotation: str = "", objects_dir: str | os.PathLike | None = None,
-                base: str | os.PathLike | None = None, default_dir: str | os.PathLike | None = None) -> Path:
+                base: str | os.PathLike | None = None, default_dir: str | os.PathLike | None = None,
+                shape: str | None = None, meshes: dict | None = None) -> Path:
     """Where the object of a grasp set lives: its annotation path, else ``objects_dir/name.*``.
 
     ``annotation`` is tried as given, then relative to ``base`` (the grasp file's folder) and
     ``objects_dir``. In ``objects_dir`` the names tried are ``name.usda|.usdc|.usd``, a folder
     ``name/`` (YCB layout) and ``name.obj|.stl|.ply|...``. ``default_dir`` (the bundled objects,
     for the CLI) is searched the same way when ``objects_dir`` is not given.
+
+    ``shape``: the set's provenance ``object_shape`` (touchgrasp.shapes). Then the first file
+    whose mesh is that shape is returned, so that a stale or same-named file earlier in the list
+    (an annotation path relative to another folder, a bundled object of the name) gives way to
+    ``objects_dir``; when files exist but none is that shape, ShapeMismatchError names each and
+    why. ``meshes``: a cache {path: (vertices, faces)} for many sets.
     """
     candidates: list[Path] = []
     if annotation:
@@ -353,11 +342,38 @@ def find_object(name: str, annotation: str = "", objects_dir: str | os.PathLike 
         candidates += [d / f"{name}{suffix}" for suffix in _USD_SUFFIXES]
         candidates.append(d / name)
         candidates += [d / f"{name}{suffix}" for suffix in _MESH_SUFFIXES]
-    for c in candidates:
-        if c.exists():
-            return c
     tried = list(dict.fromkeys(candidates))  # each path once (a relative annotation can repeat one)
+    rejected = []
+    for c in tried:
+        if not c.exists():
+            continue
+        why = _not_the_shape(c, shape, meshes) if shape else None
+        if why is None:
+            return c
+        rejected.append(f"{c.resolve()} ({why})")
+    if rejected:
+        from touchgrasp.shapes import ShapeMismatchError
+
+        raise ShapeMismatchError(
+            f"object {name!r}: no file of that name is the shape its grasps were planned on: {'; '.join(rejected)}; "
+            f"pass --objects with the folder of the object they were planned on")
     hint = "" if objects_dir else " (pass --objects DIR)"
     raise SimulationError(
         f"object {name!r}: not found{hint}; tried {', '.join(str(t) for t in tried) or 'nothing'}"
     )
+
+
+def _not_the_shape(path: Path, shape: str, meshes: dict | None) -> str | None:
+    """Why the object file ``path`` is not the shape of the signature ``shape``, or None."""
+    from touchgrasp.shapes import shape_mismatch
+
+    key = str(path.resolve())
+    mesh = meshes.get(key) if meshes is not None else None
+    if mesh is None:
+        try:
+            mesh = object_mesh(path)[1:]
+        except SimulationError as e:  # an unreadable file is not the object either
+            return str(e)
+        if meshes is not None:
+            meshes[key] = mesh
+    return shape_mismatch(shape, *mesh)

@@ -193,7 +193,7 @@ def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | Non
     cache {object file: SimObject or None} shared by the sets of one object. The provenance
     ``rehearsed_from_sha256`` names the file rehearsed."""
     from touchgrasp.io import file_sha256
-    from touchgrasp.shapes import ShapeMismatchError, check_shape
+    from touchgrasp.shapes import PROVENANCE_KEY as SHAPE_KEY, ShapeMismatchError
     from touchgrasp.sim.object import find_object, object_mesh
 
     check_dependencies()
@@ -202,9 +202,10 @@ def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | Non
     _check_observation(gs, path)
     sha = file_sha256(path)
     try:
-        obj = find_object(gs.object, gs.annotation, objects_dir, base=path.parent, default_dir=default_objects_dir)
+        # the file of the shape the set was planned on, not only of its name
+        obj = find_object(gs.object, gs.annotation, objects_dir, base=path.parent, default_dir=default_objects_dir,
+                          shape=gs.provenance.get(SHAPE_KEY))
         mesh = object_mesh(obj)
-        check_shape(gs, *mesh[1:], where=str(obj))  # the shape the set was planned on, not only its name
     except (SimulationError, ShapeMismatchError) as e:
         raise type(e)(f"{path}: {e}") from None
     shapes = {} if shapes is None else shapes
@@ -235,8 +236,8 @@ def rehearse_folder(grasps_dir, out_dir, objects_dir=None, want: int = 1, config
     if out_dir.resolve() == grasps_dir.resolve():
         raise SimulationError(f"{out_dir}: the rehearsed sets would replace the sets they are made from; "
                               f"choose another folder")
-    from touchgrasp.shapes import ShapeMismatchError
-    from touchgrasp.sim.object import check_object_file, find_object
+    from touchgrasp.shapes import PROVENANCE_KEY as SHAPE_KEY, ShapeMismatchError
+    from touchgrasp.sim.object import find_object
 
     check_dependencies()
     todo = []
@@ -245,8 +246,8 @@ def rehearse_folder(grasps_dir, out_dir, objects_dir=None, want: int = 1, config
         gs = GraspSet.load(f)  # every set readable, of a full cloud, its object found and its shape, before any work
         _check_observation(gs, f)
         try:
-            check_object_file(gs, find_object(gs.object, gs.annotation, objects_dir, base=f.parent,
-                                              default_dir=default_objects_dir), meshes)
+            find_object(gs.object, gs.annotation, objects_dir, base=f.parent, default_dir=default_objects_dir,
+                        shape=gs.provenance.get(SHAPE_KEY), meshes=meshes)
         except (SimulationError, ShapeMismatchError) as e:
             raise type(e)(f"{f}: {e}") from None
         target = out_dir / f.name

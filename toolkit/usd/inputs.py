@@ -42,11 +42,13 @@ def find_annotation(grasps: GraspSet, grasps_path: str | os.PathLike | None = No
                     objects_dir: str | os.PathLike | None = None) -> Path:
     """The annotation file of a grasp set's object: its ``annotation`` entry, else by name in
     ``objects_dir`` (default: the bundled objects)."""
+    from touchgrasp.shapes import PROVENANCE_KEY
     from touchgrasp.sim.object import find_object
 
     folder = objects_dir if objects_dir is not None else bundled_objects_dir()
     base = Path(grasps_path).parent if grasps_path is not None else None
-    path = find_object(grasps.object, grasps.annotation, folder, base=base)
+    # the file of the shape the set was planned on, not only of its name (touchgrasp.shapes)
+    path = find_object(grasps.object, grasps.annotation, folder, base=base, shape=grasps.provenance.get(PROVENANCE_KEY))
     if path.suffix not in (".usda", ".usdc", ".usd"):
         raise TouchgraspError(
             f"object {grasps.object!r}: {path} is a bare mesh; export and review need its annotation "
@@ -57,11 +59,8 @@ def find_annotation(grasps: GraspSet, grasps_path: str | os.PathLike | None = No
 
 def load_annotation(grasps: GraspSet, grasps_path=None, objects_dir=None):
     from touchgrasp.dataset import load
-    from touchgrasp.shapes import check_shape
 
-    path = find_annotation(grasps, grasps_path, objects_dir)
-    ann = load(path)
-    check_shape(grasps, ann.vertices, ann.faces, where=str(path))  # the shape the set was planned on, not only its name
+    ann = load(find_annotation(grasps, grasps_path, objects_dir))
     if grasps.task and grasps.task not in ann.tasks:
         raise TouchgraspError(
             f"object {ann.name!r} has no task {grasps.task!r} (tasks: {', '.join(ann.tasks)}); "

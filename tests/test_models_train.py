@@ -354,6 +354,19 @@ def test_functional_bank_targets_its_task_and_falls_back_to_stable(tmp_path):
                  + np.sum((Rm[b, k].numpy() - Rs[s]) ** 2) for s in range(len(qs))]
             assert got == pytest.approx(min(d), rel=1e-4)
     assert sorted(int(i) for i in batch["item_index"]) == [0, 1, 2]
+    # a bank set that records another shape than its training object (a bank of other data with
+    # the same names) is refused, naming the file; one recording this object's shape is read
+    from touchgrasp.shapes import PROVENANCE_KEY, ShapeMismatchError, shape_signature
+
+    ann = ds.banks[ds.items[0][0]].annotation
+    gs = GraspSet.load(func_dir / f"{items[0][0]}__{items[0][1]}.npz")
+    gs.provenance[PROVENANCE_KEY] = shape_signature(ann.vertices, ann.faces)
+    gs.save(func_dir / f"{items[0][0]}__{items[0][1]}.npz", overwrite=True)
+    assert GraspObjective(ds, cfg["loss"], "cpu", functional_grasps=str(func_dir)).bank.sources["functional"] == 1
+    gs.provenance[PROVENANCE_KEY] = shape_signature(ann.vertices * 1.2, ann.faces)
+    gs.save(func_dir / f"{items[0][0]}__{items[0][1]}.npz", overwrite=True)
+    with pytest.raises(ShapeMismatchError, match=rf"{items[0][0]}__{items[0][1]}\.npz: a bank set of another shape"):
+        GraspObjective(ds, cfg["loss"], "cpu", functional_grasps=str(func_dir))
 
 
 def test_training_config_names_a_missing_functional_bank(tmp_path, monkeypatch):

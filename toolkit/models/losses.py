@@ -230,11 +230,22 @@ class GraspBank:
         from touchgrasp.hand.description import FINGER_JOINT_NAMES
         from touchgrasp.models.stable_bank import bank_stem
 
+        from touchgrasp.shapes import PROVENANCE_KEY, shape_mismatch
+
         cache: dict[Path, tuple] = {}
 
-        def read(path: Path):
+        def read(path: Path, ann):
             if path not in cache:
                 gs = GraspSet.load(path) if path.is_file() else None
+                # a bank of another dataset version with the same names would train towards
+                # grasps of other shapes: sets that record their shape must be of this one
+                signature = gs.provenance.get(PROVENANCE_KEY) if gs is not None else None
+                why = shape_mismatch(signature, ann.vertices, ann.faces) if signature else None
+                if why:
+                    from touchgrasp.shapes import ShapeMismatchError
+
+                    raise ShapeMismatchError(f"{path}: a bank set of another shape than the training object "
+                                             f"{ann.name!r} ({why}); rebuild the bank from this data")
                 if gs is None or len(gs) == 0:
                     cache[path] = None
                 else:
@@ -245,11 +256,11 @@ class GraspBank:
         sets = []
         self.sources = {"functional": 0, "stable": 0, "none": 0}
         for bi, task in dataset.items:
-            name = dataset.banks[bi].name
-            got = read(Path(functional) / f"{bank_stem(name, task)}.npz") if functional else None
+            name, ann = dataset.banks[bi].name, dataset.banks[bi].annotation
+            got = read(Path(functional) / f"{bank_stem(name, task)}.npz", ann) if functional else None
             kind = "functional"
             if got is None and stable:
-                got, kind = read(Path(stable) / f"{bank_stem(name, None)}.npz"), "stable"
+                got, kind = read(Path(stable) / f"{bank_stem(name, None)}.npz", ann), "stable"
             self.sources[kind if got is not None else "none"] += 1
             sets.append(got if got is not None else (np.zeros((0, 22)), np.zeros((0, 3, 3)), np.zeros((0, 3))))
         counts = [len(x[0]) for x in sets]

@@ -209,6 +209,51 @@ def test_predict_rehearses_every_ranked_candidate_and_keeps_n(monkeypatch):
     assert got.method == plain.method + "+rehearse"
 
 
+def test_predict_falls_back_to_the_optimiser_then_network_optimise_where_none_holds(monkeypatch):
+    """predict --rehearse-fallback: none of the network's 16 candidates holds on the (stub) shape,
+    the optimiser's third grasp does; then the network+optimise grasps are tried for the second
+    one asked, and their first holds. The set: those two first, by source, then the ranking."""
+    import types
+
+    from touchgrasp.models.predict import FALLBACK_GRASPS, predict_grasps
+    from touchgrasp.objects import generate
+    from touchgrasp.sim import batch, rehearsal
+
+    tried = []
+
+    def fake_run(grasps, shape, enough, config=None, workers=1, **k):
+        records = {}
+        tried.append((grasps.method, len(grasps)))
+        for i in range(len(grasps)):
+            holds = (grasps.method == "optimise/functional" and i == 2) or (grasps.method.endswith("+optimise100") and i == 0)
+            records[i] = {"index": i, "success": holds, "error": None}
+            if enough(records):
+                break
+        return records
+
+    monkeypatch.setattr(rehearsal, "check_dependencies", lambda: None)
+    monkeypatch.setattr(rehearsal, "rebuilt_object",
+                        lambda name, *a, **k: types.SimpleNamespace(name=name + "_rebuilt", source="stub", hulls=[0]))
+    monkeypatch.setattr(batch, "run_in_order", fake_run)
+    ann = generate("bottle", seed=0)
+    plain = predict_grasps(ann, None, 16, device="cpu", rehearse=True)  # nothing holds: the ranking stands
+    assert plain.method.endswith("+rehearse") and np.all(plain.metrics["rehearsal_holds"] == 0)
+    tried.clear()
+    got = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_fallback=True)
+    assert [m for m, _ in tried] == [plain.method.replace("+rehearse", ""), "optimise/functional",
+                                     tried[2][0]] and tried[2][0].endswith("+optimise100")
+    assert [n for _, n in tried] == [16, FALLBACK_GRASPS, FALLBACK_GRASPS]
+    assert np.array_equal(got.metrics["rehearsal_source"], [1, 2]) and np.all(got.metrics["rehearsal_holds"] == 1)
+    assert got.method == plain.method + "+fallback"  # the optimiser's 8 all tried for two, then B's first
+    assert got.provenance["rehearsal_fallback"] == "optimise/functional: 1 of 8 tried held; network+optimise100: 1 of 1 tried held"
+    assert np.isnan(got.metrics["pick_utility"]).all()  # the optimiser's grasps have no learned utility
+    one = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True)  # one asked: no B
+    assert np.array_equal(one.metrics["rehearsal_source"], [1]) and np.allclose(one.q, got.q[:1])
+    assert one.provenance["rehearsal_fallback"] == "optimise/functional: 1 of 3 tried held"
+    with pytest.raises(Exception, match="fallback needs --rehearse"):
+        predict_grasps(ann, None, 1, device="cpu", rehearse_fallback=True)
+
+
 def test_the_order_does_not_depend_on_how_many_are_tried_at_once(monkeypatch):
     """With 4 workers, 4 grasps run at once and two of them hold: only the first N (1) moves up,
     and what is recorded stops at the grasp that decided, as with one worker; the simulation

@@ -32,13 +32,17 @@ from touchgrasp.models.config import RANK_TERMS
                    "(Poisson, CoACD, the simulation protocol) until N hold there, and put those first (full clouds only; "
                    "seconds an object; with --optimise, among the N optimised grasps; docs/models.md, \"Rehearsal before "
                    "execution\").")
+@click.option("--rehearse-fallback", is_flag=True,
+              help="With --rehearse: where fewer than N of the network's candidates hold on the rebuilt shape, rehearse "
+                   "the synthesis optimiser's grasps (8, 200 steps), then the network's after 100 optimiser steps, and "
+                   "put those that held next (the metric rehearsal_source: 0 network, 1 optimiser, 2 network+optimise).")
 @squeeze_options
 @clear_options
 @click.option("--device", default="auto", show_default=True)
 @seed_option
 @force_option
 @quiet_option
-def command(object_path, task, num, out, checkpoint, seg, observation, refine, optimise, rank_by, pick_model, max_object_depth, rehearse,
+def command(object_path, task, num, out, checkpoint, seg, observation, refine, optimise, rank_by, pick_model, max_object_depth, rehearse, rehearse_fallback,
             squeeze, protocol_squeeze, clear, no_clear, device, seed, force, quiet):
     """Predict N grasps for OBJECT.usda and TASK; write them as a grasp set."""
     from touchgrasp.dataset import load
@@ -54,7 +58,7 @@ def command(object_path, task, num, out, checkpoint, seg, observation, refine, o
                         device=device, seed=seed, annotation_path=str(object_path), refine_steps=refine,
                         optimise_steps=optimise, rank_by=rank_by, max_object_depth_mm=max_object_depth,
                         squeeze=squeeze, clear_mm=clear_mm, pick_model=pick_model,
-                        rehearse=rehearse)  # fmt: skip
+                        rehearse=rehearse, rehearse_fallback=rehearse_fallback)  # fmt: skip
     gs.save(out, overwrite=force)
     if not quiet:
         click.echo(f"{out}: {len(gs)} grasps of {gs.object} / {gs.task} ({gs.method})")

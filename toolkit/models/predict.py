@@ -30,6 +30,7 @@ object (touchgrasp.models.clearance; docs/benchmarks.md, "Clearing the pick befo
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -91,6 +92,7 @@ def predict_grasps(
     clear_mm: float | None = PLANNER_CLEAR_MM,
     pick_model=None,
     rehearse: bool = False,
+    rehearse_fallback: bool = False,
 ) -> GraspSet:
     """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by ``rank_by`` on the
     annotation (config.RANK_TERMS: ``total``, the weighted sum of the semantic losses, one of its
@@ -109,7 +111,12 @@ def predict_grasps(
     ``observation``), fitted on clouds of ``observation``. ``rehearse``: then try the ranked grasps,
     best first, in simulation on a shape rebuilt from a full cloud of the object until ``num`` hold
     there, and put those first (touchgrasp.sim.rehearsal; full clouds only, needs SAPIEN, CoACD
-    and open3d); with ``optimise_steps``, among the ``num`` optimised grasps only."""
+    and open3d); with ``optimise_steps``, among the ``num`` optimised grasps only.
+    ``rehearse_fallback``: where fewer than ``num`` of the ranked candidates hold there, rehearse
+    on the same shape the synthesis optimiser's grasps (FALLBACK_GRASPS, FALLBACK_OPTIMISER_STEPS),
+    then, where still too few hold, the network's grasps after FALLBACK_NETWORK_STEPS optimiser steps
+    (network+optimise); the grasps that held come first in that order (the metric
+    ``rehearsal_source``: 0 the network, 1 the optimiser, 2 network+optimise)."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.hand.model import HandModel
@@ -133,6 +140,9 @@ def predict_grasps(
     if rehearse and observation != "full":
         raise TouchgraspError(f"--rehearse rebuilds the object's shape from a full cloud; a {observation} view hides "
                               f"the far side that a grasp closes on (use --observation full)")
+    if rehearse_fallback and (not rehearse or optimise_steps > 0 or seg_checkpoint is not None):
+        raise TouchgraspError("the rehearsal's fallback needs --rehearse, the network's own candidates (no --optimise) "
+                              "and the annotation's codes (no --seg): the optimiser reads them")
     if rehearse:
         from touchgrasp.sim.rehearsal import check_dependencies
 
@@ -222,8 +232,6 @@ def predict_grasps(
     if optimise_steps > 0:
         # the synthesis optimiser's late schedule (settling, repair) from the network's grasps:
         # a planner of its own ("network+optimise"), reported apart from the raw network
-        import dataclasses
-
         from touchgrasp.synthesis import SynthesisConfig, synthesize
 
         # the optimiser writes the planner's targets itself (None: the protocol's defaults)
@@ -248,17 +256,75 @@ def predict_grasps(
         q_pregrasp=q_pre, q_squeeze=q_sq,
         metrics={k: v[order] for k, v in metrics.items()}, provenance=provenance,
     )
-    return _rehearsed(gs, ann, num, seed) if rehearse else gs
+    if not rehearse:
+        return gs
+    fallback = None
+    if rehearse_fallback:
+        def fallback():  # the candidates tried where the network's hold too few, in this order
+            from touchgrasp.synthesis import SynthesisConfig, synthesize
+
+            cfg = SynthesisConfig(closing_squeeze=squeeze if squeeze is not None else PLANNER_SQUEEZE)
+            opt = synthesize(ann, t.name, num=FALLBACK_GRASPS, steps=FALLBACK_OPTIMISER_STEPS, seed=seed,
+                             device=str(dev), config=cfg, annotation_path=annotation_path)
+            yield opt if squeeze is not None else dataclasses.replace(opt, q_pregrasp=None, q_squeeze=None)
+            yield predict_grasps(ann, t.name, FALLBACK_GRASPS, checkpoint=checkpoint, observation=observation,
+                                 device=device, seed=seed, annotation_path=annotation_path,
+                                 optimise_steps=FALLBACK_NETWORK_STEPS, squeeze=squeeze)
+    return _rehearsed(gs, ann, num, seed, fallback)
 
 
-def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int) -> GraspSet:
+# the rehearsal's fallback (predict_grasps ``rehearse_fallback``), as it was confirmed
+# (docs/benchmarks.md, "The rehearsal's fallback"): 8 optimiser grasps of 200 steps, then 8
+# network grasps after 100 optimiser steps
+FALLBACK_GRASPS = 8
+FALLBACK_OPTIMISER_STEPS = 200
+FALLBACK_NETWORK_STEPS = 100
+
+
+def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int, fallback=None) -> GraspSet:
     """The first ``num`` of ``gs`` after its rehearsal on the shape rebuilt from a full cloud of
-    ``ann`` (touchgrasp.sim.rehearsal); without a shape, the ranking's first ``num``."""
+    ``ann`` (touchgrasp.sim.rehearsal); without a shape, the ranking's first ``num``. ``fallback``:
+    a callable giving the grasp sets to rehearse on the same shape, in order, while fewer than
+    ``num`` have held; those that held follow the ranking's, then the ranking's others."""
     from touchgrasp.sim.rehearsal import rehearse, shape_or_none
 
-    out = rehearse(gs, shape_or_none(ann.name, ann.vertices, ann.faces, seed=seed, where=f"object {ann.name!r}"),
-                   want=num, seed=seed)
-    return out.subset(np.arange(min(num, len(out))))
+    shape = shape_or_none(ann.name, ann.vertices, ann.faces, seed=seed, where=f"object {ann.name!r}")
+    out = rehearse(gs, shape, want=num, seed=seed)
+    held = int(np.sum(out.metrics["rehearsal_holds"] == 1.0))  # rehearse puts them first
+    if fallback is None or shape is None or held >= num:
+        return out.subset(np.arange(min(num, len(out))))
+    first, tried = held, []
+    parts = [_with_source(out.subset(np.arange(first)), 0)]
+    for source, candidates in enumerate(fallback(), start=1):
+        r = rehearse(candidates, shape, want=num - held, seed=seed)
+        k = int(np.sum(r.metrics["rehearsal_holds"] == 1.0))
+        tried.append(f"{candidates.method}: {k} of {r.provenance['rehearsal_tried']} tried held")
+        parts.append(_with_source(r.subset(np.arange(k)), source))
+        held += k
+        if held >= num:
+            break
+    rest = _with_source(out.subset(np.arange(first, len(out))), 0)  # the ranking's others, in its order
+    combined = _concat(parts + [rest], out)
+    provenance = dict(combined.provenance, rehearsal_fallback="; ".join(tried))
+    method = out.method + ("+fallback" if any(len(p) for p in parts[1:]) else "")
+    return dataclasses.replace(combined, method=method, provenance=provenance).subset(np.arange(min(num, len(combined))))
+
+
+def _with_source(gs: GraspSet, source: int) -> GraspSet:
+    return dataclasses.replace(gs, metrics=dict(gs.metrics, rehearsal_source=np.full(len(gs), float(source))))
+
+
+def _concat(parts: list[GraspSet], like: GraspSet) -> GraspSet:
+    """The grasps of ``parts`` (of one object, task and joint order) in one set with the object,
+    task, code, method and provenance of ``like``; a metric one part lacks is NaN there."""
+    keys = list(dict.fromkeys(k for p in parts for k in p.metrics))
+    cat = lambda f: np.concatenate([f(p) for p in parts])  # noqa: E731
+    squeezed = all(p.q_pregrasp is not None and p.q_squeeze is not None for p in parts)
+    return dataclasses.replace(
+        like, q=cat(lambda p: p.q), R=cat(lambda p: p.R), T=cat(lambda p: p.T),
+        q_pregrasp=cat(lambda p: p.q_pregrasp) if squeezed else None,
+        q_squeeze=cat(lambda p: p.q_squeeze) if squeezed else None,
+        metrics={k: cat(lambda p: p.metrics.get(k, np.full(len(p), np.nan))) for k in keys})
 
 
 def _default_rank(model, clear_mm, optimise_steps: int, observation: str, seg_checkpoint, pick_model,

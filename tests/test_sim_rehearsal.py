@@ -210,22 +210,25 @@ def test_predict_rehearses_every_ranked_candidate_and_keeps_n(monkeypatch):
 
 
 def test_predict_falls_back_to_the_optimiser_then_network_optimise_where_none_holds(monkeypatch):
-    """predict --rehearse-fallback: none of the network's 16 candidates holds on the (stub) shape,
-    the optimiser's third grasp does; then the network+optimise grasps are tried for the second
-    one asked, and their first holds. The set: those two first, by source, then the ranking."""
+    """predict --rehearse-fallback on a stub shape where the optimiser's third grasp and the first
+    network+optimise grasp hold, and the network's candidates only where told: the set is the
+    held grasps by source (network, optimiser, network+optimise), then the network's others."""
     import types
 
-    from touchgrasp.models.predict import FALLBACK_GRASPS, predict_grasps
+    from touchgrasp.models.predict import FALLBACK_GRASPS, FALLBACK_OPTIMISER_STEPS, predict_grasps
     from touchgrasp.objects import generate
     from touchgrasp.sim import batch, rehearsal
+    from touchgrasp.synthesis import synthesize
 
-    tried = []
+    tried, seen, network_holds = [], [], set()
 
     def fake_run(grasps, shape, enough, config=None, workers=1, **k):
         records = {}
         tried.append((grasps.method, len(grasps)))
+        seen.append(grasps)
         for i in range(len(grasps)):
-            holds = (grasps.method == "optimise/functional" and i == 2) or (grasps.method.endswith("+optimise100") and i == 0)
+            holds = ((grasps.method == "optimise/functional" and i == 2) or (grasps.method.endswith("+optimise100") and i == 0)
+                     or (grasps.method.endswith("clear1mm") and i in network_holds))
             records[i] = {"index": i, "success": holds, "error": None}
             if enough(records):
                 break
@@ -247,11 +250,27 @@ def test_predict_falls_back_to_the_optimiser_then_network_optimise_where_none_ho
     assert got.method == plain.method + "+fallback"  # the optimiser's 8 all tried for two, then B's first
     assert got.provenance["rehearsal_fallback"] == "optimise/functional: 1 of 8 tried held; network+optimise100: 1 of 1 tried held"
     assert np.isnan(got.metrics["pick_utility"]).all()  # the optimiser's grasps have no learned utility
+    opt = synthesize(ann, ann.task(None).name, num=FALLBACK_GRASPS, steps=FALLBACK_OPTIMISER_STEPS, seed=0)
+    assert np.allclose(got.q[0], opt.q[2]) and np.allclose(got.q_squeeze[0], opt.q_squeeze[2])  # the one that held
     one = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True)  # one asked: no B
     assert np.array_equal(one.metrics["rehearsal_source"], [1]) and np.allclose(one.q, got.q[:1])
     assert one.provenance["rehearsal_fallback"] == "optimise/functional: 1 of 3 tried held"
-    with pytest.raises(Exception, match="fallback needs --rehearse"):
-        predict_grasps(ann, None, 1, device="cpu", rehearse_fallback=True)
+    # the network holds one of the two asked: it comes first, then the optimiser's, and B never runs
+    network_holds.add(5)
+    tried.clear()
+    seen.clear()
+    mixed = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_fallback=True, squeeze=None)
+    assert [m for m, _ in tried] == [plain.method.replace("+rehearse", ""), "optimise/functional"]
+    assert np.array_equal(mixed.metrics["rehearsal_source"], [0, 1]) and np.allclose(mixed.q[0], seen[0].q[5])
+    assert mixed.q_pregrasp is None and mixed.q_squeeze is None  # the protocol's squeeze, for every part
+    tried.clear()
+    enough = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True)  # held: no fallback
+    assert len(tried) == 1 and np.array_equal(enough.metrics["rehearsal_source"], [0]) and "rehearsal_fallback" not in enough.provenance
+    for kw, why in (({}, "give --rehearse too"), ({"rehearse": True, "optimise_steps": 10}, "--optimise"),
+                    ({"rehearse": True, "refine_steps": 2}, "--refine"),
+                    ({"rehearse": True, "max_object_depth_mm": 5.0}, "--max-object-depth")):
+        with pytest.raises(Exception, match=f"--rehearse-fallback: .*{why}"):
+            predict_grasps(ann, None, 1, device="cpu", rehearse_fallback=True, **kw)
 
 
 def test_the_order_does_not_depend_on_how_many_are_tried_at_once(monkeypatch):

@@ -35,7 +35,9 @@ from touchgrasp.models.config import RANK_TERMS
 @click.option("--rehearse-fallback", is_flag=True,
               help="With --rehearse: where fewer than N of the network's candidates hold on the rebuilt shape, rehearse "
                    "the synthesis optimiser's grasps (8, 200 steps), then the network's after 100 optimiser steps, and "
-                   "put those that held next (the metric rehearsal_source: 0 network, 1 optimiser, 2 network+optimise).")
+                   "put those that held next, the network's others after them (the metric rehearsal_source: 0 network, "
+                   "1 optimiser, 2 network+optimise). Confirmed for -n 1; not with --seg, --optimise, --refine or "
+                   "--max-object-depth.")
 @squeeze_options
 @clear_options
 @click.option("--device", default="auto", show_default=True)

@@ -115,8 +115,11 @@ def predict_grasps(
     ``rehearse_fallback``: where fewer than ``num`` of the ranked candidates hold there, rehearse
     on the same shape the synthesis optimiser's grasps (FALLBACK_GRASPS, FALLBACK_OPTIMISER_STEPS),
     then, where still too few hold, the network's grasps after FALLBACK_NETWORK_STEPS optimiser steps
-    (network+optimise); the grasps that held come first in that order (the metric
-    ``rehearsal_source``: 0 the network, 1 the optimiser, 2 network+optimise)."""
+    (this call's network, observation and squeeze with ``optimise_steps``, ranked by ``total``);
+    the set is the grasps that held, in that order, then the network's other candidates in the
+    ranking's order, ``num`` in all (the metric ``rehearsal_source``: 0 the network, 1 the
+    optimiser, 2 network+optimise). Confirmed for ``num`` 1 with the defaults; not with
+    ``refine_steps``, ``max_object_depth_mm``, ``seg_checkpoint`` or ``optimise_steps``."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.hand.model import HandModel
@@ -140,9 +143,14 @@ def predict_grasps(
     if rehearse and observation != "full":
         raise TouchgraspError(f"--rehearse rebuilds the object's shape from a full cloud; a {observation} view hides "
                               f"the far side that a grasp closes on (use --observation full)")
-    if rehearse_fallback and (not rehearse or optimise_steps > 0 or seg_checkpoint is not None):
-        raise TouchgraspError("the rehearsal's fallback needs --rehearse, the network's own candidates (no --optimise) "
-                              "and the annotation's codes (no --seg): the optimiser reads them")
+    if rehearse_fallback:  # as it was confirmed: the network's own candidates, the annotation's codes
+        why = ("it falls back after --rehearse: give --rehearse too" if not rehearse else
+               "--optimise already hands the network's grasps to the optimiser" if optimise_steps > 0 else
+               "the optimiser reads the annotation's codes, not --seg's" if seg_checkpoint is not None else
+               "it was confirmed on unrefined candidates (no --refine)" if refine_steps > 0 else
+               "it was confirmed without --max-object-depth" if max_object_depth_mm is not None else None)
+        if why:
+            raise TouchgraspError(f"--rehearse-fallback: {why}")
     if rehearse:
         from touchgrasp.sim.rehearsal import check_dependencies
 
@@ -292,13 +300,15 @@ def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int, fallbac
     out = rehearse(gs, shape, want=num, seed=seed)
     held = int(np.sum(out.metrics["rehearsal_holds"] == 1.0))  # rehearse puts them first
     if fallback is None or shape is None or held >= num:
+        out = out if fallback is None else _with_source(out, 0)  # with the flag, every set says where from
         return out.subset(np.arange(min(num, len(out))))
     first, tried = held, []
     parts = [_with_source(out.subset(np.arange(first)), 0)]
     for source, candidates in enumerate(fallback(), start=1):
         r = rehearse(candidates, shape, want=num - held, seed=seed)
         k = int(np.sum(r.metrics["rehearsal_holds"] == 1.0))
-        tried.append(f"{candidates.method}: {k} of {r.provenance['rehearsal_tried']} tried held")
+        tried.append(f"{candidates.method}: {k} of {r.provenance['rehearsal_tried']} tried held"
+                     + (f" ({r.provenance['rehearsal_errors']} simulation errors)" if r.provenance["rehearsal_errors"] != "0" else ""))
         parts.append(_with_source(r.subset(np.arange(k)), source))
         held += k
         if held >= num:
@@ -317,7 +327,7 @@ def _with_source(gs: GraspSet, source: int) -> GraspSet:
 def _concat(parts: list[GraspSet], like: GraspSet) -> GraspSet:
     """The grasps of ``parts`` (of one object, task and joint order) in one set with the object,
     task, code, method and provenance of ``like``; a metric one part lacks is NaN there."""
-    keys = list(dict.fromkeys(k for p in parts for k in p.metrics))
+    keys = list(dict.fromkeys(k for p in parts if len(p) for k in p.metrics))  # of the grasps kept only
     cat = lambda f: np.concatenate([f(p) for p in parts])  # noqa: E731
     squeezed = all(p.q_pregrasp is not None and p.q_squeeze is not None for p in parts)
     return dataclasses.replace(

@@ -173,22 +173,20 @@ def test_a_set_without_a_shape_is_tried_again_on_resume(rebuilt_bottle, tmp_path
     assert np.array_equal(again.metrics["rank"], [1, 0]) and again.method == "hand+rehearse"
 
 
-def test_predict_rehearses_every_ranked_candidate_and_keeps_n(monkeypatch):
-    """predict --rehearse tries the whole ranking, not only the first N, and returns N: a stub
-    shape on which every third candidate holds stands for the simulation."""
+def _stub_simulation(monkeypatch, holds) -> list:
+    """Stand-ins for the rebuilt shape and the pool: grasp i of a set holds where ``holds(set, i)``.
+    Returns the list of (set, records) each rehearsal ran, in order."""
     import types
 
-    from touchgrasp.models.predict import predict_grasps
-    from touchgrasp.objects import generate
     from touchgrasp.sim import batch, rehearsal
 
-    tried = []
+    runs = []
 
     def fake_run(grasps, shape, enough, config=None, workers=1, **k):
         records = {}
-        tried.append((grasps, records))
+        runs.append((grasps, records))
         for i in range(len(grasps)):
-            records[i] = {"index": i, "success": i % 3 == 2, "error": None}
+            records[i] = {"index": i, "success": bool(holds(grasps, i)), "error": None}
             if enough(records):
                 break
         return records
@@ -197,6 +195,16 @@ def test_predict_rehearses_every_ranked_candidate_and_keeps_n(monkeypatch):
     monkeypatch.setattr(rehearsal, "rebuilt_object",
                         lambda name, *a, **k: types.SimpleNamespace(name=name + "_rebuilt", source="stub", hulls=[0]))
     monkeypatch.setattr(batch, "run_in_order", fake_run)
+    return runs
+
+
+def test_predict_rehearses_every_ranked_candidate_and_keeps_n(monkeypatch):
+    """predict --rehearse tries the whole ranking, not only the first N, and returns N: a stub
+    shape on which every third candidate holds stands for the simulation."""
+    from touchgrasp.models.predict import predict_grasps
+    from touchgrasp.objects import generate
+
+    tried = _stub_simulation(monkeypatch, lambda grasps, i: i % 3 == 2)
     ann = generate("bottle", seed=0)
     plain = predict_grasps(ann, None, 2, device="cpu")
     got = predict_grasps(ann, None, 2, device="cpu", rehearse=True)
@@ -213,39 +221,26 @@ def test_predict_falls_back_to_the_optimiser_then_network_optimise_where_none_ho
     """predict --rehearse-fallback on a stub shape where the optimiser's third grasp and the first
     network+optimise grasp hold, and the network's candidates only where told: the set is the
     held grasps by source (network, optimiser, network+optimise), then the network's others."""
-    import types
-
     from touchgrasp.models.predict import FALLBACK_GRASPS, FALLBACK_OPTIMISER_STEPS, predict_grasps
     from touchgrasp.objects import generate
-    from touchgrasp.sim import batch, rehearsal
     from touchgrasp.synthesis import synthesize
 
-    tried, seen, network_holds = [], [], set()
+    network_holds = set()
+    runs = _stub_simulation(monkeypatch, lambda grasps, i: (
+        (grasps.method == "optimise/functional" and i == 2) or (grasps.method.endswith("+optimise100") and i == 0)
+        or (grasps.method.endswith("clear1mm") and i in network_holds)))
 
-    def fake_run(grasps, shape, enough, config=None, workers=1, **k):
-        records = {}
-        tried.append((grasps.method, len(grasps)))
-        seen.append(grasps)
-        for i in range(len(grasps)):
-            holds = ((grasps.method == "optimise/functional" and i == 2) or (grasps.method.endswith("+optimise100") and i == 0)
-                     or (grasps.method.endswith("clear1mm") and i in network_holds))
-            records[i] = {"index": i, "success": holds, "error": None}
-            if enough(records):
-                break
-        return records
+    def tried():  # (method, size) of each set rehearsed
+        return [(g.method, len(g)) for g, _ in runs]
 
-    monkeypatch.setattr(rehearsal, "check_dependencies", lambda: None)
-    monkeypatch.setattr(rehearsal, "rebuilt_object",
-                        lambda name, *a, **k: types.SimpleNamespace(name=name + "_rebuilt", source="stub", hulls=[0]))
-    monkeypatch.setattr(batch, "run_in_order", fake_run)
     ann = generate("bottle", seed=0)
     plain = predict_grasps(ann, None, 16, device="cpu", rehearse=True)  # nothing holds: the ranking stands
     assert plain.method.endswith("+rehearse") and np.all(plain.metrics["rehearsal_holds"] == 0)
-    tried.clear()
+    runs.clear()
     got = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_fallback=True)
-    assert [m for m, _ in tried] == [plain.method.replace("+rehearse", ""), "optimise/functional",
-                                     tried[2][0]] and tried[2][0].endswith("+optimise100")
-    assert [n for _, n in tried] == [16, FALLBACK_GRASPS, FALLBACK_GRASPS]
+    methods = [m for m, _ in tried()]
+    assert methods[:2] == [plain.method.replace("+rehearse", ""), "optimise/functional"] and len(methods) == 3
+    assert methods[2].endswith("+optimise100") and [n for _, n in tried()] == [16, FALLBACK_GRASPS, FALLBACK_GRASPS]
     assert np.array_equal(got.metrics["rehearsal_source"], [1, 2]) and np.all(got.metrics["rehearsal_holds"] == 1)
     assert got.method == plain.method + "+fallback"  # the optimiser's 8 all tried for two, then B's first
     assert got.provenance["rehearsal_fallback"] == "optimise/functional: 1 of 8 tried held; network+optimise100: 1 of 1 tried held"
@@ -257,15 +252,14 @@ def test_predict_falls_back_to_the_optimiser_then_network_optimise_where_none_ho
     assert one.provenance["rehearsal_fallback"] == "optimise/functional: 1 of 3 tried held"
     # the network holds one of the two asked: it comes first, then the optimiser's, and B never runs
     network_holds.add(5)
-    tried.clear()
-    seen.clear()
+    runs.clear()
     mixed = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_fallback=True, squeeze=None)
-    assert [m for m, _ in tried] == [plain.method.replace("+rehearse", ""), "optimise/functional"]
-    assert np.array_equal(mixed.metrics["rehearsal_source"], [0, 1]) and np.allclose(mixed.q[0], seen[0].q[5])
+    assert [m for m, _ in tried()] == [plain.method.replace("+rehearse", ""), "optimise/functional"]
+    assert np.array_equal(mixed.metrics["rehearsal_source"], [0, 1]) and np.allclose(mixed.q[0], runs[0][0].q[5])
     assert mixed.q_pregrasp is None and mixed.q_squeeze is None  # the protocol's squeeze, for every part
-    tried.clear()
+    runs.clear()
     enough = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True)  # held: no fallback
-    assert len(tried) == 1 and np.array_equal(enough.metrics["rehearsal_source"], [0]) and "rehearsal_fallback" not in enough.provenance
+    assert len(runs) == 1 and np.array_equal(enough.metrics["rehearsal_source"], [0]) and "rehearsal_fallback" not in enough.provenance
     for kw, why in (({}, "give --rehearse too"), ({"rehearse": True, "optimise_steps": 10}, "--optimise"),
                     ({"rehearse": True, "refine_steps": 2}, "--refine"),
                     ({"rehearse": True, "max_object_depth_mm": 5.0}, "--max-object-depth")):

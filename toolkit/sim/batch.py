@@ -175,7 +175,7 @@ def _run_pool(tasks: list[dict], init: dict, workers: int, crash_indices: frozen
                     on_result({"index": w.task["index"], "success": False,
                                "error": f"timed out after {grasp_timeout:g} s"})
                     w.task = None
-                    pool[pool.index(w)] = _Worker(ctx, init, crash_indices)
+                    _replace(pool, w, ctx, init, crash_indices, stop)
                     continue
                 elif not w.proc.is_alive():
                     died = True
@@ -189,11 +189,19 @@ def _run_pool(tasks: list[dict], init: dict, workers: int, crash_indices: frozen
                     w.kill()
                     if consecutive_deaths > 3:
                         raise SimulationError(f"simulation workers keep dying at start-up ({message})")
-                    pool[pool.index(w)] = _Worker(ctx, init, crash_indices)
+                    _replace(pool, w, ctx, init, crash_indices, stop)
     finally:
         for w in pool:
             # a worker running an abandoned grasp, or still starting, is not waited for
             w.kill() if w.task is not None or not w.ready else w.stop()
+
+
+def _replace(pool: list, w: _Worker, ctx, init: dict, crash_indices: frozenset, stop) -> None:
+    """A fresh worker in ``w``'s place, or none once ``stop()`` is true (it would only be killed)."""
+    if stop is not None and stop():
+        pool.remove(w)
+    else:
+        pool[pool.index(w)] = _Worker(ctx, init, crash_indices)
 
 
 # --- the evaluation ---------------------------------------------------------------------------

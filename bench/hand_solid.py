@@ -71,7 +71,8 @@ def main() -> None:
         t_step = timed(step, dev) - t_fk
         diff = float("nan")
         if dev == "cuda":
-            cpu = HandModel.shadow(device="cpu")
+            # the torch FK on the CPU: a GPU node's slim Warp build has no CPU compiler
+            cpu = HandModel.shadow(device="cpu", fk="torch")
             with torch.no_grad():
                 ref = HandSolid(cpu).depth(cpu.forward(q.cpu(), R.cpu(), T.cpu()), pts)
             diff = float((d.cpu() - ref).abs().max()) * 1000.0

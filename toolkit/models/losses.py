@@ -229,8 +229,7 @@ class GraspBank:
         from touchgrasp.grasps import GraspSet
         from touchgrasp.hand.description import FINGER_JOINT_NAMES
         from touchgrasp.models.stable_bank import bank_stem
-
-        from touchgrasp.shapes import PROVENANCE_KEY, shape_mismatch
+        from touchgrasp.shapes import PROVENANCE_KEY, ShapeMismatchError, shape_mismatch
 
         cache: dict[Path, tuple] = {}
 
@@ -242,8 +241,6 @@ class GraspBank:
                 signature = gs.provenance.get(PROVENANCE_KEY) if gs is not None else None
                 why = shape_mismatch(signature, ann.vertices, ann.faces) if signature else None
                 if why:
-                    from touchgrasp.shapes import ShapeMismatchError
-
                     raise ShapeMismatchError(f"{path}: a bank set of another shape than the training object "
                                              f"{ann.name!r} ({why}); rebuild the bank from this data")
                 if gs is None or len(gs) == 0:

@@ -205,13 +205,12 @@ def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | Non
         # the file of the shape the set was planned on, not only of its name
         obj = find_object(gs.object, gs.annotation, objects_dir, base=path.parent, default_dir=default_objects_dir,
                           shape=gs.provenance.get(SHAPE_KEY))
-        mesh = object_mesh(obj)
+        shapes = {} if shapes is None else shapes
+        key = (str(Path(obj).resolve()), int(seed))
+        if key not in shapes:  # the object's surface is read once for all its sets
+            shapes[key] = shape_or_none(*object_mesh(obj), config, seed, where=str(path))
     except (SimulationError, ShapeMismatchError) as e:
         raise type(e)(f"{path}: {e}") from None
-    shapes = {} if shapes is None else shapes
-    key = (str(Path(obj).resolve()), int(seed))
-    if key not in shapes:
-        shapes[key] = shape_or_none(*mesh, config, seed, where=str(path))
     try:
         out = rehearse(gs, shapes[key], want, config, workers, seed)
     except SimulationError as e:

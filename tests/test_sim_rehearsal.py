@@ -134,6 +134,10 @@ def test_a_folder_is_rehearsed_resumed_and_guarded(rebuilt_bottle, tmp_path):
     assert rehearse_folder(src, out, objects, resume=True) == []  # done: nothing rerun
     with pytest.raises(SimulationError, match="is not a rehearsal of .* with -n 2"):
         rehearse_folder(src, out, objects, want=2, resume=True)  # other settings are not resumed
+    with pytest.raises(SimulationError, match="is not a rehearsal of .* --firm 8"):
+        rehearse_folder(src, out, objects, resume=True, firm_rotation_deg=8.0)  # nor another firm bound
+    turned = back.metrics["rehearsal_rotation_deg"]  # the simulation's own record of the hold
+    assert 0.0 <= turned[0] < 15.0 and np.isnan(turned[1]) and back.provenance["rehearsal_firm_rotation_deg"] == "none"
     with pytest.raises(SimulationError, match="pass overwrite=True"):
         rehearse_folder(src, out, objects)
     gs.subset([1, 0]).save(src / "bottle_000__hold.npz", overwrite=True)  # another file under that name
@@ -186,7 +190,9 @@ def _stub_simulation(monkeypatch, holds) -> list:
         records = {}
         runs.append((grasps, records))
         for i in range(len(grasps)):
-            records[i] = {"index": i, "success": bool(holds(grasps, i)), "error": None}
+            h = holds(grasps, i)  # held, or (held, the object's rotation in degrees)
+            held, turned = h if isinstance(h, tuple) else (h, 0.0)
+            records[i] = {"index": i, "success": bool(held), "error": None, "rotation_deg": float(turned)}
             if enough(records):
                 break
         return records
@@ -317,3 +323,92 @@ def test_a_set_of_single_views_is_refused(tmp_path):
     with pytest.raises(SimulationError, match="planned from partial views"):
         rehearse_file(src / "bottle_000__hold.npz")
     assert not (tmp_path / "out").exists()  # refused before any work
+
+
+def test_a_firm_hold_is_one_that_turned_the_shape_no_more_than_the_bound(monkeypatch):
+    """With a firm bound the rehearsal goes on past a grasp that held but turned the object more;
+    the firm one comes first, then the looser hold, then the rest. Without the bound the first
+    hold decides, as before, and ``rehearsal_firm`` equals ``rehearsal_holds``."""
+    import types
+
+    from test_sim import hand_made_grasp
+
+    from touchgrasp.sim import batch
+
+    turned = {0: (False, 40.0), 1: (True, 12.0), 2: (True, 8.0), 3: (True, 3.0), 4: (False, None)}
+
+    def fake_run(grasps, shape, enough, config=None, workers=1, **k):
+        records = {}
+        for i in range(len(grasps)):
+            held, rot = turned[i]
+            records[i] = {"index": i, "success": held, "error": None if rot is not None else "crash",
+                          **({"rotation_deg": rot} if rot is not None else {})}
+            if enough(records):
+                break
+        return records
+
+    monkeypatch.setattr(batch, "run_in_order", fake_run)
+    gs = _set([hand_made_grasp((0.0, 0.0, 0.001 * i)) for i in range(5)])
+    shape = types.SimpleNamespace(name="stub", source="stub", hulls=[0])
+    firm = rehearse(gs, shape, firm_rotation_deg=8.0)  # 8 degrees is firm: the bound is inclusive
+    assert np.array_equal(firm.metrics["rank"], [2, 1, 0, 3, 4])
+    assert np.array_equal(firm.metrics["rehearsal_holds"], [1, 1, 0, np.nan, np.nan], equal_nan=True)
+    assert np.array_equal(firm.metrics["rehearsal_firm"], [1, 0, 0, np.nan, np.nan], equal_nan=True)
+    assert np.array_equal(firm.metrics["rehearsal_rotation_deg"], [8, 12, 40, np.nan, np.nan], equal_nan=True)
+    assert firm.provenance["rehearsal_firm_rotation_deg"] == "8" and firm.provenance["rehearsal_tried"] == "3"
+    two = rehearse(gs, shape, want=2, firm_rotation_deg=5.0)  # only grasp 3 is that firm; 4 crashed
+    assert np.array_equal(two.metrics["rank"], [3, 1, 2, 0, 4]) and two.provenance["rehearsal_tried"] == "5"
+    assert np.array_equal(two.metrics["rehearsal_firm"], [1, 0, 0, 0, 0]) and two.provenance["rehearsal_errors"] == "1"
+    assert np.isnan(two.metrics["rehearsal_rotation_deg"][-1])  # the crashed grasp has no rotation: not firm
+    plain = rehearse(gs, shape)
+    assert np.array_equal(plain.metrics["rank"], [1, 0, 2, 3, 4]) and plain.provenance["rehearsal_firm_rotation_deg"] == "none"
+    assert np.array_equal(plain.metrics["rehearsal_firm"], plain.metrics["rehearsal_holds"], equal_nan=True)
+    for bad in (-1.0, float("nan"), "firm"):
+        with pytest.raises(SimulationError, match="firm-hold bound"):
+            rehearse(gs, shape, firm_rotation_deg=bad)
+
+
+def test_predict_counts_firm_holds_and_keeps_a_looser_one_before_nothing(monkeypatch):
+    """predict --rehearse-firm on a stub shape: the network's third candidate holds loosely (20
+    degrees), the optimiser's second firmly. The fallback runs, its firm grasp comes first, then
+    the network's loose one. Where nothing holds firmly, the looser holds come first (the
+    ranking's, then the fallback's) before the grasps that held nothing."""
+    from touchgrasp.models.predict import predict_grasps
+    from touchgrasp.objects import generate
+
+    firm_optimiser = [True]
+    runs = _stub_simulation(monkeypatch, lambda grasps, i: (
+        (i == 2, 20.0) if grasps.method.endswith("clear1mm") else
+        (i == 1, 2.0 if firm_optimiser[0] else 30.0) if grasps.method == "optimise/functional" else (False, 0.0)))
+    ann = generate("bottle", seed=0)
+    loose = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True)  # no bound: it holds
+    ranked = runs[0][0]
+    assert len(runs) == 1 and np.allclose(loose.q[0], ranked.q[2])
+    runs.clear()
+    got = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_fallback=True, rehearse_firm_deg=8.0)
+    assert [g.method for g, _ in runs][1] == "optimise/functional" and len(runs) == 3  # B too: one firm of two
+    assert np.array_equal(got.metrics["rehearsal_source"], [1, 0]) and np.allclose(got.q[1], ranked.q[2])
+    assert np.array_equal(got.metrics["rehearsal_firm"], [1, 0]) and np.array_equal(got.metrics["rehearsal_holds"], [1, 1])
+    assert got.provenance["rehearsal_fallback"].startswith("optimise/functional: 1 of 8 tried held firmly (1 at all)")
+    firm_optimiser[0] = False  # now nothing holds firmly: the network's loose hold, then the optimiser's
+    none = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_fallback=True, rehearse_firm_deg=8.0)
+    assert np.array_equal(none.metrics["rehearsal_source"], [0, 1]) and np.allclose(none.q[0], ranked.q[2])
+    assert np.array_equal(none.metrics["rehearsal_holds"], [1, 1]) and none.method.endswith("+fallback")
+    with pytest.raises(Exception, match="--rehearse-firm .*give --rehearse too"):
+        predict_grasps(ann, None, 1, device="cpu", rehearse_firm_deg=8.0)
+    with pytest.raises(Exception, match="firm-hold bound"):
+        predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_firm_deg=-2.0)
+
+
+def test_the_cli_refuses_a_bad_firm_bound_before_any_work(tmp_path):
+    pytest.importorskip("sapien")
+    pytest.importorskip("coacd")
+    from click.testing import CliRunner
+    from test_sim import hand_made_grasp
+
+    from touchgrasp.cli import cli
+
+    _set([hand_made_grasp()]).save(tmp_path / "bottle_000__hold.npz")
+    r = CliRunner().invoke(cli, ["rehearse", str(tmp_path / "bottle_000__hold.npz"), "-o", str(tmp_path / "out.npz"),
+                                  "--firm", "-1"])
+    assert r.exit_code != 0 and "firm-hold bound" in r.output and not (tmp_path / "out.npz").exists()

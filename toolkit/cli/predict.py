@@ -38,6 +38,9 @@ from touchgrasp.models.config import RANK_TERMS
                    "put those that held next, the network's others after them (the metric rehearsal_source: 0 network, "
                    "1 optimiser, 2 network+optimise). Confirmed for -n 1; not with --seg, --optimise, --refine or "
                    "--max-object-depth.")
+@click.option("--rehearse-firm", "rehearse_firm", type=float, default=None, metavar="DEG",
+              help="With --rehearse: count a grasp as held (for N and for the fallback) only where the rebuilt shape "
+                   "turned by no more than DEG degrees under the protocol's forces; looser holds come next. Default: off.")
 @squeeze_options
 @clear_options
 @click.option("--device", default="auto", show_default=True)
@@ -45,7 +48,7 @@ from touchgrasp.models.config import RANK_TERMS
 @force_option
 @quiet_option
 def command(object_path, task, num, out, checkpoint, seg, observation, refine, optimise, rank_by, pick_model, max_object_depth, rehearse, rehearse_fallback,
-            squeeze, protocol_squeeze, clear, no_clear, device, seed, force, quiet):
+            rehearse_firm, squeeze, protocol_squeeze, clear, no_clear, device, seed, force, quiet):
     """Predict N grasps for OBJECT.usda and TASK; write them as a grasp set."""
     from touchgrasp.dataset import load
     from touchgrasp.io import check_writable
@@ -60,7 +63,8 @@ def command(object_path, task, num, out, checkpoint, seg, observation, refine, o
                         device=device, seed=seed, annotation_path=str(object_path), refine_steps=refine,
                         optimise_steps=optimise, rank_by=rank_by, max_object_depth_mm=max_object_depth,
                         squeeze=squeeze, clear_mm=clear_mm, pick_model=pick_model,
-                        rehearse=rehearse, rehearse_fallback=rehearse_fallback)  # fmt: skip
+                        rehearse=rehearse, rehearse_fallback=rehearse_fallback,
+                        rehearse_firm_deg=rehearse_firm)  # fmt: skip
     gs.save(out, overwrite=force)
     if not quiet:
         click.echo(f"{out}: {len(gs)} grasps of {gs.object} / {gs.task} ({gs.method})")

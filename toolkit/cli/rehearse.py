@@ -21,13 +21,17 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Simulation processes of the one pool: grasps run at a time, in the set's order.")
 @click.option("--resume", is_flag=True,
-              help="For a folder: keep the sets already rehearsed from the same files with the same -n and --seed "
+              help="For a folder: keep the sets already rehearsed from the same files with the same -n, --seed and --firm "
                    "(and the same objects: not checked); sets that had no shape, or whose every simulation failed, "
                    "are tried again.")
+@click.option("--firm", "firm", type=float, default=None, metavar="DEG",
+              help="Count a grasp as held only where the rebuilt shape turned by no more than DEG degrees under the "
+                   "protocol's forces; looser holds come after the firm ones (docs/models.md, \"Rehearsal before "
+                   "execution\"). Default: off.")
 @seed_option
 @force_option
 @quiet_option
-def command(grasps, output, objects_dir, want, workers, resume, seed, force, quiet):
+def command(grasps, output, objects_dir, want, workers, resume, firm, seed, force, quiet):
     """Try each set's grasps, best first, in simulation on a shape rebuilt from a full cloud of the
     object (2,048 surface points with normals; Poisson, CoACD, the simulation protocol) and put
     the first N that hold there first, the others after them in their order. Sets planned from
@@ -54,7 +58,7 @@ def command(grasps, output, objects_dir, want, workers, resume, seed, force, qui
     if grasps.is_dir():
         total = len(list(grasps.glob("*.npz")))
         written = rehearse_folder(grasps, output, objects_dir, want, None, workers, seed, resume, force,
-                                  bundled_objects_dir(), say)
+                                  bundled_objects_dir(), say, firm)
         click.echo(f"wrote {len(written)} rehearsed sets to {output}" +
                    (f" ({total - len(written)} already there kept)" if total > len(written) else ""))
         return
@@ -65,7 +69,7 @@ def command(grasps, output, objects_dir, want, workers, resume, seed, force, qui
     if output.suffix != ".npz":
         raise SimulationError(f"{output}: a grasp set is written as .npz")
     check_writable(output, force)
-    gs = rehearse_file(grasps, objects_dir, want, None, workers, seed, bundled_objects_dir())
+    gs = rehearse_file(grasps, objects_dir, want, None, workers, seed, bundled_objects_dir(), firm_rotation_deg=firm)
     say(grasps.stem, gs)
     gs.save(output, overwrite=force)
     click.echo(f"wrote {output}")

@@ -93,6 +93,7 @@ def predict_grasps(
     pick_model=None,
     rehearse: bool = False,
     rehearse_fallback: bool = False,
+    rehearse_firm_deg: float | None = None,
 ) -> GraspSet:
     """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by ``rank_by`` on the
     annotation (config.RANK_TERMS: ``total``, the weighted sum of the semantic losses, one of its
@@ -119,7 +120,11 @@ def predict_grasps(
     the set is the grasps that held, in that order, then the network's other candidates in the
     ranking's order, ``num`` in all (the metric ``rehearsal_source``: 0 the network, 1 the
     optimiser, 2 network+optimise). Confirmed for ``num`` 1 with the defaults; not with
-    ``refine_steps``, ``max_object_depth_mm``, ``seg_checkpoint`` or ``optimise_steps``."""
+    ``refine_steps``, ``max_object_depth_mm``, ``seg_checkpoint`` or ``optimise_steps``.
+    ``rehearse_firm_deg``: with ``rehearse``, a grasp counts as held (for ``num`` and for the
+    fallback) only where it turned the rebuilt shape by no more than that under the protocol's
+    forces (touchgrasp.sim.rehearsal.rehearse ``firm_rotation_deg``); where too few hold firmly,
+    the grasps that held less firmly come next (the ranking's, then the fallback's)."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.hand.model import HandModel
@@ -151,10 +156,13 @@ def predict_grasps(
                "it was confirmed without --max-object-depth" if max_object_depth_mm is not None else None)
         if why:
             raise TouchgraspError(f"--rehearse-fallback: {why}")
+    if rehearse_firm_deg is not None and not rehearse:
+        raise TouchgraspError("--rehearse-firm bounds what holds in the rehearsal: give --rehearse too")
     if rehearse:
-        from touchgrasp.sim.rehearsal import check_dependencies
+        from touchgrasp.sim.rehearsal import check_dependencies, check_firm
 
         check_dependencies()
+        check_firm(rehearse_firm_deg)
     if optimise_steps > 0:
         clear_mm = None  # the optimiser's repair phase clears its grasps on the mesh itself
     t = ann.task(task)
@@ -250,7 +258,7 @@ def predict_grasps(
                         method=network_method(seg is not None, refine_steps, clear_mm, optimise_steps))
         gs = dataclasses.replace(gs, provenance=provenance)
         gs = gs if squeeze is not None else dataclasses.replace(gs, q_pregrasp=None, q_squeeze=None)
-        return _rehearsed(gs, ann, num, seed) if rehearse else gs
+        return _rehearsed(gs, ann, num, seed, firm=rehearse_firm_deg) if rehearse else gs
     if rehearse:
         order = order_all  # every ranked candidate may be tried, in the ranking's order
     q_out = q.cpu().numpy()[order]
@@ -278,7 +286,7 @@ def predict_grasps(
             yield predict_grasps(ann, t.name, FALLBACK_GRASPS, checkpoint=checkpoint, observation=observation,
                                  device=device, seed=seed, annotation_path=annotation_path,
                                  optimise_steps=FALLBACK_NETWORK_STEPS, squeeze=squeeze)
-    return _rehearsed(gs, ann, num, seed, fallback)
+    return _rehearsed(gs, ann, num, seed, fallback, rehearse_firm_deg)
 
 
 # the rehearsal's fallback (predict_grasps ``rehearse_fallback``), as it was confirmed
@@ -289,35 +297,47 @@ FALLBACK_OPTIMISER_STEPS = 200
 FALLBACK_NETWORK_STEPS = 100
 
 
-def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int, fallback=None) -> GraspSet:
+def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int, fallback=None,
+               firm: float | None = None) -> GraspSet:
     """The first ``num`` of ``gs`` after its rehearsal on the shape rebuilt from a full cloud of
     ``ann`` (touchgrasp.sim.rehearsal); without a shape, the ranking's first ``num``. ``fallback``:
     a callable giving the grasp sets to rehearse on the same shape, in order, while fewer than
-    ``num`` have held; those that held follow the ranking's, then the ranking's others."""
+    ``num`` have held; those that held follow the ranking's, then the ranking's others. ``firm``:
+    the rehearsal's firm-hold bound (degrees); then only firm holds count, and the grasps that
+    held less firmly come after them (the ranking's, then the fallback's)."""
     from touchgrasp.sim.rehearsal import rehearse, shape_or_none
 
     shape = shape_or_none(ann.name, ann.vertices, ann.faces, seed=seed, where=f"object {ann.name!r}")
-    out = rehearse(gs, shape, want=num, seed=seed)
-    held = int(np.sum(out.metrics["rehearsal_holds"] == 1.0))  # rehearse puts them first
+    out = rehearse(gs, shape, want=num, seed=seed, firm_rotation_deg=firm)
+    held = _count(out, "rehearsal_firm")  # rehearse puts them first
     if fallback is None or shape is None or held >= num:
         out = out if fallback is None else _with_source(out, 0)  # with the flag, every set says where from
         return out.subset(np.arange(min(num, len(out))))
     first, tried = held, []
-    parts = [_with_source(out.subset(np.arange(first)), 0)]
+    parts, loose = [_with_source(out.subset(np.arange(first)), 0)], []
     for source, candidates in enumerate(fallback(), start=1):
-        r = rehearse(candidates, shape, want=num - held, seed=seed)
-        k = int(np.sum(r.metrics["rehearsal_holds"] == 1.0))
+        r = rehearse(candidates, shape, want=num - held, seed=seed, firm_rotation_deg=firm)
+        k, h = _count(r, "rehearsal_firm"), _count(r, "rehearsal_holds")
         tried.append(f"{candidates.method}: {k} of {r.provenance['rehearsal_tried']} tried held"
+                     + (f" firmly ({h} at all)" if firm is not None else "")
                      + (f" ({r.provenance['rehearsal_errors']} simulation errors)" if r.provenance["rehearsal_errors"] != "0" else ""))
         parts.append(_with_source(r.subset(np.arange(k)), source))
+        loose.append(_with_source(r.subset(np.arange(k, h)), source))  # rehearse puts them next
         held += k
         if held >= num:
             break
+    n_loose = _count(out, "rehearsal_holds") - first  # the ranking's less firm holds lead its others
     rest = _with_source(out.subset(np.arange(first, len(out))), 0)  # the ranking's others, in its order
-    combined = _concat(parts + [rest], out)
+    combined = _concat(parts + [rest.subset(np.arange(n_loose))] + loose + [rest.subset(np.arange(n_loose, len(rest)))], out)
     provenance = dict(combined.provenance, rehearsal_fallback="; ".join(tried))
-    method = out.method + ("+fallback" if any(len(p) for p in parts[1:]) else "")
-    return dataclasses.replace(combined, method=method, provenance=provenance).subset(np.arange(min(num, len(combined))))
+    taken = combined.subset(np.arange(min(num, len(combined))))
+    # +fallback where a grasp of the fallback is among those returned
+    method = out.method + ("+fallback" if np.any(taken.metrics["rehearsal_source"] > 0) else "")
+    return dataclasses.replace(taken, method=method, provenance=provenance)
+
+
+def _count(gs: GraspSet, metric: str) -> int:
+    return int(np.sum(gs.metrics[metric] == 1.0))
 
 
 def _with_source(gs: GraspSet, source: int) -> GraspSet:

@@ -129,7 +129,7 @@ def shape_or_none(name: str, vertices, faces, config: SimConfig | None = None, s
 
 
 def rehearse(grasps: GraspSet, shape, want: int = 1, config: SimConfig | None = None, workers: int = 1,
-             seed: int = 0) -> GraspSet:
+             seed: int = 0, firm_rotation_deg: float | None = None) -> GraspSet:
     """``grasps`` reordered by their rehearsal on ``shape`` (a SimObject, e.g. rebuilt_object):
     tried in their order through one pool of ``workers``, until ``want`` have held; the first
     ``want`` that held first, then the rest, each part in the set's order. What is recorded stops
@@ -138,65 +138,111 @@ def rehearse(grasps: GraspSet, shape, want: int = 1, config: SimConfig | None = 
     could be built) keeps the order and marks nothing tried. The set's method gains ``+rehearse``
     where a shape was tried; the metric ``rehearsal_holds`` says what each grasp did there (1
     held, 0 did not, NaN not tried; a simulation error counts as not held, and the provenance
-    ``rehearsal_errors`` counts them). ``seed`` is recorded: the shape's CoACD seed is its own."""
+    ``rehearsal_errors`` counts them). ``seed`` is recorded: the shape's CoACD seed is its own.
+
+    ``firm_rotation_deg``: a grasp counts towards ``want`` only where it held *firmly*, turning
+    the object by no more than that under the protocol's forces (the record's ``rotation_deg``,
+    the largest over its directions); the grasps that held less firmly before the deciding one
+    come after the firm ones, then the rest. The metric ``rehearsal_firm`` (1 firm, 0 not, NaN
+    not tried; without the bound the same as ``rehearsal_holds``) and ``rehearsal_rotation_deg``
+    record it."""
     from touchgrasp.sim import batch
 
     if want < 1:
         raise SimulationError(f"rehearsal wants at least one grasp to hold, found {want}")
+    firm = check_firm(firm_rotation_deg)
     n = len(grasps)
-    holds = np.full(n, np.nan)
+    holds, firmly, turned = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
     errors = 0
     if shape is not None and n:
-        records = batch.run_in_order(grasps, shape, lambda r: _decided(r, n, want) is not None, config,
+        records = batch.run_in_order(grasps, shape, lambda r: _decided(r, n, want, firm) is not None, config,
                                      workers=max(int(workers), 1))
-        last = _decided(records, n, want)
+        last = _decided(records, n, want, firm)
         if last is None:  # the pool returns a record for every grasp it was given: a bug if not
             raise SimulationError(f"the rehearsal of {grasps.object} / {grasps.task} stopped before it was decided")
         for i in range(last + 1):  # the grasps beyond the deciding one may have run too: not read
             holds[i] = 1.0 if records[i]["success"] else 0.0  # an error is a grasp that did not hold
+            firmly[i] = 1.0 if _holds(records[i], firm) else 0.0
+            turned[i] = _rotation(records[i])
             errors += bool(records[i].get("error"))
     if errors:
         print(f"{grasps.object} / {grasps.task}: {errors} of {int(np.isfinite(holds).sum())} rehearsal simulations "
               f"failed with an error (counted as not held)", file=sys.stderr)
-    held = np.flatnonzero(holds == 1.0)[: int(want)]
-    order = np.concatenate([held, np.setdiff1d(np.arange(n), held)]).astype(np.int64)
+    held = np.flatnonzero(firmly == 1.0)[: int(want)]
+    loose = np.flatnonzero((holds == 1.0) & (firmly != 1.0))  # held, less firmly than asked
+    order = np.concatenate([held, loose, np.setdiff1d(np.arange(n), np.concatenate([held, loose]))]).astype(np.int64)
     out = grasps.subset(order)
-    metrics = dict(out.metrics, rehearsal_holds=holds[order])
+    metrics = dict(out.metrics, rehearsal_holds=holds[order], rehearsal_firm=firmly[order],
+                   rehearsal_rotation_deg=turned[order])
     provenance = dict(out.provenance, rehearsal=NO_SHAPE if shape is None else
                       f"{shape.name}: {shape.source}, {len(shape.hulls)} convex parts",
                       rehearsal_want=str(int(want)), rehearsal_seed=str(int(seed)), rehearsal_errors=str(errors),
-                      rehearsal_tried=str(int(np.isfinite(holds).sum())))
+                      rehearsal_tried=str(int(np.isfinite(holds).sum())),
+                      rehearsal_firm_rotation_deg="none" if firm is None else f"{firm:g}")
     # the method names what was done: without a shape nothing was tried, the order is the set's
     method = grasps.method if shape is None else (f"{grasps.method}+rehearse" if grasps.method else "rehearse")
     return dataclasses.replace(out, method=method, metrics=metrics, provenance=provenance)
 
 
-def _decided(records: dict, n: int, want: int) -> int | None:
+def _decided(records: dict, n: int, want: int, firm: float | None = None) -> int | None:
     """The index of the grasp that decides a rehearsal once ``records`` ({index: record}) hold
-    every grasp up to it: the ``want``-th to hold in the set's order, or the last grasp; None
-    while one before it is still missing."""
+    every grasp up to it: the ``want``-th to hold (firmly, with a ``firm`` bound) in the set's
+    order, or the last grasp; None while one before it is still missing."""
     held = 0
     for i in range(n):
         if i not in records:
             return None
-        held += bool(records[i]["success"])
+        held += _holds(records[i], firm)
         if held >= want:
             return i
     return n - 1
 
 
+def _rotation(record: dict) -> float:
+    """The record's largest rotation of the object under the forces (degrees), NaN where the
+    simulation gave none (an error)."""
+    r = record.get("rotation_deg")
+    try:
+        r = float(r)
+    except (TypeError, ValueError):
+        return float("nan")
+    return r if np.isfinite(r) else float("nan")
+
+
+def _holds(record: dict, firm: float | None) -> bool:
+    """Whether a rehearsal record held, and with a ``firm`` bound turned the object by no more."""
+    if not record["success"]:
+        return False
+    return firm is None or _rotation(record) <= firm  # NaN compares False: not firm
+
+
+def check_firm(firm_rotation_deg) -> float | None:
+    """The firm-hold bound as a float (None: off); a clear error for a negative or non-finite one."""
+    if firm_rotation_deg is None:
+        return None
+    try:
+        firm = float(firm_rotation_deg)
+    except (TypeError, ValueError):
+        raise SimulationError(f"the firm-hold bound must be a number of degrees, found {firm_rotation_deg!r}") from None
+    if not np.isfinite(firm) or firm < 0:
+        raise SimulationError(f"the firm-hold bound must be a finite angle >= 0 degrees, found {firm_rotation_deg}")
+    return firm
+
+
 def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | None = None, workers: int = 1,
-                  seed: int = 0, default_objects_dir=None, shapes: dict | None = None) -> GraspSet:
+                  seed: int = 0, default_objects_dir=None, shapes: dict | None = None,
+                  firm_rotation_deg: float | None = None) -> GraspSet:
     """The grasp set at ``path`` rehearsed on the shape rebuilt from a full cloud (``CLOUD_POINTS``
     surface samples, ``seed``) of its object (found as ``touchgrasp evaluate`` finds it). The
     cloud stands for a full scan: only the cloud and its normals reach the shape. ``shapes``: a
     cache {object file: SimObject or None} shared by the sets of one object. The provenance
-    ``rehearsed_from_sha256`` names the file rehearsed."""
+    ``rehearsed_from_sha256`` names the file rehearsed. ``firm_rotation_deg``: as rehearse's."""
     from touchgrasp.io import file_sha256
     from touchgrasp.shapes import PROVENANCE_KEY as SHAPE_KEY, ShapeMismatchError
     from touchgrasp.sim.object import find_object, object_mesh
 
     check_dependencies()
+    check_firm(firm_rotation_deg)
     path = Path(path)
     gs = GraspSet.load(path)
     _check_observation(gs, path)
@@ -212,7 +258,7 @@ def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | Non
     except (SimulationError, ShapeMismatchError) as e:
         raise type(e)(f"{path}: {e}") from None
     try:
-        out = rehearse(gs, shapes[key], want, config, workers, seed)
+        out = rehearse(gs, shapes[key], want, config, workers, seed, firm_rotation_deg)
     except SimulationError as e:
         raise SimulationError(f"{path}: {e}") from None
     return dataclasses.replace(out, provenance=dict(out.provenance, rehearsed_from_sha256=sha))
@@ -220,11 +266,12 @@ def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | Non
 
 def rehearse_folder(grasps_dir, out_dir, objects_dir=None, want: int = 1, config: SimConfig | None = None,
                     workers: int = 1, seed: int = 0, resume: bool = False, overwrite: bool = False,
-                    default_objects_dir=None, on_set=None) -> list[Path]:
+                    default_objects_dir=None, on_set=None, firm_rotation_deg: float | None = None) -> list[Path]:
     """rehearse_file for every ``*.npz`` of ``grasps_dir`` (sorted) into ``out_dir`` (same names),
     each written when it is done (atomically). ``resume`` keeps the sets already there that were
     rehearsed from the same file (``rehearsed_from_sha256``); another file there is refused
-    without ``overwrite``, before any work. ``on_set(name, GraspSet)`` as each set is written."""
+    without ``overwrite``, before any work. ``on_set(name, GraspSet)`` as each set is written.
+    ``firm_rotation_deg``: as rehearse's (a resumed set must have been rehearsed with the same)."""
     from touchgrasp.io import file_sha256
     from touchgrasp.sim.folder import grasp_files
 
@@ -239,6 +286,7 @@ def rehearse_folder(grasps_dir, out_dir, objects_dir=None, want: int = 1, config
     from touchgrasp.sim.object import find_object
 
     check_dependencies()
+    firm = check_firm(firm_rotation_deg)
     todo = []
     meshes: dict = {}
     for f in files:
@@ -251,19 +299,19 @@ def rehearse_folder(grasps_dir, out_dir, objects_dir=None, want: int = 1, config
             raise type(e)(f"{f}: {e}") from None
         target = out_dir / f.name
         if target.exists() and not overwrite:
-            state = _rehearsal_state(GraspSet.load(target), file_sha256(f), want, seed) if resume else None
+            state = _rehearsal_state(GraspSet.load(target), file_sha256(f), want, seed, firm) if resume else None
             if state == "done":
                 continue
             if state != "retry":
                 raise SimulationError(f"{target}: exists" + (" and is not a rehearsal of " + str(f) + f" with -n {want}, "
-                                      f"--seed {seed}" if resume else "") + "; pass overwrite=True (CLI: --force)"
+                                      f"--seed {seed}, --firm {'none' if firm is None else f'{firm:g}'}" if resume else "") + "; pass overwrite=True (CLI: --force)"
                                       + ("" if resume else " or resume=True (CLI: --resume)"))
         todo.append(f)
     out_dir.mkdir(parents=True, exist_ok=True)
     shapes: dict = {}
     written = []
     for f in todo:
-        gs = rehearse_file(f, objects_dir, want, config, workers, seed, default_objects_dir, shapes)
+        gs = rehearse_file(f, objects_dir, want, config, workers, seed, default_objects_dir, shapes, firm)
         written.append(gs.save(out_dir / f.name, overwrite=True))
         if on_set is not None:
             on_set(f.stem, gs)
@@ -278,14 +326,16 @@ def _check_observation(gs: GraspSet, path) -> None:
                               f"object from a full cloud, which that planner did not have")
 
 
-def _rehearsal_state(gs: GraspSet, sha: str, want: int, seed: int) -> str | None:
+def _rehearsal_state(gs: GraspSet, sha: str, want: int, seed: int, firm: float | None = None) -> str | None:
     """``done`` where ``gs`` is a rehearsal of the file of ``sha`` with these settings, ``retry``
     where it is one whose object had no shape or whose every simulation failed with an error
     (tried again), else None (another set). The objects folder is not compared: a resumed run
     must name the same objects."""
     p = gs.provenance
+    # a set from before the firm bound existed was rehearsed without one
     if (p.get("rehearsed_from_sha256") != sha or p.get("rehearsal_want") != str(int(want))
-            or p.get("rehearsal_seed") != str(int(seed))):
+            or p.get("rehearsal_seed") != str(int(seed))
+            or p.get("rehearsal_firm_rotation_deg", "none") != ("none" if firm is None else f"{firm:g}")):
         return None
     all_failed = p.get("rehearsal_tried", "0") != "0" and p.get("rehearsal_errors") == p.get("rehearsal_tried")
     return "retry" if p.get("rehearsal", NO_SHAPE) == NO_SHAPE or all_failed else "done"

@@ -87,6 +87,24 @@ def test_report_matches_physics(inline):
     assert inline["object"]["mass_source"] == "density"
 
 
+def test_a_grasp_without_the_planners_qm_is_left_out_of_the_summary(ann, bottle, tmp_path):
+    """A set combined from planners (predict's rehearsal fallback) has NaN where a grasp's planner
+    computed no ε: the summary's QM figures are of the others, and the report is still written."""
+    import dataclasses
+
+    from touchgrasp.sim import evaluate_grasps, write_report
+
+    gs = grasp_set(ann).subset([0, 2])
+    qm = np.array([0.25, np.nan])
+    gs = dataclasses.replace(gs, metrics=dict(gs.metrics, qm=qm))
+    rep = evaluate_grasps(gs, bottle, workers=0, seed=3, directions=FAST_DIRECTIONS)
+    assert rep["summary"]["mean_qm"] == pytest.approx(0.25) and rep["summary"]["qm_positive_rate"] == 1.0
+    write_report(rep, tmp_path / "r.json")
+    assert json.loads((tmp_path / "r.json").read_text())["summary"]["mean_qm"] == pytest.approx(0.25)
+    none = dataclasses.replace(gs, metrics=dict(gs.metrics, qm=np.full(2, np.nan)))
+    assert evaluate_grasps(none, bottle, workers=0, seed=3, directions=FAST_DIRECTIONS)["summary"]["mean_qm"] is None
+
+
 def test_same_seed_same_report(ann, bottle, inline):
     from touchgrasp.sim import evaluate_grasps
 

@@ -453,6 +453,9 @@ def build_report(grasps: GraspSet, sim_object, config: SimConfig, seed: int, han
     for key in _ANALYTIC_QM_KEYS:
         if key in grasps.metrics:
             vals = [float(grasps.metrics[key][g["index"]]) for g in per_grasp]
+            # a grasp without the planner's ε (NaN: a set combined from planners, e.g. predict's
+            # rehearsal fallback) is left out of these two, not counted as a failure or a NaN mean
+            vals = [v for v in vals if math.isfinite(v)]
             summary["qm_positive_rate"] = _mean_of([float(v > 0) for v in vals])
             summary["mean_qm"] = _mean_of(vals)
             break

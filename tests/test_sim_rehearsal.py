@@ -190,9 +190,10 @@ def _stub_simulation(monkeypatch, holds) -> list:
         records = {}
         runs.append((grasps, records))
         for i in range(len(grasps)):
-            h = holds(grasps, i)  # held, or (held, the object's rotation in degrees)
+            h = holds(grasps, i)  # held, or (held, the object's rotation in degrees; None: an error)
             held, turned = h if isinstance(h, tuple) else (h, 0.0)
-            records[i] = {"index": i, "success": bool(held), "error": None, "rotation_deg": float(turned)}
+            records[i] = {"index": i, "success": bool(held), "error": None if turned is not None else "crash",
+                          **({"rotation_deg": float(turned)} if turned is not None else {})}
             if enough(records):
                 break
         return records
@@ -333,21 +334,8 @@ def test_a_firm_hold_is_one_that_turned_the_shape_no_more_than_the_bound(monkeyp
 
     from test_sim import hand_made_grasp
 
-    from touchgrasp.sim import batch
-
     turned = {0: (False, 40.0), 1: (True, 12.0), 2: (True, 8.0), 3: (True, 3.0), 4: (False, None)}
-
-    def fake_run(grasps, shape, enough, config=None, workers=1, **k):
-        records = {}
-        for i in range(len(grasps)):
-            held, rot = turned[i]
-            records[i] = {"index": i, "success": held, "error": None if rot is not None else "crash",
-                          **({"rotation_deg": rot} if rot is not None else {})}
-            if enough(records):
-                break
-        return records
-
-    monkeypatch.setattr(batch, "run_in_order", fake_run)
+    _stub_simulation(monkeypatch, lambda grasps, i: turned[i])
     gs = _set([hand_made_grasp((0.0, 0.0, 0.001 * i)) for i in range(5)])
     shape = types.SimpleNamespace(name="stub", source="stub", hulls=[0])
     firm = rehearse(gs, shape, firm_rotation_deg=8.0)  # 8 degrees is firm: the bound is inclusive

@@ -99,6 +99,7 @@ def test_a_grasp_without_the_planners_qm_is_left_out_of_the_summary(ann, bottle,
     gs = dataclasses.replace(gs, metrics=dict(gs.metrics, qm=qm))
     rep = evaluate_grasps(gs, bottle, workers=0, seed=3, directions=FAST_DIRECTIONS)
     assert rep["summary"]["mean_qm"] == pytest.approx(0.25) and rep["summary"]["qm_positive_rate"] == 1.0
+    assert rep["summary"]["num_qm"] == 1 and rep["summary"]["num_grasps"] == 2
     write_report(rep, tmp_path / "r.json")
     assert json.loads((tmp_path / "r.json").read_text())["summary"]["mean_qm"] == pytest.approx(0.25)
     none = dataclasses.replace(gs, metrics=dict(gs.metrics, qm=np.full(2, np.nan)))

@@ -134,7 +134,7 @@ def test_a_folder_is_rehearsed_resumed_and_guarded(rebuilt_bottle, tmp_path):
     assert rehearse_folder(src, out, objects, resume=True) == []  # done: nothing rerun
     with pytest.raises(SimulationError, match="is not a rehearsal of .* with -n 2"):
         rehearse_folder(src, out, objects, want=2, resume=True)  # other settings are not resumed
-    with pytest.raises(SimulationError, match="is not a rehearsal of .* --firm 8"):
+    with pytest.raises(SimulationError, match="is not a rehearsal of .* --firm 8.0"):
         rehearse_folder(src, out, objects, resume=True, firm_rotation_deg=8.0)  # nor another firm bound
     turned = back.metrics["rehearsal_rotation_deg"]  # the simulation's own record of the hold
     assert 0.0 <= turned[0] < 15.0 and np.isnan(turned[1]) and back.provenance["rehearsal_firm_rotation_deg"] == "none"
@@ -343,7 +343,7 @@ def test_a_firm_hold_is_one_that_turned_the_shape_no_more_than_the_bound(monkeyp
     assert np.array_equal(firm.metrics["rehearsal_holds"], [1, 1, 0, np.nan, np.nan], equal_nan=True)
     assert np.array_equal(firm.metrics["rehearsal_firm"], [1, 0, 0, np.nan, np.nan], equal_nan=True)
     assert np.array_equal(firm.metrics["rehearsal_rotation_deg"], [8, 12, 40, np.nan, np.nan], equal_nan=True)
-    assert firm.provenance["rehearsal_firm_rotation_deg"] == "8" and firm.provenance["rehearsal_tried"] == "3"
+    assert firm.provenance["rehearsal_firm_rotation_deg"] == "8.0" and firm.provenance["rehearsal_tried"] == "3"
     two = rehearse(gs, shape, want=2, firm_rotation_deg=5.0)  # only grasp 3 is that firm; 4 crashed
     assert np.array_equal(two.metrics["rank"], [3, 1, 2, 0, 4]) and two.provenance["rehearsal_tried"] == "5"
     assert np.array_equal(two.metrics["rehearsal_firm"], [1, 0, 0, 0, 0]) and two.provenance["rehearsal_errors"] == "1"
@@ -351,7 +351,7 @@ def test_a_firm_hold_is_one_that_turned_the_shape_no_more_than_the_bound(monkeyp
     plain = rehearse(gs, shape)
     assert np.array_equal(plain.metrics["rank"], [1, 0, 2, 3, 4]) and plain.provenance["rehearsal_firm_rotation_deg"] == "none"
     assert np.array_equal(plain.metrics["rehearsal_firm"], plain.metrics["rehearsal_holds"], equal_nan=True)
-    for bad in (-1.0, float("nan"), "firm"):
+    for bad in (-1.0, float("nan"), "firm", True):
         with pytest.raises(SimulationError, match="firm-hold bound"):
             rehearse(gs, shape, firm_rotation_deg=bad)
 
@@ -400,3 +400,20 @@ def test_the_cli_refuses_a_bad_firm_bound_before_any_work(tmp_path):
     r = CliRunner().invoke(cli, ["rehearse", str(tmp_path / "bottle_000__hold.npz"), "-o", str(tmp_path / "out.npz"),
                                   "--firm", "-1"])
     assert r.exit_code != 0 and "firm-hold bound" in r.output and not (tmp_path / "out.npz").exists()
+
+
+def test_resume_compares_the_firm_bound_and_reads_an_older_set_as_without_one():
+    """_rehearsal_state: the same bound is done, another is not; a set written before the bound
+    existed (no rehearsal_firm_rotation_deg) was rehearsed without one; -0 is the bound 0."""
+    import types
+
+    from touchgrasp.sim.rehearsal import _rehearsal_state, check_firm
+
+    p = {"rehearsed_from_sha256": "abc", "rehearsal_want": "1", "rehearsal_seed": "0", "rehearsal": "shape: x",
+         "rehearsal_tried": "2", "rehearsal_errors": "0"}
+    older = types.SimpleNamespace(provenance=p)
+    assert _rehearsal_state(older, "abc", 1, 0) == "done" and _rehearsal_state(older, "abc", 1, 0, 8.0) is None
+    firm = types.SimpleNamespace(provenance=dict(p, rehearsal_firm_rotation_deg="8.0"))
+    assert _rehearsal_state(firm, "abc", 1, 0, 8.0) == "done"
+    assert _rehearsal_state(firm, "abc", 1, 0, 8.0000001) is None and _rehearsal_state(firm, "abc", 1, 0) is None
+    assert check_firm(-0.0) == 0.0 and str(check_firm(-0.0)) == "0.0"

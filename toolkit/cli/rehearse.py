@@ -34,8 +34,9 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option
 def command(grasps, output, objects_dir, want, workers, resume, firm, seed, force, quiet):
     """Try each set's grasps, best first, in simulation on a shape rebuilt from a full cloud of the
     object (2,048 surface points with normals; Poisson, CoACD, the simulation protocol) and put
-    the first N that hold there first, the others after them in their order. Sets planned from
-    single views are refused.
+    the first N that hold there first (with --firm, the first N that hold firmly, then the
+    looser holds), the others after them in their order. Sets planned from single views are
+    refused.
 
     The cloud stands for a full scan: the true mesh is not simulated. Execute the result with
     `touchgrasp evaluate OUT --first 1`.
@@ -52,8 +53,9 @@ def command(grasps, output, objects_dir, want, workers, resume, firm, seed, forc
         if not np.isfinite(h).any():
             click.echo(f"{name}: no shape could be rebuilt; the order is kept", err=True)
         else:
-            click.echo(f"{name}: {int((h == 1).sum())} of {int(np.isfinite(h).sum())} tried hold on the rebuilt shape",
-                       err=True)
+            firmly = f" ({int((gs.metrics['rehearsal_firm'] == 1).sum())} within {firm:g} degrees)" if firm is not None else ""
+            click.echo(f"{name}: {int((h == 1).sum())} of {int(np.isfinite(h).sum())} tried hold on the rebuilt shape"
+                       + firmly, err=True)
 
     if grasps.is_dir():
         total = len(list(grasps.glob("*.npz")))

@@ -332,7 +332,7 @@ def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int, fallbac
     provenance = dict(combined.provenance, rehearsal_fallback="; ".join(tried))
     taken = combined.subset(np.arange(min(num, len(combined))))
     # +fallback where a grasp of the fallback is among those returned
-    method = out.method + ("+fallback" if np.any(taken.metrics["rehearsal_source"] > 0) else "")
+    method = out.method + ("+fallback" if len(taken) and np.any(taken.metrics["rehearsal_source"] > 0) else "")
     return dataclasses.replace(taken, method=method, provenance=provenance)
 
 

@@ -456,6 +456,7 @@ def build_report(grasps: GraspSet, sim_object, config: SimConfig, seed: int, han
             # a grasp without the planner's ε (NaN: a set combined from planners, e.g. predict's
             # rehearsal fallback) is left out of these two, not counted as a failure or a NaN mean
             vals = [v for v in vals if math.isfinite(v)]
+            summary["num_qm"] = len(vals)  # the grasps these two are of
             summary["qm_positive_rate"] = _mean_of([float(v > 0) for v in vals])
             summary["mean_qm"] = _mean_of(vals)
             break

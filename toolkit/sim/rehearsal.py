@@ -142,7 +142,8 @@ def rehearse(grasps: GraspSet, shape, want: int = 1, config: SimConfig | None = 
 
     ``firm_rotation_deg``: a grasp counts towards ``want`` only where it held *firmly*, turning
     the object by no more than that under the protocol's forces (the record's ``rotation_deg``,
-    the largest over its directions); the grasps that held less firmly before the deciding one
+    the largest over its directions; a direction that held stops early, at its rest exit, so the
+    rotation is what it had turned by then, within about a degree of a full run); the grasps that held less firmly before the deciding one
     come after the firm ones, then the rest. The metric ``rehearsal_firm`` (1 firm, 0 not, NaN
     not tried; without the bound the same as ``rehearsal_holds``) and ``rehearsal_rotation_deg``
     record it."""
@@ -178,7 +179,7 @@ def rehearse(grasps: GraspSet, shape, want: int = 1, config: SimConfig | None = 
                       f"{shape.name}: {shape.source}, {len(shape.hulls)} convex parts",
                       rehearsal_want=str(int(want)), rehearsal_seed=str(int(seed)), rehearsal_errors=str(errors),
                       rehearsal_tried=str(int(np.isfinite(holds).sum())),
-                      rehearsal_firm_rotation_deg="none" if firm is None else f"{firm:g}")
+                      rehearsal_firm_rotation_deg=firm_text(firm))
     # the method names what was done: without a shape nothing was tried, the order is the set's
     method = grasps.method if shape is None else (f"{grasps.method}+rehearse" if grasps.method else "rehearse")
     return dataclasses.replace(out, method=method, metrics=metrics, provenance=provenance)
@@ -220,13 +221,21 @@ def check_firm(firm_rotation_deg) -> float | None:
     """The firm-hold bound as a float (None: off); a clear error for a negative or non-finite one."""
     if firm_rotation_deg is None:
         return None
+    if isinstance(firm_rotation_deg, bool):
+        raise SimulationError(f"the firm-hold bound must be a number of degrees, found {firm_rotation_deg!r}")
     try:
         firm = float(firm_rotation_deg)
     except (TypeError, ValueError):
         raise SimulationError(f"the firm-hold bound must be a number of degrees, found {firm_rotation_deg!r}") from None
     if not np.isfinite(firm) or firm < 0:
         raise SimulationError(f"the firm-hold bound must be a finite angle >= 0 degrees, found {firm_rotation_deg}")
-    return firm
+    return firm + 0.0  # -0.0 is 0.0
+
+
+def firm_text(firm: float | None) -> str:
+    """The bound as the provenance ``rehearsal_firm_rotation_deg`` records it (exact: ``--resume``
+    compares it), ``none`` without one."""
+    return "none" if firm is None else repr(float(firm))
 
 
 def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | None = None, workers: int = 1,
@@ -304,7 +313,7 @@ def rehearse_folder(grasps_dir, out_dir, objects_dir=None, want: int = 1, config
                 continue
             if state != "retry":
                 raise SimulationError(f"{target}: exists" + (" and is not a rehearsal of " + str(f) + f" with -n {want}, "
-                                      f"--seed {seed}, --firm {'none' if firm is None else f'{firm:g}'}" if resume else "") + "; pass overwrite=True (CLI: --force)"
+                                      f"--seed {seed}, --firm {firm_text(firm)}" if resume else "") + "; pass overwrite=True (CLI: --force)"
                                       + ("" if resume else " or resume=True (CLI: --resume)"))
         todo.append(f)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -335,7 +344,7 @@ def _rehearsal_state(gs: GraspSet, sha: str, want: int, seed: int, firm: float |
     # a set from before the firm bound existed was rehearsed without one
     if (p.get("rehearsed_from_sha256") != sha or p.get("rehearsal_want") != str(int(want))
             or p.get("rehearsal_seed") != str(int(seed))
-            or p.get("rehearsal_firm_rotation_deg", "none") != ("none" if firm is None else f"{firm:g}")):
+            or p.get("rehearsal_firm_rotation_deg", "none") != firm_text(firm)):
         return None
     all_failed = p.get("rehearsal_tried", "0") != "0" and p.get("rehearsal_errors") == p.get("rehearsal_tried")
     return "retry" if p.get("rehearsal", NO_SHAPE) == NO_SHAPE or all_failed else "done"

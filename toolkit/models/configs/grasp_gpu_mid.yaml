@@ -1,6 +1,7 @@
 # The grasp network at the issue's N = 2,048 points, sized to ship (KPConv 48-96-192-384, hidden
 # 256: 1.19 M parameters, 4.5 MiB of float32), trained on one GPU in 12 minutes from a random start:
-# stage 1 (30 % of the epochs) regresses towards a network bank (the shipped network's grasps
+# stage 1 (30 % of the first plan's epochs; the time budget re-plans the rest, so 31 of 136 in the
+# measured run) regresses towards a network bank (the shipped network's grasps
 # after 100 optimiser steps, QM > 0, penetration <= 1 mm), stage 2 the seed's losses with that
 # regression kept as an anchor (as the distillation rounds), the score head towards attraction.
 #   python -m touchgrasp.models.stable_bank runs/netbank --mode network --num 8 --steps 100 \

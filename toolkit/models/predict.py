@@ -314,7 +314,8 @@ def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int, fallbac
         out = out if fallback is None else _with_source(out, 0)  # with the flag, every set says where from
         return out.subset(np.arange(min(num, len(out))))
     first, tried = held, []
-    parts, loose = [_with_source(out.subset(np.arange(first)), 0)], []
+    ranked = lambda a, b: _with_source(out.subset(np.arange(a, b)), 0)  # noqa: E731  the ranking's a..b-1
+    parts, loose = [ranked(0, first)], []
     for source, candidates in enumerate(fallback(), start=1):
         r = rehearse(candidates, shape, want=num - held, seed=seed, firm_rotation_deg=firm)
         k, h = _count(r, "rehearsal_firm"), _count(r, "rehearsal_holds")
@@ -326,9 +327,10 @@ def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int, fallbac
         held += k
         if held >= num:
             break
-    n_loose = _count(out, "rehearsal_holds") - first  # the ranking's less firm holds lead its others
-    rest = _with_source(out.subset(np.arange(first, len(out))), 0)  # the ranking's others, in its order
-    combined = _concat(parts + [rest.subset(np.arange(n_loose))] + loose + [rest.subset(np.arange(n_loose, len(rest)))], out)
+    # after the firm holds: the ranking's looser holds (rehearse puts them after its firm ones), the
+    # fallback's, then the ranking's others in its order
+    loose_end = _count(out, "rehearsal_holds")
+    combined = _concat(parts + [ranked(first, loose_end)] + loose + [ranked(loose_end, len(out))], out)
     provenance = dict(combined.provenance, rehearsal_fallback="; ".join(tried))
     taken = combined.subset(np.arange(min(num, len(combined))))
     # +fallback where a grasp of the fallback is among those returned

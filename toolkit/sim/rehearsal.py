@@ -143,8 +143,8 @@ def rehearse(grasps: GraspSet, shape, want: int = 1, config: SimConfig | None = 
     ``firm_rotation_deg``: a grasp counts towards ``want`` only where it held *firmly*, turning
     the object by no more than that under the protocol's forces (the record's ``rotation_deg``,
     the largest over its directions; a direction that held stops early, at its rest exit, so the
-    rotation is what it had turned by then, within about a degree of a full run); the grasps that held less firmly before the deciding one
-    come after the firm ones, then the rest. The metric ``rehearsal_firm`` (1 firm, 0 not, NaN
+    rotation is what it had turned by then, within about a degree of a full run); the grasps
+    that held less firmly before the deciding one come after the firm ones, then the rest. The metric ``rehearsal_firm`` (1 firm, 0 not, NaN
     not tried; without the bound the same as ``rehearsal_holds``) and ``rehearsal_rotation_deg``
     record it."""
     from touchgrasp.sim import batch

@@ -42,6 +42,28 @@ def test_shards_split_the_objects_and_reproduce_the_unsharded_run(two_objects, t
 
 
 @pytest.mark.slow
+def test_top_qm_keeps_the_firmest_passing_grasps_of_the_same_run(two_objects, tmp_path):
+    src, names = two_objects
+    whole = build_bank(tmp_path / "all", source=str(src), num=8, steps=40, seed=3, max_penetration_mm=10.0)
+    top = build_bank(tmp_path / "top", source=str(src), num=8, steps=40, seed=3, max_penetration_mm=10.0,
+                     top_qm=1)
+    assert sorted(top) == names and max(whole.values()) > 1  # something was left out
+    for n in names:
+        a, b = GraspSet.load(tmp_path / "all" / f"{n}.npz"), GraspSet.load(tmp_path / "top" / f"{n}.npz")
+        # the reference: rank the unfiltered bank's grasps by hand, in planner order
+        order = sorted(range(len(a)), key=lambda i: -float(a.metrics["qm"][i]))[:1]
+        want = sorted(order)
+        assert top[n] == len(b) == min(1, whole[n])
+        np.testing.assert_array_equal(b.q, a.q[want])
+        np.testing.assert_array_equal(b.metrics["qm"], a.metrics["qm"][want])
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="top_qm"):
+            build_bank(tmp_path / "x", source=str(src), top_qm=bad)
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "x"), "--top-qm", "0"])
+
+
+@pytest.mark.slow
 def test_functional_bank_keeps_on_target_grasps_per_task_and_reads_a_cloud_bundle(two_objects, tmp_path):
     from touchgrasp.dataset import load
     from touchgrasp.models.data import export_bundle

@@ -20,6 +20,10 @@ modes, for ``loss.regression_stage2`` to distil the optimiser's refinement into 
     python -m touchgrasp.models.stable_bank runs/functional --mode functional --num 24
     python -m touchgrasp.models.stable_bank runs/distil --mode network --num 8 --steps 100
 
+``--top-qm K`` keeps, of the grasps that pass, the K of highest ε (``qm``) per file: a bank of
+the teacher's firmest grasps, so the regression pulls the network towards force closure with
+margin rather than towards any grasp that merely closes.
+
 Files that exist are skipped (a stopped run resumes where it was); ``--shard i/n`` splits the
 objects (or object-task items) between processes. Each is seeded by ``seed`` plus its index in
 the sorted list, so sharding does not change what is produced.
@@ -38,10 +42,11 @@ MODES = ("stable", "functional", "network")
 def build_bank(folder, source: str = "bundled", split: str = "train", num: int = 32, steps: int = 150,
                seed: int = 0, device: str = "cpu", max_penetration_mm: float = 2.0,
                shard: tuple[int, int] = (0, 1), progress: bool = False, mode: str = "stable",
-               min_code_satisfaction: float = 0.9, weights=None) -> dict[str, int]:
+               min_code_satisfaction: float = 0.9, weights=None, top_qm: int | None = None) -> dict[str, int]:
     """Synthesise and filter grasps for every object (``mode="stable"``) or every object's task
     (``"functional"``; ``"network"``: started from the grasp network ``weights``, None = the
-    shipped one) of ``split``; {file stem: grasps kept}."""
+    shipped one) of ``split``; {file stem: grasps kept}. ``top_qm``: keep at most that many of the
+    passing grasps per file, those of highest ε (None: all)."""
     from touchgrasp.models.data import load_bundle, load_objects
     from touchgrasp.synthesis import synthesize
 
@@ -52,6 +57,8 @@ def build_bank(folder, source: str = "bundled", split: str = "train", num: int =
         raise ValueError(f"shard {k}/{n}: need 0 <= i < n")
     if mode not in MODES:
         raise ValueError(f"mode {mode!r}: expected one of {', '.join(MODES)}")
+    if top_qm is not None and (isinstance(top_qm, bool) or not isinstance(top_qm, (int, np.integer)) or top_qm < 1):
+        raise ValueError(f"top_qm {top_qm!r}: expected a whole number >= 1 (or None for all)")
     if weights is not None and mode != "network":
         raise ValueError(f"weights {weights}: only the network mode starts from a network (mode {mode!r})")
     # a cloud bundle (.npz) carries the meshes and areas: no USD reader needed on a GPU node
@@ -87,13 +94,27 @@ def build_bank(folder, source: str = "bundled", split: str = "train", num: int =
         good = (np.asarray(m["qm"]) > 0) & (np.asarray(m["penetration_mm"]) <= max_penetration_mm)
         if mode != "stable":
             good &= np.asarray(m["code_satisfaction"]) >= min_code_satisfaction - 1e-9
-        kept[stem] = int(good.sum())
+        idx = np.flatnonzero(good)
+        if top_qm is not None:
+            idx = firmest(m["qm"], idx, top_qm)
+        kept[stem] = int(idx.size)
         # An object with no stable grasp still gets its (empty) file, so a rerun does not retry it
         # forever; the bank reader treats zero grasps as "no regression target".
-        gs.subset(np.flatnonzero(good)).save(out)
+        gs.subset(idx).save(out)
         if progress:
-            print(f"{stem}: {int(good.sum())}/{num} kept", flush=True)
+            print(f"{stem}: {int(idx.size)}/{num} kept", flush=True)
     return kept
+
+
+def firmest(qm, idx, k: int) -> np.ndarray:
+    """The at most ``k`` of the grasps ``idx`` with the highest ε ``qm[idx]``, in planner order.
+
+    A stable sort keeps the planner's order among equal ε; ``build_bank(top_qm=k)`` applies it to
+    the grasps that pass the filter, and a bank already built can be cut the same way."""
+    idx = np.asarray(idx, dtype=np.int64)
+    if idx.size <= k:
+        return idx
+    return np.sort(idx[np.argsort(-np.asarray(qm, dtype=np.float64)[idx], kind="stable")[:k]])
 
 
 def bank_stem(obj: str, task: str | None) -> str:
@@ -118,6 +139,8 @@ def main(argv=None) -> int:
     p.add_argument("--device", default="cpu")
     p.add_argument("--max-penetration-mm", type=float, default=2.0)
     p.add_argument("--min-code-satisfaction", type=float, default=0.9, help="functional mode: share of code bits met")
+    p.add_argument("--top-qm", type=int, default=None, metavar="K",
+                   help="keep only the K grasps of highest epsilon (qm) of each file among those that pass")
     p.add_argument("--shard", default="0/1", help="i/n: this process takes objects i, i+n, ...")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     a = p.parse_args(argv)
@@ -129,9 +152,11 @@ def main(argv=None) -> int:
         k, n = (int(x) for x in a.shard.split("/"))
     except ValueError:
         p.error(f"--shard {a.shard!r}: expected i/n, e.g. 0/2")
+    if a.top_qm is not None and a.top_qm < 1:
+        p.error(f"--top-qm {a.top_qm}: expected a whole number >= 1")
     kept = build_bank(a.folder, a.source, a.split, a.num, a.steps, a.seed, a.device, a.max_penetration_mm,
                       (k, n), progress=True, mode=a.mode, min_code_satisfaction=a.min_code_satisfaction,
-                      weights=a.weights)
+                      weights=a.weights, top_qm=a.top_qm)
     total = sum(kept.values())
     print(f"{len(kept)} {'objects' if a.mode == 'stable' else 'tasks'} synthesised, {total} grasps kept ({a.folder})")
     return 0

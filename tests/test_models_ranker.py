@@ -421,6 +421,24 @@ def test_evaluation_stores_the_values_and_picks_with_the_learned_rule(run, headl
     assert "pick_score" in GraspSet.load(next((tmp_path / "noscore").glob("*.npz"))).metrics
 
 
+def test_predict_rank_by_learned_breaks_ties_in_the_score_heads_order(run, object_file, pick_model, tmp_path,  # noqa: F811
+                                                                      monkeypatch):
+    """Equal utilities (trees give alike hypotheses one value) keep the score head's order: with
+    every utility equal, the set is in ascending pick_score, not in the hypotheses' own order."""
+    from touchgrasp.models.ranker import LearnedPick
+
+    monkeypatch.setattr(LearnedPick, "utility", lambda self, X: np.zeros(np.asarray(X).shape[:-1]))
+    out = tmp_path / "ties.npz"
+    r = CliRunner().invoke(cli, ["predict", str(object_file), "--task", "hold", "-n", "6", "--checkpoint", str(run),
+                                 "--device", "cpu", "--rank-by", "learned", "--pick-model", str(pick_model),
+                                 "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    m = GraspSet.load(out).metrics
+    assert np.all(m["pick_utility"] == 0)  # every pair tied: the check below is the whole order
+    s = m["pick_score"]
+    assert np.ptp(s) > 0 and np.all(np.diff(s) >= 0)
+
+
 def test_predict_rank_by_learned(run, object_file, pick_model, partial_pick_model, tmp_path, monkeypatch):  # noqa: F811
     """--rank-by learned: the set is in descending utility, which is the model's on the stored
     values; with --no-clear it is refused before anything is written; it is the default where it

@@ -134,6 +134,20 @@ def test_valid_mask():
     assert valid_mask(per).tolist() == [True, False, False, True]
 
 
+def test_summary_leaves_a_missing_epsilon_out_of_the_force_closure_figures():
+    from touchgrasp.models.evaluate import summarise
+    from touchgrasp.quality.metrics import summarize
+
+    qm = np.array([0.1, -1.0, np.nan, 0.3])  # NaN: no epsilon; -1: no force closure
+    s = summarize({"qm": qm})
+    assert s["num_grasps"] == 4 and s["num_qm"] == 3
+    assert s["qm_positive_rate"] == pytest.approx(2 / 3) and s["mean_qm"] == pytest.approx(-0.6 / 3)
+    e = summarise({"qm": [qm[:2], qm[2:]], "code_satisfaction": [np.ones(2), np.ones(2)]})  # the evaluation agrees
+    assert e["mean_qm_clipped"] == pytest.approx(0.4 / 3) and e["qm_pos"] == pytest.approx(2 / 3)
+    none = summarize({"qm": np.full(2, np.nan)})
+    assert none["num_qm"] == 0 and np.isnan(none["qm_positive_rate"]) and np.isnan(none["mean_qm"])
+
+
 def test_report_json_csv_roundtrip_and_compare(tmp_path):
     per = {"qm": np.array([0.1, -1.0, 0.3]), "penetration_mm": np.array([0.2, 3.0, np.nan])}
     rep = GraspReport.from_metrics(per, q=np.eye(3), object="box", task="press")

@@ -145,6 +145,42 @@ def test_eval_report_markdown_and_json(run, objects, tmp_path):
     evaluate_grasp(run, "all", annotations=objects, quiet=True, grasps_out=tmp_path / "gs", overwrite=True)
 
 
+def test_eval_qm_of_more_contacts_a_part_is_grasp_metrics_with_them(run, objects, tmp_path):
+    """contacts_per_part: the same grasps, their ε of more contacts a part, as grasp_metrics gives
+    it; recorded and labelled; refused with the sets, which carry the protocol's metrics."""
+    from touchgrasp.errors import TouchgraspError
+    from touchgrasp.grasps import GraspSet
+    from touchgrasp.models.evaluate import evaluate_grasp, report_markdown
+    from touchgrasp.quality.metrics import grasp_metrics
+
+    base = evaluate_grasp(run, "all", annotations=objects, quiet=True, grasps_out=tmp_path / "gs")
+    more = evaluate_grasp(run, "all", annotations=objects, quiet=True, contacts_per_part=4)
+    assert base["qm_contacts_per_part"] == 1 and more["qm_contacts_per_part"] == 4
+    qm1, qm4 = [], []
+    for f in sorted((tmp_path / "gs").glob("*.npz")):
+        gs = GraspSet.load(f)
+        ann = next(a for a in objects if a.name == gs.object)
+        qm1.append(gs.metrics["qm"])
+        qm4.append(grasp_metrics(gs.q, gs.R, gs.T, ann, gs.task, contacts_per_part=4)["qm"])
+    qm1, qm4 = np.concatenate(qm1), np.concatenate(qm4)
+    m = more["metrics"]
+    assert m["mean_qm"] == pytest.approx(qm4.mean(), abs=1e-12)
+    assert m["qm_positive_rate"] == pytest.approx((qm4 > 0).mean())
+    assert m["mean_qm_clipped"] == pytest.approx(np.maximum(qm4, 0).mean(), abs=1e-12)
+    # a superset of each grasp's contacts: the wrench hull only grows (closure kept, ε not lower),
+    # and here it closes a grasp that one contact a part leaves open
+    assert np.all(qm4 >= qm1 - 1e-9) and (qm4 > qm1).any()
+    assert m["mean_doc_cm"] == pytest.approx(base["metrics"]["mean_doc_cm"], rel=1e-9)  # nothing else moves
+    assert "QM of 4 contacts a part" in report_markdown([more]) and "contacts a part" not in report_markdown([base])
+    with pytest.raises(TouchgraspError, match="protocol's"):
+        evaluate_grasp(run, "all", annotations=objects, quiet=True, contacts_per_part=2, grasps_out=tmp_path / "x")
+    for bad in (0, 1.5, True):
+        with pytest.raises(TouchgraspError, match="contacts_per_part"):
+            evaluate_grasp(run, "all", annotations=objects, quiet=True, contacts_per_part=bad)
+    r = CliRunner().invoke(cli, ["eval-model", str(run), "--contacts-per-part", "0"])
+    assert r.exit_code == 2 and "contacts-per-part" in r.output
+
+
 def test_weights_roundtrip_read_by_plain_safetensors(run, tmp_path):
     from safetensors.numpy import load_file
 

@@ -32,13 +32,15 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option, sque
               help="Move every grasp out of its input cloud to within MM first (the network planner's clearing, which touchgrasp predict does by default; reported as such, +clear). Default: off, the network's grasps as predicted.")
 @click.option("--jitter", "jitter_mm", type=click.FloatRange(min=0), default=None,
               help="Std of the noise added to each input point, mm. Default: the training config's data.jitter (2 mm for the shipped network), as every reported table; 0 gives the clean clouds touchgrasp predict feeds. The metrics are always on the mesh.")
+@click.option("--contacts-per-part", "contacts_per_part", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Contacts of each hand part kept for QM, the nearest first. 1 is the protocol's, as every reported table and target; more come closer to GraspIt's several contact points of a touching link (ε only grows). Not with --grasps-out, whose sets carry the protocol's metrics.")
 @click.option("--device", default="auto", show_default=True)
 @click.option("--out", "-o", type=click.Path(dir_okay=False), default=None, help="Write OUT.md and OUT.json.")
 @seed_option
 @force_option
 @quiet_option
 def command(checkpoint, split, observation, seg, data, max_objects, refine, optimise, pick, pick_model, draws, inputs, grasps_out, squeeze,
-            protocol_squeeze, clear_mm, jitter_mm, device, out, seed, force, quiet):
+            protocol_squeeze, clear_mm, jitter_mm, contacts_per_part, device, out, seed, force, quiet):
     """Evaluate CHECKPOINT (a checkpoint.pt, its run folder, or shipped weights) on a split."""
     from touchgrasp.models import evaluate as ev
     from touchgrasp.models.train import load_checkpoint
@@ -58,12 +60,14 @@ def command(checkpoint, split, observation, seg, data, max_objects, refine, opti
                                 seed=seed, source=source, max_objects=max_objects, quiet=quiet,
                                 refine_steps=refine, optimise_steps=optimise, grasps_out=grasps_out, overwrite=force,
                                 pick=pick, draws=draws, inputs=inputs, squeeze=squeeze, clear_mm=clear_mm,
-                                jitter_mm=jitter_mm, pick_model=pick_model)
+                                jitter_mm=jitter_mm, pick_model=pick_model, contacts_per_part=contacts_per_part)
     else:
         if clear_mm is not None:
             raise click.UsageError(f"--clear moves grasps: {checkpoint} is a {kind} network")
         if pick is not None or pick_model is not None:
             raise click.UsageError(f"--pick and --pick-model order grasps: {checkpoint} is a {kind} network")
+        if contacts_per_part != 1:
+            raise click.UsageError(f"--contacts-per-part sets the QM of grasps: {checkpoint} is a {kind} network")
         rep = ev.evaluate_seg(ck_path(checkpoint), split, observation=observation, device=device, seed=seed,
                               source=source, max_objects=max_objects, quiet=quiet, jitter_mm=jitter_mm)
     click.echo(ev.report_markdown([rep]), nl=False)

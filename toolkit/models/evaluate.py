@@ -152,13 +152,14 @@ class GraspScorer:
     """``quality.metrics.grasp_metrics`` of the items of one dataset (each object's distance
     field built once)."""
 
-    def __init__(self, dataset, device="cpu"):
+    def __init__(self, dataset, device="cpu", contacts_per_part: int = 1):
         from touchgrasp.hand.model import HandModel
         from touchgrasp.quality.contacts import object_sdf
 
         self.device = torch.device(device)
         self.hand = HandModel.shadow(device=self.device)
         self.ds = dataset
+        self.contacts_per_part = int(contacts_per_part)  # of the ε (grasp_metrics); 1 is the protocol's
         self.sdf = {}
         for bi, _ in dataset.items:
             if bi not in self.sdf:
@@ -172,7 +173,8 @@ class GraspScorer:
         bi, task = self.ds.items[item]
         q, R, T = (torch.as_tensor(x).detach().float().cpu().numpy() for x in (q, R, T))
         return grasp_metrics(q, R, T, self.ds.banks[bi].annotation, task, model=self.hand,
-                             device=str(self.device), sdf=self.sdf[bi])  # fmt: skip
+                             device=str(self.device), sdf=self.sdf[bi],
+                             contacts_per_part=self.contacts_per_part)  # fmt: skip
 
 
 def diversity(q, R, T) -> dict[str, float]:
@@ -197,7 +199,8 @@ def summarise(per: dict[str, list]) -> dict[str, float]:
     cat = {k: np.concatenate([np.asarray(x, dtype=np.float64) for x in v]) for k, v in per.items()}
     out = summarize(cat)
     qm = cat["qm"]
-    out["mean_qm_clipped"] = float(np.clip(np.nan_to_num(qm, nan=-1.0), 0, None).mean()) if qm.size else float("nan")
+    known = qm[np.isfinite(qm)]  # over the grasps with an ε, as summarize's rate and mean
+    out["mean_qm_clipped"] = float(np.clip(known, 0, None).mean()) if known.size else float("nan")
     out["grasps"] = int(len(qm))
     out["qm_pos"] = out["qm_positive_rate"]
     out["code_satisfaction"] = out["mean_code_satisfaction"]
@@ -229,6 +232,7 @@ def evaluate_grasp(
     clear_mm: float | None = None,
     jitter_mm: float | None = None,
     pick_model=None,
+    contacts_per_part: int = 1,
 ) -> dict:
     """Table-1 metrics of a grasp checkpoint on a split (optionally with predicted codes, and
     with ``refine_steps`` of test-time refinement on the losses, or handed to the synthesis
@@ -266,7 +270,12 @@ def evaluate_grasp(
     keeps the training config's ``data.jitter`` (2 mm for the shipped configs), as every table of
     docs/benchmarks.md was made; 0 gives the clean clouds touchgrasp predict feeds. Only the
     network's input (and what is computed on it: the cloud pick rules, clearing) sees it; the
-    metrics are always on the mesh. The report records it (``input_jitter_mm``)."""
+    metrics are always on the mesh. The report records it (``input_jitter_mm``).
+    ``contacts_per_part``: the contacts of each hand part kept for ε (``qm``), the nearest first;
+    1, the protocol's, is what every table and target is read with. More, up to the model's 12
+    candidates a part, come closer to GraspIt's several contact points of a touching link and
+    raise ε (its hull only grows), at ~4x the time at 4. Recorded as ``qm_contacts_per_part``;
+    the ``grasps_out`` sets always carry the protocol's metrics, so it is refused with them."""
     from tqdm import tqdm
 
     from touchgrasp.models.predict import network_method
@@ -277,6 +286,11 @@ def evaluate_grasp(
     check_squeeze(squeeze)
     check_clear(clear_mm)
     check_jitter(jitter_mm)
+    if isinstance(contacts_per_part, bool) or not isinstance(contacts_per_part, (int, np.integer)) or contacts_per_part < 1:
+        raise TouchgraspError(f"contacts_per_part must be a whole number of at least 1, found {contacts_per_part!r}")
+    if contacts_per_part != 1 and grasps_out is not None:
+        raise TouchgraspError(f"contacts per part {contacts_per_part}: the grasp sets (grasps_out) carry the protocol's "
+                              "metrics, one contact a part; write them from an evaluation without it")
     if clear_mm is not None and optimise_steps > 0:
         raise TouchgraspError("clearing is a step of the network planner; the optimiser (--optimise) repairs its own grasps")
     from touchgrasp.models.pick import AFTER_CLEARING, PICK_RULES, HypothesisPicker
@@ -326,7 +340,7 @@ def evaluate_grasp(
     if seg_checkpoint is not None:
         seg, _ = model_from_checkpoint(seg_checkpoint)
         seg.to(dev)
-    scorer = GraspScorer(ds, dev)
+    scorer = GraspScorer(ds, dev, contacts_per_part)
     refine = None
     if refine_steps > 0:
         from touchgrasp.models.losses import GraspObjective
@@ -407,6 +421,7 @@ def evaluate_grasp(
         "items": item // int(draws), "draws": int(draws), "inputs": int(inputs),
         "input_jitter_mm": float(cfg["data"]["jitter"]) * 1000.0,
         "hypotheses": int(q.shape[1]), "config": ck["config"]["name"], "metrics": summary,
+        "qm_contacts_per_part": int(contacts_per_part),
     }
     # one grasp per item, as the seed's Table 1: the first hypothesis by each pick rule
     report["top1_by"] = {r: summarise(t) for r, t in top.items()}
@@ -585,6 +600,9 @@ def report_markdown(reports: list[dict]) -> str:
                 obs += f", {r['inputs']} inputs pooled" if r.get("inputs", 1) > 1 else ""
                 # reports written before the input jitter was recorded carry the config's (2 mm)
                 obs += f", jitter {r['input_jitter_mm']:g} mm" if "input_jitter_mm" in r else ""
+                # reports written before it was recorded: the protocol's one contact a part
+                cpp = r.get("qm_contacts_per_part", 1)
+                obs += f", QM of {cpp} contacts a part" if cpp != 1 else ""
                 lines.append(
                     f"| {r['config']} | {r['split']} | {obs} | {codes} | {m['grasps']} | "
                     f"{m['mean_doc_cm']:.3f} | {100 * m['qm_positive_rate']:.1f}% | {m['mean_qm']:.4f} | "
@@ -675,6 +693,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--jitter", type=float, default=None,
                     help="std of the noise on each input point, mm (default: the training config's data.jitter, as "
                          "every table of docs/benchmarks.md; 0: the clean clouds touchgrasp predict feeds)")
+    ap.add_argument("--contacts-per-part", type=int, default=1,
+                    help="contacts of each hand part kept for QM, the nearest first (default 1, the protocol's and "
+                         "every table's; more come closer to GraspIt's contact points; not with --grasps-out)")
     ap.add_argument("-o", "--out", required=True)
     ap.add_argument("--force", action="store_true")
     a = ap.parse_args(argv)
@@ -682,7 +703,7 @@ def main(argv: list[str] | None = None) -> None:
     splits, obs = a.splits.split(","), a.observations.split(",")
     # what every row shares: the data, its draws and inputs, and the pick
     common = dict(device=a.device, seed=a.seed, max_objects=a.max_objects, quiet=True, source=a.data, pick=a.pick,
-                  draws=a.draws, inputs=a.inputs, jitter_mm=a.jitter)
+                  draws=a.draws, inputs=a.inputs, jitter_mm=a.jitter, contacts_per_part=a.contacts_per_part)
     reports = []
     try:
         for split in splits:
@@ -702,7 +723,7 @@ def main(argv: list[str] | None = None) -> None:
                                                   overwrite=a.force, squeeze=squeeze, **common, **kw))
                     print(report_markdown(reports[-1:]), flush=True)
         if a.seg:
-            seg_common = {k: v for k, v in common.items() if k not in ("pick", "draws", "inputs")}
+            seg_common = {k: v for k, v in common.items() if k not in ("pick", "draws", "inputs", "contacts_per_part")}
             for o in obs:
                 reports.append(evaluate_seg(a.seg, splits[-1], observation=o, **seg_common))
                 reports.append(evaluate_grasp(a.grasp, splits[-1], observation=o, seg_checkpoint=a.seg, **common))

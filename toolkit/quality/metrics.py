@@ -200,14 +200,21 @@ def object_surface_samples(vertices, faces, n: int = OBJECT_SAMPLES, seed: int =
 
 
 def summarize(per_grasp: dict[str, np.ndarray], q=None) -> dict[str, float]:
-    """Aggregates of per-grasp metrics: means, QM>0 rate, wrong-contact rate, diversity."""
+    """Aggregates of per-grasp metrics: means, QM>0 rate, wrong-contact rate, diversity.
+
+    Means leave NaN out; so does the QM>0 rate, whose ``num_qm`` counts the grasps with an ε (the
+    simulation report's convention, ``touchgrasp.sim.batch``)."""
     out: dict[str, float] = {"num_grasps": float(len(next(iter(per_grasp.values()), [])))}
     for k, v in per_grasp.items():
         v = np.asarray(v, dtype=np.float64)
         out[f"mean_{k}"] = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
     if "qm" in per_grasp:
         qm = np.asarray(per_grasp["qm"], dtype=np.float64)
-        out["qm_positive_rate"] = float(np.mean(qm > 0)) if qm.size else float("nan")
+        # NaN is "no ε" (a combined set's part that lacks it, or a grasp qm_for skipped), not "no
+        # force closure" (that is -1): left out of the rate as mean_qm leaves it out, and counted
+        known = np.isfinite(qm)
+        out["qm_positive_rate"] = float(np.mean(qm[known] > 0)) if known.any() else float("nan")
+        out["num_qm"] = float(known.sum())
     if "wrong_contact" in per_grasp:
         w = np.asarray(per_grasp["wrong_contact"], dtype=np.float64)
         out["wrong_contact_rate"] = float(np.mean(w > 0)) if np.isfinite(w).any() else float("nan")

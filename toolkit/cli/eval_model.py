@@ -33,7 +33,7 @@ from touchgrasp.cli._common import force_option, quiet_option, seed_option, sque
 @click.option("--jitter", "jitter_mm", type=click.FloatRange(min=0), default=None,
               help="Std of the noise added to each input point, mm. Default: the training config's data.jitter (2 mm for the shipped network), as every reported table; 0 gives the clean clouds touchgrasp predict feeds. The metrics are always on the mesh.")
 @click.option("--contacts-per-part", "contacts_per_part", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Contacts of each hand part kept for QM, the nearest first. 1 is the protocol's, as every reported table and target; more come closer to GraspIt's several contact points of a touching link (ε only grows). Not with --grasps-out, whose sets carry the protocol's metrics.")
+              help="Contacts of each hand part kept for QM, the nearest first. 1 is the protocol's, as every reported table and target; more model a link lying on the surface as several contact points, not one (ε only grows). Not with --grasps-out, whose sets carry the protocol's metrics.")
 @click.option("--device", default="auto", show_default=True)
 @click.option("--out", "-o", type=click.Path(dir_okay=False), default=None, help="Write OUT.md and OUT.json.")
 @seed_option

@@ -273,9 +273,10 @@ def evaluate_grasp(
     metrics are always on the mesh. The report records it (``input_jitter_mm``).
     ``contacts_per_part``: the contacts of each hand part kept for ε (``qm``), the nearest first;
     1, the protocol's, is what every table and target is read with. More, up to the model's 12
-    candidates a part, come closer to GraspIt's several contact points of a touching link and
-    raise ε (its hull only grows), at ~4x the time at 4. Recorded as ``qm_contacts_per_part``;
-    the ``grasps_out`` sets always carry the protocol's metrics, so it is refused with them."""
+    candidates a part, model a link lying on the surface as several contact points, not one, and
+    raise ε (its hull only grows); the hull costs ~6x the time at 4 (docs/evaluation.md).
+    Recorded as ``qm_contacts_per_part``; the ``grasps_out`` sets always carry the protocol's
+    metrics, so it is refused with them."""
     from tqdm import tqdm
 
     from touchgrasp.models.predict import network_method
@@ -695,7 +696,7 @@ def main(argv: list[str] | None = None) -> None:
                          "every table of docs/benchmarks.md; 0: the clean clouds touchgrasp predict feeds)")
     ap.add_argument("--contacts-per-part", type=int, default=1,
                     help="contacts of each hand part kept for QM, the nearest first (default 1, the protocol's and "
-                         "every table's; more come closer to GraspIt's contact points; not with --grasps-out)")
+                         "every table's; more model a link lying on the surface as several points; not with --grasps-out)")
     ap.add_argument("-o", "--out", required=True)
     ap.add_argument("--force", action="store_true")
     a = ap.parse_args(argv)

@@ -137,6 +137,29 @@ def test_a_refused_object_or_task_leaves_no_folder(tmp_path):
         assert not out.exists()
 
 
+def test_auto_planner_reads_only_the_protocols_qm(tmp_path, monkeypatch):
+    """A stored row of more contacts a part (eval-model --contacts-per-part) reads higher QM: it does
+    not open the gate, a row of the protocol's one contact a part does."""
+    import json
+
+    import torch
+    from safetensors.torch import save_file
+
+    from touchgrasp.cli import demo
+    from touchgrasp.models import weights
+
+    key = {"split": "test", "observation": "full", "codes": "ground truth"}
+    good = {"mean_doc_cm": 0.5, "qm_positive_rate": 0.9}
+    bad = {"mean_doc_cm": 0.5, "qm_positive_rate": 0.7}
+    for rows, want in (([dict(key, qm_contacts_per_part=4, metrics=good)], False),
+                       ([dict(key, qm_contacts_per_part=4, metrics=good), dict(key, metrics=bad)], False),
+                       ([dict(key, qm_contacts_per_part=4, metrics=bad), dict(key, qm_contacts_per_part=1, metrics=good)], True)):
+        path = tmp_path / f"grasp{len(rows)}{want}.safetensors"
+        save_file({"w": torch.zeros(1)}, str(path), metadata={"metrics": json.dumps(rows)})
+        monkeypatch.setattr(weights, "shipped", lambda kind, p=path: p)
+        assert demo._network_trained() is want, rows
+
+
 def test_auto_planner_takes_the_network_only_when_it_reaches_the_seed_row():
     """The shipped weights carry their test-split figures (read here with plain safetensors);
     `--planner auto` runs the network only when the raw full-cloud row reaches the seed's."""

@@ -170,7 +170,9 @@ def test_eval_qm_of_more_contacts_a_part_is_grasp_metrics_with_them(run, objects
     # a superset of each grasp's contacts: the wrench hull only grows (closure kept, ε not lower),
     # and here it closes a grasp that one contact a part leaves open
     assert np.all(qm4 >= qm1 - 1e-9) and (qm4 > qm1).any()
-    assert m["mean_doc_cm"] == pytest.approx(base["metrics"]["mean_doc_cm"], rel=1e-9)  # nothing else moves
+    # the grasps are the same: only the ε figures (and num_contacts, the contacts kept) move
+    for k in ("mean_doc_cm", "mean_code_satisfaction", "mean_penetration_mm"):
+        assert m[k] == pytest.approx(base["metrics"][k], rel=1e-9), k
     assert "QM of 4 contacts a part" in report_markdown([more]) and "contacts a part" not in report_markdown([base])
     with pytest.raises(TouchgraspError, match="protocol's"):
         evaluate_grasp(run, "all", annotations=objects, quiet=True, contacts_per_part=2, grasps_out=tmp_path / "x")
@@ -179,6 +181,31 @@ def test_eval_qm_of_more_contacts_a_part_is_grasp_metrics_with_them(run, objects
             evaluate_grasp(run, "all", annotations=objects, quiet=True, contacts_per_part=bad)
     r = CliRunner().invoke(cli, ["eval-model", str(run), "--contacts-per-part", "0"])
     assert r.exit_code == 2 and "contacts-per-part" in r.output
+
+
+def test_both_commands_hand_contacts_per_part_on_and_refuse_it_with_sets_before_any_row(run, monkeypatch, tmp_path):
+    from touchgrasp.models import evaluate as ev
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def fake(checkpoint, split, **kw):
+        seen.append(kw.get("contacts_per_part"))
+        raise Stop
+
+    monkeypatch.setattr(ev, "evaluate_grasp", fake)
+    with pytest.raises(Stop):
+        CliRunner().invoke(cli, ["eval-model", str(run), "--contacts-per-part", "3"], catch_exceptions=False)
+    with pytest.raises(Stop):
+        ev.main(["--grasp", str(run), "--contacts-per-part", "2", "-o", str(tmp_path / "r")])
+    assert seen == [3, 2]
+    # python -m touchgrasp.models.evaluate: refused before the first (train) row, not at the test
+    # row that writes the sets
+    with pytest.raises(SystemExit) as e:
+        ev.main(["--grasp", str(run), "--contacts-per-part", "2", "--grasps-out", str(tmp_path / "gs"), "-o", str(tmp_path / "r")])
+    assert e.value.code == 2 and seen == [3, 2]
 
 
 def test_weights_roundtrip_read_by_plain_safetensors(run, tmp_path):

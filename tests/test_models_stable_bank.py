@@ -41,8 +41,25 @@ def test_shards_split_the_objects_and_reproduce_the_unsharded_run(two_objects, t
         main([str(tmp_path / "c"), "--shard", "x"])
 
 
+def test_firmest_keeps_the_highest_epsilon_in_planner_order():
+    from touchgrasp.errors import TouchgraspError
+    from touchgrasp.models.stable_bank import firmest
+
+    qm = np.array([0.02, 0.09, np.nan, 0.05, 0.09, -1.0, 0.07])
+    # by hand: 0.09 (1), 0.09 (4: a tie, after 1 in planner order), 0.07 (6), 0.05 (3), ...
+    assert firmest(qm, np.arange(7), 3).tolist() == [1, 4, 6]  # in planner order, not by ε
+    assert firmest(qm, np.arange(7), 1).tolist() == [1]  # the tie goes to the planner's first
+    assert firmest(qm, [0, 2, 5], 2).tolist() == [0, 5]  # a NaN ε ranks below every other, -1 included
+    assert firmest(qm, [3, 6], 5).tolist() == [3, 6] and firmest(qm, [], 2).tolist() == []
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(TouchgraspError, match="whole number"):
+            firmest(qm, np.arange(7), bad)
+
+
 @pytest.mark.slow
-def test_top_qm_keeps_the_firmest_passing_grasps_of_the_same_run(two_objects, tmp_path):
+def test_top_qm_keeps_the_firmest_passing_grasps_of_the_same_run_and_a_rerun_keeps_its_cut(two_objects, tmp_path):
+    from touchgrasp.errors import TouchgraspError
+
     src, names = two_objects
     whole = build_bank(tmp_path / "all", source=str(src), num=8, steps=40, seed=3, max_penetration_mm=10.0)
     top = build_bank(tmp_path / "top", source=str(src), num=8, steps=40, seed=3, max_penetration_mm=10.0,
@@ -50,15 +67,21 @@ def test_top_qm_keeps_the_firmest_passing_grasps_of_the_same_run(two_objects, tm
     assert sorted(top) == names and max(whole.values()) > 1  # something was left out
     for n in names:
         a, b = GraspSet.load(tmp_path / "all" / f"{n}.npz"), GraspSet.load(tmp_path / "top" / f"{n}.npz")
-        # the reference: rank the unfiltered bank's grasps by hand, in planner order
-        order = sorted(range(len(a)), key=lambda i: -float(a.metrics["qm"][i]))[:1]
-        want = sorted(order)
+        # the reference: rank the unfiltered bank's grasps by hand
+        want = sorted(sorted(range(len(a)), key=lambda i: -float(a.metrics["qm"][i]))[:1])
         assert top[n] == len(b) == min(1, whole[n])
         np.testing.assert_array_equal(b.q, a.q[want])
         np.testing.assert_array_equal(b.metrics["qm"], a.metrics["qm"][want])
+        assert a.provenance["bank_top_qm"] == "all" and b.provenance["bank_top_qm"] == "1"
+    # a rerun skips what is there, but not into a folder of another cut
+    assert build_bank(tmp_path / "top", source=str(src), num=8, steps=40, seed=3, top_qm=1) == {}
+    for folder, cut in (("top", None), ("top", 2), ("all", 1)):
+        with pytest.raises(ValueError, match="--top-qm"):
+            build_bank(tmp_path / folder, source=str(src), num=8, steps=40, seed=3, top_qm=cut)
     for bad in (0, -1, 1.5, True):
-        with pytest.raises(ValueError, match="top_qm"):
+        with pytest.raises(TouchgraspError, match="top_qm"):
             build_bank(tmp_path / "x", source=str(src), top_qm=bad)
+    assert not (tmp_path / "x").exists()  # refused before anything was written
     with pytest.raises(SystemExit):
         main([str(tmp_path / "x"), "--top-qm", "0"])
 

@@ -21,6 +21,16 @@ def check_non_negative(value, what: str, unit: str) -> None:
         raise TouchgraspError(f"{what} must be a finite number of {unit} >= 0, found {value!r}")
 
 
+def check_count(value, what: str, minimum: int = 1) -> int:
+    """``value`` as an int, refused (naming ``what``: the parameter and its flag) unless it is a
+    whole number >= ``minimum``; a bool or a float such as 1.5 is refused, not rounded."""
+    import numbers
+
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise TouchgraspError(f"{what} must be a whole number >= {minimum}, found {value!r}")
+    return int(value)
+
+
 class AnnotationError(TouchgraspError, ValueError):
     """An object annotation (USD file or recipe) that is missing, malformed or inconsistent."""
 

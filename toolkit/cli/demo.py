@@ -161,7 +161,9 @@ def _network_trained() -> bool:
     with safe_open(str(weights.shipped("grasp")), "pt") as f:
         rows = json.loads((f.metadata() or {}).get("metrics", "[]") or "[]")
     for row in rows if isinstance(rows, list) else []:
-        if (row.get("split"), row.get("observation"), row.get("codes")) == ("test", "full", "ground truth"):
+        # the protocol's QM only (a row of more contacts a part reads higher: eval-model --contacts-per-part)
+        if (row.get("split"), row.get("observation"), row.get("codes"), row.get("qm_contacts_per_part", 1)) == \
+                ("test", "full", "ground truth", 1):
             m = row.get("metrics", {})
             return (m.get("mean_doc_cm", float("inf")) <= SEED_TEST_ROW["mean_doc_cm"]
                     and m.get("qm_positive_rate", 0.0) >= SEED_TEST_ROW["qm_positive_rate"])  # fmt: skip

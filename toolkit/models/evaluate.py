@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from touchgrasp.errors import TouchgraspError, check_non_negative
+from touchgrasp.errors import TouchgraspError, check_count, check_non_negative
 from touchgrasp.io import check_writable, write_text_atomic
 from touchgrasp.models.data import collate
 from touchgrasp.models.clearance import check_clear, clear_network_grasps
@@ -159,7 +159,8 @@ class GraspScorer:
         self.device = torch.device(device)
         self.hand = HandModel.shadow(device=self.device)
         self.ds = dataset
-        self.contacts_per_part = int(contacts_per_part)  # of the ε (grasp_metrics); 1 is the protocol's
+        # of the ε (grasp_metrics); 1 is the protocol's
+        self.contacts_per_part = check_count(contacts_per_part, "contacts_per_part (--contacts-per-part)")
         self.sdf = {}
         for bi, _ in dataset.items:
             if bi not in self.sdf:
@@ -175,6 +176,16 @@ class GraspScorer:
         return grasp_metrics(q, R, T, self.ds.banks[bi].annotation, task, model=self.hand,
                              device=str(self.device), sdf=self.sdf[bi],
                              contacts_per_part=self.contacts_per_part)  # fmt: skip
+
+
+def check_contacts(contacts_per_part, writes_sets: bool) -> int:
+    """Refuse a ``contacts_per_part`` that is not a whole number >= 1, or other than the protocol's
+    1 where grasp sets are written (they carry the protocol's metrics), before any work."""
+    k = check_count(contacts_per_part, "contacts_per_part (--contacts-per-part)")
+    if k != 1 and writes_sets:
+        raise TouchgraspError(f"--contacts-per-part {k}: the grasp sets of --grasps-out carry the protocol's metrics, "
+                              "one contact a part; write them from an evaluation without it")
+    return k
 
 
 def diversity(q, R, T) -> dict[str, float]:
@@ -199,7 +210,7 @@ def summarise(per: dict[str, list]) -> dict[str, float]:
     cat = {k: np.concatenate([np.asarray(x, dtype=np.float64) for x in v]) for k, v in per.items()}
     out = summarize(cat)
     qm = cat["qm"]
-    known = qm[np.isfinite(qm)]  # over the grasps with an ε, as summarize's rate and mean
+    known = qm[~np.isnan(qm)]  # over the grasps with an ε, as summarize's rate and mean
     out["mean_qm_clipped"] = float(np.clip(known, 0, None).mean()) if known.size else float("nan")
     out["grasps"] = int(len(qm))
     out["qm_pos"] = out["qm_positive_rate"]
@@ -287,11 +298,7 @@ def evaluate_grasp(
     check_squeeze(squeeze)
     check_clear(clear_mm)
     check_jitter(jitter_mm)
-    if isinstance(contacts_per_part, bool) or not isinstance(contacts_per_part, (int, np.integer)) or contacts_per_part < 1:
-        raise TouchgraspError(f"contacts_per_part must be a whole number of at least 1, found {contacts_per_part!r}")
-    if contacts_per_part != 1 and grasps_out is not None:
-        raise TouchgraspError(f"contacts per part {contacts_per_part}: the grasp sets (grasps_out) carry the protocol's "
-                              "metrics, one contact a part; write them from an evaluation without it")
+    check_contacts(contacts_per_part, grasps_out is not None)
     if clear_mm is not None and optimise_steps > 0:
         raise TouchgraspError("clearing is a step of the network planner; the optimiser (--optimise) repairs its own grasps")
     from touchgrasp.models.pick import AFTER_CLEARING, PICK_RULES, HypothesisPicker
@@ -700,6 +707,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("-o", "--out", required=True)
     ap.add_argument("--force", action="store_true")
     a = ap.parse_args(argv)
+    try:  # refused before the first row, not at the row that writes sets
+        check_contacts(a.contacts_per_part, a.grasps_out is not None)
+    except TouchgraspError as e:
+        ap.error(str(e))
     squeeze = squeeze_argument(a)
     splits, obs = a.splits.split(","), a.observations.split(",")
     # what every row shares: the data, its draws and inputs, and the pick

@@ -21,8 +21,10 @@ modes, for ``loss.regression_stage2`` to distil the optimiser's refinement into 
     python -m touchgrasp.models.stable_bank runs/distil --mode network --num 8 --steps 100
 
 ``--top-qm K`` keeps, of the grasps that pass, the K of highest ε (``qm``) per file: a bank of
-the teacher's firmest grasps, so the regression pulls the network towards force closure with
-margin rather than towards any grasp that merely closes.
+the teacher's firmest grasps, meant to pull the network towards force closure with margin rather
+than towards any grasp that merely closes (one round towards it did not, docs/benchmarks.md).
+Each file records its cut (provenance ``bank_top_qm``, "all" without one), and a rerun over a
+folder cut otherwise is refused rather than mixing the two.
 
 Files that exist are skipped (a stopped run resumes where it was); ``--shard i/n`` splits the
 objects (or object-task items) between processes. Each is seeded by ``seed`` plus its index in
@@ -31,9 +33,13 @@ the sorted list, so sharding does not change what is produced.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import numpy as np
+
+from touchgrasp.errors import TouchgraspError, check_count
+from touchgrasp.grasps import GraspSet
 
 
 MODES = ("stable", "functional", "network")
@@ -51,16 +57,17 @@ def build_bank(folder, source: str = "bundled", split: str = "train", num: int =
     from touchgrasp.synthesis import synthesize
 
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
     k, n = shard
     if not (n >= 1 and 0 <= k < n):
         raise ValueError(f"shard {k}/{n}: need 0 <= i < n")
     if mode not in MODES:
         raise ValueError(f"mode {mode!r}: expected one of {', '.join(MODES)}")
-    if top_qm is not None and (isinstance(top_qm, bool) or not isinstance(top_qm, (int, np.integer)) or top_qm < 1):
-        raise ValueError(f"top_qm {top_qm!r}: expected a whole number >= 1 (or None for all)")
+    if top_qm is not None:
+        top_qm = check_count(top_qm, "top_qm (--top-qm)")
+    cut = "all" if top_qm is None else str(top_qm)
     if weights is not None and mode != "network":
         raise ValueError(f"weights {weights}: only the network mode starts from a network (mode {mode!r})")
+    folder.mkdir(parents=True, exist_ok=True)  # after the checks: a refused call leaves nothing behind
     # a cloud bundle (.npz) carries the meshes and areas: no USD reader needed on a GPU node
     anns = load_bundle(source, split)[0] if str(source).endswith(".npz") else load_objects(source, split)
     anns = sorted(anns, key=lambda a: a.name)
@@ -82,6 +89,11 @@ def build_bank(folder, source: str = "bundled", split: str = "train", num: int =
             continue
         out = folder / f"{stem}.npz"
         if out.exists():
+            # a bank built before the cut was recorded is uncut
+            theirs = GraspSet.load(out).provenance.get("bank_top_qm", "all")
+            if theirs != cut:
+                raise ValueError(f"{out}: a bank file cut to {theirs} grasps of highest ε (--top-qm), this run asks "
+                                 f"{cut}; use another folder, or the same --top-qm")
             continue
         if network is not None:
             # the network's own grasps (then the optimiser's), as the banks always held: no clearing
@@ -100,21 +112,27 @@ def build_bank(folder, source: str = "bundled", split: str = "train", num: int =
         kept[stem] = int(idx.size)
         # An object with no stable grasp still gets its (empty) file, so a rerun does not retry it
         # forever; the bank reader treats zero grasps as "no regression target".
-        gs.subset(idx).save(out)
+        kept_set = gs.subset(idx)
+        dataclasses.replace(kept_set, provenance=dict(kept_set.provenance, bank_top_qm=cut)).save(out)
         if progress:
             print(f"{stem}: {int(idx.size)}/{num} kept", flush=True)
     return kept
 
 
 def firmest(qm, idx, k: int) -> np.ndarray:
-    """The at most ``k`` of the grasps ``idx`` with the highest ε ``qm[idx]``, in planner order.
+    """The at most ``k`` (a whole number >= 1) of the grasps ``idx`` with the highest ε
+    ``qm[idx]``, in planner order.
 
-    A stable sort keeps the planner's order among equal ε; ``build_bank(top_qm=k)`` applies it to
-    the grasps that pass the filter, and a bank already built can be cut the same way."""
-    idx = np.asarray(idx, dtype=np.int64)
+    A stable sort keeps the planner's order among equal ε; a NaN ε (none computed) ranks below
+    every other. ``build_bank(top_qm=k)`` applies it to the grasps that pass the filter, and a bank
+    already built can be cut the same way."""
+    k = check_count(k, "k (--top-qm)")
+    idx = np.asarray(idx, dtype=np.int64).reshape(-1)
     if idx.size <= k:
         return idx
-    return np.sort(idx[np.argsort(-np.asarray(qm, dtype=np.float64)[idx], kind="stable")[:k]])
+    eps = np.asarray(qm, dtype=np.float64)[idx]
+    # -ε ascending, NaN last (argsort puts NaN at the end), planner order among equals
+    return np.sort(idx[np.argsort(-eps, kind="stable")[:k]])
 
 
 def bank_stem(obj: str, task: str | None) -> str:
@@ -154,9 +172,12 @@ def main(argv=None) -> int:
         p.error(f"--shard {a.shard!r}: expected i/n, e.g. 0/2")
     if a.top_qm is not None and a.top_qm < 1:
         p.error(f"--top-qm {a.top_qm}: expected a whole number >= 1")
-    kept = build_bank(a.folder, a.source, a.split, a.num, a.steps, a.seed, a.device, a.max_penetration_mm,
-                      (k, n), progress=True, mode=a.mode, min_code_satisfaction=a.min_code_satisfaction,
-                      weights=a.weights, top_qm=a.top_qm)
+    try:
+        kept = build_bank(a.folder, a.source, a.split, a.num, a.steps, a.seed, a.device, a.max_penetration_mm,
+                          (k, n), progress=True, mode=a.mode, min_code_satisfaction=a.min_code_satisfaction,
+                          weights=a.weights, top_qm=a.top_qm)
+    except (ValueError, TouchgraspError) as e:
+        raise SystemExit(f"error: {e}") from None
     total = sum(kept.values())
     print(f"{len(kept)} {'objects' if a.mode == 'stable' else 'tasks'} synthesised, {total} grasps kept ({a.folder})")
     return 0

@@ -212,7 +212,7 @@ def summarize(per_grasp: dict[str, np.ndarray], q=None) -> dict[str, float]:
         qm = np.asarray(per_grasp["qm"], dtype=np.float64)
         # NaN is "no ε" (a combined set's part that lacks it, or a grasp qm_for skipped), not "no
         # force closure" (that is -1): left out of the rate as mean_qm leaves it out, and counted
-        known = np.isfinite(qm)
+        known = ~np.isnan(qm)
         out["qm_positive_rate"] = float(np.mean(qm[known] > 0)) if known.any() else float("nan")
         out["num_qm"] = float(known.sum())
     if "wrong_contact" in per_grasp:

@@ -170,8 +170,6 @@ def main(argv=None) -> int:
         k, n = (int(x) for x in a.shard.split("/"))
     except ValueError:
         p.error(f"--shard {a.shard!r}: expected i/n, e.g. 0/2")
-    if a.top_qm is not None and a.top_qm < 1:
-        p.error(f"--top-qm {a.top_qm}: expected a whole number >= 1")
     try:
         kept = build_bank(a.folder, a.source, a.split, a.num, a.steps, a.seed, a.device, a.max_penetration_mm,
                           (k, n), progress=True, mode=a.mode, min_code_satisfaction=a.min_code_satisfaction,

@@ -147,6 +147,31 @@ def test_a_folder_is_rehearsed_resumed_and_guarded(rebuilt_bottle, tmp_path):
         rehearse_folder(src, src, objects)
 
 
+
+def test_a_folder_rehearsed_on_two_clouds_checks_the_hold_on_the_second(rebuilt_bottle, tmp_path):
+    """The hand-made grasp that holds on the true bottle holds on the shapes of clouds 0 and 1 of
+    it: checked and kept first. The grasp 5 cm away fails on the first shape and is not checked
+    (nor, being after the decision, the one behind it). Resume compares the clouds."""
+    from test_sim import hand_made_grasp
+
+    from touchgrasp.sim.rehearsal import rehearse_folder
+
+    away = (0.0, 0.05 / np.sqrt(2), 0.05 / np.sqrt(2))
+    objects, src = _folders(rebuilt_bottle[0], _set([hand_made_grasp(away), hand_made_grasp(), hand_made_grasp(away)]),
+                            tmp_path)
+    out = tmp_path / "out"
+    rehearse_folder(src, out, objects, clouds=2)
+    back = GraspSet.load(out / "bottle_000__hold.npz")
+    assert np.array_equal(back.metrics["rank"], [1, 0, 2])
+    assert np.array_equal(back.metrics["rehearsal_holds"], [1, 0, np.nan], equal_nan=True)
+    assert np.array_equal(back.metrics["rehearsal_checks"], [1, np.nan, np.nan], equal_nan=True)
+    p = back.provenance
+    assert p["rehearsal_clouds"] == "2" and p["rehearsal_check_shapes"].startswith("bottle_000_rebuilt: Poisson depth")
+    assert p["rehearsal_check_shapes"] != p["rehearsal"]  # another cloud, another surface
+    assert rehearse_folder(src, out, objects, resume=True, clouds=2) == []
+    with pytest.raises(SimulationError, match="is not a rehearsal of .* --clouds 1"):
+        rehearse_folder(src, out, objects, resume=True)
+
 def test_predict_refuses_rehearsal_of_a_single_view():
     from touchgrasp.errors import TouchgraspError
     from touchgrasp.models.predict import predict_grasps
@@ -417,3 +442,200 @@ def test_resume_compares_the_firm_bound_and_reads_an_older_set_as_without_one():
     assert _rehearsal_state(firm, "abc", 1, 0, 8.0) == "done"
     assert _rehearsal_state(firm, "abc", 1, 0, 8.0000001) is None and _rehearsal_state(firm, "abc", 1, 0) is None
     assert check_firm(-0.0) == 0.0 and str(check_firm(-0.0)) == "0.0"
+
+
+def _stub_shapes(monkeypatch, holds) -> list:
+    """A stub pool where grasp g (its metric ``rank``: its place in the set) holds on shape s
+    where ``holds(s, g)`` (held, or (held, rotation)). Returns the (shape name, grasps, records)
+    of each run, in order."""
+    from touchgrasp.sim import batch
+
+    runs = []
+
+    def fake_run(grasps, shape, enough, config=None, workers=1, **k):
+        records = {}
+        runs.append((shape.name, [int(r) for r in grasps.metrics["rank"]], records))
+        for i in range(len(grasps)):
+            h = holds(shape.name, int(grasps.metrics["rank"][i]))
+            held, turned = h if isinstance(h, tuple) else (h, 0.0)
+            records[i] = {"index": i, "success": bool(held), "error": None, "rotation_deg": float(turned)}
+            if enough(records):
+                break
+        return records
+
+    monkeypatch.setattr(batch, "run_in_order", fake_run)
+    return runs
+
+
+def _shape(name):
+    import types
+
+    return types.SimpleNamespace(name=name, source="stub", hulls=[0])
+
+
+def test_check_shapes_count_a_hold_only_where_every_shape_holds_it(monkeypatch):
+    """Grasps 0-5. On the main shape 1, 2, 4 and 5 hold; shape c1 holds all but 1,
+    shape c2 all but 2. The rehearsal checks 1 (fails on c1: c2 is not asked), runs on to 2
+    (fails on c2), then 4, which passes both and decides; 5 is never run. Without checks, 1
+    decides. The records, metrics and provenance say what each grasp did."""
+    from test_sim import hand_made_grasp
+
+    main = {1, 2, 4, 5}
+    runs = _stub_shapes(monkeypatch, lambda s, g: g in main if s == "main" else g != {"c1": 1, "c2": 2}[s])
+    gs = _set([hand_made_grasp((0.0, 0.0, 0.001 * i)) for i in range(6)])
+    out = rehearse(gs, _shape("main"), check_shapes=[_shape("c1"), _shape("c2")])
+    assert np.array_equal(out.metrics["rank"], [4, 0, 1, 2, 3, 5])
+    assert np.array_equal(out.metrics["rehearsal_holds"], [1, 0, 0, 0, 0, np.nan], equal_nan=True)
+    assert np.array_equal(out.metrics["rehearsal_firm"], out.metrics["rehearsal_holds"], equal_nan=True)
+    assert np.array_equal(out.metrics["rehearsal_checks"], [1, np.nan, 0, 0, np.nan, np.nan], equal_nan=True)
+    # the main shape runs up to the first hold, its check, then on from where it stopped
+    assert [(s, g) for s, g, _ in runs] == [("main", [0, 1, 2, 3, 4, 5]), ("c1", [1]), ("main", [2, 3, 4, 5]),
+                                            ("c1", [2]), ("c2", [2]), ("main", [3, 4, 5]), ("c1", [4]), ("c2", [4])]
+    assert [len(r) for s, _, r in runs if s == "main"] == [2, 1, 2]  # each main run stopped at its decision
+    p = out.provenance
+    assert p["rehearsal_clouds"] == "3" and p["rehearsal_tried"] == "5" and p["rehearsal_check_errors"] == "0"
+    assert p["rehearsal_check_shapes"] == "c1: stub, 1 convex parts; c2: stub, 1 convex parts"
+    runs.clear()
+    plain = rehearse(gs, _shape("main"))
+    assert np.array_equal(plain.metrics["rank"], [1, 0, 2, 3, 4, 5]) and len(runs) == 1
+    assert plain.provenance["rehearsal_clouds"] == "1" and plain.provenance["rehearsal_check_shapes"] == "none"
+    assert np.isnan(plain.metrics["rehearsal_checks"]).all()
+    # a check shape that could not be built is left out, and said so; two wanted: 4 and 5
+    skip = rehearse(gs, _shape("main"), want=2, check_shapes=[None, _shape("c2")])
+    assert np.array_equal(skip.metrics["rank"], [1, 4, 0, 2, 3, 5])
+    assert np.array_equal(skip.metrics["rehearsal_checks"], [1, 1, np.nan, 0, np.nan, np.nan], equal_nan=True)
+    assert skip.provenance["rehearsal_clouds"] == "3" and skip.provenance["rehearsal_check_shapes"].startswith("none")
+
+
+def test_check_shapes_with_a_firm_bound_check_loose_holds_too(monkeypatch):
+    """With the firm bound, a hold that turned the shape too far is checked as well: one that
+    fails a check shape is not a loose hold, it held nothing. Grasp 0 held loosely (20 degrees)
+    and fails c1, 1 held loosely and passes, 2 held firmly and passes and decides."""
+    from test_sim import hand_made_grasp
+
+    main = {0: (True, 20.0), 1: (True, 15.0), 2: (True, 3.0), 3: (True, 1.0)}
+    runs = _stub_shapes(monkeypatch, lambda s, g: main[g] if s == "main" else g != 0)
+    gs = _set([hand_made_grasp((0.0, 0.0, 0.001 * i)) for i in range(4)])
+    out = rehearse(gs, _shape("main"), firm_rotation_deg=8.0, check_shapes=[_shape("c1")])
+    assert np.array_equal(out.metrics["rank"], [2, 1, 0, 3])
+    assert np.array_equal(out.metrics["rehearsal_firm"], [1, 0, 0, np.nan], equal_nan=True)
+    assert np.array_equal(out.metrics["rehearsal_holds"], [1, 1, 0, np.nan], equal_nan=True)
+    assert np.array_equal(out.metrics["rehearsal_checks"], [1, 1, 0, np.nan], equal_nan=True)
+    assert [(s, g) for s, g, _ in runs] == [("main", [0, 1, 2, 3]), ("c1", [0, 1, 2])]  # the three checked at once
+
+
+def test_the_checked_order_does_not_depend_on_how_many_are_tried_at_once(monkeypatch):
+    """A stub pool that finishes ``workers`` grasps per round: with 4 workers grasps beyond the
+    decision run, and the result is the one of a single worker."""
+    from test_sim import hand_made_grasp
+
+    from touchgrasp.sim import batch
+
+    holds = {"main": {1, 2, 3, 5}, "c1": {2, 5}}
+
+    def fake_run(grasps, shape, enough, config=None, workers=1, **k):
+        records = {}
+        for start in range(0, len(grasps), workers):
+            for i in range(start, min(len(grasps), start + workers)):
+                g = int(grasps.metrics["rank"][i])
+                records[i] = {"index": i, "success": g in holds[shape.name], "error": None}
+            if enough(records):
+                break
+        return records
+
+    monkeypatch.setattr(batch, "run_in_order", fake_run)
+    gs = _set([hand_made_grasp((0.0, 0.0, 0.001 * i)) for i in range(8)])
+    got = [rehearse(gs, _shape("main"), want=2, workers=w, check_shapes=[_shape("c1")]) for w in (1, 3, 8)]
+    for out in got:
+        assert np.array_equal(out.metrics["rank"], [2, 5, 0, 1, 3, 4, 6, 7])
+        assert np.array_equal(out.metrics["rehearsal_checks"], [1, 1, np.nan, 0, 0, np.nan, np.nan, np.nan], equal_nan=True)
+        assert out.provenance == got[0].provenance
+
+
+def test_resume_compares_the_clouds_and_reads_an_older_set_as_of_one():
+    import types
+
+    from touchgrasp.sim.rehearsal import _rehearsal_state, check_clouds
+
+    p = {"rehearsed_from_sha256": "abc", "rehearsal_want": "1", "rehearsal_seed": "0", "rehearsal": "shape: x",
+         "rehearsal_tried": "2", "rehearsal_errors": "0"}
+    older = types.SimpleNamespace(provenance=p)
+    assert _rehearsal_state(older, "abc", 1, 0) == "done" and _rehearsal_state(older, "abc", 1, 0, None, 3) is None
+    three = types.SimpleNamespace(provenance=dict(p, rehearsal_clouds="3"))
+    assert _rehearsal_state(three, "abc", 1, 0, None, 3) == "done" and _rehearsal_state(three, "abc", 1, 0) is None
+    for bad in (0, 1.5, True, "2"):
+        with pytest.raises(SimulationError, match="rehearsal clouds"):
+            check_clouds(bad)
+
+
+def test_predict_checks_holds_on_the_shapes_of_other_clouds_and_its_fallback_too(monkeypatch):
+    """predict --rehearse-clouds 3: the shapes of cloud seeds 1 and 2 (predict's seed 0 + 1, + 2)
+    check each hold. The network's candidate 0 holds on the seed-0 shape but not on seed 1's, 3
+    holds on all three and is the grasp returned. Where no network candidate passes, the
+    optimiser's fallback is checked the same way and its provenance says how many failed."""
+    import types
+
+    from touchgrasp.models.predict import predict_grasps
+    from touchgrasp.objects import generate
+    from touchgrasp.sim import batch, rehearsal
+
+    first_seen: dict = {}  # method: the set as first rehearsed (candidate identities)
+
+    def ident(grasps, i):
+        ref = first_seen.setdefault(grasps.method, grasps)
+        return next(j for j in range(len(ref)) if np.array_equal(ref.T[j], grasps.T[i]))
+
+    holds = {}  # (kind, candidate) -> the seeds of the shapes it holds on
+    runs = []
+
+    def fake_run(grasps, shape, enough, config=None, workers=1, **k):
+        kind = "network" if grasps.method.endswith("clear1mm") else grasps.method
+        records = {}
+        runs.append((shape.name, kind, [ident(grasps, i) for i in range(len(grasps))]))
+        for i in range(len(grasps)):
+            ok = shape.name in holds.get((kind, ident(grasps, i)), ())
+            records[i] = {"index": i, "success": ok, "error": None, "rotation_deg": 0.0}
+            if enough(records):
+                break
+        return records
+
+    monkeypatch.setattr(rehearsal, "check_dependencies", lambda: None)
+    monkeypatch.setattr(rehearsal, "rebuilt_object", lambda name, points, normals, config=None, seed=0:
+                        types.SimpleNamespace(name=f"seed{seed}", source="stub", hulls=[0]))
+    monkeypatch.setattr(batch, "run_in_order", fake_run)
+    ann = generate("bottle", seed=0)
+    holds.update({("network", 0): {"seed0", "seed2"}, ("network", 3): {"seed0", "seed1", "seed2"}})
+    got = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True, rehearse_clouds=3)
+    ranked = next(v for m, v in first_seen.items() if m.endswith("clear1mm"))
+    assert np.allclose(got.q[0], ranked.q[3]) and got.metrics["rehearsal_checks"][0] == 1
+    assert [(s, g) for s, _, g in runs] == [("seed0", list(range(16))), ("seed1", [0]), ("seed0", list(range(1, 16))),
+                                            ("seed1", [3]), ("seed2", [3])]
+    assert got.provenance["rehearsal_clouds"] == "3" and "seed1: stub" in got.provenance["rehearsal_check_shapes"]
+    one = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True)  # one cloud: 0 holds
+    assert np.allclose(one.q[0], ranked.q[0]) and one.provenance["rehearsal_clouds"] == "1"
+    holds.clear()
+    holds.update({("network", 0): {"seed0"}, ("optimise/functional", 1): {"seed0"},
+                  ("optimise/functional", 2): {"seed0", "seed1", "seed2"}})
+    runs.clear()
+    fell = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True, rehearse_clouds=3)
+    assert np.array_equal(fell.metrics["rehearsal_source"], [1]) and fell.method.endswith("+fallback")
+    assert fell.provenance["rehearsal_fallback"] == ("optimise/functional: 1 of 3 tried held "
+                                                     "(1 more held but not on every other cloud's shape)")
+    with pytest.raises(Exception, match="--rehearse-clouds .*give --rehearse too"):
+        predict_grasps(ann, None, 1, device="cpu", rehearse_clouds=3)
+    with pytest.raises(Exception, match="rehearsal clouds"):
+        predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_clouds=0)
+
+
+def test_the_cli_refuses_a_bad_number_of_clouds_before_any_work(tmp_path):
+    from click.testing import CliRunner
+    from test_sim import hand_made_grasp
+
+    from touchgrasp.cli import cli
+
+    _set([hand_made_grasp()]).save(tmp_path / "bottle_000__hold.npz")
+    r = CliRunner().invoke(cli, ["rehearse", str(tmp_path / "bottle_000__hold.npz"), "-o", str(tmp_path / "out.npz"),
+                                  "--clouds", "0"])
+    assert r.exit_code != 0 and "--clouds" in r.output and not (tmp_path / "out.npz").exists()
+    help_text = CliRunner().invoke(cli, ["predict", "--help"]).output
+    assert "--rehearse-clouds" in help_text

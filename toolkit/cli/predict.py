@@ -41,6 +41,10 @@ from touchgrasp.models.config import RANK_TERMS
 @click.option("--rehearse-firm", "rehearse_firm", type=float, default=None, metavar="DEG",
               help="With --rehearse: count a grasp as held (for N and for the fallback) only where the rebuilt shape "
                    "turned by no more than DEG degrees under the protocol's forces; looser holds come next. Default: off.")
+@click.option("--rehearse-clouds", "rehearse_clouds", type=click.IntRange(min=1), default=1, show_default=True,
+              metavar="N", help="With --rehearse: count a grasp as held only where it also holds on the shapes rebuilt "
+                   "from N - 1 other full clouds of the object (about 10 s more for each grasp that held; docs/models.md, "
+                   "\"Rehearsal before execution\"). 1: the rehearsal's shape alone.")
 @squeeze_options
 @clear_options
 @click.option("--device", default="auto", show_default=True)
@@ -48,7 +52,7 @@ from touchgrasp.models.config import RANK_TERMS
 @force_option
 @quiet_option
 def command(object_path, task, num, out, checkpoint, seg, observation, refine, optimise, rank_by, pick_model, max_object_depth, rehearse, rehearse_fallback,
-            rehearse_firm, squeeze, protocol_squeeze, clear, no_clear, device, seed, force, quiet):
+            rehearse_firm, rehearse_clouds, squeeze, protocol_squeeze, clear, no_clear, device, seed, force, quiet):
     """Predict N grasps for OBJECT.usda and TASK; write them as a grasp set."""
     from touchgrasp.dataset import load
     from touchgrasp.io import check_writable
@@ -64,7 +68,7 @@ def command(object_path, task, num, out, checkpoint, seg, observation, refine, o
                         optimise_steps=optimise, rank_by=rank_by, max_object_depth_mm=max_object_depth,
                         squeeze=squeeze, clear_mm=clear_mm, pick_model=pick_model,
                         rehearse=rehearse, rehearse_fallback=rehearse_fallback,
-                        rehearse_firm_deg=rehearse_firm)  # fmt: skip
+                        rehearse_firm_deg=rehearse_firm, rehearse_clouds=rehearse_clouds)  # fmt: skip
     gs.save(out, overwrite=force)
     if not quiet:
         click.echo(f"{out}: {len(gs)} grasps of {gs.object} / {gs.task} ({gs.method})")

@@ -94,6 +94,7 @@ def predict_grasps(
     rehearse: bool = False,
     rehearse_fallback: bool = False,
     rehearse_firm_deg: float | None = None,
+    rehearse_clouds: int = 1,
 ) -> GraspSet:
     """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by ``rank_by`` on the
     annotation (config.RANK_TERMS: ``total``, the weighted sum of the semantic losses, one of its
@@ -124,7 +125,11 @@ def predict_grasps(
     ``rehearse_firm_deg``: with ``rehearse``, a grasp counts as held (for ``num`` and for the
     fallback) only where it turned the rebuilt shape by no more than that under the protocol's
     forces (touchgrasp.sim.rehearsal.rehearse ``firm_rotation_deg``); where too few hold firmly,
-    the grasps that held less firmly come next (the ranking's, then the fallback's)."""
+    the grasps that held less firmly come next (the ranking's, then the fallback's).
+    ``rehearse_clouds``: with ``rehearse``, a grasp counts as held only where it also holds on the
+    shapes rebuilt from ``rehearse_clouds`` - 1 other full clouds of the object (cloud seeds
+    ``seed`` + 1 …; touchgrasp.sim.rehearsal.rehearse ``check_shapes``); 1 (the default): the
+    rehearsal's shape alone."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.hand.model import HandModel
@@ -158,11 +163,14 @@ def predict_grasps(
             raise TouchgraspError(f"--rehearse-fallback: {why}")
     if rehearse_firm_deg is not None and not rehearse:
         raise TouchgraspError("--rehearse-firm bounds what holds in the rehearsal: give --rehearse too")
+    if rehearse_clouds != 1 and not rehearse:
+        raise TouchgraspError("--rehearse-clouds adds shapes to the rehearsal: give --rehearse too")
     if rehearse:
-        from touchgrasp.sim.rehearsal import check_dependencies, check_firm
+        from touchgrasp.sim.rehearsal import check_clouds, check_dependencies, check_firm
 
         check_dependencies()
         check_firm(rehearse_firm_deg)
+        check_clouds(rehearse_clouds)
     if optimise_steps > 0:
         clear_mm = None  # the optimiser's repair phase clears its grasps on the mesh itself
     t = ann.task(task)
@@ -258,7 +266,7 @@ def predict_grasps(
                         method=network_method(seg is not None, refine_steps, clear_mm, optimise_steps))
         gs = dataclasses.replace(gs, provenance=provenance)
         gs = gs if squeeze is not None else dataclasses.replace(gs, q_pregrasp=None, q_squeeze=None)
-        return _rehearsed(gs, ann, num, seed, firm=rehearse_firm_deg) if rehearse else gs
+        return _rehearsed(gs, ann, num, seed, firm=rehearse_firm_deg, clouds=rehearse_clouds) if rehearse else gs
     if rehearse:
         order = order_all  # every ranked candidate may be tried, in the ranking's order
     q_out = q.cpu().numpy()[order]
@@ -286,7 +294,7 @@ def predict_grasps(
             yield predict_grasps(ann, t.name, FALLBACK_GRASPS, checkpoint=checkpoint, observation=observation,
                                  device=device, seed=seed, annotation_path=annotation_path,
                                  optimise_steps=FALLBACK_NETWORK_STEPS, squeeze=squeeze)
-    return _rehearsed(gs, ann, num, seed, fallback, rehearse_firm_deg)
+    return _rehearsed(gs, ann, num, seed, fallback, rehearse_firm_deg, rehearse_clouds)
 
 
 # the rehearsal's fallback (predict_grasps ``rehearse_fallback``), as it was confirmed
@@ -298,17 +306,23 @@ FALLBACK_NETWORK_STEPS = 100
 
 
 def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int, fallback=None,
-               firm: float | None = None) -> GraspSet:
+               firm: float | None = None, clouds: int = 1) -> GraspSet:
     """The first ``num`` of ``gs`` after its rehearsal on the shape rebuilt from a full cloud of
     ``ann`` (touchgrasp.sim.rehearsal); without a shape, the ranking's first ``num``. ``fallback``:
     a callable giving the grasp sets to rehearse on the same shape, in order, while fewer than
     ``num`` have held; those that held follow the ranking's, then the ranking's others. ``firm``:
     the rehearsal's firm-hold bound (degrees); then only firm holds count, and the grasps that
-    held less firmly come after them (the ranking's, then the fallback's)."""
+    held less firmly come after them (the ranking's, then the fallback's). ``clouds``: the shapes
+    of the clouds of seeds ``seed`` + 1 … ``seed`` + ``clouds`` - 1 check every hold (rehearse's
+    ``check_shapes``), the fallback's too."""
     from touchgrasp.sim.rehearsal import rehearse, shape_or_none
 
-    shape = shape_or_none(ann.name, ann.vertices, ann.faces, seed=seed, where=f"object {ann.name!r}")
-    out = rehearse(gs, shape, want=num, seed=seed, firm_rotation_deg=firm)
+    where = f"object {ann.name!r}"
+    shape = shape_or_none(ann.name, ann.vertices, ann.faces, seed=seed, where=where)
+    # no check shape is built where the rehearsal's own could not be: nothing is tried then
+    checks = [shape_or_none(ann.name, ann.vertices, ann.faces, seed=seed + c, where=where)
+              for c in range(1, clouds)] if shape is not None else []
+    out = rehearse(gs, shape, want=num, seed=seed, firm_rotation_deg=firm, check_shapes=checks)
     held = _count(out, "rehearsal_firm")  # rehearse puts them first
     if fallback is None or shape is None or held >= num:
         out = out if fallback is None else _with_source(out, 0)  # with the flag, every set says where from
@@ -317,10 +331,12 @@ def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int, fallbac
     ranked = lambda a, b: _with_source(out.subset(np.arange(a, b)), 0)  # noqa: E731  the ranking's a..b-1
     parts, loose = [ranked(0, first)], []
     for source, candidates in enumerate(fallback(), start=1):
-        r = rehearse(candidates, shape, want=num - held, seed=seed, firm_rotation_deg=firm)
+        r = rehearse(candidates, shape, want=num - held, seed=seed, firm_rotation_deg=firm, check_shapes=checks)
         k, h = _count(r, "rehearsal_firm"), _count(r, "rehearsal_holds")
         tried.append(f"{candidates.method}: {k} of {r.provenance['rehearsal_tried']} tried held"
                      + (f" firmly ({h} at all)" if firm is not None else "")
+                     + (f" ({c} more held but not on every other cloud's shape)"
+                        if (c := int(np.sum(r.metrics["rehearsal_checks"] == 0.0))) else "")
                      + (f" ({r.provenance['rehearsal_errors']} simulation errors)" if r.provenance["rehearsal_errors"] != "0" else ""))
         parts.append(_with_source(r.subset(np.arange(k)), source))
         loose.append(_with_source(r.subset(np.arange(k, h)), source))  # rehearse puts them next

@@ -15,6 +15,11 @@ on the rebuilt shape, 0 failed there, NaN not tried). On the development sets a 
 held on the rebuilt shape held on the true mesh for 94 % of them (docs/benchmarks.md,
 "Simulating on the cloud's own shape"). A single view hides the object's far side, which the
 Poisson surface would close with a guess: rehearsal is for full clouds only.
+
+Even a full cloud's surface is one guess at the object between its points. With check shapes
+(``rehearse(check_shapes=)``, ``clouds`` > 1 in rehearse_file and rehearse_folder), a grasp
+counts as held only where it also holds on the shapes rebuilt from other clouds of the object
+(docs/benchmarks.md, "The rehearsal on shapes of other clouds").
 """
 from __future__ import annotations
 
@@ -122,14 +127,16 @@ def shape_or_none(name: str, vertices, faces, config: SimConfig | None = None, s
     """rebuilt_object of a full cloud (``seed``) of the mesh, or None where no shape can be
     built: rehearse then keeps the set's order and says so (a note on stderr, ``where`` first)."""
     try:
-        return rebuilt_object(name, *full_cloud(vertices, faces, seed=seed), config, seed)
+        shape = rebuilt_object(name, *full_cloud(vertices, faces, seed=seed), config, seed)
+        shape.source = f"{shape.source} (cloud seed {int(seed)})"  # the shapes of several clouds told apart
+        return shape
     except SimulationError as e:
         print(f"{where or name}: no rebuilt shape ({e}); the set keeps its order", file=sys.stderr)
         return None
 
 
 def rehearse(grasps: GraspSet, shape, want: int = 1, config: SimConfig | None = None, workers: int = 1,
-             seed: int = 0, firm_rotation_deg: float | None = None) -> GraspSet:
+             seed: int = 0, firm_rotation_deg: float | None = None, check_shapes=()) -> GraspSet:
     """``grasps`` reordered by their rehearsal on ``shape`` (a SimObject, e.g. rebuilt_object):
     tried in their order through one pool of ``workers``, until ``want`` have held; the first
     ``want`` that held first, then the rest, each part in the set's order. What is recorded stops
@@ -144,56 +151,118 @@ def rehearse(grasps: GraspSet, shape, want: int = 1, config: SimConfig | None = 
     the object by no more than that under the protocol's forces (the record's ``rotation_deg``,
     the largest over its directions; a direction that held stops early, at its rest exit, so the
     rotation is what it had turned by then, within about a degree of a full run); the grasps
-    that held less firmly before the deciding one come after the firm ones, then the rest. The metric ``rehearsal_firm`` (1 firm, 0 not, NaN
-    not tried; without the bound the same as ``rehearsal_holds``) and ``rehearsal_rotation_deg``
-    record it."""
-    from touchgrasp.sim import batch
+    that held less firmly before the deciding one come after the firm ones, then the rest. The
+    metric ``rehearsal_firm`` (1 firm, 0 not, NaN not tried; without the bound the same as
+    ``rehearsal_holds``) and ``rehearsal_rotation_deg`` (on ``shape``) record it.
 
+    ``check_shapes``: more shapes of the same object (e.g. rebuilt from other clouds of it); a
+    grasp that holds on ``shape`` counts as held (in ``rehearsal_holds`` and
+    ``rehearsal_firm``) only where it also holds on each of them (a hold: the firm bound is
+    asked on ``shape`` alone). One rebuilt surface is one guess at the far side and the fine
+    detail of the object; a grasp that holds on several guesses depends less on any one of them
+    (docs/benchmarks.md, "The rehearsal on shapes of other clouds"). A check shape that is None
+    (it could not be built) is left out and the provenance says so. Every grasp that held on
+    ``shape`` up to the deciding one is checked, each check shape in turn while it holds; the
+    metric ``rehearsal_checks`` records it (1 held on every check shape, 0 failed one, NaN not
+    checked) and the provenance ``rehearsal_clouds`` counts the shapes asked (1 + the check
+    shapes)."""
     if want < 1:
         raise SimulationError(f"rehearsal wants at least one grasp to hold, found {want}")
     firm = check_firm(firm_rotation_deg)
+    check_shapes = list(check_shapes)
+    checks = [c for c in check_shapes if c is not None]
     n = len(grasps)
-    holds, firmly, turned = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
-    errors = 0
+    holds, firmly, turned, checked = (np.full(n, np.nan) for _ in range(4))
+    errors = check_errors = 0
     if shape is not None and n:
-        records = batch.run_in_order(grasps, shape, lambda r: _decided(r, n, want, firm) is not None, config,
-                                     workers=max(int(workers), 1))
-        last = _decided(records, n, want, firm)
-        if last is None:  # the pool returns a record for every grasp it was given: a bug if not
-            raise SimulationError(f"the rehearsal of {grasps.object} / {grasps.task} stopped before it was decided")
+        records, passed, check_errors = _run_checked(grasps, shape, checks, want, firm, config, max(int(workers), 1))
+        last = _decided(records, n, want, firm, passed)
         for i in range(last + 1):  # the grasps beyond the deciding one may have run too: not read
-            holds[i] = 1.0 if records[i]["success"] else 0.0  # an error is a grasp that did not hold
-            firmly[i] = 1.0 if _holds(records[i], firm) else 0.0
+            ok = passed.get(i, True)  # a grasp that did not hold on the shape is not checked
+            holds[i] = 1.0 if records[i]["success"] and ok else 0.0  # an error is a grasp that did not hold
+            firmly[i] = 1.0 if _holds(records[i], firm) and ok else 0.0
             turned[i] = _rotation(records[i])
+            checked[i] = float(passed[i]) if i in passed else np.nan
             errors += bool(records[i].get("error"))
-    if errors:
+    if errors or check_errors:
         print(f"{grasps.object} / {grasps.task}: {errors} of {int(np.isfinite(holds).sum())} rehearsal simulations "
-              f"failed with an error (counted as not held)", file=sys.stderr)
+              f"failed with an error" + (f", and {check_errors} on the check shapes" if check_errors else "")
+              + " (counted as not held)", file=sys.stderr)
     held = np.flatnonzero(firmly == 1.0)[: int(want)]
     loose = np.flatnonzero((holds == 1.0) & (firmly != 1.0))  # held, less firmly than asked
     order = np.concatenate([held, loose, np.setdiff1d(np.arange(n), np.concatenate([held, loose]))]).astype(np.int64)
     out = grasps.subset(order)
     metrics = dict(out.metrics, rehearsal_holds=holds[order], rehearsal_firm=firmly[order],
-                   rehearsal_rotation_deg=turned[order])
-    provenance = dict(out.provenance, rehearsal=NO_SHAPE if shape is None else
-                      f"{shape.name}: {shape.source}, {len(shape.hulls)} convex parts",
+                   rehearsal_rotation_deg=turned[order], rehearsal_checks=checked[order])
+    provenance = dict(out.provenance, rehearsal=NO_SHAPE if shape is None else _describe(shape),
                       rehearsal_want=str(int(want)), rehearsal_seed=str(int(seed)), rehearsal_errors=str(errors),
                       rehearsal_tried=str(int(np.isfinite(holds).sum())),
-                      rehearsal_firm_rotation_deg=firm_text(firm))
+                      rehearsal_firm_rotation_deg=firm_text(firm),
+                      rehearsal_clouds=str(1 + len(check_shapes)),
+                      rehearsal_check_shapes="; ".join(NO_SHAPE if c is None else _describe(c) for c in check_shapes)
+                      or "none", rehearsal_check_errors=str(check_errors))
     # the method names what was done: without a shape nothing was tried, the order is the set's
     method = grasps.method if shape is None else (f"{grasps.method}+rehearse" if grasps.method else "rehearse")
     return dataclasses.replace(out, method=method, metrics=metrics, provenance=provenance)
 
 
-def _decided(records: dict, n: int, want: int, firm: float | None = None) -> int | None:
+def _describe(shape) -> str:
+    return f"{shape.name}: {shape.source}, {len(shape.hulls)} convex parts"
+
+
+def _run_checked(grasps: GraspSet, shape, checks: list, want: int, firm: float | None, config, workers: int
+                 ) -> tuple[dict, dict, int]:
+    """(records on ``shape`` {index: record} up to the decision at least, {index: held on every
+    check shape} for each grasp that held on ``shape`` up to it, simulation errors on the check
+    shapes). The grasps run on ``shape`` in the set's order, counting an unchecked hold as held,
+    until the decision; the holds up to it are then checked (all of them on the first check shape,
+    those that held there on the next, ...); where one fails, the decision moves on and the grasps
+    not yet run continue. Without check shapes, one run."""
+    from touchgrasp.sim import batch
+
+    n = len(grasps)
+    records: dict[int, dict] = {}
+    passed: dict[int, bool] = {}
+    check_errors = 0
+    while True:
+        missing = [i for i in range(n) if i not in records]
+        if missing and _decided(records, n, want, firm, passed) is None:
+            # run the grasps not yet run, in order, until the decision (the ones run stay)
+            def enough(part: dict, missing=missing) -> bool:
+                return _decided({**records, **{missing[j]: r for j, r in part.items()}}, n, want, firm, passed) is not None
+
+            todo = grasps if len(missing) == n else grasps.subset(missing)
+            part = batch.run_in_order(todo, shape, enough, config, workers=workers)
+            records.update({missing[j]: dict(r, index=missing[j]) for j, r in part.items()})
+        last = _decided(records, n, want, firm, passed)
+        if last is None:  # the pool returns a record for every grasp it was given: a bug if not
+            raise SimulationError(f"the rehearsal of {grasps.object} / {grasps.task} stopped before it was decided")
+        todo = [i for i in range(last + 1) if records[i]["success"] and i not in passed] if checks else []
+        if not todo:
+            return records, passed, check_errors
+        for i in todo:
+            passed[i] = True
+        for check in checks:  # each check shape in turn, on the grasps that held on the ones before
+            todo = [i for i in todo if passed[i]]
+            if not todo:
+                break
+            got = batch.run_in_order(grasps.subset(todo), check, lambda r, k=len(todo): len(r) == k, config,
+                                     workers=min(workers, len(todo)))
+            for j, i in enumerate(todo):
+                passed[i] = bool(got[j]["success"])
+                check_errors += bool(got[j].get("error"))
+
+
+def _decided(records: dict, n: int, want: int, firm: float | None = None, passed: dict | None = None) -> int | None:
     """The index of the grasp that decides a rehearsal once ``records`` ({index: record}) hold
-    every grasp up to it: the ``want``-th to hold (firmly, with a ``firm`` bound) in the set's
-    order, or the last grasp; None while one before it is still missing."""
+    every grasp up to it: the ``want``-th to hold (firmly, with a ``firm`` bound; and, where
+    ``passed`` {index: bool} says it failed a check shape, not at all) in the set's order, or the
+    last grasp; None while one before it is still missing. A hold not yet checked counts."""
     held = 0
     for i in range(n):
         if i not in records:
             return None
-        held += _holds(records[i], firm)
+        held += _holds(records[i], firm) and (passed is None or passed.get(i, True))
         if held >= want:
             return i
     return n - 1
@@ -232,6 +301,17 @@ def check_firm(firm_rotation_deg) -> float | None:
     return firm + 0.0  # -0.0 is 0.0
 
 
+def check_clouds(clouds) -> int:
+    """The number of clouds a rehearsal rebuilds shapes from (1: the rehearsal's shape alone), a
+    clear error unless it is a whole number >= 1."""
+    from touchgrasp.errors import TouchgraspError, check_count
+
+    try:
+        return check_count(clouds, "the number of rehearsal clouds (--clouds, --rehearse-clouds)")
+    except TouchgraspError as e:  # the rehearsal's errors are SimulationErrors, as its callers catch them
+        raise SimulationError(str(e)) from None
+
+
 def firm_text(firm: float | None) -> str:
     """The bound as the provenance ``rehearsal_firm_rotation_deg`` records it (exact: ``--resume``
     compares it), ``none`` without one."""
@@ -240,18 +320,21 @@ def firm_text(firm: float | None) -> str:
 
 def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | None = None, workers: int = 1,
                   seed: int = 0, default_objects_dir=None, shapes: dict | None = None,
-                  firm_rotation_deg: float | None = None) -> GraspSet:
+                  firm_rotation_deg: float | None = None, clouds: int = 1) -> GraspSet:
     """The grasp set at ``path`` rehearsed on the shape rebuilt from a full cloud (``CLOUD_POINTS``
     surface samples, ``seed``) of its object (found as ``touchgrasp evaluate`` finds it). The
     cloud stands for a full scan: only the cloud and its normals reach the shape. ``shapes``: a
-    cache {object file: SimObject or None} shared by the sets of one object. The provenance
-    ``rehearsed_from_sha256`` names the file rehearsed. ``firm_rotation_deg``: as rehearse's."""
+    cache {(object file, cloud seed): SimObject or None} shared by the sets of one object. The
+    provenance ``rehearsed_from_sha256`` names the file rehearsed. ``firm_rotation_deg``: as
+    rehearse's. ``clouds``: with more than 1, the shapes of the clouds of seeds ``seed`` + 1 …
+    ``seed`` + ``clouds`` - 1 are rehearse's check shapes."""
     from touchgrasp.io import file_sha256
     from touchgrasp.shapes import PROVENANCE_KEY as SHAPE_KEY, ShapeMismatchError
     from touchgrasp.sim.object import find_object, object_mesh
 
     check_dependencies()
     check_firm(firm_rotation_deg)
+    clouds = check_clouds(clouds)
     path = Path(path)
     gs = GraspSet.load(path)
     _check_observation(gs, path)
@@ -261,13 +344,19 @@ def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | Non
         obj = find_object(gs.object, gs.annotation, objects_dir, base=path.parent, default_dir=default_objects_dir,
                           shape=gs.provenance.get(SHAPE_KEY))
         shapes = {} if shapes is None else shapes
-        key = (str(Path(obj).resolve()), int(seed))
-        if key not in shapes:  # the object's surface is read once for all its sets
-            shapes[key] = shape_or_none(*object_mesh(obj), config, seed, where=str(path))
+        keys = [(str(Path(obj).resolve()), int(seed) + c) for c in range(clouds)]
+        mesh = None
+        for i, key in enumerate(keys):
+            if i and shapes[keys[0]] is None:
+                break  # nothing is tried without the main shape: its checks are not built
+            if key not in shapes:  # the object's surface is read once for all its sets
+                mesh = object_mesh(obj) if mesh is None else mesh
+                shapes[key] = shape_or_none(*mesh, config, key[1], where=str(path))
     except (SimulationError, ShapeMismatchError) as e:
         raise type(e)(f"{path}: {e}") from None
     try:
-        out = rehearse(gs, shapes[key], want, config, workers, seed, firm_rotation_deg)
+        out = rehearse(gs, shapes[keys[0]], want, config, workers, seed, firm_rotation_deg,
+                       [shapes.get(k) for k in keys[1:]])
     except SimulationError as e:
         raise SimulationError(f"{path}: {e}") from None
     return dataclasses.replace(out, provenance=dict(out.provenance, rehearsed_from_sha256=sha))
@@ -275,12 +364,14 @@ def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | Non
 
 def rehearse_folder(grasps_dir, out_dir, objects_dir=None, want: int = 1, config: SimConfig | None = None,
                     workers: int = 1, seed: int = 0, resume: bool = False, overwrite: bool = False,
-                    default_objects_dir=None, on_set=None, firm_rotation_deg: float | None = None) -> list[Path]:
+                    default_objects_dir=None, on_set=None, firm_rotation_deg: float | None = None,
+                    clouds: int = 1) -> list[Path]:
     """rehearse_file for every ``*.npz`` of ``grasps_dir`` (sorted) into ``out_dir`` (same names),
     each written when it is done (atomically). ``resume`` keeps the sets already there that were
     rehearsed from the same file (``rehearsed_from_sha256``); another file there is refused
     without ``overwrite``, before any work. ``on_set(name, GraspSet)`` as each set is written.
-    ``firm_rotation_deg``: as rehearse's (a resumed set must have been rehearsed with the same)."""
+    ``firm_rotation_deg``, ``clouds``: as rehearse_file's (a resumed set must have been rehearsed
+    with the same)."""
     from touchgrasp.io import file_sha256
     from touchgrasp.sim.folder import grasp_files
 
@@ -296,6 +387,7 @@ def rehearse_folder(grasps_dir, out_dir, objects_dir=None, want: int = 1, config
 
     check_dependencies()
     firm = check_firm(firm_rotation_deg)
+    clouds = check_clouds(clouds)
     todo = []
     meshes: dict = {}
     for f in files:
@@ -308,19 +400,19 @@ def rehearse_folder(grasps_dir, out_dir, objects_dir=None, want: int = 1, config
             raise type(e)(f"{f}: {e}") from None
         target = out_dir / f.name
         if target.exists() and not overwrite:
-            state = _rehearsal_state(GraspSet.load(target), file_sha256(f), want, seed, firm) if resume else None
+            state = _rehearsal_state(GraspSet.load(target), file_sha256(f), want, seed, firm, clouds) if resume else None
             if state == "done":
                 continue
             if state != "retry":
                 raise SimulationError(f"{target}: exists" + (" and is not a rehearsal of " + str(f) + f" with -n {want}, "
-                                      f"--seed {seed}, --firm {firm_text(firm)}" if resume else "") + "; pass overwrite=True (CLI: --force)"
+                                      f"--seed {seed}, --firm {firm_text(firm)}, --clouds {clouds}" if resume else "") + "; pass overwrite=True (CLI: --force)"
                                       + ("" if resume else " or resume=True (CLI: --resume)"))
         todo.append(f)
     out_dir.mkdir(parents=True, exist_ok=True)
     shapes: dict = {}
     written = []
     for f in todo:
-        gs = rehearse_file(f, objects_dir, want, config, workers, seed, default_objects_dir, shapes, firm)
+        gs = rehearse_file(f, objects_dir, want, config, workers, seed, default_objects_dir, shapes, firm, clouds)
         written.append(gs.save(out_dir / f.name, overwrite=True))
         if on_set is not None:
             on_set(f.stem, gs)
@@ -335,16 +427,18 @@ def _check_observation(gs: GraspSet, path) -> None:
                               f"object from a full cloud, which that planner did not have")
 
 
-def _rehearsal_state(gs: GraspSet, sha: str, want: int, seed: int, firm: float | None = None) -> str | None:
+def _rehearsal_state(gs: GraspSet, sha: str, want: int, seed: int, firm: float | None = None,
+                     clouds: int = 1) -> str | None:
     """``done`` where ``gs`` is a rehearsal of the file of ``sha`` with these settings, ``retry``
     where it is one whose object had no shape or whose every simulation failed with an error
     (tried again), else None (another set). The objects folder is not compared: a resumed run
     must name the same objects."""
     p = gs.provenance
-    # a set from before the firm bound existed was rehearsed without one
+    # a set from before the firm bound (the check shapes) existed was rehearsed without one (on one cloud)
     if (p.get("rehearsed_from_sha256") != sha or p.get("rehearsal_want") != str(int(want))
             or p.get("rehearsal_seed") != str(int(seed))
-            or p.get("rehearsal_firm_rotation_deg", "none") != firm_text(firm)):
+            or p.get("rehearsal_firm_rotation_deg", "none") != firm_text(firm)
+            or p.get("rehearsal_clouds", "1") != str(int(clouds))):
         return None
     all_failed = p.get("rehearsal_tried", "0") != "0" and p.get("rehearsal_errors") == p.get("rehearsal_tried")
     return "retry" if p.get("rehearsal", NO_SHAPE) == NO_SHAPE or all_failed else "done"

@@ -147,7 +147,6 @@ def test_a_folder_is_rehearsed_resumed_and_guarded(rebuilt_bottle, tmp_path):
         rehearse_folder(src, src, objects)
 
 
-
 def test_a_folder_rehearsed_on_two_clouds_checks_the_hold_on_the_second(rebuilt_bottle, tmp_path):
     """The hand-made grasp that holds on the true bottle holds on the shapes of clouds 0 and 1 of
     it: checked and kept first. The grasp 5 cm away fails on the first shape and is not checked
@@ -167,10 +166,11 @@ def test_a_folder_rehearsed_on_two_clouds_checks_the_hold_on_the_second(rebuilt_
     assert np.array_equal(back.metrics["rehearsal_checks"], [1, np.nan, np.nan], equal_nan=True)
     p = back.provenance
     assert p["rehearsal_clouds"] == "2" and p["rehearsal_check_shapes"].startswith("bottle_000_rebuilt: Poisson depth")
-    assert p["rehearsal_check_shapes"] != p["rehearsal"]  # another cloud, another surface
+    assert "(cloud seed 0)" in p["rehearsal"] and "(cloud seed 1)" in p["rehearsal_check_shapes"]  # another cloud
     assert rehearse_folder(src, out, objects, resume=True, clouds=2) == []
     with pytest.raises(SimulationError, match="is not a rehearsal of .* --clouds 1"):
         rehearse_folder(src, out, objects, resume=True)
+
 
 def test_predict_refuses_rehearsal_of_a_single_view():
     from touchgrasp.errors import TouchgraspError
@@ -185,18 +185,24 @@ def test_a_set_without_a_shape_is_tried_again_on_resume(rebuilt_bottle, tmp_path
     from test_sim import hand_made_grasp
 
     from touchgrasp.sim import rehearsal
-    from touchgrasp.sim.rehearsal import NO_SHAPE, rehearse_folder
+    from touchgrasp.sim.rehearsal import NO_SHAPE, NOT_BUILT, rehearse_folder
 
     objects, src = _folders(rebuilt_bottle[0], _set([hand_made_grasp((0.0, 0.05, 0.05)), hand_made_grasp()]), tmp_path)
+    built = []
 
     def no_shape(*a, **k):
+        built.append(a[4])  # rebuilt_object(name, points, normals, config, seed): the cloud's seed
         raise SimulationError("the Poisson surface of the cloud failed (test)")
 
     with monkeypatch.context() as mp:
         mp.setattr(rehearsal, "rebuilt_object", no_shape)
         rehearse_folder(src, tmp_path / "out", objects)
+        rehearse_folder(src, tmp_path / "out3", objects, clouds=3)  # no check shape is built without the main one
     first = GraspSet.load(tmp_path / "out" / "bottle_000__hold.npz")
     assert first.provenance["rehearsal"] == NO_SHAPE and np.array_equal(first.metrics["rank"], [0, 1])
+    three = GraspSet.load(tmp_path / "out3" / "bottle_000__hold.npz")
+    assert three.provenance["rehearsal_clouds"] == "3" and three.provenance["rehearsal_check_shapes"] == NOT_BUILT
+    assert built == [0, 0]  # the main shape was tried in each run, the checks never
     assert [p.name for p in rehearse_folder(src, tmp_path / "out", objects, resume=True)] == ["bottle_000__hold.npz"]
     again = GraspSet.load(tmp_path / "out" / "bottle_000__hold.npz")
     assert np.array_equal(again.metrics["rank"], [1, 0]) and again.method == "hand+rehearse"
@@ -525,8 +531,9 @@ def test_check_shapes_with_a_firm_bound_check_loose_holds_too(monkeypatch):
 
 
 def test_the_checked_order_does_not_depend_on_how_many_are_tried_at_once(monkeypatch):
-    """A stub pool that finishes ``workers`` grasps per round: with 4 workers grasps beyond the
-    decision run, and the result is the one of a single worker."""
+    """A stub pool that runs ``workers`` grasps per round and finishes each round's last first:
+    with several workers grasps beyond the decision run and records come with gaps, and the
+    result is the one of a single worker."""
     from test_sim import hand_made_grasp
 
     from touchgrasp.sim import batch
@@ -536,11 +543,12 @@ def test_the_checked_order_does_not_depend_on_how_many_are_tried_at_once(monkeyp
     def fake_run(grasps, shape, enough, config=None, workers=1, **k):
         records = {}
         for start in range(0, len(grasps), workers):
-            for i in range(start, min(len(grasps), start + workers)):
+            # the round's grasps finish last first: records with gaps ({2} before {0, 1}) are asked too
+            for i in reversed(range(start, min(len(grasps), start + workers))):
                 g = int(grasps.metrics["rank"][i])
                 records[i] = {"index": i, "success": g in holds[shape.name], "error": None}
-            if enough(records):
-                break
+                if enough(records):
+                    return records
         return records
 
     monkeypatch.setattr(batch, "run_in_order", fake_run)
@@ -566,9 +574,39 @@ def test_resume_compares_the_clouds_and_reads_an_older_set_as_of_one():
     for bad in (0, 1.5, True, "2"):
         with pytest.raises(SimulationError, match="rehearsal clouds"):
             check_clouds(bad)
+    # every simulation on the check shapes failed with an error: tried again
+    errored = types.SimpleNamespace(provenance=dict(p, rehearsal_clouds="3", rehearsal_check_tried="2",
+                                                    rehearsal_check_errors="2"))
+    assert _rehearsal_state(errored, "abc", 1, 0, None, 3) == "retry"
+    errored.provenance["rehearsal_check_errors"] = "1"
+    assert _rehearsal_state(errored, "abc", 1, 0, None, 3) == "done"
 
 
-def test_predict_checks_holds_on_the_shapes_of_other_clouds_and_its_fallback_too(monkeypatch):
+def test_a_check_simulation_error_is_a_failed_check_and_counted(monkeypatch, capsys):
+    from test_sim import hand_made_grasp
+
+    from touchgrasp.sim import batch
+
+    def fake_run(grasps, shape, enough, config=None, workers=1, **k):
+        records = {}
+        for i in range(len(grasps)):
+            crash = shape.name == "c1" and int(grasps.metrics["rank"][i]) == 0
+            records[i] = {"index": i, "success": not crash, "error": "crash" if crash else None}
+            if enough(records):
+                break
+        return records
+
+    monkeypatch.setattr(batch, "run_in_order", fake_run)
+    gs = _set([hand_made_grasp((0.0, 0.0, 0.001 * i)) for i in range(3)])
+    out = rehearse(gs, _shape("main"), check_shapes=[_shape("c1")])
+    assert np.array_equal(out.metrics["rank"], [1, 0, 2])  # 0's check crashed: not held; 1 passed
+    assert np.array_equal(out.metrics["rehearsal_checks"], [1, 0, np.nan], equal_nan=True)
+    assert out.provenance["rehearsal_check_errors"] == "1" and out.provenance["rehearsal_check_tried"] == "2"
+    assert out.provenance["rehearsal_errors"] == "0" and "and 1 on the check shapes" in capsys.readouterr().err
+    assert np.array_equal(rehearse(gs, _shape("main"), check_shapes=None).metrics["rank"], [0, 1, 2])
+
+
+def test_predict_checks_holds_on_the_shapes_of_other_clouds_and_its_fallback_too(monkeypatch, capfd):
     """predict --rehearse-clouds 3: the shapes of cloud seeds 1 and 2 (predict's seed 0 + 1, + 2)
     check each hold. The network's candidate 0 holds on the seed-0 shape but not on seed 1's, 3
     holds on all three and is the grasp returned. Where no network candidate passes, the
@@ -611,8 +649,10 @@ def test_predict_checks_holds_on_the_shapes_of_other_clouds_and_its_fallback_too
     assert [(s, g) for s, _, g in runs] == [("seed0", list(range(16))), ("seed1", [0]), ("seed0", list(range(1, 16))),
                                             ("seed1", [3]), ("seed2", [3])]
     assert got.provenance["rehearsal_clouds"] == "3" and "seed1: stub" in got.provenance["rehearsal_check_shapes"]
+    runs.clear()
     one = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True)  # one cloud: 0 holds
     assert np.allclose(one.q[0], ranked.q[0]) and one.provenance["rehearsal_clouds"] == "1"
+    assert [(s, g) for s, _, g in runs] == [("seed0", list(range(16)))]  # as before check shapes existed
     holds.clear()
     holds.update({("network", 0): {"seed0"}, ("optimise/functional", 1): {"seed0"},
                   ("optimise/functional", 2): {"seed0", "seed1", "seed2"}})
@@ -621,6 +661,21 @@ def test_predict_checks_holds_on_the_shapes_of_other_clouds_and_its_fallback_too
     assert np.array_equal(fell.metrics["rehearsal_source"], [1]) and fell.method.endswith("+fallback")
     assert fell.provenance["rehearsal_fallback"] == ("optimise/functional: 1 of 3 tried held "
                                                      "(1 more held but not on every other cloud's shape)")
+    # the shape of cloud 1 cannot be built: that check is left out, said so, and 0 passes on cloud 2's
+    holds.clear()
+    holds.update({("network", 0): {"seed0", "seed2"}})
+
+    def seed1_fails(name, points, normals, config=None, seed=0):
+        if seed == 1:
+            raise rehearsal.SimulationError("the Poisson surface of the cloud failed (test)")
+        return types.SimpleNamespace(name=f"seed{seed}", source="stub", hulls=[0])
+
+    monkeypatch.setattr(rehearsal, "rebuilt_object", seed1_fails)
+    runs.clear()
+    left = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_clouds=3)
+    assert np.allclose(left.q[0], ranked.q[0]) and [s for s, _, _ in runs] == ["seed0", "seed2"]
+    assert left.provenance["rehearsal_check_shapes"].startswith(rehearsal.NO_SHAPE + "; seed2: stub")
+    assert "this check is left out" in capfd.readouterr().err
     with pytest.raises(Exception, match="--rehearse-clouds .*give --rehearse too"):
         predict_grasps(ann, None, 1, device="cpu", rehearse_clouds=3)
     with pytest.raises(Exception, match="rehearsal clouds"):

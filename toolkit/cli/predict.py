@@ -43,7 +43,7 @@ from touchgrasp.models.config import RANK_TERMS
                    "turned by no more than DEG degrees under the protocol's forces; looser holds come next. Default: off.")
 @click.option("--rehearse-clouds", "rehearse_clouds", type=click.IntRange(min=1), default=1, show_default=True,
               metavar="N", help="With --rehearse: count a grasp as held only where it also holds on the shapes rebuilt "
-                   "from N - 1 other full clouds of the object (about 10 s more for each grasp that held; docs/models.md, "
+                   "from N - 1 other full clouds of the object (N - 1 more shapes and up to N - 1 simulations for each hold; docs/models.md, "
                    "\"Rehearsal before execution\"). 1: the rehearsal's shape alone.")
 @squeeze_options
 @clear_options

@@ -46,7 +46,7 @@ def command(grasps, output, objects_dir, want, workers, resume, firm, clouds, se
     `touchgrasp evaluate OUT --first 1`.
     """
     from touchgrasp.io import check_writable
-    from touchgrasp.sim.rehearsal import rehearse_file, rehearse_folder
+    from touchgrasp.sim.rehearsal import failed_checks, rehearse_file, rehearse_folder
     from touchgrasp.sim.scene import SimulationError
     from touchgrasp.usd.inputs import bundled_objects_dir
 
@@ -58,7 +58,7 @@ def command(grasps, output, objects_dir, want, workers, resume, firm, clouds, se
             click.echo(f"{name}: no shape could be rebuilt; the order is kept", err=True)
         else:
             firmly = f" ({int((gs.metrics['rehearsal_firm'] == 1).sum())} within {firm:g} degrees)" if firm is not None else ""
-            failed = int((gs.metrics["rehearsal_checks"] == 0).sum())
+            failed = failed_checks(gs)
             checked = f" ({failed} more held there but not on every other cloud's shape)" if failed else ""
             click.echo(f"{name}: {int((h == 1).sum())} of {int(np.isfinite(h).sum())} tried hold on the rebuilt shape"
                        + firmly + checked, err=True)

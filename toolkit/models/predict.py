@@ -315,13 +315,10 @@ def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int, fallbac
     held less firmly come after them (the ranking's, then the fallback's). ``clouds``: the shapes
     of the clouds of seeds ``seed`` + 1 … ``seed`` + ``clouds`` - 1 check every hold (rehearse's
     ``check_shapes``), the fallback's too."""
-    from touchgrasp.sim.rehearsal import rehearse, shape_or_none
+    from touchgrasp.sim.rehearsal import failed_checks, rehearsal_shapes, rehearse
 
-    where = f"object {ann.name!r}"
-    shape = shape_or_none(ann.name, ann.vertices, ann.faces, seed=seed, where=where)
-    # no check shape is built where the rehearsal's own could not be: nothing is tried then
-    checks = [shape_or_none(ann.name, ann.vertices, ann.faces, seed=seed + c, where=where)
-              for c in range(1, clouds)] if shape is not None else []
+    shape, checks = rehearsal_shapes((ann.name, ann.vertices, ann.faces), seed=seed, clouds=clouds,
+                                     where=f"object {ann.name!r}")
     out = rehearse(gs, shape, want=num, seed=seed, firm_rotation_deg=firm, check_shapes=checks)
     held = _count(out, "rehearsal_firm")  # rehearse puts them first
     if fallback is None or shape is None or held >= num:
@@ -335,8 +332,7 @@ def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int, fallbac
         k, h = _count(r, "rehearsal_firm"), _count(r, "rehearsal_holds")
         tried.append(f"{candidates.method}: {k} of {r.provenance['rehearsal_tried']} tried held"
                      + (f" firmly ({h} at all)" if firm is not None else "")
-                     + (f" ({c} more held but not on every other cloud's shape)"
-                        if (c := int(np.sum(r.metrics["rehearsal_checks"] == 0.0))) else "")
+                     + (f" ({c} more held but not on every other cloud's shape)" if (c := failed_checks(r)) else "")
                      + (f" ({r.provenance['rehearsal_errors']} simulation errors)" if r.provenance["rehearsal_errors"] != "0" else ""))
         parts.append(_with_source(r.subset(np.arange(k)), source))
         loose.append(_with_source(r.subset(np.arange(k, h)), source))  # rehearse puts them next

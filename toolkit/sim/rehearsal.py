@@ -11,7 +11,7 @@ with the protocol's density on its own volume. Each grasp runs under the protoco
 
 The grasps are tried in the set's order (best first) until ``want`` hold; the set comes back with
 those first, in their order, then the others in theirs, and the metric ``rehearsal_holds`` (1 held
-on the rebuilt shape, 0 failed there, NaN not tried). On the development sets a hypothesis that
+on the rebuilt shape, 0 failed there or, with check shapes, on one of them; NaN not tried). On the development sets a hypothesis that
 held on the rebuilt shape held on the true mesh for 94 % of them (docs/benchmarks.md,
 "Simulating on the cloud's own shape"). A single view hides the object's far side, which the
 Poisson surface would close with a guess: rehearsal is for full clouds only.
@@ -41,6 +41,8 @@ POISSON_DEPTH = 7
 REBUILT_FACES = 1500
 # the provenance ``rehearsal`` of a set whose object had no rebuilt shape (nothing tried)
 NO_SHAPE = "none: no shape could be rebuilt"
+# its ``rehearsal_check_shapes`` with check shapes asked: none is built without the main shape
+NOT_BUILT = "none: not built without the rehearsal's own shape"
 
 # the child interpreter: open3d's Poisson has crashed the interpreter on one object; a crash here
 # must cost that object's rehearsal, not the run
@@ -123,16 +125,43 @@ def rebuilt_object(name: str, points, normals, config: SimConfig | None = None, 
                              f"{len(f)} faces")
 
 
-def shape_or_none(name: str, vertices, faces, config: SimConfig | None = None, seed: int = 0, where: str = ""):
+def shape_or_none(name: str, vertices, faces, config: SimConfig | None = None, seed: int = 0, where: str = "",
+                  then: str = "the set keeps its order"):
     """rebuilt_object of a full cloud (``seed``) of the mesh, or None where no shape can be
-    built: rehearse then keeps the set's order and says so (a note on stderr, ``where`` first)."""
+    built: rehearse then keeps the set's order and says so (a note on stderr, ``where`` first,
+    ``then`` last: what follows)."""
     try:
         shape = rebuilt_object(name, *full_cloud(vertices, faces, seed=seed), config, seed)
         shape.source = f"{shape.source} (cloud seed {int(seed)})"  # the shapes of several clouds told apart
         return shape
     except SimulationError as e:
-        print(f"{where or name}: no rebuilt shape ({e}); the set keeps its order", file=sys.stderr)
+        print(f"{where or name}: no rebuilt shape ({e}); {then}", file=sys.stderr)
         return None
+
+
+def rehearsal_shapes(mesh, config: SimConfig | None = None, seed: int = 0, clouds: int = 1, where: str = "",
+                     cache: dict | None = None, key=None) -> tuple:
+    """(the rehearsal's shape, its ``clouds`` - 1 check shapes) of ``mesh`` ((name, vertices,
+    faces), or a callable giving them, called once and only where a shape is not in ``cache``):
+    shape_or_none of the clouds of seeds ``seed``, ``seed`` + 1, …. A check shape that cannot be
+    built is None (rehearse leaves it out); none is built where the rehearsal's own shape could
+    not be (nothing is tried then). ``cache``: {(``key``, cloud seed): shape or None}, shared by
+    the sets of one object."""
+    clouds = check_clouds(clouds)
+    cache = {} if cache is None else cache
+    read = []
+
+    def shape(c: int):
+        k = (key, int(seed) + c)
+        if k not in cache:
+            if not read:
+                read.append(mesh() if callable(mesh) else mesh)
+            cache[k] = shape_or_none(*read[0], config, k[1], where,
+                                     "this check is left out" if c else "the set keeps its order")
+        return cache[k]
+
+    main = shape(0)
+    return main, [shape(c) if main is not None else None for c in range(1, clouds)]
 
 
 def rehearse(grasps: GraspSet, shape, want: int = 1, config: SimConfig | None = None, workers: int = 1,
@@ -162,21 +191,23 @@ def rehearse(grasps: GraspSet, shape, want: int = 1, config: SimConfig | None = 
     detail of the object; a grasp that holds on several guesses depends less on any one of them
     (docs/benchmarks.md, "The rehearsal on shapes of other clouds"). A check shape that is None
     (it could not be built) is left out and the provenance says so. Every grasp that held on
-    ``shape`` up to the deciding one is checked, each check shape in turn while it holds; the
+    ``shape`` up to the deciding one is checked, each check shape in turn while it holds (one
+    pool for each check shape in each round, and one more on ``shape`` where a check failed
+    and the run goes on); ``rehearsal_holds`` 0 then also means a hold that failed a check. The
     metric ``rehearsal_checks`` records it (1 held on every check shape, 0 failed one, NaN not
-    checked) and the provenance ``rehearsal_clouds`` counts the shapes asked (1 + the check
-    shapes)."""
+    checked), the provenance ``rehearsal_clouds`` counts the shapes asked (1 + the check
+    shapes), ``rehearsal_check_tried`` and ``rehearsal_check_errors`` the simulations on them."""
     if want < 1:
         raise SimulationError(f"rehearsal wants at least one grasp to hold, found {want}")
     firm = check_firm(firm_rotation_deg)
-    check_shapes = list(check_shapes)
+    check_shapes = list(check_shapes or ())
     checks = [c for c in check_shapes if c is not None]
     n = len(grasps)
     holds, firmly, turned, checked = (np.full(n, np.nan) for _ in range(4))
-    errors = check_errors = 0
+    errors = check_errors = check_tried = 0
     if shape is not None and n:
-        records, passed, check_errors = _run_checked(grasps, shape, checks, want, firm, config, max(int(workers), 1))
-        last = _decided(records, n, want, firm, passed)
+        records, passed, last, check_tried, check_errors = _run_checked(grasps, shape, checks, want, firm, config,
+                                                                        max(int(workers), 1))
         for i in range(last + 1):  # the grasps beyond the deciding one may have run too: not read
             ok = passed.get(i, True)  # a grasp that did not hold on the shape is not checked
             holds[i] = 1.0 if records[i]["success"] and ok else 0.0  # an error is a grasp that did not hold
@@ -199,11 +230,17 @@ def rehearse(grasps: GraspSet, shape, want: int = 1, config: SimConfig | None = 
                       rehearsal_tried=str(int(np.isfinite(holds).sum())),
                       rehearsal_firm_rotation_deg=firm_text(firm),
                       rehearsal_clouds=str(1 + len(check_shapes)),
-                      rehearsal_check_shapes="; ".join(NO_SHAPE if c is None else _describe(c) for c in check_shapes)
-                      or "none", rehearsal_check_errors=str(check_errors))
+                      rehearsal_check_shapes="none" if not check_shapes else NOT_BUILT if shape is None else
+                      "; ".join(NO_SHAPE if c is None else _describe(c) for c in check_shapes),
+                      rehearsal_check_tried=str(check_tried), rehearsal_check_errors=str(check_errors))
     # the method names what was done: without a shape nothing was tried, the order is the set's
     method = grasps.method if shape is None else (f"{grasps.method}+rehearse" if grasps.method else "rehearse")
     return dataclasses.replace(out, method=method, metrics=metrics, provenance=provenance)
+
+
+def failed_checks(gs: GraspSet) -> int:
+    """How many of a rehearsed set's grasps held on the rehearsal's shape but failed a check shape."""
+    return int(np.sum(gs.metrics.get("rehearsal_checks", np.zeros(0)) == 0.0))
 
 
 def _describe(shape) -> str:
@@ -211,10 +248,10 @@ def _describe(shape) -> str:
 
 
 def _run_checked(grasps: GraspSet, shape, checks: list, want: int, firm: float | None, config, workers: int
-                 ) -> tuple[dict, dict, int]:
+                 ) -> tuple[dict, dict, int, int, int]:
     """(records on ``shape`` {index: record} up to the decision at least, {index: held on every
-    check shape} for each grasp that held on ``shape`` up to it, simulation errors on the check
-    shapes). The grasps run on ``shape`` in the set's order, counting an unchecked hold as held,
+    check shape} for each grasp that held on ``shape`` up to it, the deciding index, simulations
+    and simulation errors on the check shapes). The grasps run on ``shape`` in the set's order, counting an unchecked hold as held,
     until the decision; the holds up to it are then checked (all of them on the first check shape,
     those that held there on the next, ...); where one fails, the decision moves on and the grasps
     not yet run continue. Without check shapes, one run."""
@@ -223,7 +260,7 @@ def _run_checked(grasps: GraspSet, shape, checks: list, want: int, firm: float |
     n = len(grasps)
     records: dict[int, dict] = {}
     passed: dict[int, bool] = {}
-    check_errors = 0
+    check_tried = check_errors = 0
     while True:
         missing = [i for i in range(n) if i not in records]
         if missing and _decided(records, n, want, firm, passed) is None:
@@ -239,7 +276,7 @@ def _run_checked(grasps: GraspSet, shape, checks: list, want: int, firm: float |
             raise SimulationError(f"the rehearsal of {grasps.object} / {grasps.task} stopped before it was decided")
         todo = [i for i in range(last + 1) if records[i]["success"] and i not in passed] if checks else []
         if not todo:
-            return records, passed, check_errors
+            return records, passed, last, check_tried, check_errors
         for i in todo:
             passed[i] = True
         for check in checks:  # each check shape in turn, on the grasps that held on the ones before
@@ -247,10 +284,11 @@ def _run_checked(grasps: GraspSet, shape, checks: list, want: int, firm: float |
             if not todo:
                 break
             got = batch.run_in_order(grasps.subset(todo), check, lambda r, k=len(todo): len(r) == k, config,
-                                     workers=min(workers, len(todo)))
+                                     workers=workers)
             for j, i in enumerate(todo):
                 passed[i] = bool(got[j]["success"])
                 check_errors += bool(got[j].get("error"))
+            check_tried += len(todo)
 
 
 def _decided(records: dict, n: int, want: int, firm: float | None = None, passed: dict | None = None) -> int | None:
@@ -343,20 +381,13 @@ def rehearse_file(path, objects_dir=None, want: int = 1, config: SimConfig | Non
         # the file of the shape the set was planned on, not only of its name
         obj = find_object(gs.object, gs.annotation, objects_dir, base=path.parent, default_dir=default_objects_dir,
                           shape=gs.provenance.get(SHAPE_KEY))
-        shapes = {} if shapes is None else shapes
-        keys = [(str(Path(obj).resolve()), int(seed) + c) for c in range(clouds)]
-        mesh = None
-        for i, key in enumerate(keys):
-            if i and shapes[keys[0]] is None:
-                break  # nothing is tried without the main shape: its checks are not built
-            if key not in shapes:  # the object's surface is read once for all its sets
-                mesh = object_mesh(obj) if mesh is None else mesh
-                shapes[key] = shape_or_none(*mesh, config, key[1], where=str(path))
+        # the object's surface is read once for all its sets, and only where a shape is missing
+        shape, checks = rehearsal_shapes(lambda: object_mesh(obj), config, seed, clouds, str(path), shapes,
+                                         str(Path(obj).resolve()))
     except (SimulationError, ShapeMismatchError) as e:
         raise type(e)(f"{path}: {e}") from None
     try:
-        out = rehearse(gs, shapes[keys[0]], want, config, workers, seed, firm_rotation_deg,
-                       [shapes.get(k) for k in keys[1:]])
+        out = rehearse(gs, shape, want, config, workers, seed, firm_rotation_deg, checks)
     except SimulationError as e:
         raise SimulationError(f"{path}: {e}") from None
     return dataclasses.replace(out, provenance=dict(out.provenance, rehearsed_from_sha256=sha))
@@ -441,4 +472,6 @@ def _rehearsal_state(gs: GraspSet, sha: str, want: int, seed: int, firm: float |
             or p.get("rehearsal_clouds", "1") != str(int(clouds))):
         return None
     all_failed = p.get("rehearsal_tried", "0") != "0" and p.get("rehearsal_errors") == p.get("rehearsal_tried")
+    # every simulation on the check shapes failed with an error: no hold could stand, try again
+    all_failed |= p.get("rehearsal_check_tried", "0") != "0" and p.get("rehearsal_check_errors") == p.get("rehearsal_check_tried")
     return "retry" if p.get("rehearsal", NO_SHAPE) == NO_SHAPE or all_failed else "done"

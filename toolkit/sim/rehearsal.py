@@ -11,9 +11,9 @@ with the protocol's density on its own volume. Each grasp runs under the protoco
 
 The grasps are tried in the set's order (best first) until ``want`` hold; the set comes back with
 those first, in their order, then the others in theirs, and the metric ``rehearsal_holds`` (1 held
-on the rebuilt shape, 0 failed there or, with check shapes, on one of them; NaN not tried). On the development sets a hypothesis that
-held on the rebuilt shape held on the true mesh for 94 % of them (docs/benchmarks.md,
-"Simulating on the cloud's own shape"). A single view hides the object's far side, which the
+on the rebuilt shape, 0 failed there or, with check shapes, on one of them; NaN not tried). On
+the development sets a hypothesis that held on the rebuilt shape held on the true mesh for 94 %
+of them (docs/benchmarks.md, "Simulating on the cloud's own shape"). A single view hides the object's far side, which the
 Poisson surface would close with a guess: rehearsal is for full clouds only.
 
 Even a full cloud's surface is one guess at the object between its points. With check shapes
@@ -251,10 +251,11 @@ def _run_checked(grasps: GraspSet, shape, checks: list, want: int, firm: float |
                  ) -> tuple[dict, dict, int, int, int]:
     """(records on ``shape`` {index: record} up to the decision at least, {index: held on every
     check shape} for each grasp that held on ``shape`` up to it, the deciding index, simulations
-    and simulation errors on the check shapes). The grasps run on ``shape`` in the set's order, counting an unchecked hold as held,
-    until the decision; the holds up to it are then checked (all of them on the first check shape,
-    those that held there on the next, ...); where one fails, the decision moves on and the grasps
-    not yet run continue. Without check shapes, one run."""
+    and simulation errors on the check shapes). The grasps run on ``shape`` in the set's order,
+    counting an unchecked hold as held, until the decision; the holds up to it are then checked
+    (all of them on the first check shape, those that held there on the next, ...); where one
+    fails, the decision moves on and the grasps not yet run continue. Without check shapes, one
+    run."""
     from touchgrasp.sim import batch
 
     n = len(grasps)
@@ -266,7 +267,8 @@ def _run_checked(grasps: GraspSet, shape, checks: list, want: int, firm: float |
         if missing and _decided(records, n, want, firm, passed) is None:
             # run the grasps not yet run, in order, until the decision (the ones run stay)
             def enough(part: dict, missing=missing) -> bool:
-                return _decided({**records, **{missing[j]: r for j, r in part.items()}}, n, want, firm, passed) is not None
+                merged = {**records, **{missing[j]: r for j, r in part.items()}}
+                return _decided(merged, n, want, firm, passed) is not None
 
             todo = grasps if len(missing) == n else grasps.subset(missing)
             part = batch.run_in_order(todo, shape, enough, config, workers=workers)
@@ -461,8 +463,8 @@ def _check_observation(gs: GraspSet, path) -> None:
 def _rehearsal_state(gs: GraspSet, sha: str, want: int, seed: int, firm: float | None = None,
                      clouds: int = 1) -> str | None:
     """``done`` where ``gs`` is a rehearsal of the file of ``sha`` with these settings, ``retry``
-    where it is one whose object had no shape or whose every simulation failed with an error
-    (tried again), else None (another set). The objects folder is not compared: a resumed run
+    where it is one whose object had no shape or whose every simulation (on the rehearsal's
+    shape, or on its check shapes) failed with an error (tried again), else None (another set). The objects folder is not compared: a resumed run
     must name the same objects."""
     p = gs.provenance
     # a set from before the firm bound (the check shapes) existed was rehearsed without one (on one cloud)
@@ -473,5 +475,6 @@ def _rehearsal_state(gs: GraspSet, sha: str, want: int, seed: int, firm: float |
         return None
     all_failed = p.get("rehearsal_tried", "0") != "0" and p.get("rehearsal_errors") == p.get("rehearsal_tried")
     # every simulation on the check shapes failed with an error: no hold could stand, try again
-    all_failed |= p.get("rehearsal_check_tried", "0") != "0" and p.get("rehearsal_check_errors") == p.get("rehearsal_check_tried")
+    tried = p.get("rehearsal_check_tried", "0")
+    all_failed |= tried != "0" and p.get("rehearsal_check_errors") == tried
     return "retry" if p.get("rehearsal", NO_SHAPE) == NO_SHAPE or all_failed else "done"

@@ -45,6 +45,11 @@ from touchgrasp.models.config import RANK_TERMS
               metavar="N", help="With --rehearse: count a grasp as held only where it also holds on the shapes rebuilt "
                    "from N - 1 other full clouds of the object (N - 1 more shapes and up to N - 1 simulations for each hold; docs/models.md, "
                    "\"Rehearsal before execution\"). 1: the rehearsal's shape alone.")
+@click.option("--rehearse-fallback-rounds", "rehearse_fallback_rounds", type=click.IntRange(min=0), default=0,
+              show_default=True, metavar="K",
+              help="With --rehearse-fallback: where its two steps still leave fewer than N holds, rehearse K more rounds "
+                   "of 16 optimiser grasps (seeds --seed + 1 … --seed + K; rehearsal_source 3 …) on the same shape, in "
+                   "turn (docs/models.md, \"Rehearsal before execution\"). 0: the two steps alone.")
 @squeeze_options
 @clear_options
 @click.option("--device", default="auto", show_default=True)
@@ -52,7 +57,7 @@ from touchgrasp.models.config import RANK_TERMS
 @force_option
 @quiet_option
 def command(object_path, task, num, out, checkpoint, seg, observation, refine, optimise, rank_by, pick_model, max_object_depth, rehearse, rehearse_fallback,
-            rehearse_firm, rehearse_clouds, squeeze, protocol_squeeze, clear, no_clear, device, seed, force, quiet):
+            rehearse_firm, rehearse_clouds, rehearse_fallback_rounds, squeeze, protocol_squeeze, clear, no_clear, device, seed, force, quiet):
     """Predict N grasps for OBJECT.usda and TASK; write them as a grasp set."""
     from touchgrasp.dataset import load
     from touchgrasp.io import check_writable
@@ -68,7 +73,8 @@ def command(object_path, task, num, out, checkpoint, seg, observation, refine, o
                         optimise_steps=optimise, rank_by=rank_by, max_object_depth_mm=max_object_depth,
                         squeeze=squeeze, clear_mm=clear_mm, pick_model=pick_model,
                         rehearse=rehearse, rehearse_fallback=rehearse_fallback,
-                        rehearse_firm_deg=rehearse_firm, rehearse_clouds=rehearse_clouds)  # fmt: skip
+                        rehearse_firm_deg=rehearse_firm, rehearse_clouds=rehearse_clouds,
+                        rehearse_fallback_rounds=rehearse_fallback_rounds)  # fmt: skip
     gs.save(out, overwrite=force)
     if not quiet:
         click.echo(f"{out}: {len(gs)} grasps of {gs.object} / {gs.task} ({gs.method})")

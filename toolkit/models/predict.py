@@ -95,6 +95,7 @@ def predict_grasps(
     rehearse_fallback: bool = False,
     rehearse_firm_deg: float | None = None,
     rehearse_clouds: int = 1,
+    rehearse_fallback_rounds: int = 0,
 ) -> GraspSet:
     """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by ``rank_by`` on the
     annotation (config.RANK_TERMS: ``total``, the weighted sum of the semantic losses, one of its
@@ -129,7 +130,11 @@ def predict_grasps(
     ``rehearse_clouds``: with ``rehearse``, a grasp counts as held only where it also holds on the
     shapes rebuilt from ``rehearse_clouds`` - 1 other full clouds of the object (cloud seeds
     ``seed`` + 1 …; touchgrasp.sim.rehearsal.rehearse ``check_shapes``); 1 (the default): the
-    rehearsal's shape alone."""
+    rehearsal's shape alone.
+    ``rehearse_fallback_rounds``: with ``rehearse_fallback``, where the fallback's two steps still
+    leave too few holds, that many more rounds of the optimiser (FALLBACK_ROUND_GRASPS grasps of
+    FALLBACK_OPTIMISER_STEPS, seeds ``seed`` + 1, ``seed`` + 2, …) are rehearsed on the same
+    shape, in turn (the metric ``rehearsal_source`` 3, 4, …); 0 (the default) stops after the two."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.hand.model import HandModel
@@ -161,6 +166,10 @@ def predict_grasps(
                "it was confirmed without --max-object-depth" if max_object_depth_mm is not None else None)
         if why:
             raise TouchgraspError(f"--rehearse-fallback: {why}")
+    if rehearse_fallback_rounds < 0:
+        raise TouchgraspError(f"--rehearse-fallback-rounds must be 0 or more, found {rehearse_fallback_rounds}")
+    if rehearse_fallback_rounds and not rehearse_fallback:
+        raise TouchgraspError("--rehearse-fallback-rounds lengthens the fallback: give --rehearse-fallback too")
     if rehearse_firm_deg is not None and not rehearse:
         raise TouchgraspError("--rehearse-firm bounds what holds in the rehearsal: give --rehearse too")
     if rehearse_clouds != 1 and not rehearse:
@@ -288,12 +297,18 @@ def predict_grasps(
             from touchgrasp.synthesis import SynthesisConfig, synthesize
 
             cfg = SynthesisConfig(closing_squeeze=squeeze if squeeze is not None else PLANNER_SQUEEZE)
-            opt = synthesize(ann, t.name, num=FALLBACK_GRASPS, steps=FALLBACK_OPTIMISER_STEPS, seed=seed,
-                             device=str(dev), config=cfg, annotation_path=annotation_path)
-            yield opt if squeeze is not None else dataclasses.replace(opt, q_pregrasp=None, q_squeeze=None)
+
+            def optimised(num: int, s: int) -> GraspSet:
+                opt = synthesize(ann, t.name, num=num, steps=FALLBACK_OPTIMISER_STEPS, seed=s, device=str(dev),
+                                 config=cfg, annotation_path=annotation_path)
+                return opt if squeeze is not None else dataclasses.replace(opt, q_pregrasp=None, q_squeeze=None)
+
+            yield optimised(FALLBACK_GRASPS, seed)
             yield predict_grasps(ann, t.name, FALLBACK_GRASPS, checkpoint=checkpoint, observation=observation,
                                  device=device, seed=seed, annotation_path=annotation_path,
                                  optimise_steps=FALLBACK_NETWORK_STEPS, squeeze=squeeze)
+            for r in range(1, rehearse_fallback_rounds + 1):  # other starts of the optimiser: other grasps
+                yield optimised(FALLBACK_ROUND_GRASPS, seed + r)
     return _rehearsed(gs, ann, num, seed, fallback, rehearse_firm_deg, rehearse_clouds)
 
 
@@ -303,6 +318,8 @@ def predict_grasps(
 FALLBACK_GRASPS = 8
 FALLBACK_OPTIMISER_STEPS = 200
 FALLBACK_NETWORK_STEPS = 100
+# each of ``rehearse_fallback_rounds``' optimiser rounds (docs/benchmarks.md, "A longer fallback")
+FALLBACK_ROUND_GRASPS = 16
 
 
 def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int, fallback=None,
@@ -330,7 +347,8 @@ def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int, fallbac
     for source, candidates in enumerate(fallback(), start=1):
         r = rehearse(candidates, shape, want=num - held, seed=seed, firm_rotation_deg=firm, check_shapes=checks)
         k, h = _count(r, "rehearsal_firm"), _count(r, "rehearsal_holds")
-        tried.append(f"{candidates.method}: {k} of {r.provenance['rehearsal_tried']} tried held"
+        label = candidates.method + (f" (seed {candidates.seed})" if candidates.seed != seed else "")  # the rounds
+        tried.append(f"{label}: {k} of {r.provenance['rehearsal_tried']} tried held"
                      + (f" firmly ({h} at all)" if firm is not None else "")
                      + (f" ({c} more held but not on every other cloud's shape)" if (c := failed_checks(r)) else "")
                      + (f" ({r.provenance['rehearsal_errors']} simulation errors)" if r.provenance["rehearsal_errors"] != "0" else ""))

@@ -730,4 +730,9 @@ def test_the_cli_refuses_a_bad_number_of_clouds_before_any_work(tmp_path):
                                   "--clouds", "0"])
     assert r.exit_code != 0 and "--clouds" in r.output and not (tmp_path / "out.npz").exists()
     help_text = CliRunner().invoke(cli, ["predict", "--help"]).output
-    assert "--rehearse-clouds" in help_text
+    assert "--rehearse-clouds" in help_text and "--rehearse-fallback-rounds" in help_text
+    obj = tmp_path / "bottle.usda"
+    obj.write_text("#usda 1.0\n")  # refused at the option, before the object is read
+    r = CliRunner().invoke(cli, ["predict", str(obj), "-o", str(tmp_path / "p.npz"), "--rehearse", "--rehearse-fallback",
+                                 "--rehearse-fallback-rounds", "-1"])
+    assert r.exit_code != 0 and "--rehearse-fallback-rounds" in r.output and not (tmp_path / "p.npz").exists()

@@ -306,40 +306,49 @@ def test_predict_falls_back_to_the_optimiser_then_network_optimise_where_none_ho
 
 
 def test_predict_fallback_rounds_rehearse_more_optimiser_grasps_where_the_two_steps_hold_nothing(monkeypatch):
-    """--rehearse-fallback-rounds 2 on a stub shape where only the fifth grasp of the optimiser's
-    seed-2 round holds: the network's 16, the optimiser's 8, network+optimise's 8, then 16 of seed
-    1 and 5 of seed 2 are tried, and the set is that grasp (source 4); where nothing holds at all,
-    the ranking's first stands and every round was tried."""
+    """--rehearse-fallback-rounds 2 with --seed 3 on a stub shape where only the fifth grasp of the
+    optimiser's seed-5 round holds: the network's 16, the optimiser's 8 and network+optimise's 8
+    (seed 3), then 16 of seed 4 and 5 of seed 5 are tried, and the set is that grasp (source 4);
+    where nothing holds at all, the ranking's first stands and every round was tried; where the
+    optimiser's first step holds, no round runs."""
     from touchgrasp.models.predict import FALLBACK_GRASPS, FALLBACK_OPTIMISER_STEPS, FALLBACK_ROUND_GRASPS, predict_grasps
     from touchgrasp.objects import generate
     from touchgrasp.synthesis import synthesize
 
-    hold = {"seed": 2}
+    hold = {"seed": 5, "index": 4}
     runs = _stub_simulation(monkeypatch, lambda grasps, i: (
-        grasps.method == "optimise/functional" and grasps.seed == hold["seed"] and i == 4))
+        grasps.method == "optimise/functional" and grasps.seed == hold["seed"] and i == hold["index"]))
     ann = generate("bottle", seed=0)
-    got = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True, rehearse_fallback_rounds=2)
-    assert [(g.seed, len(g), len(r)) for g, r in runs][1:] == [(0, FALLBACK_GRASPS, FALLBACK_GRASPS),
-                                                              (0, FALLBACK_GRASPS, FALLBACK_GRASPS),
-                                                              (1, FALLBACK_ROUND_GRASPS, FALLBACK_ROUND_GRASPS),
-                                                              (2, FALLBACK_ROUND_GRASPS, 5)]
+    kw = dict(device="cpu", seed=3, rehearse=True, rehearse_fallback=True)
+    got = predict_grasps(ann, None, 1, rehearse_fallback_rounds=2, **kw)
+    assert [(g.seed, len(g), len(r)) for g, r in runs][1:] == [(3, FALLBACK_GRASPS, FALLBACK_GRASPS),
+                                                              (3, FALLBACK_GRASPS, FALLBACK_GRASPS),
+                                                              (4, FALLBACK_ROUND_GRASPS, FALLBACK_ROUND_GRASPS),
+                                                              (5, FALLBACK_ROUND_GRASPS, 5)]
     assert np.array_equal(got.metrics["rehearsal_source"], [4]) and np.array_equal(got.metrics["rehearsal_holds"], [1])
-    opt = synthesize(ann, ann.task(None).name, num=FALLBACK_ROUND_GRASPS, steps=FALLBACK_OPTIMISER_STEPS, seed=2)
+    opt = synthesize(ann, ann.task(None).name, num=FALLBACK_ROUND_GRASPS, steps=FALLBACK_OPTIMISER_STEPS, seed=5)
     assert np.allclose(got.q[0], opt.q[4]) and np.allclose(got.T[0], opt.T[4]) and got.method.endswith("+fallback")
     assert got.provenance["rehearsal_fallback"] == (
         "optimise/functional: 0 of 8 tried held; network+optimise100: 0 of 8 tried held; "
-        "optimise/functional (seed 1): 0 of 16 tried held; optimise/functional (seed 2): 1 of 5 tried held")
+        "optimise/functional (seed 4): 0 of 16 tried held; optimise/functional (seed 5): 1 of 5 tried held")
     hold["seed"] = None  # nothing holds: the ranking's first, after every round
     runs.clear()
-    none = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True, rehearse_fallback_rounds=2)
+    none = predict_grasps(ann, None, 1, rehearse_fallback_rounds=2, **kw)
     assert len(runs) == 5 and np.array_equal(none.q, runs[0][0].q[:1]) and np.array_equal(none.metrics["rehearsal_source"], [0])
+    assert not none.method.endswith("+fallback")
+    hold.update(seed=3, index=2)  # the optimiser's first step holds: the rounds never run
     runs.clear()
-    predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True)  # 0 rounds: the two steps
+    first = predict_grasps(ann, None, 1, rehearse_fallback_rounds=2, **kw)
+    assert len(runs) == 2 and np.array_equal(first.metrics["rehearsal_source"], [1])
+    runs.clear()
+    hold["seed"] = None
+    predict_grasps(ann, None, 1, **kw)  # 0 rounds: the two steps
     assert len(runs) == 3
     with pytest.raises(Exception, match="--rehearse-fallback-rounds lengthens the fallback: give --rehearse-fallback"):
         predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback_rounds=1)
-    with pytest.raises(Exception, match="--rehearse-fallback-rounds must be 0 or more, found -1"):
-        predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True, rehearse_fallback_rounds=-1)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(Exception, match=r"--rehearse-fallback-rounds\) must be a whole number >= 0"):
+            predict_grasps(ann, None, 1, rehearse_fallback_rounds=bad, **kw)
 
 
 def test_the_order_does_not_depend_on_how_many_are_tried_at_once(monkeypatch):

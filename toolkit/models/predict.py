@@ -38,7 +38,7 @@ import torch
 
 from touchgrasp import planners
 from touchgrasp.dataset.annotation import ObjectAnnotation
-from touchgrasp.errors import TouchgraspError, check_non_negative
+from touchgrasp.errors import TouchgraspError, check_count, check_non_negative
 from touchgrasp.grasps import GraspSet
 from touchgrasp.models.clearance import PLANNER_CLEAR_MM, check_clear
 from touchgrasp.shapes import PROVENANCE_KEY, shape_signature
@@ -166,8 +166,8 @@ def predict_grasps(
                "it was confirmed without --max-object-depth" if max_object_depth_mm is not None else None)
         if why:
             raise TouchgraspError(f"--rehearse-fallback: {why}")
-    if rehearse_fallback_rounds < 0:
-        raise TouchgraspError(f"--rehearse-fallback-rounds must be 0 or more, found {rehearse_fallback_rounds}")
+    rehearse_fallback_rounds = check_count(rehearse_fallback_rounds, "the fallback's rounds (--rehearse-fallback-rounds)",
+                                           minimum=0)
     if rehearse_fallback_rounds and not rehearse_fallback:
         raise TouchgraspError("--rehearse-fallback-rounds lengthens the fallback: give --rehearse-fallback too")
     if rehearse_firm_deg is not None and not rehearse:

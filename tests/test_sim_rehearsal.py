@@ -245,7 +245,7 @@ def test_predict_rehearses_every_ranked_candidate_and_keeps_n(monkeypatch):
     tried = _stub_simulation(monkeypatch, lambda grasps, i: i % 3 == 2)
     ann = generate("bottle", seed=0)
     plain = predict_grasps(ann, None, 2, device="cpu")
-    got = predict_grasps(ann, None, 2, device="cpu", rehearse=True)
+    got = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_clouds=1)
     ranked = tried[0][0]  # the whole ranking, as rehearsal saw it
     assert len(ranked) == 16 and np.array_equal(ranked.q[:2], plain.q)  # the same candidates, the same order
     assert list(tried[0][1]) == [0, 1, 2, 3, 4, 5]  # in order, until two held
@@ -272,10 +272,10 @@ def test_predict_falls_back_to_the_optimiser_then_network_optimise_where_none_ho
         return [(g.method, len(g)) for g, _ in runs]
 
     ann = generate("bottle", seed=0)
-    plain = predict_grasps(ann, None, 16, device="cpu", rehearse=True)  # nothing holds: the ranking stands
+    plain = predict_grasps(ann, None, 16, device="cpu", rehearse=True, rehearse_clouds=1)  # nothing holds: the ranking stands
     assert plain.method.endswith("+rehearse") and np.all(plain.metrics["rehearsal_holds"] == 0)
     runs.clear()
-    got = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_fallback=True)
+    got = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_clouds=1, rehearse_fallback_rounds=0, rehearse_fallback=True)
     methods = [m for m, _ in tried()]
     assert methods[:2] == [plain.method.replace("+rehearse", ""), "optimise/functional"] and len(methods) == 3
     assert methods[2].endswith("+optimise100") and [n for _, n in tried()] == [16, FALLBACK_GRASPS, FALLBACK_GRASPS]
@@ -285,18 +285,18 @@ def test_predict_falls_back_to_the_optimiser_then_network_optimise_where_none_ho
     assert np.isnan(got.metrics["pick_utility"]).all()  # the optimiser's grasps have no learned utility
     opt = synthesize(ann, ann.task(None).name, num=FALLBACK_GRASPS, steps=FALLBACK_OPTIMISER_STEPS, seed=0)
     assert np.allclose(got.q[0], opt.q[2]) and np.allclose(got.q_squeeze[0], opt.q_squeeze[2])  # the one that held
-    one = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True)  # one asked: no B
+    one = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_clouds=1, rehearse_fallback_rounds=0, rehearse_fallback=True)  # one asked: no B
     assert np.array_equal(one.metrics["rehearsal_source"], [1]) and np.allclose(one.q, got.q[:1])
     assert one.provenance["rehearsal_fallback"] == "optimise/functional: 1 of 3 tried held"
     # the network holds one of the two asked: it comes first, then the optimiser's, and B never runs
     network_holds.add(5)
     runs.clear()
-    mixed = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_fallback=True, squeeze=None)
+    mixed = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_clouds=1, rehearse_fallback_rounds=0, rehearse_fallback=True, squeeze=None)
     assert [m for m, _ in tried()] == [plain.method.replace("+rehearse", ""), "optimise/functional"]
     assert np.array_equal(mixed.metrics["rehearsal_source"], [0, 1]) and np.allclose(mixed.q[0], runs[0][0].q[5])
     assert mixed.q_pregrasp is None and mixed.q_squeeze is None  # the protocol's squeeze, for every part
     runs.clear()
-    enough = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True)  # held: no fallback
+    enough = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_clouds=1, rehearse_fallback_rounds=0, rehearse_fallback=True)  # held: no fallback
     assert len(runs) == 1 and np.array_equal(enough.metrics["rehearsal_source"], [0]) and "rehearsal_fallback" not in enough.provenance
     for kw, why in (({}, "give --rehearse too"), ({"rehearse": True, "optimise_steps": 10}, "--optimise"),
                     ({"rehearse": True, "refine_steps": 2}, "--refine"),
@@ -319,7 +319,7 @@ def test_predict_fallback_rounds_rehearse_more_optimiser_grasps_where_the_two_st
     runs = _stub_simulation(monkeypatch, lambda grasps, i: (
         grasps.method == "optimise/functional" and grasps.seed == hold["seed"] and i == hold["index"]))
     ann = generate("bottle", seed=0)
-    kw = dict(device="cpu", seed=3, rehearse=True, rehearse_fallback=True)
+    kw = dict(device="cpu", seed=3, rehearse=True, rehearse_fallback=True, rehearse_clouds=1)
     got = predict_grasps(ann, None, 1, rehearse_fallback_rounds=2, **kw)
     assert [(g.seed, len(g), len(r)) for g, r in runs][1:] == [(3, FALLBACK_GRASPS, FALLBACK_GRASPS),
                                                               (3, FALLBACK_GRASPS, FALLBACK_GRASPS),
@@ -333,7 +333,7 @@ def test_predict_fallback_rounds_rehearse_more_optimiser_grasps_where_the_two_st
         "optimise/functional (seed 4): 0 of 16 tried held; optimise/functional (seed 5): 1 of 5 tried held")
     hold["seed"] = None  # nothing holds: the ranking's first, after every round
     runs.clear()
-    none = predict_grasps(ann, None, 1, rehearse_fallback_rounds=2, **kw)
+    none = predict_grasps(ann, None, 1, **kw)  # two rounds by default
     assert len(runs) == 5 and np.array_equal(none.q, runs[0][0].q[:1]) and np.array_equal(none.metrics["rehearsal_source"], [0])
     assert not none.method.endswith("+fallback")
     hold.update(seed=3, index=2)  # the optimiser's first step holds: the rounds never run
@@ -342,7 +342,7 @@ def test_predict_fallback_rounds_rehearse_more_optimiser_grasps_where_the_two_st
     assert len(runs) == 2 and np.array_equal(first.metrics["rehearsal_source"], [1])
     runs.clear()
     hold["seed"] = None
-    predict_grasps(ann, None, 1, **kw)  # 0 rounds: the two steps
+    predict_grasps(ann, None, 1, rehearse_fallback_rounds=0, **kw)  # 0 rounds: the two steps
     assert len(runs) == 3
     with pytest.raises(Exception, match="--rehearse-fallback-rounds lengthens the fallback: give --rehearse-fallback"):
         predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback_rounds=1)
@@ -446,17 +446,17 @@ def test_predict_counts_firm_holds_and_keeps_a_looser_one_before_nothing(monkeyp
         (i == 2, 20.0) if grasps.method.endswith("clear1mm") else
         (i == 1, 2.0 if firm_optimiser[0] else 30.0) if grasps.method == "optimise/functional" else (False, 0.0)))
     ann = generate("bottle", seed=0)
-    loose = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True)  # no bound: it holds
+    loose = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_clouds=1, rehearse_fallback_rounds=0, rehearse_fallback=True)  # no bound: it holds
     ranked = runs[0][0]
     assert len(runs) == 1 and np.allclose(loose.q[0], ranked.q[2])
     runs.clear()
-    got = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_fallback=True, rehearse_firm_deg=8.0)
+    got = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_clouds=1, rehearse_fallback_rounds=0, rehearse_fallback=True, rehearse_firm_deg=8.0)
     assert [g.method for g, _ in runs][1] == "optimise/functional" and len(runs) == 3  # B too: one firm of two
     assert np.array_equal(got.metrics["rehearsal_source"], [1, 0]) and np.allclose(got.q[1], ranked.q[2])
     assert np.array_equal(got.metrics["rehearsal_firm"], [1, 0]) and np.array_equal(got.metrics["rehearsal_holds"], [1, 1])
     assert got.provenance["rehearsal_fallback"].startswith("optimise/functional: 1 of 8 tried held firmly (1 at all)")
     firm_optimiser[0] = False  # now nothing holds firmly: the network's loose hold, then the optimiser's
-    none = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_fallback=True, rehearse_firm_deg=8.0)
+    none = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_clouds=1, rehearse_fallback_rounds=0, rehearse_fallback=True, rehearse_firm_deg=8.0)
     assert np.array_equal(none.metrics["rehearsal_source"], [0, 1]) and np.allclose(none.q[0], ranked.q[2])
     assert np.array_equal(none.metrics["rehearsal_holds"], [1, 1]) and none.method.endswith("+fallback")
     with pytest.raises(Exception, match="--rehearse-firm .*give --rehearse too"):
@@ -689,14 +689,15 @@ def test_predict_checks_holds_on_the_shapes_of_other_clouds_and_its_fallback_too
     monkeypatch.setattr(batch, "run_in_order", fake_run)
     ann = generate("bottle", seed=0)
     holds.update({("network", 0): {"seed0", "seed2"}, ("network", 3): {"seed0", "seed1", "seed2"}})
-    got = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True, rehearse_clouds=3)
+    got = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True)  # 3 clouds by default
     ranked = next(v for m, v in first_seen.items() if m.endswith("clear1mm"))
     assert np.allclose(got.q[0], ranked.q[3]) and got.metrics["rehearsal_checks"][0] == 1
     assert [(s, g) for s, _, g in runs] == [("seed0", list(range(16))), ("seed1", [0]), ("seed0", list(range(1, 16))),
                                             ("seed1", [3]), ("seed2", [3])]
     assert got.provenance["rehearsal_clouds"] == "3" and "seed1: stub" in got.provenance["rehearsal_check_shapes"]
     runs.clear()
-    one = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True)  # one cloud: 0 holds
+    one = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True,
+                         rehearse_clouds=1)  # one cloud: 0 holds
     assert np.allclose(one.q[0], ranked.q[0]) and one.provenance["rehearsal_clouds"] == "1"
     assert [(s, g) for s, _, g in runs] == [("seed0", list(range(16)))]  # as before check shapes existed
     holds.clear()

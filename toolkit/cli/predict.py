@@ -29,27 +29,28 @@ from touchgrasp.models.config import RANK_TERMS
                    "tested value (docs/models.md). Default: off.")
 @click.option("--rehearse", is_flag=True,
               help="Then try the ranked grasps, best first, in SAPIEN on a shape rebuilt from a full cloud of the object "
-                   "(Poisson, CoACD, the simulation protocol) until N hold there, and put those first (full clouds only; "
-                   "seconds an object; with --optimise, among the N optimised grasps; docs/models.md, \"Rehearsal before "
-                   "execution\").")
+                   "(Poisson, CoACD, the simulation protocol) until N hold there and on the shapes of two other clouds "
+                   "(--rehearse-clouds), and put those first (full clouds only; seconds an object; with --optimise, among "
+                   "the N optimised grasps; docs/models.md, \"Rehearsal before execution\").")
 @click.option("--rehearse-fallback", is_flag=True,
-              help="With --rehearse: where fewer than N of the network's candidates hold on the rebuilt shape, rehearse "
-                   "the synthesis optimiser's grasps (8, 200 steps), then the network's after 100 optimiser steps, and "
-                   "put those that held next, the network's others after them (the metric rehearsal_source: 0 network, "
-                   "1 optimiser, 2 network+optimise). Confirmed for -n 1; not with --seg, --optimise, --refine or "
-                   "--max-object-depth.")
+              help="With --rehearse: where fewer than N of the network's candidates hold on the rebuilt shapes, rehearse "
+                   "the synthesis optimiser's grasps (8, 200 steps), then the network's after 100 optimiser steps, then "
+                   "--rehearse-fallback-rounds more optimiser rounds, and put those that held next, the network's others "
+                   "after them (the metric rehearsal_source: 0 network, 1 optimiser, 2 network+optimise, 3 … the "
+                   "rounds). Confirmed for -n 1; not with --seg, --optimise, --refine or --max-object-depth.")
 @click.option("--rehearse-firm", "rehearse_firm", type=float, default=None, metavar="DEG",
               help="With --rehearse: count a grasp as held (for N and for the fallback) only where the rebuilt shape "
                    "turned by no more than DEG degrees under the protocol's forces; looser holds come next. Default: off.")
-@click.option("--rehearse-clouds", "rehearse_clouds", type=click.IntRange(min=1), default=1, show_default=True,
+@click.option("--rehearse-clouds", "rehearse_clouds", type=click.IntRange(min=1), default=None,
               metavar="N", help="With --rehearse: count a grasp as held only where it also holds on the shapes rebuilt "
                    "from N - 1 other full clouds of the object (N - 1 more shapes and up to N - 1 simulations for each hold; docs/models.md, "
-                   "\"Rehearsal before execution\"). 1: the rehearsal's shape alone.")
-@click.option("--rehearse-fallback-rounds", "rehearse_fallback_rounds", type=click.IntRange(min=0), default=0,
-              show_default=True, metavar="K",
+                   "\"Rehearsal before execution\"). Default: 3 (confirmed with --rehearse-fallback's rounds); 1: the "
+                   "rehearsal's shape alone.")
+@click.option("--rehearse-fallback-rounds", "rehearse_fallback_rounds", type=click.IntRange(min=0), default=None,
+              metavar="K",
               help="With --rehearse-fallback: where its two steps still leave fewer than N holds, rehearse K more rounds "
                    "of 16 optimiser grasps (seeds --seed + 1 … --seed + K; rehearsal_source 3 …) on the same shape, in "
-                   "turn (docs/models.md, \"Rehearsal before execution\"). 0: the two steps alone.")
+                   "turn (docs/models.md, \"Rehearsal before execution\"). Default: 2; 0: the two steps alone.")
 @squeeze_options
 @clear_options
 @click.option("--device", default="auto", show_default=True)

@@ -94,8 +94,8 @@ def predict_grasps(
     rehearse: bool = False,
     rehearse_fallback: bool = False,
     rehearse_firm_deg: float | None = None,
-    rehearse_clouds: int = 1,
-    rehearse_fallback_rounds: int = 0,
+    rehearse_clouds: int | None = None,
+    rehearse_fallback_rounds: int | None = None,
 ) -> GraspSet:
     """``num`` grasps for ``task`` of ``ann``, ranked (with ``rank``) by ``rank_by`` on the
     annotation (config.RANK_TERMS: ``total``, the weighted sum of the semantic losses, one of its
@@ -129,12 +129,13 @@ def predict_grasps(
     the grasps that held less firmly come next (the ranking's, then the fallback's).
     ``rehearse_clouds``: with ``rehearse``, a grasp counts as held only where it also holds on the
     shapes rebuilt from ``rehearse_clouds`` - 1 other full clouds of the object (cloud seeds
-    ``seed`` + 1 …; touchgrasp.sim.rehearsal.rehearse ``check_shapes``); 1 (the default): the
-    rehearsal's shape alone.
+    ``seed`` + 1 …; touchgrasp.sim.rehearsal.rehearse ``check_shapes``); None (the default):
+    REHEARSE_CLOUDS with ``rehearse``; 1: the rehearsal's shape alone.
     ``rehearse_fallback_rounds``: with ``rehearse_fallback``, where the fallback's two steps still
     leave too few holds, that many more rounds of the optimiser (FALLBACK_ROUND_GRASPS grasps of
     FALLBACK_OPTIMISER_STEPS, seeds ``seed`` + 1, ``seed`` + 2, …) are rehearsed on the same
-    shape, in turn (the metric ``rehearsal_source`` 3, 4, …); 0 (the default) stops after the two."""
+    shape, in turn (the metric ``rehearsal_source`` 3, 4, …); None (the default): FALLBACK_ROUNDS
+    with ``rehearse_fallback``; 0 stops after the two."""
     from touchgrasp.hand.description import FINGER_JOINT_NAMES
     from touchgrasp.models.data import CloudDataset, collate
     from touchgrasp.hand.model import HandModel
@@ -166,14 +167,16 @@ def predict_grasps(
                "it was confirmed without --max-object-depth" if max_object_depth_mm is not None else None)
         if why:
             raise TouchgraspError(f"--rehearse-fallback: {why}")
-    rehearse_fallback_rounds = check_count(rehearse_fallback_rounds, "the fallback's rounds (--rehearse-fallback-rounds)",
-                                           minimum=0)
-    if rehearse_fallback_rounds and not rehearse_fallback:
+    if rehearse_fallback_rounds not in (None, 0) and not rehearse_fallback:
         raise TouchgraspError("--rehearse-fallback-rounds lengthens the fallback: give --rehearse-fallback too")
+    rounds_default = FALLBACK_ROUNDS if rehearse_fallback else 0
+    rehearse_fallback_rounds = check_count(rounds_default if rehearse_fallback_rounds is None else rehearse_fallback_rounds,
+                                           "the fallback's rounds (--rehearse-fallback-rounds)", minimum=0)
     if rehearse_firm_deg is not None and not rehearse:
         raise TouchgraspError("--rehearse-firm bounds what holds in the rehearsal: give --rehearse too")
-    if rehearse_clouds != 1 and not rehearse:
+    if rehearse_clouds not in (None, 1) and not rehearse:
         raise TouchgraspError("--rehearse-clouds adds shapes to the rehearsal: give --rehearse too")
+    rehearse_clouds = (REHEARSE_CLOUDS if rehearse else 1) if rehearse_clouds is None else rehearse_clouds
     if rehearse:
         from touchgrasp.sim.rehearsal import check_clouds, check_dependencies, check_firm
 
@@ -320,6 +323,11 @@ FALLBACK_OPTIMISER_STEPS = 200
 FALLBACK_NETWORK_STEPS = 100
 # each of ``rehearse_fallback_rounds``' optimiser rounds (docs/benchmarks.md, "A longer fallback")
 FALLBACK_ROUND_GRASPS = 16
+# the defaults of ``rehearse_clouds`` (with ``rehearse``) and ``rehearse_fallback_rounds`` (with
+# ``rehearse_fallback``), confirmed together on fresh seeds 1024-1031: 12 items won, 0 lost against
+# one cloud and no rounds (docs/benchmarks.md, "Three clouds and two more rounds, confirmed")
+REHEARSE_CLOUDS = 3
+FALLBACK_ROUNDS = 2
 
 
 def _rehearsed(gs: GraspSet, ann: ObjectAnnotation, num: int, seed: int, fallback=None,

@@ -245,7 +245,8 @@ def test_predict_rehearses_every_ranked_candidate_and_keeps_n(monkeypatch):
     tried = _stub_simulation(monkeypatch, lambda grasps, i: i % 3 == 2)
     ann = generate("bottle", seed=0)
     plain = predict_grasps(ann, None, 2, device="cpu")
-    got = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_clouds=1)
+    got = predict_grasps(ann, None, 2, device="cpu", rehearse=True)  # without the fallback: one cloud by default
+    assert got.provenance["rehearsal_clouds"] == "1"
     ranked = tried[0][0]  # the whole ranking, as rehearsal saw it
     assert len(ranked) == 16 and np.array_equal(ranked.q[:2], plain.q)  # the same candidates, the same order
     assert list(tried[0][1]) == [0, 1, 2, 3, 4, 5]  # in order, until two held

@@ -29,8 +29,8 @@ from touchgrasp.models.config import RANK_TERMS
                    "tested value (docs/models.md). Default: off.")
 @click.option("--rehearse", is_flag=True,
               help="Then try the ranked grasps, best first, in SAPIEN on a shape rebuilt from a full cloud of the object "
-                   "(Poisson, CoACD, the simulation protocol) until N hold there and on the shapes of two other clouds "
-                   "(--rehearse-clouds), and put those first (full clouds only; seconds an object; with --optimise, among "
+                   "(Poisson, CoACD, the simulation protocol) until N hold there (with --rehearse-fallback, on the "
+                   "shapes of two other clouds too: --rehearse-clouds), and put those first (full clouds only; seconds an object; with --optimise, among "
                    "the N optimised grasps; docs/models.md, \"Rehearsal before execution\").")
 @click.option("--rehearse-fallback", is_flag=True,
               help="With --rehearse: where fewer than N of the network's candidates hold on the rebuilt shapes, rehearse "
@@ -44,8 +44,8 @@ from touchgrasp.models.config import RANK_TERMS
 @click.option("--rehearse-clouds", "rehearse_clouds", type=click.IntRange(min=1), default=None,
               metavar="N", help="With --rehearse: count a grasp as held only where it also holds on the shapes rebuilt "
                    "from N - 1 other full clouds of the object (N - 1 more shapes and up to N - 1 simulations for each hold; docs/models.md, "
-                   "\"Rehearsal before execution\"). Default: 3 (confirmed with --rehearse-fallback's rounds); 1: the "
-                   "rehearsal's shape alone.")
+                   "\"Rehearsal before execution\"). Default: 3 with --rehearse-fallback (confirmed with its rounds), "
+                   "else 1: the rehearsal's shape alone.")
 @click.option("--rehearse-fallback-rounds", "rehearse_fallback_rounds", type=click.IntRange(min=0), default=None,
               metavar="K",
               help="With --rehearse-fallback: where its two steps still leave fewer than N holds, rehearse K more rounds "

@@ -130,7 +130,7 @@ def predict_grasps(
     ``rehearse_clouds``: with ``rehearse``, a grasp counts as held only where it also holds on the
     shapes rebuilt from ``rehearse_clouds`` - 1 other full clouds of the object (cloud seeds
     ``seed`` + 1 …; touchgrasp.sim.rehearsal.rehearse ``check_shapes``); None (the default):
-    REHEARSE_CLOUDS with ``rehearse``; 1: the rehearsal's shape alone.
+    REHEARSE_CLOUDS with ``rehearse_fallback``, else 1, the rehearsal's shape alone.
     ``rehearse_fallback_rounds``: with ``rehearse_fallback``, where the fallback's two steps still
     leave too few holds, that many more rounds of the optimiser (FALLBACK_ROUND_GRASPS grasps of
     FALLBACK_OPTIMISER_STEPS, seeds ``seed`` + 1, ``seed`` + 2, …) are rehearsed on the same
@@ -176,7 +176,9 @@ def predict_grasps(
         raise TouchgraspError("--rehearse-firm bounds what holds in the rehearsal: give --rehearse too")
     if rehearse_clouds not in (None, 1) and not rehearse:
         raise TouchgraspError("--rehearse-clouds adds shapes to the rehearsal: give --rehearse too")
-    rehearse_clouds = (REHEARSE_CLOUDS if rehearse else 1) if rehearse_clouds is None else rehearse_clouds
+    # three clouds were confirmed with the fallback, which takes over where the checks turn every hold
+    # away; without it such an item would fall back on the ranking's first: one cloud stays there
+    rehearse_clouds = (REHEARSE_CLOUDS if rehearse_fallback else 1) if rehearse_clouds is None else rehearse_clouds
     if rehearse:
         from touchgrasp.sim.rehearsal import check_clouds, check_dependencies, check_firm
 
@@ -323,8 +325,8 @@ FALLBACK_OPTIMISER_STEPS = 200
 FALLBACK_NETWORK_STEPS = 100
 # each of ``rehearse_fallback_rounds``' optimiser rounds (docs/benchmarks.md, "A longer fallback")
 FALLBACK_ROUND_GRASPS = 16
-# the defaults of ``rehearse_clouds`` (with ``rehearse``) and ``rehearse_fallback_rounds`` (with
-# ``rehearse_fallback``), confirmed together on fresh seeds 1024-1031: 12 items won, 0 lost against
+# the defaults of ``rehearse_clouds`` and ``rehearse_fallback_rounds`` with ``rehearse_fallback``,
+# confirmed together on fresh seeds 1024-1031: 12 items won, 0 lost against
 # one cloud and no rounds (docs/benchmarks.md, "Three clouds and two more rounds, confirmed")
 REHEARSE_CLOUDS = 3
 FALLBACK_ROUNDS = 2

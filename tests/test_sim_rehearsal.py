@@ -350,6 +350,11 @@ def test_predict_fallback_rounds_rehearse_more_optimiser_grasps_where_the_two_st
     for bad in (-1, 1.5, True):
         with pytest.raises(Exception, match=r"--rehearse-fallback-rounds\) must be a whole number >= 0"):
             predict_grasps(ann, None, 1, rehearse_fallback_rounds=bad, **kw)
+    with pytest.raises(Exception, match=r"--rehearse-fallback-rounds\) must be a whole number >= 0"):
+        predict_grasps(ann, None, 1, device="cpu", rehearse_fallback_rounds=-1)  # the value first, then the flag
+    runs.clear()
+    plain = predict_grasps(ann, None, 1, device="cpu", rehearse_clouds=1, rehearse_fallback_rounds=0)  # the "off" values
+    assert not runs and "rehearsal" not in plain.provenance
 
 
 def test_the_order_does_not_depend_on_how_many_are_tried_at_once(monkeypatch):

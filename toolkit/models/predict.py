@@ -121,7 +121,8 @@ def predict_grasps(
     (this call's network, observation and squeeze with ``optimise_steps``, ranked by ``total``);
     the set is the grasps that held, in that order, then the network's other candidates in the
     ranking's order, ``num`` in all (the metric ``rehearsal_source``: 0 the network, 1 the
-    optimiser, 2 network+optimise). Confirmed for ``num`` 1 with the defaults; not with
+    optimiser, 2 network+optimise). Confirmed for ``num`` 1 (with one cloud and no rounds, and
+    again with REHEARSE_CLOUDS and FALLBACK_ROUNDS, now its defaults); not with
     ``refine_steps``, ``max_object_depth_mm``, ``seg_checkpoint`` or ``optimise_steps``.
     ``rehearse_firm_deg``: with ``rehearse``, a grasp counts as held (for ``num`` and for the
     fallback) only where it turned the rebuilt shape by no more than that under the protocol's
@@ -167,11 +168,12 @@ def predict_grasps(
                "it was confirmed without --max-object-depth" if max_object_depth_mm is not None else None)
         if why:
             raise TouchgraspError(f"--rehearse-fallback: {why}")
-    if rehearse_fallback_rounds not in (None, 0) and not rehearse_fallback:
+    if rehearse_fallback_rounds is None:
+        rehearse_fallback_rounds = FALLBACK_ROUNDS if rehearse_fallback else 0
+    rehearse_fallback_rounds = check_count(rehearse_fallback_rounds, "the fallback's rounds (--rehearse-fallback-rounds)",
+                                           minimum=0)
+    if rehearse_fallback_rounds and not rehearse_fallback:
         raise TouchgraspError("--rehearse-fallback-rounds lengthens the fallback: give --rehearse-fallback too")
-    rounds_default = FALLBACK_ROUNDS if rehearse_fallback else 0
-    rehearse_fallback_rounds = check_count(rounds_default if rehearse_fallback_rounds is None else rehearse_fallback_rounds,
-                                           "the fallback's rounds (--rehearse-fallback-rounds)", minimum=0)
     if rehearse_firm_deg is not None and not rehearse:
         raise TouchgraspError("--rehearse-firm bounds what holds in the rehearsal: give --rehearse too")
     if rehearse_clouds not in (None, 1) and not rehearse:

@@ -149,14 +149,15 @@ def rehearsal_shapes(mesh, config: SimConfig | None = None, seed: int = 0, cloud
     the sets of one object."""
     clouds = check_clouds(clouds)
     cache = {} if cache is None else cache
-    read = []
+    surface = None  # (name, vertices, faces), read at the first shape not in the cache
 
     def shape(c: int):
+        nonlocal surface
         k = (key, int(seed) + c)
         if k not in cache:
-            if not read:
-                read.append(mesh() if callable(mesh) else mesh)
-            cache[k] = shape_or_none(*read[0], config, k[1], where,
+            if surface is None:
+                surface = mesh() if callable(mesh) else mesh
+            cache[k] = shape_or_none(*surface, config, k[1], where,
                                      "this check is left out" if c else "the set keeps its order")
         return cache[k]
 

@@ -31,7 +31,6 @@ def _ddp_worker(rank, world, port, out_dir, objects):
     grads = _first_step_grads(objects, rank, world)
     if rank == 0:
         torch.save(grads, os.path.join(out_dir, "ddp.pt"))
-    torch.distributed.barrier()
     torch.distributed.destroy_process_group()
     # after a DDP backward on gloo, the interpreter's own exit aborts now and then ("terminate
     # called without an active exception", SIGABRT: 1-3 in 30 with torch 2.13 on the 2-core CPU,

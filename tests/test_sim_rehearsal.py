@@ -208,6 +208,10 @@ def test_a_set_without_a_shape_is_tried_again_on_resume(rebuilt_bottle, tmp_path
     assert np.array_equal(again.metrics["rank"], [1, 0]) and again.method == "hand+rehearse"
 
 
+# predict's rehearsal as it was before the confirmed defaults: one cloud, the fallback's two steps
+ONE_CLOUD = dict(rehearse_clouds=1, rehearse_fallback_rounds=0)
+
+
 def _stub_simulation(monkeypatch, holds) -> list:
     """Stand-ins for the rebuilt shape and the pool: grasp i of a set holds where ``holds(set, i)``.
     Returns the list of (set, records) each rehearsal ran, in order."""
@@ -276,7 +280,7 @@ def test_predict_falls_back_to_the_optimiser_then_network_optimise_where_none_ho
     plain = predict_grasps(ann, None, 16, device="cpu", rehearse=True, rehearse_clouds=1)  # nothing holds: the ranking stands
     assert plain.method.endswith("+rehearse") and np.all(plain.metrics["rehearsal_holds"] == 0)
     runs.clear()
-    got = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_clouds=1, rehearse_fallback_rounds=0, rehearse_fallback=True)
+    got = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_fallback=True, **ONE_CLOUD)
     methods = [m for m, _ in tried()]
     assert methods[:2] == [plain.method.replace("+rehearse", ""), "optimise/functional"] and len(methods) == 3
     assert methods[2].endswith("+optimise100") and [n for _, n in tried()] == [16, FALLBACK_GRASPS, FALLBACK_GRASPS]
@@ -286,18 +290,18 @@ def test_predict_falls_back_to_the_optimiser_then_network_optimise_where_none_ho
     assert np.isnan(got.metrics["pick_utility"]).all()  # the optimiser's grasps have no learned utility
     opt = synthesize(ann, ann.task(None).name, num=FALLBACK_GRASPS, steps=FALLBACK_OPTIMISER_STEPS, seed=0)
     assert np.allclose(got.q[0], opt.q[2]) and np.allclose(got.q_squeeze[0], opt.q_squeeze[2])  # the one that held
-    one = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_clouds=1, rehearse_fallback_rounds=0, rehearse_fallback=True)  # one asked: no B
+    one = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True, **ONE_CLOUD)  # one asked: no B
     assert np.array_equal(one.metrics["rehearsal_source"], [1]) and np.allclose(one.q, got.q[:1])
     assert one.provenance["rehearsal_fallback"] == "optimise/functional: 1 of 3 tried held"
     # the network holds one of the two asked: it comes first, then the optimiser's, and B never runs
     network_holds.add(5)
     runs.clear()
-    mixed = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_clouds=1, rehearse_fallback_rounds=0, rehearse_fallback=True, squeeze=None)
+    mixed = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_fallback=True, **ONE_CLOUD, squeeze=None)
     assert [m for m, _ in tried()] == [plain.method.replace("+rehearse", ""), "optimise/functional"]
     assert np.array_equal(mixed.metrics["rehearsal_source"], [0, 1]) and np.allclose(mixed.q[0], runs[0][0].q[5])
     assert mixed.q_pregrasp is None and mixed.q_squeeze is None  # the protocol's squeeze, for every part
     runs.clear()
-    enough = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_clouds=1, rehearse_fallback_rounds=0, rehearse_fallback=True)  # held: no fallback
+    enough = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True, **ONE_CLOUD)  # held: no fallback
     assert len(runs) == 1 and np.array_equal(enough.metrics["rehearsal_source"], [0]) and "rehearsal_fallback" not in enough.provenance
     for kw, why in (({}, "give --rehearse too"), ({"rehearse": True, "optimise_steps": 10}, "--optimise"),
                     ({"rehearse": True, "refine_steps": 2}, "--refine"),
@@ -452,17 +456,17 @@ def test_predict_counts_firm_holds_and_keeps_a_looser_one_before_nothing(monkeyp
         (i == 2, 20.0) if grasps.method.endswith("clear1mm") else
         (i == 1, 2.0 if firm_optimiser[0] else 30.0) if grasps.method == "optimise/functional" else (False, 0.0)))
     ann = generate("bottle", seed=0)
-    loose = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_clouds=1, rehearse_fallback_rounds=0, rehearse_fallback=True)  # no bound: it holds
+    loose = predict_grasps(ann, None, 1, device="cpu", rehearse=True, rehearse_fallback=True, **ONE_CLOUD)  # no bound: it holds
     ranked = runs[0][0]
     assert len(runs) == 1 and np.allclose(loose.q[0], ranked.q[2])
     runs.clear()
-    got = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_clouds=1, rehearse_fallback_rounds=0, rehearse_fallback=True, rehearse_firm_deg=8.0)
+    got = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_fallback=True, **ONE_CLOUD, rehearse_firm_deg=8.0)
     assert [g.method for g, _ in runs][1] == "optimise/functional" and len(runs) == 3  # B too: one firm of two
     assert np.array_equal(got.metrics["rehearsal_source"], [1, 0]) and np.allclose(got.q[1], ranked.q[2])
     assert np.array_equal(got.metrics["rehearsal_firm"], [1, 0]) and np.array_equal(got.metrics["rehearsal_holds"], [1, 1])
     assert got.provenance["rehearsal_fallback"].startswith("optimise/functional: 1 of 8 tried held firmly (1 at all)")
     firm_optimiser[0] = False  # now nothing holds firmly: the network's loose hold, then the optimiser's
-    none = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_clouds=1, rehearse_fallback_rounds=0, rehearse_fallback=True, rehearse_firm_deg=8.0)
+    none = predict_grasps(ann, None, 2, device="cpu", rehearse=True, rehearse_fallback=True, **ONE_CLOUD, rehearse_firm_deg=8.0)
     assert np.array_equal(none.metrics["rehearsal_source"], [0, 1]) and np.allclose(none.q[0], ranked.q[2])
     assert np.array_equal(none.metrics["rehearsal_holds"], [1, 1]) and none.method.endswith("+fallback")
     with pytest.raises(Exception, match="--rehearse-firm .*give --rehearse too"):

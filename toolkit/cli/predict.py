@@ -30,8 +30,9 @@ from touchgrasp.models.config import RANK_TERMS
 @click.option("--rehearse", is_flag=True,
               help="Then try the ranked grasps, best first, in SAPIEN on a shape rebuilt from a full cloud of the object "
                    "(Poisson, CoACD, the simulation protocol) until N hold there (with --rehearse-fallback, on the "
-                   "shapes of two other clouds too: --rehearse-clouds), and put those first (full clouds only; seconds to a minute an item; with --optimise, among "
-                   "the N optimised grasps; docs/models.md, \"Rehearsal before execution\").")
+                   "shapes of two other clouds too: --rehearse-clouds), and put those first (full clouds only; "
+                   "seconds to a minute an item; with --optimise, among the N optimised grasps; docs/models.md, "
+                   "\"Rehearsal before execution\").")
 @click.option("--rehearse-fallback", is_flag=True,
               help="With --rehearse: where fewer than N of the network's candidates hold on the rebuilt shapes, rehearse "
                    "the synthesis optimiser's grasps (8, 200 steps), then the network's after 100 optimiser steps, then "

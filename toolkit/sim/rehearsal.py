@@ -13,8 +13,9 @@ The grasps are tried in the set's order (best first) until ``want`` hold; the se
 those first, in their order, then the others in theirs, and the metric ``rehearsal_holds`` (1 held
 on the rebuilt shape, 0 failed there or, with check shapes, on one of them; NaN not tried). On
 the development sets a hypothesis that held on the rebuilt shape held on the true mesh for 94 %
-of them (docs/benchmarks.md, "Simulating on the cloud's own shape"). A single view hides the object's far side, which the
-Poisson surface would close with a guess: rehearsal is for full clouds only.
+of them (docs/benchmarks.md, "Simulating on the cloud's own shape"). A single view hides the
+object's far side, which the Poisson surface would close with a guess: rehearsal is for full
+clouds only.
 
 Even a full cloud's surface is one guess at the object between its points. With check shapes
 (``rehearse(check_shapes=)``, ``clouds`` > 1 in rehearse_file and rehearse_folder), a grasp
@@ -465,8 +466,8 @@ def _rehearsal_state(gs: GraspSet, sha: str, want: int, seed: int, firm: float |
                      clouds: int = 1) -> str | None:
     """``done`` where ``gs`` is a rehearsal of the file of ``sha`` with these settings, ``retry``
     where it is one whose object had no shape or whose every simulation (on the rehearsal's
-    shape, or on its check shapes) failed with an error (tried again), else None (another set). The objects folder is not compared: a resumed run
-    must name the same objects."""
+    shape, or on its check shapes) failed with an error (tried again), else None (another set).
+    The objects folder is not compared: a resumed run must name the same objects."""
     p = gs.provenance
     # a set from before the firm bound (the check shapes) existed was rehearsed without one (on one cloud)
     if (p.get("rehearsed_from_sha256") != sha or p.get("rehearsal_want") != str(int(want))
